@@ -1,0 +1,1 @@
+"""Sub-commands of the ``oidviz`` CLI; each module defines ``register(subparsers)``."""

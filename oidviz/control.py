@@ -1,0 +1,301 @@
+"""LQR synthesis, closed-loop simulation and reference signals (paper Sect 4.1, Eq 15–21).
+
+Continuous-time LQR: minimise ``J = ∫ xᵀ Q x + uᵀ R u dt`` subject to ``x' = A x + B u``;
+the optimal law is ``u = -K x`` with ``K = R⁻¹ Bᵀ P`` and ``P`` the stabilising solution of
+the algebraic Riccati equation ``AᵀP + PA − PBR⁻¹BᵀP + Q = 0``.
+
+Simulation is exact for a zero-order-hold (piecewise-constant) input: the state is
+propagated with the matrix exponential of the augmented system, as MATLAB's ``lsim``
+does for a sampled input.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.linalg as sla
+from scipy import signal
+
+__all__ = [
+    "LQRError",
+    "lqr",
+    "is_stabilizable",
+    "is_hurwitz",
+    "check_symmetric_psd",
+    "closed_loop",
+    "position_tracking_E",
+    "discretize",
+    "simulate",
+    "simulate_closed_loop",
+    "square_wave_reference",
+    "noisy_chirp_reference",
+    "time_vector",
+    "DEFAULT_RATE_HZ",
+]
+
+DEFAULT_RATE_HZ = 100.0  # Sect 4.1.1: Vicon data at 100 Hz
+
+
+class LQRError(ValueError):
+    """The LQR problem is ill-posed; the message names the failing condition."""
+
+
+def _finite_matrix(name: str, M, shape=None) -> np.ndarray:
+    M = np.atleast_2d(np.asarray(M, dtype=float))
+    if M.ndim != 2:
+        raise ValueError(f"{name}: expected a 2-D matrix, got shape {M.shape}")
+    if shape is not None and M.shape != shape:
+        raise ValueError(f"{name}: expected shape {shape}, got {M.shape}")
+    if not np.all(np.isfinite(M)):
+        raise ValueError(f"{name}: contains NaN or Inf")
+    return M
+
+
+def is_hurwitz(A: np.ndarray, margin: float = 0.0) -> bool:
+    """True when every eigenvalue of ``A`` has real part < ``-margin``."""
+    return bool(np.all(np.linalg.eigvals(A).real < -margin))
+
+
+def uncontrollable_unstable_modes(A: np.ndarray, B: np.ndarray, tol: float = 1e-9) -> list[complex]:
+    """Eigenvalues λ of ``A`` with Re λ ≥ 0 that fail the PBH rank test ``rank[A − λI, B] = n``."""
+    n = A.shape[0]
+    bad = []
+    scale = max(np.linalg.norm(A, 2), np.linalg.norm(B, 2), 1.0)
+    for lam in np.linalg.eigvals(A):
+        if lam.real < -1e-12 * scale:
+            continue
+        M = np.hstack([A - lam * np.eye(n), B])
+        s = np.linalg.svd(M, compute_uv=False)
+        if s[-1] <= tol * scale:
+            bad.append(complex(lam))
+    return bad
+
+
+def is_stabilizable(A: np.ndarray, B: np.ndarray, tol: float = 1e-9) -> bool:
+    """PBH test: every eigenvalue with non-negative real part is controllable."""
+    return not uncontrollable_unstable_modes(np.asarray(A, float), np.asarray(B, float), tol)
+
+
+def check_symmetric_psd(name: str, M: np.ndarray, strict: bool, rtol: float = 1e-9) -> np.ndarray:
+    """Return the symmetric part of ``M`` after checking symmetry and (semi)definiteness.
+
+    Raises
+    ------
+    LQRError
+        When ``M`` is not symmetric, not ⪰ 0 (``strict=False``) or not ≻ 0 (``strict=True``).
+    """
+    scale = max(np.abs(M).max(), 1e-300)
+    if np.abs(M - M.T).max() > 1e-8 * scale:
+        raise LQRError(f"{name}: must be symmetric (max |{name} − {name}ᵀ| = "
+                       f"{np.abs(M - M.T).max():.3g})")
+    Ms = 0.5 * (M + M.T)
+    w = np.linalg.eigvalsh(Ms)
+    if strict and w.min() <= rtol * max(w.max(), 0.0):
+        raise LQRError(f"{name}: must be positive definite (smallest eigenvalue {w.min():.3g})")
+    if not strict and w.min() < -rtol * max(abs(w).max(), 1e-300):
+        raise LQRError(f"{name}: must be positive semidefinite (smallest eigenvalue {w.min():.3g})")
+    return Ms
+
+
+def lqr(A, B, Q, R) -> tuple[np.ndarray, np.ndarray]:
+    """Continuous-time linear-quadratic regulator.
+
+    Parameters
+    ----------
+    A : array_like, shape (n, n)
+    B : array_like, shape (n, p)
+    Q : array_like, shape (n, n)
+        State weight, symmetric ⪰ 0.
+    R : array_like, shape (p, p) or scalar
+        Input weight, symmetric ≻ 0.
+
+    Returns
+    -------
+    K : ndarray, shape (p, n)
+        Optimal gain, ``u = -K x``.
+    P : ndarray, shape (n, n)
+        Stabilising solution of the algebraic Riccati equation.
+
+    Raises
+    ------
+    LQRError
+        (A, B) not stabilisable, Q not ⪰ 0, R not ≻ 0, or no stabilising Riccati
+        solution (e.g. (A, Q^½) has an unobservable mode on the imaginary axis).
+    ValueError
+        Wrong shapes or non-finite entries.
+
+    References
+    ----------
+    Faruque et al. 2018, Sect 3.5 (LQR control problem); Eq 19–20.
+    """
+    A = _finite_matrix("A", A)
+    n = A.shape[0]
+    if A.shape != (n, n):
+        raise ValueError(f"A: must be square, got shape {A.shape}")
+    B = _finite_matrix("B", np.reshape(B, (n, -1)) if np.ndim(B) == 1 else B)
+    if B.shape[0] != n:
+        raise ValueError(f"B: expected {n} rows, got shape {B.shape}")
+    p = B.shape[1]
+    Q = _finite_matrix("Q", Q, (n, n))
+    R = _finite_matrix("R", np.atleast_2d(R), (p, p))
+    Q = check_symmetric_psd("Q", Q, strict=False)
+    R = check_symmetric_psd("R", R, strict=True)
+    bad = uncontrollable_unstable_modes(A, B)
+    if bad:
+        raise LQRError(f"(A, B): not stabilisable; uncontrollable mode(s) with Re ≥ 0 at {bad}")
+    try:
+        P = sla.solve_continuous_are(A, B, Q, R)
+    except (np.linalg.LinAlgError, ValueError) as exc:
+        raise LQRError(f"Riccati equation has no stabilising solution ({exc}); "
+                       "check that (A, Q^1/2) has no unobservable mode on the imaginary axis") from None
+    K = np.linalg.solve(R, B.T @ P)
+    if not is_hurwitz(A - B @ K):
+        raise LQRError("Riccati solution does not stabilise A − BK; "
+                       "(A, Q^1/2) is probably not detectable")
+    return K, 0.5 * (P + P.T)
+
+
+def closed_loop(A, B, K) -> np.ndarray:
+    """``A_cl = A − B K`` (Eq 4)."""
+    return np.asarray(A, float) - np.asarray(B, float) @ np.asarray(K, float)
+
+
+def position_tracking_E(n: int = 5) -> np.ndarray:
+    """Reference input matrix of Eq 16, ``E = [−1, 0, …, 0]ᵀ``: x_i integrates x − r."""
+    E = np.zeros((n, 1))
+    E[0, 0] = -1.0
+    return E
+
+
+def time_vector(duration: float, rate_hz: float = DEFAULT_RATE_HZ) -> np.ndarray:
+    """Uniform sample times ``0, 1/rate, …`` covering ``duration`` seconds (inclusive)."""
+    if not (duration > 0 and np.isfinite(duration)):
+        raise ValueError(f"duration: must be positive and finite, got {duration}")
+    if not (rate_hz > 0 and np.isfinite(rate_hz)):
+        raise ValueError(f"rate_hz: must be positive and finite, got {rate_hz}")
+    n = int(round(duration * rate_hz)) + 1
+    return np.arange(n) / rate_hz
+
+
+def discretize(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Zero-order-hold discretisation: ``Φ = e^{A dt}``, ``Γ = ∫₀^dt e^{As} ds B``."""
+    n, m = A.shape[0], B.shape[1]
+    M = np.zeros((n + m, n + m))
+    M[:n, :n] = A
+    M[:n, n:] = B
+    Md = sla.expm(M * dt)
+    return Md[:n, :n], Md[:n, n:]
+
+
+def _uniform_dt(t: np.ndarray) -> float:
+    dt = np.diff(t)
+    if dt.size == 0:
+        raise ValueError("t: needs at least two samples")
+    if np.any(dt <= 0):
+        raise ValueError("t: must be strictly increasing")
+    if np.ptp(dt) > 1e-6 * dt.mean():
+        raise ValueError("t: must be uniformly sampled")
+    return float(dt.mean())
+
+
+def _dlsim_modal(Phi: np.ndarray, w: np.ndarray, x0: np.ndarray) -> np.ndarray | None:
+    """x[k+1] = Φ x[k] + w[k] by modal decomposition and vectorised first-order filters.
+
+    Returns None when Φ is too close to defective for the modal form to be accurate.
+    """
+    lam, V = np.linalg.eig(Phi)
+    if np.linalg.cond(V) > 1e8:
+        return None
+    Vinv = np.linalg.inv(V)
+    z0 = Vinv @ x0
+    wz = w @ Vinv.T  # (N-1, n) modal forcing
+    N = w.shape[0] + 1
+    z = np.empty((N, len(lam)), dtype=complex)
+    z[0] = z0
+    for i, li in enumerate(lam):
+        zi, _ = signal.lfilter([1.0], [1.0, -li], wz[:, i], zi=[li * z0[i]])
+        z[1:, i] = zi
+    x = (z @ V.T).real
+    return x
+
+
+def simulate(A, B, t, u, x0=None) -> np.ndarray:
+    """Simulate ``x' = A x + B u`` at sample times ``t`` with ``u`` held between samples (ZOH).
+
+    Parameters
+    ----------
+    A : array_like, shape (n, n)
+    B : array_like, shape (n, m)
+    t : array_like, shape (N,)
+        Uniform sample times, s.
+    u : array_like, shape (N,) or (N, m)
+        Input at each sample time.
+    x0 : array_like, shape (n,), optional
+        Initial state (zeros by default).
+
+    Returns
+    -------
+    x : ndarray, shape (N, n)
+    """
+    A = np.asarray(A, float)
+    B = np.asarray(B, float)
+    t = np.asarray(t, float)
+    u = np.asarray(u, float)
+    if u.ndim == 1:
+        u = u[:, None]
+    if u.shape != (t.size, B.shape[1]):
+        raise ValueError(f"u: expected shape ({t.size}, {B.shape[1]}), got {u.shape}")
+    n = A.shape[0]
+    x0 = np.zeros(n) if x0 is None else np.asarray(x0, float).reshape(n)
+    dt = _uniform_dt(t)
+    Phi, Gam = discretize(A, B, dt)
+    w = u[:-1] @ Gam.T
+    x = _dlsim_modal(Phi, w, x0)
+    if x is not None:
+        return x
+    x = np.empty((t.size, n))
+    x[0] = x0
+    for k in range(t.size - 1):
+        x[k + 1] = Phi @ x[k] + w[k]
+    return x
+
+
+def simulate_closed_loop(A, B, K, t, r, E=None, x0=None) -> np.ndarray:
+    """Simulate the tracking loop ``x' = (A − BK) x + E r`` (Eq 15, 21).
+
+    ``E`` defaults to the position-tracking matrix of Eq 16. Returns states, shape (N, n).
+    """
+    A_cl = closed_loop(A, B, K)
+    n = A_cl.shape[0]
+    E = position_tracking_E(n) if E is None else np.asarray(E, float).reshape(n, -1)
+    return simulate(A_cl, E, t, r, x0)
+
+
+def square_wave_reference(
+    t: np.ndarray,
+    levels: tuple[float, ...] = (0.0, 1.0, 0.0, -1.0, 0.5, -0.5, 1.0, 0.0),
+    step_s: float = 5.0,
+    amplitude: float = 0.5,
+) -> np.ndarray:
+    """Multi-step square-wave position command, m (Fig 7).
+
+    Holds ``amplitude * levels[i]`` for ``step_s`` seconds each, cycling through ``levels``.
+    The default sequence over 40 s excites the loop with steps of several sizes and signs.
+    """
+    t = np.asarray(t, float)
+    idx = np.floor(t / step_s).astype(int) % len(levels)
+    return amplitude * np.asarray(levels, float)[idx]
+
+
+def noisy_chirp_reference(
+    t: np.ndarray,
+    f0: float = 0.05,
+    f1: float = 1.0,
+    amplitude: float = 0.3,
+    noise: float = 0.05,
+    seed: int = 0,
+) -> np.ndarray:
+    """Linear chirp from ``f0`` to ``f1`` Hz plus white noise, m (the validation input of Fig 12)."""
+    t = np.asarray(t, float)
+    rng = np.random.default_rng(seed)
+    chirp = amplitude * signal.chirp(t, f0=f0, t1=t[-1], f1=f1, method="linear")
+    return chirp + noise * amplitude * rng.standard_normal(t.size)
