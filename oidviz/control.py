@@ -85,8 +85,9 @@ def check_symmetric_psd(name: str, M: np.ndarray, strict: bool, rtol: float = 1e
     """
     scale = max(np.abs(M).max(), 1e-300)
     if np.abs(M - M.T).max() > 1e-8 * scale:
-        raise LQRError(f"{name}: must be symmetric (max |{name} − {name}ᵀ| = "
-                       f"{np.abs(M - M.T).max():.3g})")
+        raise LQRError(
+            f"{name}: must be symmetric (max |{name} − {name}ᵀ| = {np.abs(M - M.T).max():.3g})"
+        )
     Ms = 0.5 * (M + M.T)
     w = np.linalg.eigvalsh(Ms)
     if strict and w.min() <= rtol * max(w.max(), 0.0):
@@ -145,12 +146,15 @@ def lqr(A, B, Q, R) -> tuple[np.ndarray, np.ndarray]:
     try:
         P = sla.solve_continuous_are(A, B, Q, R)
     except (np.linalg.LinAlgError, ValueError) as exc:
-        raise LQRError(f"Riccati equation has no stabilising solution ({exc}); "
-                       "check that (A, Q^1/2) has no unobservable mode on the imaginary axis") from None
+        raise LQRError(
+            f"Riccati equation has no stabilising solution ({exc}); "
+            "check that (A, Q^1/2) has no unobservable mode on the imaginary axis"
+        ) from None
     K = np.linalg.solve(R, B.T @ P)
     if not is_hurwitz(A - B @ K):
-        raise LQRError("Riccati solution does not stabilise A − BK; "
-                       "(A, Q^1/2) is probably not detectable")
+        raise LQRError(
+            "Riccati solution does not stabilise A − BK; (A, Q^1/2) is probably not detectable"
+        )
     return K, 0.5 * (P + P.T)
 
 
@@ -294,7 +298,7 @@ def noisy_chirp_reference(
     noise: float = 0.05,
     seed: int = 0,
 ) -> np.ndarray:
-    """Linear chirp from ``f0`` to ``f1`` Hz plus white noise, m (the validation input of Fig 12)."""
+    """Linear chirp from ``f0`` to ``f1`` Hz plus white noise, m (validation input, Fig 12)."""
     t = np.asarray(t, float)
     rng = np.random.default_rng(seed)
     chirp = amplitude * signal.chirp(t, f0=f0, t1=t[-1], f1=f1, method="linear")

@@ -113,8 +113,12 @@ class LinearPlant:
         p = B.shape[1]
         object.__setattr__(self, "A", A)
         object.__setattr__(self, "B", B)
-        object.__setattr__(self, "state_names", _names("state_names", self.state_names or None, n, "x"))
-        object.__setattr__(self, "input_names", _names("input_names", self.input_names or None, p, "u"))
+        object.__setattr__(
+            self, "state_names", _names("state_names", self.state_names or None, n, "x")
+        )
+        object.__setattr__(
+            self, "input_names", _names("input_names", self.input_names or None, p, "u")
+        )
         units_s = self.state_units or ("",) * n
         units_u = self.input_units or ("",) * p
         object.__setattr__(self, "state_units", _names("state_units", units_s, n, ""))
@@ -166,8 +170,14 @@ class LinearPlant:
             if key not in data:
                 raise PlantFileError(f"{origin}: missing required field '{key}'")
         known = {
-            "A", "B", "description", "state_names", "state_units", "input_names",
-            "input_units", "source",
+            "A",
+            "B",
+            "description",
+            "state_names",
+            "state_units",
+            "input_names",
+            "input_units",
+            "source",
         }
         extra = sorted(set(data) - known)
         if extra:
@@ -330,3 +340,65 @@ def save_plant(plant: LinearPlant, path: str | os.PathLike) -> Path:
         raise PlantFileError(f"{path}: unknown plant file type '{suffix}' (use .json or .toml)")
     atomic_write_text(path, text)
     return path
+
+
+def from_quasi_steady(u0: float = 0.368, **kwargs) -> LinearPlant:
+    """Open-loop *D. hydei*-type model from the quasi-steady wing model (Sect 5.1.2, Eq 23-26).
+
+    Trims level flight at ``u0`` and linearises the stroke-averaged blade-element model
+    (:func:`oidviz.aero.build_qs_plant`); the counterpart of :func:`drosophila_hydei` (Eq 26)
+    with the same states, inputs and units. ``beta_c`` is in Eq 26's sense (positive tilts the
+    stroke plane forward).
+
+    Parameters
+    ----------
+    u0 : float
+        Forward speed, m/s (default 0.368, the trial of Fig 13).
+    **kwargs
+        ``trim_mode`` ("full" or "forces", see :func:`oidviz.aero.trim`); any other keyword is
+        a field of :class:`oidviz.aero.QSModel` (e.g. ``rotational=True``, ``n_phases=400``,
+        ``morphology=Morphology(mass=2.3e-6)``).
+
+    Returns
+    -------
+    LinearPlant
+        ``source`` records every model parameter, the trim, the step study and the weight
+        support ratio.
+
+    Raises
+    ------
+    ValueError
+        Unknown keyword, invalid parameter, or a trim that failed (the message says why).
+    """
+    from oidviz import aero  # lazy: keep plants importable without the aero stack
+
+    trim_mode = kwargs.pop("trim_mode", "full")
+    known = set(aero.QSModel.__dataclass_fields__)
+    unknown = sorted(set(kwargs) - known)
+    if unknown:
+        raise ValueError(
+            f"from_quasi_steady: unknown parameter(s) {unknown}; allowed: "
+            f"trim_mode, {sorted(known)}"
+        )
+    model = aero.QSModel(**kwargs)
+    res = aero.build_qs_plant(model, u0, trim_mode=trim_mode)
+    if res.status != "ok":
+        raise ValueError(f"from_quasi_steady: {res.reason}")
+    source = {
+        "reference": "quasi-steady blade-element model, Faruque et al. 2018 Sect 5.1.2, "
+        "Eq 23-25; coefficients Dickinson, Lehmann & Sane 1999",
+        "module": "oidviz.aero",
+        "weight_support_ratio": res.weight_support_ratio,
+        "eigenvalues": [[float(e.real), float(e.imag)] for e in res.eigenvalues],
+        **res.parameters,
+    }
+    return LinearPlant(
+        A=res.A,
+        B=res.B,
+        state_names=("u", "w", "q", "theta"),
+        state_units=("m/s", "m/s", "rad/s", "rad"),
+        input_names=("Phi", "beta_c", "phi_off"),
+        input_units=("rad", "rad", "rad"),
+        description=f"quasi-steady longitudinal forward-flight model at u0 = {float(u0)} m/s",
+        source=source,
+    )

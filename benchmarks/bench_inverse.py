@@ -1,0 +1,76 @@
+"""Inverse-LQR solve times: DPP re-solve vs building the cvxpy problem afresh.
+
+Run:  python benchmarks/bench_inverse.py [--repeats 30]
+
+Prints the median wall time of ``inverse_lqr`` (cached DPP problem, the normal path)
+and of building and solving a fresh problem, for the 5-state micro-quadrotor and the
+4-state/3-input insect, measured in the same run, and their ratio.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+
+import numpy as np
+
+from oidviz.control import lqr
+from oidviz.inverse import InverseLQRProblem, inverse_lqr
+from oidviz.plants import drosophila_hydei, microquad_position
+
+
+def cases():
+    mq = microquad_position()
+    K_mq, _ = lqr(mq.A, mq.B, np.diag([10, 10, 5, 1, 1.0]), 20.0)  # Eq 19
+    dh = drosophila_hydei()
+    # A feasible insect gain: Bryson-style weights (1 cm/s, 1 cm/s, 1 rad/s, 0.1 rad; 5°).
+    Qd = np.diag([1 / 0.01**2, 1 / 0.01**2, 1.0, 1 / 0.1**2])
+    Rd = np.eye(3) / np.deg2rad(5) ** 2
+    K_dh, _ = lqr(dh.A, dh.B, Qd, Rd)
+    return {"microquad 5x1": (mq.A, mq.B, K_mq), "insect 4x3": (dh.A, dh.B, K_dh)}
+
+
+def timeit(fn, repeats):
+    out = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t0)
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--repeats", type=int, default=30)
+    args = ap.parse_args(argv)
+    print(f"command: python {' '.join(sys.argv)}")
+    print(
+        f"{'case':<16}{'status':<10}{'re-solve ms':>12}{'fresh ms':>10}{'ratio':>8}"
+        f"{'clarabel ms':>13}"
+    )
+    for name, (A, B, K) in cases().items():
+        res = inverse_lqr(A, B, K)  # warm: builds and caches the DPP problem
+        n, p = B.shape
+        resolve = timeit(lambda A=A, B=B, K=K: inverse_lqr(A, B, K), args.repeats)
+
+        def fresh(A=A, B=B, K=K, n=n, p=p):
+            InverseLQRProblem(n, p).solve(A, B, K)
+
+        fresh_t = timeit(fresh, max(5, args.repeats // 3))
+        r_med, f_med = statistics.median(resolve), statistics.median(fresh_t)
+        solve_ms = 1e3 * (res.solver_stats.get("solve_time_s") or float("nan"))
+        print(
+            f"{name:<16}{res.status:<10}{1e3 * r_med:>12.2f}{1e3 * f_med:>10.2f}"
+            f"{f_med / r_med:>8.1f}{solve_ms:>13.2f}"
+        )
+    print(
+        "re-solve: inverse_lqr on a cached DPP problem (incl. checks and the verifying LQR "
+        "solve); fresh: build InverseLQRProblem + solve. Medians."
+    )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

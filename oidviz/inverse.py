@@ -1,0 +1,659 @@
+"""Inverse LQR: the weights (Q̂, R̂) for which a gain K̂ is optimal (paper Sect 3.5, Eq 9–12).
+
+For ``x' = A x + B u`` and ``u = −K x``, K is the LQR gain of (Q, R) exactly when some
+``P ⪰ 0`` satisfies
+
+* ``(A − BK)ᵀP + P(A − BK) + KᵀRK + Q = 0`` (Eq 9), which with Eq 10 is the linear
+  ``AᵀP + PA − PBK + Q = 0`` (Priess et al. 2015);
+* ``BᵀP − RK = 0`` (Eq 10);
+* ``Q ⪰ 0``, ``R ≻ 0``, and (A, Q^½) detectable, written as the LMI
+  ``AᵀP₁ + P₁A ≺ Q``, ``P₁ ≻ 0`` (Eq 11).
+
+These are linear in (P, Q, R), so the set of weights is a convex cone, and a linear
+normalisation picks its scale. Objectives:
+
+``"max_diagonal"`` (paper Eq 12, Aïoun et al. 1994)
+    minimise ``σ̄(Q − diag Q) + σ̄(R − diag R)`` subject to ``tr R = p``.
+``"condition"`` (Priess et al. 2015)
+    minimise α subject to ``I ⪯ diag(Q, R) ⪯ αI``.
+
+Returned weights are normalised so that ``tr R̂ = p`` (for one input: ``R̂ = 1`` and
+``Q̂`` is the paper's ``Q̂/R̂``): the gain is invariant to a common scale of (Q, R).
+
+Necessary conditions are checked first, and the first that fails is named:
+(A, B) stabilisable; A − BK Hurwitz; the eigenvalues of K B real and non-negative
+(``KB = R⁻¹BᵀPB`` is similar to a positive semidefinite matrix for every LQR gain).
+When the exact conditions are infeasible, the approximate inverse of Priess et al.
+(2015) adds a cross term S, minimises ‖S‖_F, and then refines (Q, R) by
+Levenberg–Marquardt steps on ``‖K_lqr(Q, R) − K‖_F`` to the nearest optimal gain
+``K_opt``; the status is then ``"approximate"`` with that gain's distance from K.
+
+Each cvxpy problem is built once per (n, p, objective) with ``cp.Parameter``s (DPP)
+and re-solved with new data.
+
+References
+----------
+Faruque et al. 2018, Eq 9–12.
+Aïoun, Heniche & Bourlès 1994, maximally-diagonal inverse LQR.
+Priess, Conway, Choi, Popovich & Radcliffe 2015, "Solutions to the inverse LQR problem
+with application to biological systems analysis", IEEE TCST 23(2):770–777,
+doi:10.1109/TCST.2014.2343935.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+import warnings
+from dataclasses import dataclass, field
+
+import cvxpy as cp
+import numpy as np
+from scipy import optimize
+
+from oidviz.control import LQRError, lqr, uncontrollable_unstable_modes
+
+__all__ = [
+    "InverseLQRResult",
+    "InverseLQRProblem",
+    "inverse_lqr",
+    "necessary_conditions",
+    "normalise_weights",
+    "OBJECTIVES",
+]
+
+OBJECTIVES = ("max_diagonal", "condition")
+_EPS = 1e-6  # margin that turns the strict inequalities of Eq 10–11 into ⪰ constraints
+
+
+@dataclass(frozen=True)
+class InverseLQRResult:
+    """Weights for which a gain is (nearly) LQR-optimal.
+
+    Attributes
+    ----------
+    status : str
+        ``"optimal"`` (K is the LQR gain of Q, R), ``"approximate"`` (no exact weights
+        exist; K_opt is the nearest optimal gain found) or ``"infeasible"``.
+    Q : ndarray, shape (n, n) or None
+        State weight, normalised so that ``tr R = p``.
+    R : ndarray, shape (p, p) or None
+        Input weight, ``tr R = p``.
+    P : ndarray, shape (n, n) or None
+        Riccati matrix of (Q, R).
+    K_opt : ndarray, shape (p, n) or None
+        The gain that ``lqr(A, B, Q, R)`` actually produces.
+    gain_error : float
+        ``‖K_opt − K‖_F / ‖K‖_F`` (NaN when there are no weights).
+    reason : str
+        Plain words whenever the status is not ``"optimal"``.
+    objective : str
+    conditions : dict
+        Necessary conditions checked: name → (holds, detail).
+    solver_stats : dict
+        Solver name, status, solve and setup times (s), iterations; for the approximate
+        inverse also the cross-term norm and the refinement's evaluations.
+    S : ndarray, shape (n, p) or None
+        Cross term of the approximate inverse before refinement.
+    """
+
+    status: str
+    Q: np.ndarray | None
+    R: np.ndarray | None
+    P: np.ndarray | None
+    K_opt: np.ndarray | None
+    gain_error: float
+    reason: str
+    objective: str
+    conditions: dict = field(default_factory=dict)
+    solver_stats: dict = field(default_factory=dict)
+    S: np.ndarray | None = None
+
+
+def _matrix(name, M, shape=None):
+    M = np.asarray(M, dtype=float)
+    if M.ndim == 1 and name == "K":
+        M = M[None, :]
+    if M.ndim != 2:
+        raise ValueError(f"{name}: expected a 2-D matrix, got shape {M.shape}")
+    if shape is not None and M.shape != shape:
+        raise ValueError(f"{name}: expected shape {shape}, got {M.shape}")
+    if not np.all(np.isfinite(M)):
+        raise ValueError(f"{name}: contains NaN or Inf")
+    return M
+
+
+def necessary_conditions(A, B, K) -> dict[str, tuple[bool, str]]:
+    """Check the necessary conditions for K to be an LQR gain of (A, B), in order.
+
+    Returns ``{name: (holds, detail)}`` for ``"stabilisable"``, ``"closed_loop_hurwitz"``
+    and ``"KB_real_nonnegative"``.
+    """
+    out: dict[str, tuple[bool, str]] = {}
+    bad = uncontrollable_unstable_modes(A, B)
+    out["stabilisable"] = (
+        not bad,
+        "(A, B) stabilisable"
+        if not bad
+        else f"(A, B) is not stabilisable: uncontrollable mode(s) {bad}",
+    )
+    eig = np.linalg.eigvals(A - B @ K)
+    worst = eig[np.argmax(eig.real)]
+    out["closed_loop_hurwitz"] = (
+        bool(np.all(eig.real < 0)),
+        f"A − BK has eigenvalues with real parts up to {worst.real:.4g}"
+        + (
+            " (stable)"
+            if np.all(eig.real < 0)
+            else f": not Hurwitz (eigenvalue {worst:.4g}), so K cannot be an LQR gain"
+        ),
+    )
+    lam = np.linalg.eigvals(K @ B)
+    scale = max(np.abs(lam).max(), 1e-300)
+    ok = bool(np.all(np.abs(lam.imag) <= 1e-7 * scale) and np.all(lam.real >= -1e-9 * scale))
+    out["KB_real_nonnegative"] = (
+        ok,
+        "eigenvalues of K B are real and non-negative"
+        if ok
+        else "eigenvalues of K B are "
+        + ", ".join(f"{v:.4g}" for v in lam)
+        + "; for every LQR gain K B = R⁻¹BᵀPB has real non-negative eigenvalues, so no "
+        "Q ⪰ 0, R ≻ 0 makes K optimal",
+    )
+    return out
+
+
+def normalise_weights(Q, R):
+    """Scale (Q, R) by one factor so that ``tr R = p``; returns (Q, R, factor)."""
+    s = float(np.trace(R)) / R.shape[0]
+    return Q / s, R / s, s
+
+
+class InverseLQRProblem:
+    """The exact inverse-LQR LMIs for one (n, p, objective), built once and re-solved.
+
+    Parameters are A (n×n), B (n×p), K (p×n) and BK = B K (n×n; a separate parameter
+    keeps every product parameter × variable, as DPP requires).
+    """
+
+    def __init__(self, n: int, p: int, objective: str = "max_diagonal", detectability: bool = True):
+        if objective not in OBJECTIVES:
+            raise ValueError(f"objective: unknown '{objective}'; choose one of {OBJECTIVES}")
+        self.n, self.p, self.objective = n, p, objective
+        self.A = cp.Parameter((n, n), name="A")
+        self.B = cp.Parameter((n, p), name="B")
+        self.K = cp.Parameter((p, n), name="K")
+        self.BK = cp.Parameter((n, n), name="BK")
+        self.P = cp.Variable((n, n), symmetric=True, name="P")
+        self.Q = cp.Variable((n, n), symmetric=True, name="Q")
+        self.R = cp.Variable((p, p), symmetric=True, name="R")
+        In, Ip = np.eye(n), np.eye(p)
+        cons = [
+            self.P >> 0,
+            self.Q >> 0,
+            self.A.T @ self.P + self.P @ self.A - self.P @ self.BK + self.Q == 0,  # Eq 9 with 10
+            self.B.T @ self.P == self.R @ self.K,  # Eq 10
+        ]
+        if detectability:  # Eq 11
+            self.P1 = cp.Variable((n, n), symmetric=True, name="P1")
+            cons += [
+                self.P1 >> _EPS * In,
+                self.A.T @ self.P1 + self.P1 @ self.A - self.Q << -_EPS * In,
+            ]
+        if objective == "max_diagonal":
+            cons += [self.R >> _EPS * Ip, cp.trace(self.R) == p]
+            off_q = self.Q - cp.diag(cp.diag(self.Q))
+            obj = cp.sigma_max(off_q)
+            if p > 1:
+                obj = obj + cp.sigma_max(self.R - cp.diag(cp.diag(self.R)))
+        else:
+            self.alpha = cp.Variable(name="alpha")
+            cons += [
+                self.Q >> In,
+                self.R >> Ip,
+                self.Q << self.alpha * In,
+                self.R << self.alpha * Ip,
+            ]
+            obj = self.alpha
+        self.problem = cp.Problem(cp.Minimize(obj), cons)
+        assert self.problem.is_dpp()
+        self.lock = threading.Lock()
+
+    def solve(self, A, B, K) -> tuple[str, dict, tuple | None]:
+        """Solve for (A, B, K); returns (cvxpy status, stats, (P, Q, R) or None)."""
+        with self.lock:
+            self.A.value, self.B.value, self.K.value = A, B, K
+            self.BK.value = B @ K
+            t0 = time.perf_counter()
+            try:
+                with warnings.catch_warnings():
+                    # "Solution may be inaccurate": the status says so and every
+                    # candidate is verified by a forward LQR solve.
+                    warnings.simplefilter("ignore", UserWarning)
+                    self.problem.solve(solver=cp.CLARABEL)
+                status = self.problem.status
+            except cp.error.SolverError as exc:
+                status = f"solver_error: {exc}"
+            stats = _stats(self.problem, time.perf_counter() - t0, status)
+            if status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and self.P.value is not None:
+                return (
+                    status,
+                    stats,
+                    (self.P.value.copy(), self.Q.value.copy(), self.R.value.copy()),
+                )
+            return status, stats, None
+
+
+class _CrossTermProblem:
+    """Priess et al. 2015's relaxation with cross term S, minimising ‖S‖_F."""
+
+    def __init__(self, n: int, p: int):
+        self.A = cp.Parameter((n, n), name="A")
+        self.B = cp.Parameter((n, p), name="B")
+        self.K = cp.Parameter((p, n), name="K")
+        self.BK = cp.Parameter((n, n), name="BK")
+        self.P = cp.Variable((n, n), symmetric=True)
+        self.Q = cp.Variable((n, n), symmetric=True)
+        self.R = cp.Variable((p, p), symmetric=True)
+        self.S = cp.Variable((n, p))
+        W = cp.bmat([[self.Q, self.S], [self.S.T, self.R]])
+        cons = [
+            self.P >> 0,
+            self.B.T @ self.P + self.S.T - self.R @ self.K == 0,
+            self.A.T @ self.P + self.P @ self.A - self.P @ self.BK - self.S @ self.K + self.Q == 0,
+            W >> _EPS * np.eye(n + p),
+            cp.trace(self.R) == p,
+        ]
+        self.problem = cp.Problem(cp.Minimize(cp.norm(self.S, "fro")), cons)
+        assert self.problem.is_dpp()
+        self.lock = threading.Lock()
+
+    def solve(self, A, B, K):
+        with self.lock:
+            self.A.value, self.B.value, self.K.value = A, B, K
+            self.BK.value = B @ K
+            t0 = time.perf_counter()
+            try:
+                with warnings.catch_warnings():
+                    # "Solution may be inaccurate": the status says so and every
+                    # candidate is verified by a forward LQR solve.
+                    warnings.simplefilter("ignore", UserWarning)
+                    self.problem.solve(solver=cp.CLARABEL)
+                status = self.problem.status
+            except cp.error.SolverError as exc:
+                status = f"solver_error: {exc}"
+            stats = _stats(self.problem, time.perf_counter() - t0, status)
+            if status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and self.Q.value is not None:
+                return (
+                    status,
+                    stats,
+                    (self.Q.value.copy(), self.R.value.copy(), self.S.value.copy()),
+                )
+            return status, stats, None
+
+
+def _stats(problem: cp.Problem, wall: float, status: str) -> dict:
+    st = problem.solver_stats
+    return {
+        "solver": getattr(st, "solver_name", "CLARABEL") if st else "CLARABEL",
+        "status": status,
+        "wall_time_s": wall,
+        "solve_time_s": getattr(st, "solve_time", None) if st else None,
+        "setup_time_s": getattr(st, "setup_time", None) if st else None,
+        "iterations": getattr(st, "num_iters", None) if st else None,
+    }
+
+
+_PROBLEMS: dict[tuple, object] = {}
+_PROBLEMS_LOCK = threading.Lock()
+
+
+def _problem(kind: str, n: int, p: int, objective: str = "", detectability: bool = True):
+    key = (kind, n, p, objective, detectability)
+    with _PROBLEMS_LOCK:
+        prob = _PROBLEMS.get(key)
+        if prob is None:
+            prob = (
+                InverseLQRProblem(n, p, objective, detectability)
+                if kind == "exact"
+                else _CrossTermProblem(n, p)
+            )
+            _PROBLEMS[key] = prob
+    return prob
+
+
+def _balance(A, B, K) -> tuple[np.ndarray, np.ndarray]:
+    """Diagonal state and input scalings ``x = dx·x̃``, ``u = du·ũ`` that bring the
+    entries of Ã = Dx⁻¹ A Dx, B̃ = Dx⁻¹ B Du and K̃ = Du⁻¹ K Dx near one in magnitude.
+
+    Least squares on the logarithms of the non-zero entries (matrix equilibration).
+    Feasibility of the inverse problem is invariant under such scaling; only the
+    numerics change (the insect's B spans 1e-2 to 6e4).
+    """
+    n, p = B.shape
+    rows, rhs = [], []
+    tiny = 1e-12 * max(np.abs(A).max(), np.abs(B).max(), np.abs(K).max())
+
+    def add(i_pos, i_neg, val):
+        row = np.zeros(n + p)
+        row[i_pos] += 1.0
+        row[i_neg] -= 1.0
+        rows.append(row)
+        rhs.append(-np.log(abs(val)))
+
+    for i in range(n):
+        for k in range(n):
+            if i != k and abs(A[i, k]) > tiny:
+                add(k, i, A[i, k])  # a_k − a_i
+        for j in range(p):
+            if abs(B[i, j]) > tiny:
+                add(n + j, i, B[i, j])  # b_j − a_i
+    for j in range(p):
+        for k in range(n):
+            if abs(K[j, k]) > tiny:
+                add(k, n + j, K[j, k])  # a_k − b_j
+    if not rows:
+        return np.ones(n), np.ones(p)
+    z, *_ = np.linalg.lstsq(np.array(rows), np.array(rhs), rcond=None)
+    z -= z[:n].mean()
+    return np.exp(z[:n]), np.exp(z[n:])
+
+
+def _clip_psd(M, rtol: float = 1e-4):
+    """Symmetrise and remove negative eigenvalues within the solver's tolerance.
+
+    Interior-point solutions of ``M ⪰ 0`` sit slightly outside the cone (by up to
+    ~1e-5 of ‖M‖ on ill-conditioned problems); an eigenvalue more negative than
+    ``rtol·‖M‖`` is left alone so that a genuinely indefinite result is reported as
+    such. Every projected candidate is then verified by a forward LQR solve.
+    """
+    M = 0.5 * (M + M.T)
+    w, V = np.linalg.eigh(M)
+    tol = rtol * max(np.abs(w).max(), 1e-300)
+    if w.min() < 0 and w.min() >= -tol:
+        w = np.clip(w, 0.0, None)
+        M = (V * w) @ V.T
+        M = 0.5 * (M + M.T)
+    return M
+
+
+def _gain_error(K_opt, K) -> float:
+    return float(np.linalg.norm(K_opt - K) / max(np.linalg.norm(K), 1e-300))
+
+
+def _chol_params(M):
+    w, V = np.linalg.eigh(0.5 * (M + M.T))
+    M = (V * np.clip(w, 1e-9 * max(w.max(), 1e-12), None)) @ V.T
+    L = np.linalg.cholesky(M)
+    return L[np.tril_indices(M.shape[0])]
+
+
+def _from_chol(v, n):
+    L = np.zeros((n, n))
+    L[np.tril_indices(n)] = v
+    return L @ L.T
+
+
+def _lqr_fast(A, B, Q, R):
+    """Riccati gain without the user-facing checks of :func:`oidviz.control.lqr` (hot loop)."""
+    # Stable invariant subspace of the Hamiltonian by an eigendecomposition: ~50× faster
+    # than scipy's QZ-based solver for n ≤ 10, which matters in the refinement loop.
+    n = A.shape[0]
+    G = B @ np.linalg.solve(R, B.T)
+    H = np.block([[A, -G], [-Q, -A.T]])
+    w, V = np.linalg.eig(H)
+    stable = w.real < 0
+    if stable.sum() != n:
+        raise np.linalg.LinAlgError("Hamiltonian has eigenvalues on the imaginary axis")
+    U = V[:, stable]
+    P = np.linalg.solve(U[:n].T, U[n:].T).T.real
+    return np.linalg.solve(R, B.T @ (0.5 * (P + P.T)))
+
+
+def _refine(A, B, K, starts, max_nfev: int = 300):
+    """Levenberg–Marquardt on ``K_lqr(Q, R) − K`` over Cholesky factors of Q and R.
+
+    The problem is not convex: run from each ``(Q0, R0)`` in ``starts`` and keep the best.
+    Returns (Q, R, evaluations, index of the winning start).
+    """
+    n, p = A.shape[0], B.shape[1]
+    nq = n * (n + 1) // 2
+    kscale = max(np.linalg.norm(K), 1e-300)
+
+    def res(v):
+        try:
+            with np.errstate(all="ignore"):
+                Kq = _lqr_fast(A, B, _from_chol(v[:nq], n), _from_chol(v[nq:], p))
+        except (ValueError, np.linalg.LinAlgError):
+            return np.full(K.size, 1e3)
+        r = ((Kq - K) / kscale).ravel()
+        return r if np.all(np.isfinite(r)) else np.full(K.size, 1e3)
+
+    best, nfev = None, 0
+    for i, (Q0, R0) in enumerate(starts):
+        v0 = np.concatenate([_chol_params(Q0), _chol_params(R0)])
+        sol = optimize.least_squares(res, v0, method="trf", x_scale="jac", max_nfev=max_nfev)
+        nfev += sol.nfev
+        if best is None or sol.cost < best[0].cost:
+            best = (sol, i)
+    sol, i = best
+    return _from_chol(sol.x[:nq], n), _from_chol(sol.x[nq:], p), int(nfev), i
+
+
+def inverse_lqr(
+    A,
+    B,
+    K,
+    objective: str = "max_diagonal",
+    detectability: bool = True,
+    gain_tol: float = 1e-3,
+    approximate: bool = True,
+) -> InverseLQRResult:
+    """Find (Q̂, R̂) for which ``u = −K x`` is the LQR law of ``x' = A x + B u``.
+
+    Parameters
+    ----------
+    A : array_like, shape (n, n)
+    B : array_like, shape (n, p)
+    K : array_like, shape (p, n)
+        Gain, ``u = −K x``.
+    objective : {"max_diagonal", "condition"}
+        Eq 12 (Aïoun et al. 1994) or Priess et al. 2015's condition number.
+    detectability : bool
+        Include Eq 11 ((A, Q^½) detectable) in the exact problem.
+    gain_tol : float
+        An exact solution is accepted as ``"optimal"`` only when ``lqr(Q̂, R̂)``
+        reproduces K within this relative Frobenius error.
+    approximate : bool
+        Run the approximate inverse when the exact conditions are infeasible.
+
+    Returns
+    -------
+    InverseLQRResult
+        Never raises for a failed solve: the status and reason say what failed.
+
+    Raises
+    ------
+    ValueError
+        Wrong shapes or NaN/Inf in A, B, K, or an unknown objective.
+
+    References
+    ----------
+    Faruque et al. 2018, Eq 9–12; Priess et al. 2015.
+    """
+    if objective not in OBJECTIVES:
+        raise ValueError(f"objective: unknown '{objective}'; choose one of {OBJECTIVES}")
+    A = _matrix("A", A)
+    n = A.shape[0]
+    if A.shape != (n, n):
+        raise ValueError(f"A: must be square, got shape {A.shape}")
+    B = _matrix("B", np.reshape(B, (n, -1)) if np.ndim(B) == 1 else B)
+    if B.shape[0] != n:
+        raise ValueError(f"B: expected {n} rows, got shape {B.shape}")
+    p = B.shape[1]
+    K = _matrix("K", K, (p, n))
+
+    cond = necessary_conditions(A, B, K)
+    for name in ("stabilisable", "closed_loop_hurwitz"):
+        if not cond[name][0]:
+            return InverseLQRResult(
+                "infeasible",
+                None,
+                None,
+                None,
+                None,
+                float("nan"),
+                f"necessary condition '{name}' fails: {cond[name][1]}",
+                objective,
+                cond,
+            )
+    reason = ""
+    stats: dict = {}
+    if cond["KB_real_nonnegative"][0]:
+        # Interior-point solvers can fail on badly scaled data although the LMIs are
+        # feasible; retry in balanced coordinates (feasibility is scaling invariant),
+        # then without the Eq 11 LMI (whose margin can be numerically tight), then with
+        # the other objective. Every candidate is verified by a forward LQR
+        # solve in the original coordinates.
+        other = "condition" if objective == "max_diagonal" else "max_diagonal"
+        attempts = [
+            ("original", objective, detectability),
+            ("balanced", objective, detectability),
+            ("balanced", objective, False),
+            ("balanced", other, detectability),
+        ]
+        stats = {"attempts": []}
+        dx, du = _balance(A, B, K)
+        for coords, obj, det in attempts:
+            if coords == "original":
+                Aa, Ba, Ka = A, B, K
+            else:
+                Aa = A * dx[None, :] / dx[:, None]
+                Ba = B * du[None, :] / dx[:, None]
+                Ka = K * dx[None, :] / du[:, None]
+            status, st, sol = _problem("exact", n, p, obj, det).solve(Aa, Ba, Ka)
+            st = {**st, "coordinates": coords, "objective": obj, "detectability_lmi": det}
+            stats["attempts"].append(st)
+            if sol is None:
+                reason = f"the exact inverse-LQR LMIs (Eq 9–11) are infeasible (solver: {status})"
+                continue
+            Q, R = _clip_psd(sol[1]), _clip_psd(sol[2])
+            if coords != "original":
+                Q = Q / np.outer(dx, dx)
+                R = R / np.outer(du, du)
+            Qn, Rn, _ = normalise_weights(_clip_psd(Q), _clip_psd(R))
+            try:
+                K_opt, P_opt = lqr(A, B, Qn, Rn)
+            except LQRError as exc:
+                reason = f"LMI solution is not a valid LQR weight pair ({exc})"
+                continue
+            err = _gain_error(K_opt, K)
+            if err <= gain_tol:
+                stats.update(st)
+                note = (
+                    ""
+                    if obj == objective
+                    else (f"solved with objective '{obj}' after '{objective}' failed numerically")
+                )
+                return InverseLQRResult(
+                    "optimal", Qn, Rn, P_opt, K_opt, err, note, obj, cond, stats
+                )
+            reason = (
+                f"the LMI solver returned weights whose LQR gain differs from K by "
+                f"{err:.3g} (relative), more than gain_tol={gain_tol:g}"
+            )
+    else:
+        reason = (
+            f"necessary condition 'KB_real_nonnegative' fails: {cond['KB_real_nonnegative'][1]}"
+        )
+    if not approximate:
+        return InverseLQRResult(
+            "infeasible", None, None, None, None, float("nan"), reason, objective, cond, stats
+        )
+    return _approximate(A, B, K, objective, cond, reason, stats)
+
+
+def _analytic_cross_term(A, B, K):
+    """A feasible point of the cross-term relaxation for a stabilising K.
+
+    With ``R = ρI`` and ``P`` from ``(A − BK)ᵀP + P(A − BK) = −I``, take ``S = KᵀR − PB``
+    and ``Q = KᵀRK − AᵀP − PA``; then ``Q − SR⁻¹Sᵀ = I − PBBᵀP/ρ``, positive definite for
+    ``ρ > λ_max(PBBᵀP)``, so ``[Q S; Sᵀ R] ≻ 0`` and K is optimal for the cost with cross
+    term S (Priess et al. 2015, Sect IV).
+    """
+    import scipy.linalg as sla
+
+    n, p = B.shape
+    Acl = A - B @ K
+    P = sla.solve_continuous_lyapunov(Acl.T, -np.eye(n))
+    P = 0.5 * (P + P.T)
+    PB = P @ B
+    rho = 2.0 * max(np.linalg.eigvalsh(PB @ PB.T).max(), 1e-12)
+    R = rho * np.eye(p)
+    S = K.T @ R - PB
+    Q = K.T @ R @ K - A.T @ P - P @ A
+    Q = 0.5 * (Q + Q.T)
+    # Drop the cross term for the refinement start: Q − SR⁻¹Sᵀ ⪰ 0 keeps (Q, R) valid.
+    Qs = Q - S @ np.linalg.solve(R, S.T)
+    return 0.5 * (Qs + Qs.T), R, S
+
+
+def _approximate(A, B, K, objective, cond, reason, stats_exact) -> InverseLQRResult:
+    n, p = A.shape[0], B.shape[1]
+    dx, du = _balance(A, B, np.zeros_like(K))
+    As = A * dx[None, :] / dx[:, None]
+    Bs = B * du[None, :] / dx[:, None]
+    Ks = K * dx[None, :] / du[:, None]
+    status, stats, sol = _problem("cross", n, p).solve(As, Bs, Ks)
+    stats = {"exact": stats_exact, "cross_term": stats}
+    if sol is not None:
+        Q0, R0, S = sol
+        stats["start"] = "minimum-norm cross term (SDP)"
+    else:
+        # The SDP is feasible in exact arithmetic but can fail numerically (the insect
+        # loop's eigenvalues span 1e5); fall back to an explicit feasible point.
+        Q0, R0, S = _analytic_cross_term(As, Bs, Ks)
+        stats["start"] = f"explicit cross-term point (SDP failed: {status})"
+    stats["cross_term_norm"] = float(np.linalg.norm(S))
+    t0 = time.perf_counter()
+    starts = [(Q0, R0), (np.eye(n), np.eye(p)), (100.0 * np.eye(n), np.eye(p))]
+    Qs, Rs, nfev, i_start = _refine(As, Bs, Ks, starts)
+    stats["refine_start"] = ("cross term", "identity (scaled)", "100·identity (scaled)")[i_start]
+    # Back to the original coordinates: Q = Dx⁻¹ Q̃ Dx⁻¹, R = Du⁻¹ R̃ Du⁻¹.
+    Q = Qs / np.outer(dx, dx)
+    R = Rs / np.outer(du, du)
+    stats["scaling"] = {"dx": dx.tolist(), "du": du.tolist()}
+    stats["refine_nfev"] = nfev
+    stats["refine_time_s"] = time.perf_counter() - t0
+    Qn, Rn, _ = normalise_weights(Q, R)
+    try:
+        K_opt, P = lqr(A, B, Qn, Rn)
+    except LQRError as exc:
+        return InverseLQRResult(
+            "infeasible",
+            None,
+            None,
+            None,
+            None,
+            float("nan"),
+            reason + f"; the refined weights are not valid ({exc})",
+            objective,
+            cond,
+            stats,
+            S,
+        )
+    err = _gain_error(K_opt, K)
+    return InverseLQRResult(
+        "approximate",
+        Qn,
+        Rn,
+        P,
+        K_opt,
+        err,
+        reason + f". Approximate inverse (Priess et al. 2015): the nearest optimal gain found "
+        f"differs from K by {100 * err:.3g}% (relative Frobenius)",
+        objective,
+        cond,
+        stats,
+        S,
+    )

@@ -1,0 +1,108 @@
+"""Optimal identification end to end: identify A_cl, extract K̂, invert LQR (paper Fig 2b).
+
+:func:`optimal_identification` composes :func:`oidviz.identify.identify`,
+:func:`oidviz.extract.extract_gain` and :func:`oidviz.inverse.inverse_lqr` and keeps
+every intermediate result, so a user can see where a chain went wrong.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from oidviz.extract import GainResult, extract_gain
+from oidviz.identify import IdentificationResult, Structure, ValidationResult, identify, validate
+from oidviz.inverse import InverseLQRResult, inverse_lqr
+from oidviz.plants import LinearPlant
+
+__all__ = ["OIDResult", "optimal_identification"]
+
+
+@dataclass(frozen=True)
+class OIDResult:
+    """Every stage of one optimal identification.
+
+    Attributes
+    ----------
+    plant : LinearPlant
+        The open-loop model P̂ the gain was extracted against.
+    identification : IdentificationResult
+        Closed-loop model ``x' = A_cl x + E r``.
+    gain : GainResult
+        K̂ by Eq 7 and its residual (Eq 8).
+    inverse : InverseLQRResult
+        (Q̂, R̂) for K̂ (Eq 9–12), or the reason there are none.
+    validation : ValidationResult or None
+        Identified model simulated on separate validation data, when given.
+    status : str
+        ``"optimal"``, ``"approximate"``, ``"infeasible"`` (from the inverse step) or
+        ``"failed"`` (identification did not converge); ``reason`` says why.
+    """
+
+    plant: LinearPlant
+    identification: IdentificationResult
+    gain: GainResult
+    inverse: InverseLQRResult
+    validation: ValidationResult | None
+    status: str
+    reason: str
+
+    @property
+    def K(self) -> np.ndarray:
+        """The extracted gain K̂, shape (p, n)."""
+        return self.gain.K
+
+
+def optimal_identification(
+    plant: LinearPlant,
+    t,
+    x,
+    r,
+    structure: Structure | None = None,
+    method: str = "output_error",
+    derivative: str = "savgol",
+    objective: str = "max_diagonal",
+    validation_data: tuple | None = None,
+    **identify_kwargs,
+) -> OIDResult:
+    """Run the OID chain on sampled closed-loop data.
+
+    Parameters
+    ----------
+    plant : LinearPlant
+        Open-loop model P̂ (A, B).
+    t, x, r :
+        Sample times (s), states (N, n) and loop input (N, m), or lists of segments;
+        see :func:`oidviz.identify.identify`.
+    structure : Structure, optional
+        Free and fixed entries of ``[A_cl | E]``.
+    method, derivative :
+        Identification method and derivative estimate.
+    objective : {"max_diagonal", "condition"}
+        Inverse-LQR objective.
+    validation_data : (t, x, r), optional
+        A different experiment to simulate the identified model against (Fig 12).
+
+    Returns
+    -------
+    OIDResult
+    """
+    if not isinstance(plant, LinearPlant):
+        raise ValueError(f"plant: expected a LinearPlant, got {type(plant).__name__}")
+    ident = identify(
+        t, x, r, structure=structure, method=method, derivative=derivative, **identify_kwargs
+    )
+    if ident.A_cl.shape != plant.A.shape:
+        raise ValueError(f"plant: has {plant.n} states but the data have {ident.A_cl.shape[0]}")
+    gain = extract_gain(plant.A, plant.B, ident.A_cl)
+    inv = inverse_lqr(plant.A, plant.B, gain.K, objective=objective)
+    val = None
+    if validation_data is not None:
+        tv, xv, rv = validation_data
+        val = validate(ident.A_cl, ident.E, tv, xv, rv)
+    if ident.status != "ok":
+        status, reason = "failed", ident.reason
+    else:
+        status, reason = inv.status, inv.reason
+    return OIDResult(plant, ident, gain, inv, val, status, reason)
