@@ -2,9 +2,11 @@
 
 Run:  python benchmarks/bench_inverse.py [--repeats 30]
 
-Prints the median wall time of ``inverse_lqr`` (cached DPP problem, the normal path)
-and of building and solving a fresh problem, for the 5-state micro-quadrotor and the
-4-state/3-input insect, measured in the same run, and their ratio.
+For the 5-state micro-quadrotor and the 4-state/3-input insect, in one run:
+re-solve = ``InverseLQRProblem.solve`` on a problem built once (new parameter values,
+no re-canonicalisation: cvxpy DPP); fresh = build the problem and solve it; and the
+whole ``inverse_lqr`` call (necessary conditions, cached re-solve, verifying forward
+LQR). Medians, and the ratio fresh / re-solve.
 """
 
 from __future__ import annotations
@@ -48,27 +50,27 @@ def main(argv=None) -> int:
     print(f"command: python {' '.join(sys.argv)}")
     print(
         f"{'case':<16}{'status':<10}{'re-solve ms':>12}{'fresh ms':>10}{'ratio':>8}"
-        f"{'clarabel ms':>13}"
+        f"{'inverse_lqr ms':>16}{'clarabel ms':>13}"
     )
     for name, (A, B, K) in cases().items():
-        res = inverse_lqr(A, B, K)  # warm: builds and caches the DPP problem
         n, p = B.shape
-        resolve = timeit(lambda A=A, B=B, K=K: inverse_lqr(A, B, K), args.repeats)
+        res = inverse_lqr(A, B, K)
+        prob = InverseLQRProblem(n, p)
+        prob.solve(A, B, K)
+        resolve = timeit(lambda A=A, B=B, K=K, prob=prob: prob.solve(A, B, K), args.repeats)
 
         def fresh(A=A, B=B, K=K, n=n, p=p):
             InverseLQRProblem(n, p).solve(A, B, K)
 
         fresh_t = timeit(fresh, max(5, args.repeats // 3))
+        full = timeit(lambda A=A, B=B, K=K: inverse_lqr(A, B, K), args.repeats)
         r_med, f_med = statistics.median(resolve), statistics.median(fresh_t)
         solve_ms = 1e3 * (res.solver_stats.get("solve_time_s") or float("nan"))
         print(
             f"{name:<16}{res.status:<10}{1e3 * r_med:>12.2f}{1e3 * f_med:>10.2f}"
-            f"{f_med / r_med:>8.1f}{solve_ms:>13.2f}"
+            f"{f_med / r_med:>8.1f}{1e3 * statistics.median(full):>16.2f}{solve_ms:>13.2f}"
         )
-    print(
-        "re-solve: inverse_lqr on a cached DPP problem (incl. checks and the verifying LQR "
-        "solve); fresh: build InverseLQRProblem + solve. Medians."
-    )
+    print("Medians over --repeats runs (fresh: repeats/3, at least 5).")
     return 0
 
 

@@ -13,6 +13,9 @@ import sys
 # Order here is the order in ``oidviz --help``.
 COMMAND_MODULES = (
     "oidviz.commands.microquad",
+    "oidviz.commands.analyze",
+    "oidviz.commands.generate",
+    "oidviz.commands.qs_model",
 )
 
 

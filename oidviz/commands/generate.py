@@ -1,0 +1,129 @@
+"""``oidviz generate`` (synthetic D. hydei dataset) and ``oidviz trials`` (dataset summary)."""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from pathlib import Path
+
+from oidviz.io import default_dataset_path, read_header, read_summary, save_dataset
+from oidviz.synth import SynthConfig, generate_dataset
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "generate",
+        help="write a synthetic D. hydei dataset (known LQR controller) to an HDF5 file",
+        description="Simulate N free-flight trials of D. hydei: the Eq 26 plant under a known "
+        "LQR controller, process and motor noise, lateral wander and escape turns, wing "
+        "kinematics and tracking noise (see oidviz.synth.dhydei), and save them with their "
+        "ground truth. Deterministic for a seed.",
+    )
+    p.add_argument("--trials", type=int, required=True, metavar="N", help="number of trials")
+    p.add_argument("--seed", type=int, required=True, metavar="S", help="dataset seed (>= 0)")
+    p.add_argument("--out", type=Path, required=True, metavar="PATH", help="output .h5 file")
+    p.add_argument(
+        "--straight-fraction",
+        type=float,
+        default=0.125,
+        metavar="F",
+        help="share of trials built with a straight segment (default 0.125; paper 11/92)",
+    )
+    p.add_argument(
+        "--tracking-noise-scale",
+        type=float,
+        default=1.0,
+        metavar="X",
+        help="factor on every tracking-noise magnitude (default 1 = Fontaine et al. 2009)",
+    )
+    p.add_argument(
+        "--escape-fraction",
+        type=float,
+        default=0.9,
+        metavar="F",
+        help="probability of an escape turn per trial (default 0.9)",
+    )
+    p.add_argument(
+        "--dropout-rate",
+        type=float,
+        default=2.0,
+        metavar="HZ",
+        help="mean tracking-loss runs per second (default 2)",
+    )
+    p.add_argument("--frames", type=int, default=5588, help="frames per trial (default 5588)")
+    p.set_defaults(func=run_generate)
+
+    q = sub.add_parser(
+        "trials",
+        help="list the trials of a dataset (summary only; no arrays are read)",
+        description="Print the per-trial summary of an oidviz HDF5 dataset "
+        "(default: the shipped dataset, or $OIDVIZ_DATASET).",
+    )
+    q.add_argument("dataset", nargs="?", type=Path, default=None, help="dataset .h5 file")
+    q.add_argument("--json", action="store_true", help="print JSON")
+    q.set_defaults(func=run_trials)
+
+
+def run_generate(args) -> int:
+    if args.trials < 1:
+        raise ValueError(f"--trials: must be >= 1, got {args.trials}")
+    if args.seed < 0:
+        raise ValueError(f"--seed: must be >= 0, got {args.seed}")
+    if args.out.suffix.lower() not in (".h5", ".hdf5"):
+        raise ValueError(f"--out: expected a .h5 file name, got {args.out}")
+    cfg = SynthConfig(
+        n_frames=args.frames,
+        straight_fraction=args.straight_fraction,
+        tracking_noise_scale=args.tracking_noise_scale,
+        escape_fraction=args.escape_fraction,
+        dropout_rate_hz=args.dropout_rate,
+    )
+    t0 = time.perf_counter()
+    trials = generate_dataset(args.trials, args.seed, cfg)
+    t1 = time.perf_counter()
+    desc = (
+        f"synthetic Drosophila hydei, oidviz generate --trials {args.trials} --seed {args.seed} "
+        f"--straight-fraction {args.straight_fraction} --tracking-noise-scale "
+        f"{args.tracking_noise_scale}"
+    )
+    save_dataset(args.out, trials, description=desc)
+    t2 = time.perf_counter()
+    n_straight = sum(tr.ground_truth.straight_segments.shape[0] > 0 for tr in trials)
+    size = args.out.stat().st_size
+    print(
+        f"wrote {args.out}: {len(trials)} trials ({n_straight} with a straight segment), "
+        f"{size / 1e6:.1f} MB; generate {t1 - t0:.1f} s, save {t2 - t1:.1f} s"
+    )
+    return 0
+
+
+def _fmt(v, spec):
+    return "-" if isinstance(v, float) and math.isnan(v) else format(v, spec)
+
+
+def run_trials(args) -> int:
+    path = args.dataset or default_dataset_path()
+    head = read_header(path)
+    rows = read_summary(path)
+    if args.json:
+        print(
+            json.dumps({"file": str(path), "header": head, "trials": rows}, indent=2, default=str)
+        )
+        return 0
+    print(
+        f"{path}: {head['n_trials']} trials (schema v{head['schema_version']}); "
+        f"{head['description']}"
+    )
+    print(
+        f"{'trial_id':<22}{'frames':>7}{'dur s':>7}{'fps':>7}{'speed mm/s':>11}{'valid':>7}"
+        f"{'truth':>6}{'straight':>9}  notes"
+    )
+    for r in rows:
+        print(
+            f"{r['trial_id']:<22}{r['n_frames']:>7d}{r['duration_s']:>7.3f}{r['frame_rate_hz']:>7.0f}"
+            f"{_fmt(r['mean_speed_m_s'] * 1e3, '.0f'):>11}{r['valid_fraction']:>7.2f}"
+            f"{('yes' if r['has_ground_truth'] else 'no'):>6}"
+            f"{(str(r['n_straight_segments']) if r['has_ground_truth'] else '-'):>9}  {r['notes']}"
+        )
+    return 0

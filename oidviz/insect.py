@@ -1,0 +1,605 @@
+"""Per-trial insect OID: raw kinematics → segment → filter → K̂ → Q̂/R̂ (Sect 4.2, 5.2.2–5.4.2).
+
+:func:`prepare_trial` does the expensive, settings-independent work once per trial (body
+and wing kinematics, model states and inputs, the wingbeat frequency); :func:`analyze`
+does the rest for given :class:`AnalysisSettings` and never raises for a failed stage:
+the :class:`TrialResult` carries a ``status`` and a ``reason``.
+
+Two routes to K̂, both always computed and reported:
+
+``"direct"`` (default)
+    The insect's inputs are measured, so regress the filtered inputs on the filtered
+    states, ``u = −K x + c``, by least squares over the segment. Not in the paper; it is
+    also a consistency check of the open-loop model (``K_distance``).
+``"closed_loop"`` (the paper's route)
+    Identify ``x' = A_cl x + c`` from the filtered states by equation error
+    (Savitzky–Golay derivatives; θ' = q fixed), then Eq 7: ``K̂ = B†(A − A_cl)``.
+    The regressors are noisy filtered states, so the estimate is biased (errors in
+    variables, see :mod:`oidviz.identify`); output error does not apply because the loop
+    is driven by unmeasured process noise. Measured on the synthetic set this route is
+    far off (see the README); the result says which route gave ``K_hat``.
+
+Sign of β_c: the model input β_c is the Eq 26 sense, positive when the stroke plane tilts
+*forward* (Eq 26: X_β ≈ +g, M_β < 0). :mod:`oidviz.kinematics` measures stroke-plane
+angles positive nose-up (tilted back), so the model input is ``−dbeta_c`` of
+:class:`oidviz.kinematics.WingKinematics`; :mod:`oidviz.synth` composes its wings with the
+same mapping. This is applied once, in :func:`model_inputs`.
+
+States are de-meaned over the analysed segment (perturbations about the segment's mean
+flight condition; an intercept in the direct regression). Inputs likewise.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from oidviz.extract import extract_gain
+from oidviz.filters import FilterSpec, apply_filter
+from oidviz.identify import Structure, fit_percent, identify
+from oidviz.inverse import InverseLQRResult, inverse_lqr
+from oidviz.kinematics import body_kinematics, wing_kinematics
+from oidviz.plants import LinearPlant, drosophila_hydei, load_plant
+from oidviz.segments import SegmentCriteria, Segmentation, straight_segments_from_body
+from oidviz.control import simulate
+
+__all__ = [
+    "AnalysisSettings",
+    "PreparedTrial",
+    "TrialResult",
+    "prepare_trial",
+    "analyze",
+    "analyze_trial",
+    "model_inputs",
+    "resolve_plant",
+    "population_summary",
+    "ROUTES",
+    "STATE_NAMES",
+    "INPUT_NAMES",
+]
+
+ROUTES = ("direct", "closed_loop")
+STATE_NAMES = ("u", "w", "q", "theta")
+INPUT_NAMES = ("Phi", "beta_c", "phi_off")
+
+
+@dataclass(frozen=True)
+class AnalysisSettings:
+    """Everything a user can tune for one trial's analysis (JSON-able via :meth:`to_dict`).
+
+    Attributes
+    ----------
+    criteria : SegmentCriteria
+        Straight-flight thresholds (paper: 12°, 10%, 650°/s).
+    crop : (float, float) or None
+        Manual segment [t_start, t_stop], s; None = the longest accepted segment.
+    filter_kind : {"matched", "butterworth", "none"}
+        Matched = moving average over ``filter_periods`` wingbeats (Sect 5.2.2).
+    filter_periods : float
+    cutoff_hz : float or None
+        Butterworth cut-off; default half the wingbeat frequency.
+    filter_order : int
+    plant : str
+        ``"eq26"`` (paper Eq 26), ``"quasi_steady"`` (:func:`oidviz.plants.from_quasi_steady`
+        at the trial's u0) or a path to a JSON/TOML plant file.
+    route : {"direct", "closed_loop"}
+        Which K̂ is reported and inverted.
+    objective : {"max_diagonal", "condition"}
+    bootstrap : int
+        Bootstrap resamples (wingbeat blocks) for confidence intervals; 0 = none.
+    seed : int
+        Bootstrap seed.
+    """
+
+    criteria: SegmentCriteria = field(default_factory=SegmentCriteria)
+    crop: tuple[float, float] | None = None
+    filter_kind: str = "matched"
+    filter_periods: float = 1.0
+    cutoff_hz: float | None = None
+    filter_order: int = 4
+    plant: str = "eq26"
+    route: str = "direct"
+    objective: str = "max_diagonal"
+    bootstrap: int = 0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.crop is not None:
+            a, b = (float(v) for v in self.crop)
+            if not (math.isfinite(a) and math.isfinite(b) and b > a):
+                raise ValueError(f"crop: expected [t_start, t_stop] with t_stop > t_start, "
+                                 f"got {self.crop!r}")
+            object.__setattr__(self, "crop", (a, b))
+        if self.filter_kind not in ("matched", "butterworth", "none"):
+            raise ValueError(f"filter_kind: expected matched, butterworth or none, got "
+                             f"{self.filter_kind!r}")
+        if self.route not in ROUTES:
+            raise ValueError(f"route: expected one of {ROUTES}, got {self.route!r}")
+        if int(self.bootstrap) != self.bootstrap or self.bootstrap < 0:
+            raise ValueError(f"bootstrap: expected a non-negative integer, got {self.bootstrap!r}")
+
+    def replace(self, **changes) -> AnalysisSettings:
+        return replace(self, **changes)
+
+    def filter_spec(self, fs: float, f_wingbeat: float) -> FilterSpec:
+        if self.filter_kind == "matched":
+            return FilterSpec.matched(fs, f_wingbeat, self.filter_periods)
+        if self.filter_kind == "butterworth":
+            return FilterSpec.butterworth(fs, self.cutoff_hz or f_wingbeat / 2, self.filter_order)
+        return FilterSpec.none(fs)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["criteria"] = asdict(self.criteria)
+        d["crop"] = None if self.crop is None else list(self.crop)
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> AnalysisSettings:
+        d = dict(d)
+        crit = d.pop("criteria", None)
+        if isinstance(crit, dict):
+            known = set(SegmentCriteria.__dataclass_fields__)
+            crit = SegmentCriteria(**{k: v for k, v in crit.items() if k in known})
+        if crit is not None:
+            d["criteria"] = crit
+        if d.get("crop") is not None:
+            d["crop"] = tuple(d["crop"])
+        known = set(cls.__dataclass_fields__)
+        unknown = sorted(set(d) - known)
+        if unknown:
+            raise ValueError(f"settings: unknown field(s) {unknown}")
+        return cls(**d)
+
+
+@dataclass(frozen=True)
+class PreparedTrial:
+    """Settings-independent per-trial work (cache one per trial).
+
+    Attributes
+    ----------
+    trial : Trial
+    body : BodyKinematics
+    wings : WingKinematics
+    x : ndarray, shape (N, 4)
+        ``[u, w, q, θ]`` absolute (m/s, m/s, rad/s, rad); de-meaned later per segment.
+    u : ndarray, shape (N, 3)
+        Model inputs ``[Φ, β_c, φ_off]`` perturbations (rad), Eq 26 sign convention.
+    f_wingbeat : float
+        Detected wingbeat frequency, Hz.
+    default_segmentation : Segmentation
+        With the paper's criteria.
+    prepare_s : float
+        Time spent, s.
+    """
+
+    trial: Any
+    body: Any
+    wings: Any
+    x: np.ndarray
+    u: np.ndarray
+    f_wingbeat: float
+    default_segmentation: Segmentation
+    prepare_s: float
+
+    @property
+    def t(self) -> np.ndarray:
+        return self.body.t
+
+    @property
+    def fs(self) -> float:
+        return float(self.body.fs)
+
+
+def model_inputs(wings) -> np.ndarray:
+    """Model inputs ``[Φ, β_c, φ_off]`` (Eq 26 sense) from wing kinematics, shape (N, 3), rad.
+
+    ``β_c`` model = −``dbeta_c`` kinematic (module docstring: Eq 26's β_c is positive for
+    a forward-tilted stroke plane; kinematics measures nose-up positive).
+    """
+    return np.column_stack([wings.dPhi, -wings.dbeta_c, wings.dphi_off])
+
+
+def prepare_trial(trial) -> PreparedTrial:
+    """Body and wing kinematics, model states and inputs, default segmentation."""
+    t0 = time.perf_counter()
+    fs = float(trial.frame_rate)
+    body = body_kinematics(trial.position, trial.q_body, fs, trial.valid)
+    wings = wing_kinematics(fs, trial.q_body, trial.q_left, trial.q_right, trial.valid)
+    x = body.states
+    u = model_inputs(wings)
+    seg = straight_segments_from_body(body, wings.f_wingbeat, SegmentCriteria())
+    return PreparedTrial(trial, body, wings, x, u, float(wings.f_wingbeat), seg,
+                         time.perf_counter() - t0)
+
+
+@dataclass(frozen=True)
+class TrialResult:
+    """One trial's analysis. Arrays in SI units; ``to_dict`` gives the JSON form.
+
+    Attributes
+    ----------
+    trial_id, status, reason : str
+        ``status``: "ok" (Q̂/R̂ optimal), "approximate" (no exact weights; nearest
+        optimal gain), "infeasible", "no_segment", "too_short", "failed".
+    segment : (float, float) or None
+        Analysed [t_start, t_stop], s.
+    segmentation : Segmentation or None
+        Candidates with their reasons, for these settings' criteria.
+    crop_warning : str
+        Non-empty when a manual crop leaves the accepted region.
+    u0 : float
+        Mean forward speed over the segment, m/s.
+    fit_pct : ndarray, shape (4,) or None
+        NRMSE fit % of the closed-loop simulation (Fig 13) per state.
+    route : str
+        Which route gave ``K_hat``.
+    K_hat, K_direct, K_closed_loop : ndarray, shape (3, 4) or None
+    K_distance : float
+        ‖K_direct − K_closed_loop‖_F / ‖K_direct‖_F (open-loop model consistency check).
+    Q_hat, R_hat : ndarray or None
+        Normalised weights (tr R̂ = 3) for ``K_hat``.
+    inverse : InverseLQRResult or None
+    gain_relative_residual : float
+        Eq 8 residual of the closed-loop route's extraction, relative.
+    t_seg, x_seg, u_seg, x_sim : ndarray or None
+        Segment times, filtered de-meaned states and inputs, and the simulation.
+    K_true, K_error, K_error_direct, K_error_closed_loop :
+        For synthetic trials: ‖K̂ − K_true‖_F / ‖K_true‖_F.
+    ci : dict
+        Bootstrap 95% intervals of the relative Q̂ and R̂ diagonal weights, when requested.
+    filter : dict
+        The filter spec applied.
+    plant : dict
+        Plant description and source.
+    timings : dict
+        Seconds per stage.
+    """
+
+    trial_id: str
+    status: str
+    reason: str
+    segment: tuple[float, float] | None = None
+    segmentation: Segmentation | None = None
+    crop_warning: str = ""
+    u0: float = float("nan")
+    fit_pct: np.ndarray | None = None
+    route: str = "direct"
+    K_hat: np.ndarray | None = None
+    K_direct: np.ndarray | None = None
+    K_closed_loop: np.ndarray | None = None
+    K_distance: float = float("nan")
+    Q_hat: np.ndarray | None = None
+    R_hat: np.ndarray | None = None
+    inverse: InverseLQRResult | None = None
+    gain_relative_residual: float = float("nan")
+    t_seg: np.ndarray | None = None
+    x_seg: np.ndarray | None = None
+    u_seg: np.ndarray | None = None
+    x_sim: np.ndarray | None = None
+    K_true: np.ndarray | None = None
+    K_error: float | None = None
+    K_error_direct: float | None = None
+    K_error_closed_loop: float | None = None
+    ci: dict = field(default_factory=dict)
+    filter: dict = field(default_factory=dict)
+    plant: dict = field(default_factory=dict)
+    settings: dict = field(default_factory=dict)
+    timings: dict = field(default_factory=dict)
+
+    @property
+    def inverse_status(self) -> str | None:
+        return None if self.inverse is None else self.inverse.status
+
+    def relative_weights(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """diag(Q̂)/Σ diag(Q̂) and diag(R̂)/Σ diag(R̂) (Fig 15), or None."""
+        if self.Q_hat is None or self.R_hat is None:
+            return None
+        q, r = np.diag(self.Q_hat), np.diag(self.R_hat)
+        return q / q.sum(), r / r.sum()
+
+    def to_dict(self) -> dict[str, Any]:
+        def arr(a):
+            return None if a is None else np.asarray(a).tolist()
+
+        rw = self.relative_weights()
+        return {
+            "trial": self.trial_id,
+            "status": self.status,
+            "reason": self.reason,
+            "segment": None if self.segment is None else list(self.segment),
+            "segment_candidates": (None if self.segmentation is None else
+                                   [c.to_dict() for c in self.segmentation.candidates]),
+            "crop_warning": self.crop_warning,
+            "u0": self.u0,
+            "fit_pct": arr(self.fit_pct),
+            "route": self.route,
+            "K_hat": arr(self.K_hat),
+            "K_direct": arr(self.K_direct),
+            "K_closed_loop": arr(self.K_closed_loop),
+            "K_distance": self.K_distance,
+            "gain_relative_residual": self.gain_relative_residual,
+            "Q_hat": arr(self.Q_hat),
+            "R_hat": arr(self.R_hat),
+            "Q_rel": None if rw is None else rw[0].tolist(),
+            "R_rel": None if rw is None else rw[1].tolist(),
+            "inverse_status": self.inverse_status,
+            "inverse_reason": None if self.inverse is None else self.inverse.reason,
+            "inverse_gain_error": None if self.inverse is None else self.inverse.gain_error,
+            "K_true": arr(self.K_true),
+            "K_error": self.K_error,
+            "K_error_direct": self.K_error_direct,
+            "K_error_closed_loop": self.K_error_closed_loop,
+            "ci": self.ci,
+            "filter": self.filter,
+            "plant": self.plant,
+            "settings": self.settings,
+            "timings": self.timings,
+            "units": {"u0": "m/s", "segment": "s", "K": "rad per (m/s, m/s, rad/s, rad)",
+                      "states": list(STATE_NAMES), "inputs": list(INPUT_NAMES)},
+        }
+
+
+def resolve_plant(spec: str, u0: float | None = None) -> LinearPlant:
+    """``"eq26"``, ``"quasi_steady"`` (at ``u0``) or a plant file path → LinearPlant."""
+    if spec == "eq26":
+        return drosophila_hydei()
+    if spec == "quasi_steady":
+        from oidviz.plants import from_quasi_steady
+
+        return from_quasi_steady(u0=0.368 if u0 is None or not np.isfinite(u0) else float(u0))
+    path = Path(spec)
+    plant = load_plant(path)
+    if plant.A.shape != (4, 4) or plant.B.shape != (4, 3):
+        raise ValueError(f"plant: {path} has A {plant.A.shape}, B {plant.B.shape}; the insect "
+                         "analysis needs 4 states [u, w, q, theta] and 3 inputs")
+    return plant
+
+
+def _rel_err(K, K_true) -> float:
+    return float(np.linalg.norm(K - K_true) / np.linalg.norm(K_true))
+
+
+def _direct_gain(x, u) -> np.ndarray:
+    Z = np.column_stack([x, np.ones(len(x))])
+    scale = np.linalg.norm(Z, axis=0)
+    scale[scale == 0] = 1.0
+    coef, *_ = np.linalg.lstsq(Z / scale, u, rcond=None)
+    coef = coef / scale[:, None]
+    return -coef[:4].T  # u = −K x + c
+
+
+def _closed_loop_structure() -> Structure:
+    # [A_cl | c]: rows u, w, q free (with an intercept); θ' = q.
+    free = np.ones((4, 5), bool)
+    free[3] = False
+    value = np.zeros((4, 5))
+    value[3, 2] = 1.0
+    names = np.array([[f"a_cl[{i},{j}]" if j < 4 else f"c[{i}]" for j in range(5)]
+                      for i in range(4)], dtype=object)
+    return Structure(free, value, names)
+
+
+def _pick_segment(prep: PreparedTrial, settings: AnalysisSettings, seg: Segmentation):
+    t = prep.t
+    accepted = [c for c in seg.candidates if c.accepted]
+    warning = ""
+    if settings.crop is not None:
+        a, b = settings.crop
+        i0 = int(np.searchsorted(t, a))
+        i1 = int(np.searchsorted(t, b, side="right"))
+        inside = [c for c in accepted if c.start <= i0 and i1 <= c.stop]
+        if not inside:
+            if accepted:
+                spans = ", ".join(f"{c.t_start:.3f}–{c.t_stop:.3f} s" for c in accepted)
+                warning = (f"crop {a:.3f}–{b:.3f} s leaves the accepted region ({spans}); "
+                           "the straight-flight criteria do not hold throughout")
+            else:
+                warning = (f"crop {a:.3f}–{b:.3f} s: no segment of this trial meets the "
+                           "straight-flight criteria")
+        return i0, i1, warning
+    if not accepted:
+        return None, None, ""
+    best = max(accepted, key=lambda c: c.stop - c.start)
+    return best.start, best.stop, ""
+
+
+def analyze(prep: PreparedTrial, settings: AnalysisSettings | None = None) -> TrialResult:
+    """Analyse one prepared trial; never raises for a failed stage (status + reason)."""
+    settings = settings or AnalysisSettings()
+    tid = prep.trial.trial_id
+    timings: dict[str, float] = {}
+    base = {"settings": settings.to_dict()}
+    try:
+        return _analyze(prep, settings, timings, base)
+    except Exception as exc:  # a failed stage is a status, never a crash of the caller
+        return TrialResult(tid, "failed", f"{type(exc).__name__}: {exc}", timings=timings,
+                           **base)
+
+
+def _analyze(prep, settings, timings, base) -> TrialResult:
+    tid = prep.trial.trial_id
+    tic = time.perf_counter()
+    if settings.criteria == SegmentCriteria():
+        seg = prep.default_segmentation
+    else:
+        seg = straight_segments_from_body(prep.body, prep.f_wingbeat, settings.criteria)
+    timings["segments_s"] = time.perf_counter() - tic
+    if seg.status == "failed":
+        return TrialResult(tid, "failed", f"segmentation failed: {seg.reason}",
+                           segmentation=seg, timings=timings, **base)
+    i0, i1, warning = _pick_segment(prep, settings, seg)
+    if i0 is None:
+        reasons = "; ".join(c.reason for c in seg.candidates[:3]) or seg.reason
+        return TrialResult(tid, "no_segment", f"no straight-flight segment: {reasons}",
+                           segmentation=seg, timings=timings, **base)
+    fs, fwb = prep.fs, prep.f_wingbeat
+    t = prep.t
+    seg_t = (float(t[i0]), float(t[min(i1, t.size) - 1]))
+    n_wb = (i1 - i0) * fwb / fs
+    common = dict(segment=seg_t, segmentation=seg, crop_warning=warning, timings=timings, **base)
+    if n_wb < 2:
+        return TrialResult(tid, "too_short", f"segment is {n_wb:.2f} wingbeats long; at least "
+                           "two are needed to filter and identify", **common)
+    # Filter the whole trial (matched windows need context), then cut the segment.
+    tic = time.perf_counter()
+    spec = settings.filter_spec(fs, fwb)
+    fx = apply_filter(spec, prep.x)
+    fu = apply_filter(spec, prep.u)
+    timings["filter_s"] = time.perf_counter() - tic
+    common["filter"] = spec.to_dict()
+    sl = slice(i0, i1)
+    ok = fx.defined[sl] & fu.defined[sl]
+    if not np.all(ok):
+        bad = np.flatnonzero(~ok)
+        # Dropouts (or filter edges) inside the segment: analyse the longest clean run.
+        runs = np.split(np.arange(i1 - i0), np.flatnonzero(np.diff(ok.astype(int)) != 0) + 1)
+        clean = [r for r in runs if ok[r[0]]]
+        longest = max(clean, key=len) if clean else np.array([], int)
+        if longest.size * fwb / fs < 2:
+            return TrialResult(tid, "too_short", f"{bad.size} undefined frames (dropouts or "
+                               f"filter edges) inside the segment leave no clean run of two "
+                               f"wingbeats", **common)
+        i0, i1 = i0 + int(longest[0]), i0 + int(longest[-1]) + 1
+        sl = slice(i0, i1)
+        common["segment"] = (float(t[i0]), float(t[i1 - 1]))
+        common["reason_note"] = None
+    ts = t[sl] - t[i0]
+    xs_abs, us_abs = fx.y[sl], fu.y[sl]
+    u0 = float(np.mean(xs_abs[:, 0]))
+    xs = xs_abs - xs_abs.mean(0)
+    us = us_abs - us_abs.mean(0)
+    common.pop("reason_note", None)
+    tic = time.perf_counter()
+    plant = resolve_plant(settings.plant, u0)
+    timings["plant_s"] = time.perf_counter() - tic
+    common["plant"] = {"description": plant.description, "source": plant.source}
+    # Route 1: direct regression u on x.
+    tic = time.perf_counter()
+    K_direct = _direct_gain(xs, us)
+    timings["direct_s"] = time.perf_counter() - tic
+    # Route 2: the paper's — identify A_cl, then Eq 7.
+    tic = time.perf_counter()
+    K_cl, rel_res = None, float("nan")
+    try:
+        ident = identify(ts, xs, np.ones((ts.size, 1)), structure=_closed_loop_structure(),
+                         method="equation_error", derivative="savgol",
+                         savgol_window=_odd(fs / fwb / 2))
+        gain = extract_gain(plant.A, plant.B, ident.A_cl)
+        K_cl, rel_res = gain.K, gain.relative_residual
+    except ValueError as exc:
+        common["closed_loop_error"] = str(exc)
+    timings["closed_loop_s"] = time.perf_counter() - tic
+    K_hat = K_direct if settings.route == "direct" or K_cl is None else K_cl
+    route = "direct" if K_hat is K_direct else "closed_loop"
+    K_dist = (float("nan") if K_cl is None else
+              float(np.linalg.norm(K_direct - K_cl) / np.linalg.norm(K_direct)))
+    # Simulation (Fig 13): closed loop A − BK̂ driven by the non-feedback part of the input.
+    A_cl_hat = plant.A - plant.B @ K_hat
+    if np.all(np.linalg.eigvals(A_cl_hat).real < 0):
+        v = us + xs @ K_hat.T
+        x_sim = simulate(A_cl_hat, plant.B, ts, v, xs[0])
+        fit = fit_percent(xs, x_sim)
+    else:  # an unstable closed loop diverges; a fit % would be meaningless
+        x_sim, fit = None, None
+    tic = time.perf_counter()
+    inv = inverse_lqr(plant.A, plant.B, K_hat, objective=settings.objective)
+    timings["inverse_s"] = time.perf_counter() - tic
+    truth = {}
+    gt = getattr(prep.trial, "ground_truth", None)
+    if gt is not None:
+        K_true = np.asarray(gt.K_true)
+        truth = dict(K_true=K_true, K_error=_rel_err(K_hat, K_true),
+                     K_error_direct=_rel_err(K_direct, K_true),
+                     K_error_closed_loop=None if K_cl is None else _rel_err(K_cl, K_true))
+    status = {"optimal": "ok"}.get(inv.status, inv.status)
+    reason = inv.reason
+    if warning:
+        reason = (reason + "; " if reason else "") + warning
+    ci = {}
+    if settings.bootstrap > 0:
+        tic = time.perf_counter()
+        ci = _bootstrap(plant, xs, us, fs, fwb, settings)
+        timings["bootstrap_s"] = time.perf_counter() - tic
+    common.pop("closed_loop_error", None)
+    return TrialResult(
+        tid, status, reason, u0=u0, fit_pct=fit, route=route, K_hat=K_hat, K_direct=K_direct,
+        K_closed_loop=K_cl, K_distance=K_dist, Q_hat=inv.Q, R_hat=inv.R, inverse=inv,
+        gain_relative_residual=rel_res, t_seg=t[sl], x_seg=xs, u_seg=us, x_sim=x_sim, ci=ci,
+        **truth, **common)
+
+
+def _odd(n: float) -> int:
+    k = max(5, int(round(n)))
+    return k if k % 2 else k + 1
+
+
+def _bootstrap(plant, xs, us, fs, fwb, settings) -> dict:
+    """Wingbeat-block bootstrap of the direct route's relative Q̂/R̂ diagonal weights."""
+    rng = np.random.default_rng(settings.seed)
+    L = max(2, int(round(fs / fwb)))
+    nb = len(xs) // L
+    if nb < 4:
+        return {"status": "skipped", "reason": f"only {nb} whole wingbeats"}
+    blocks = np.arange(nb * L).reshape(nb, L)
+    qs, rs, fails = [], [], 0
+    for _ in range(settings.bootstrap):
+        idx = blocks[rng.integers(0, nb, nb)].ravel()
+        K = _direct_gain(xs[idx], us[idx])
+        inv = inverse_lqr(plant.A, plant.B, K, objective=settings.objective, approximate=False)
+        if inv.status != "optimal":
+            fails += 1
+            continue
+        q, r = np.diag(inv.Q), np.diag(inv.R)
+        qs.append(q / q.sum())
+        rs.append(r / r.sum())
+    out = {"n_resamples": settings.bootstrap, "n_optimal": len(qs), "n_not_optimal": fails,
+           "block": "one wingbeat", "level": 0.95}
+    if qs:
+        out["Q_rel_lo"], out["Q_rel_hi"] = np.percentile(qs, [2.5, 97.5], axis=0).tolist()
+        out["R_rel_lo"], out["R_rel_hi"] = np.percentile(rs, [2.5, 97.5], axis=0).tolist()
+    return out
+
+
+def analyze_trial(trial, settings: AnalysisSettings | None = None) -> TrialResult:
+    """:func:`prepare_trial` then :func:`analyze`; a failed preparation is a status."""
+    try:
+        prep = prepare_trial(trial)
+    except Exception as exc:
+        return TrialResult(getattr(trial, "trial_id", "?"), "failed",
+                           f"kinematics failed: {type(exc).__name__}: {exc}")
+    return analyze(prep, settings)
+
+
+def population_summary(results) -> dict[str, Any]:
+    """Fig 15: relative Q̂ and R̂ diagonal weights per trial against u0, and the tally.
+
+    Only trials with weights (status "ok" or "approximate") enter the table; the rest
+    are counted with their statuses.
+    """
+    rows = []
+    counts: dict[str, int] = {}
+    for res in results:
+        counts[res.status] = counts.get(res.status, 0) + 1
+        rw = res.relative_weights()
+        if rw is None:
+            continue
+        rows.append({"trial": res.trial_id, "u0": res.u0, "status": res.status,
+                     "inverse_status": res.inverse_status, "Q_rel": rw[0].tolist(),
+                     "R_rel": rw[1].tolist(), "ci": res.ci,
+                     "largest_state": STATE_NAMES[int(np.argmax(rw[0]))]})
+    rows.sort(key=lambda r: r["u0"])
+    largest = [r["largest_state"] for r in rows]
+    return {
+        "rows": rows,
+        "status_counts": counts,
+        "n_trials": sum(counts.values()),
+        "largest_state_counts": {s: largest.count(s) for s in STATE_NAMES},
+        "states": list(STATE_NAMES),
+        "inputs": list(INPUT_NAMES),
+    }

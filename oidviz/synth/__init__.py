@@ -1,0 +1,31 @@
+"""Simulators that write datasets with known ground truth.
+
+:mod:`oidviz.synth.dhydei` -- synthetic *Drosophila hydei* trials (Eq 26 plant under a known
+LQR controller, wing kinematics, tracking noise); :mod:`oidviz.synth.criteria` -- the paper's
+straight-flight criteria on true series; :mod:`oidviz.synth.noise` -- random signals.
+"""
+
+from oidviz.synth.criteria import segment_is_straight, straight_windows
+from oidviz.synth.dhydei import (
+    Q_TRUE,
+    R_TRUE,
+    SynthConfig,
+    SynthError,
+    generate_dataset,
+    generate_trial,
+    straight_plan,
+    true_controller,
+)
+
+__all__ = [
+    "Q_TRUE",
+    "R_TRUE",
+    "SynthConfig",
+    "SynthError",
+    "generate_dataset",
+    "generate_trial",
+    "straight_plan",
+    "true_controller",
+    "segment_is_straight",
+    "straight_windows",
+]

@@ -1,0 +1,81 @@
+"""The paper's straight-flight acceptance criteria (Sect 4.2), evaluated on TRUE series.
+
+A segment ``[i0, i1)`` is straight when
+
+* body pitch deviates from its segment mean by less than 12°;
+* forward speed deviates from its segment mean ``u0`` by at most 10% of ``u0``;
+* it ends before the first frame with yaw rate ``|r| > 650°/s`` (the escape).
+
+The generator uses these checks to certify the straight segments it builds and to make sure
+the other trials contain no undeclared straight window of at least 20 wingbeats. They read the
+generator's true states, not tracked data (that is :mod:`oidviz.segments`' job).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.ndimage import maximum_filter1d, minimum_filter1d
+
+__all__ = [
+    "PITCH_DEV_MAX",
+    "SPEED_DEV_FRAC",
+    "YAW_RATE_ESCAPE",
+    "first_escape_index",
+    "segment_deviations",
+    "segment_is_straight",
+    "straight_windows",
+]
+
+PITCH_DEV_MAX = float(np.deg2rad(12.0))  # Sect 4.2
+SPEED_DEV_FRAC = 0.10  # Sect 4.2
+YAW_RATE_ESCAPE = float(np.deg2rad(650.0))  # Sect 4.2, rad/s
+
+
+def first_escape_index(r: np.ndarray) -> int:
+    """Index of the first frame with ``|r| > 650°/s``, or ``len(r)`` when there is none."""
+    hit = np.flatnonzero(np.abs(np.asarray(r)) > YAW_RATE_ESCAPE)
+    return int(hit[0]) if hit.size else int(len(r))
+
+
+def segment_deviations(speed, pitch, i0: int, i1: int) -> tuple[float, float]:
+    """``(max |pitch - mean| (rad), max |speed - u0| / u0)`` over frames ``[i0, i1)``."""
+    p = np.asarray(pitch)[i0:i1]
+    s = np.asarray(speed)[i0:i1]
+    u0 = s.mean()
+    return float(np.abs(p - p.mean()).max()), float(np.abs(s - u0).max() / u0)
+
+
+def segment_is_straight(speed, pitch, r, i0: int, i1: int) -> bool:
+    """True when frames ``[i0, i1)`` meet all three criteria."""
+    if i1 > first_escape_index(r):
+        return False
+    dp, ds = segment_deviations(speed, pitch, i0, i1)
+    return dp < PITCH_DEV_MAX and ds <= SPEED_DEV_FRAC
+
+
+def straight_windows(speed, pitch, r, min_len: int, step: int) -> list[tuple[int, int]]:
+    """Every straight window ``(i0, i1)`` with length ``min_len + j*step`` (j = 0, 1, …).
+
+    All start frames are tested for each length (exact sliding max/min), so a returned empty
+    list means no window of those lengths passes before the first escape frame.
+    """
+    speed = np.asarray(speed, float)
+    pitch = np.asarray(pitch, float)
+    n = first_escape_index(r)
+    out: list[tuple[int, int]] = []
+    cs = np.concatenate([[0.0], np.cumsum(speed[:n])])
+    cp = np.concatenate([[0.0], np.cumsum(pitch[:n])])
+    for L in range(min_len, n + 1, max(step, 1)):
+        h = L // 2
+        ns = n - L + 1
+        smax = maximum_filter1d(speed[:n], L, mode="nearest")[h : h + ns]
+        smin = minimum_filter1d(speed[:n], L, mode="nearest")[h : h + ns]
+        pmax = maximum_filter1d(pitch[:n], L, mode="nearest")[h : h + ns]
+        pmin = minimum_filter1d(pitch[:n], L, mode="nearest")[h : h + ns]
+        sm = (cs[L:] - cs[:-L])[:ns] / L
+        pm = (cp[L:] - cp[:-L])[:ns] / L
+        ok = (np.maximum(smax - sm, sm - smin) <= SPEED_DEV_FRAC * sm) & (
+            np.maximum(pmax - pm, pm - pmin) < PITCH_DEV_MAX
+        )
+        out.extend((int(i), int(i) + L) for i in np.flatnonzero(ok))
+    return out

@@ -1,0 +1,389 @@
+"""Reference wingbeat of *Drosophila*: a low-order Fourier series of the measured mean wingbeat.
+
+The quasi-steady model (:mod:`oidviz.aero`, paper Sect 5.1.2, Fig 9) and the synthetic trials
+generator both need one reference wing motion. It is kept here as Fourier coefficients (radians),
+never as the measured file itself.
+
+Source
+------
+``../shared/data/steady-wingbeat.csv`` (see ``shared/data/README.md``): the ensemble-mean wingbeat
+of free-flying *Drosophila* from the Dickinson-lab flight analysis code base that produced the
+*D. hydei* data of Muijres et al. 2014 (``Matlab_program_Matt/variables/constants.mat``, arrays
+``stroke_steady``, ``dev_steady``, ``pitch_steady``; the CSV's ``*_deg`` mean columns), 200 phases
+uniformly in [0, 1).
+
+Fit
+---
+Each angle is fitted by linear least squares (:func:`fit_fourier`) with ``N_HARMONICS = 8``
+harmonics, i.e. 17 coefficients per angle, 51 in all::
+
+    angle(p) = a0 + sum_k a_k cos(2 pi k p) + b_k sin(2 pi k p),   p = phase in cycles.
+
+RMS residual against the CSV mean (max abs in brackets), degrees:
+stroke phi 0.048 (0.19), deviation theta 0.079 (0.31), rotation alpha 0.254 (0.74).
+All are below the CSV's mean 95% confidence half-width (0.68, 0.59, 1.19 deg).
+Re-derive with ``python -m oidviz.wingbeat [path/to/steady-wingbeat.csv]``.
+
+Conventions
+-----------
+* Angles in rad, lab convention of ``shared/reference/facts.md``: wing rotation
+  ``R_alpha . R_theta . R_phi . R_beta``, the (3-1-2) sequence (phi, theta_w, alpha) of Sect 5.1.2.
+  The axis definitions and the left/right mirroring belong to :mod:`oidviz.kinematics`.
+* ``phi`` stroke (positive forward), ``theta`` deviation, ``alpha`` wing rotation about the span
+  (~pi/2 = wing vertical; alpha > pi/2 during the backward half-stroke, alpha < pi/2 during the
+  forward half-stroke in this data set).
+* Phase origin as in the CSV: phase 0 is close to the forward stroke reversal (phi near its
+  maximum, reached at phase ~0.995; minimum at ~0.565). Phase is in cycles and periodic.
+* Eq 1-2 write the stroke as ``Phi cos(2 pi f t) + phi_off``: :data:`STROKE_AMPLITUDE` is the
+  half peak-to-peak ``Phi`` and :data:`STROKE_OFFSET` the mid-point ``phi_off`` (what peak
+  detection measures); :data:`STROKE_MEAN` is the cycle average ``a0`` (not the same: the
+  measured stroke is not a pure cosine).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+
+__all__ = [
+    "N_HARMONICS",
+    "COEFFICIENTS",
+    "FIT_RMS_DEG",
+    "STROKE_MEAN",
+    "STROKE_AMPLITUDE",
+    "STROKE_OFFSET",
+    "STROKE_PEAK_TO_PEAK",
+    "fit_fourier",
+    "fit_wingbeat",
+    "fourier_eval",
+    "fourier_derivative",
+    "reference_wingbeat",
+    "reference_wingbeat_rates",
+    "stroke_extremes",
+    "load_steady_wingbeat_csv",
+]
+
+N_HARMONICS = 8
+
+# Least-squares Fourier coefficients in rad (a0, a[1..8] cosine, b[1..8] sine), fitted by
+# ``fit_fourier`` to the mean columns of steady-wingbeat.csv (source in the module docstring).
+COEFFICIENTS: dict[str, dict[str, object]] = {
+    "phi": {
+        "a0": 0.2982678679866458,
+        "a": (
+            1.0927119574e00,
+            -3.8565146433e-03,
+            -2.2546650244e-02,
+            8.2045021389e-03,
+            6.3702415466e-04,
+            -6.4588606298e-04,
+            4.0426928132e-05,
+            7.0316928713e-04,
+        ),
+        "b": (
+            1.7838580618e-01,
+            -1.1315273419e-01,
+            1.8071654745e-02,
+            2.6099989771e-03,
+            -7.4449206842e-03,
+            -9.7198125133e-04,
+            -3.6735835900e-04,
+            4.1596798949e-04,
+        ),
+    },
+    "theta": {
+        "a0": -0.05312288314892425,
+        "a": (
+            2.4520520698e-01,
+            7.2604494228e-02,
+            1.1474963615e-02,
+            -1.1502840681e-02,
+            4.2010422204e-03,
+            8.5283214162e-04,
+            -6.0800872362e-03,
+            -2.0624640776e-03,
+        ),
+        "b": (
+            -2.0806518316e-02,
+            1.4072300818e-02,
+            -2.8958404772e-02,
+            1.3703945533e-02,
+            1.4660707032e-02,
+            -2.3112966159e-03,
+            1.6326265182e-03,
+            3.6180622161e-03,
+        ),
+    },
+    "alpha": {
+        "a0": 1.7629158091293091,
+        "a": (
+            -1.5688097780e-01,
+            1.7607950753e-01,
+            -2.8224642449e-02,
+            2.7362879424e-02,
+            5.0107085166e-04,
+            -3.0906713841e-02,
+            -3.3143730500e-03,
+            3.0371533458e-03,
+        ),
+        "b": (
+            9.0763358283e-01,
+            7.0976418408e-02,
+            7.2113121884e-02,
+            9.7722446270e-02,
+            -1.5503774048e-02,
+            -1.0940844213e-02,
+            1.5960011123e-03,
+            -9.8018094250e-03,
+        ),
+    },
+}
+
+# RMS residual of the stored series against the CSV mean columns, degrees (tests re-measure it).
+FIT_RMS_DEG = {"phi": 0.048, "theta": 0.079, "alpha": 0.254}
+
+_CSV_COLUMNS = {"phi": "stroke_deg", "theta": "deviation_deg", "alpha": "rotation_deg"}
+
+
+def _coeff_arrays(name: str) -> tuple[float, np.ndarray, np.ndarray]:
+    c = COEFFICIENTS[name]
+    return float(c["a0"]), np.asarray(c["a"], dtype=float), np.asarray(c["b"], dtype=float)
+
+
+def fit_fourier(
+    phase: np.ndarray, values: np.ndarray, n_harmonics: int
+) -> tuple[float, np.ndarray, np.ndarray]:
+    """Least-squares Fourier series of a periodic signal sampled at ``phase`` (cycles).
+
+    Parameters
+    ----------
+    phase : array_like, shape (m,)
+        Sample phases in cycles (any real numbers; need not be uniform).
+    values : array_like, shape (m,)
+        Samples, any unit (the coefficients carry the same unit).
+    n_harmonics : int
+        Number of harmonics ``N``; needs ``m >= 2N + 1`` samples.
+
+    Returns
+    -------
+    a0 : float
+        Constant term.
+    a, b : ndarray, shape (N,)
+        Cosine and sine coefficients of harmonics 1..N.
+
+    Raises
+    ------
+    ValueError
+        Mismatched shapes, non-finite samples, or too few samples for ``n_harmonics``.
+    """
+    phase = np.asarray(phase, dtype=float).ravel()
+    values = np.asarray(values, dtype=float).ravel()
+    if phase.shape != values.shape:
+        raise ValueError(f"values: expected shape {phase.shape} like phase, got {values.shape}")
+    if not (np.all(np.isfinite(phase)) and np.all(np.isfinite(values))):
+        raise ValueError("phase/values: contain NaN or Inf")
+    n_harmonics = int(n_harmonics)
+    if n_harmonics < 0:
+        raise ValueError(f"n_harmonics: must be >= 0, got {n_harmonics}")
+    if phase.size < 2 * n_harmonics + 1:
+        raise ValueError(
+            f"phase: {phase.size} samples cannot determine {2 * n_harmonics + 1} coefficients"
+        )
+    k = np.arange(1, n_harmonics + 1)
+    arg = 2.0 * np.pi * phase[:, None] * k[None, :]
+    M = np.hstack([np.ones((phase.size, 1)), np.cos(arg), np.sin(arg)])
+    coef, *_ = np.linalg.lstsq(M, values, rcond=None)
+    return float(coef[0]), coef[1 : n_harmonics + 1].copy(), coef[n_harmonics + 1 :].copy()
+
+
+def fit_wingbeat(
+    phase: np.ndarray,
+    phi: np.ndarray,
+    theta: np.ndarray,
+    alpha: np.ndarray,
+    n_harmonics: int = N_HARMONICS,
+) -> dict[str, dict[str, object]]:
+    """Fourier coefficients of a wingbeat (e.g. a dataset's ensemble average), rad.
+
+    Returns a mapping of the form of :data:`COEFFICIENTS` (``{"phi": {"a0", "a", "b"}, ...}``),
+    accepted by ``oidviz.aero.QSModel(wingbeat=...)``.
+    """
+    out: dict[str, dict[str, object]] = {}
+    for name, values in (("phi", phi), ("theta", theta), ("alpha", alpha)):
+        try:
+            a0, a, b = fit_fourier(phase, values, n_harmonics)
+        except ValueError as exc:
+            raise ValueError(f"{name}: {exc}") from None
+        out[name] = {"a0": a0, "a": tuple(a.tolist()), "b": tuple(b.tolist())}
+    return out
+
+
+def fourier_eval(phase: np.ndarray, a0: float, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Evaluate ``a0 + sum_k a_k cos(2 pi k p) + b_k sin(2 pi k p)`` at phases ``p`` (cycles).
+
+    Returns an array of the shape of ``phase``.
+    """
+    phase = np.asarray(phase, dtype=float)
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    k = np.arange(1, a.size + 1)
+    arg = 2.0 * np.pi * phase[..., None] * k
+    return a0 + np.cos(arg) @ a + np.sin(arg) @ b
+
+
+def fourier_derivative(
+    phase: np.ndarray, a0: float, a: np.ndarray, b: np.ndarray, order: int = 1
+) -> np.ndarray:
+    """``order``-th derivative of the series with respect to phase (per cycle**order).
+
+    Multiply by ``f_hz**order`` for the time derivative.
+    """
+    del a0  # the constant term has no derivative
+    phase = np.asarray(phase, dtype=float)
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    if order < 0:
+        raise ValueError(f"order: must be >= 0, got {order}")
+    k = np.arange(1, a.size + 1)
+    w = 2.0 * np.pi * k
+    arg = phase[..., None] * w
+    # d^n/dp^n of cos(w p) = w^n cos(w p + n pi/2); same shift for sin.
+    shift = order * np.pi / 2.0
+    scale = w**order
+    return np.cos(arg + shift) @ (a * scale) + np.sin(arg + shift) @ (b * scale)
+
+
+def reference_wingbeat(
+    phase: np.ndarray, *, Phi: float | None = None, phi_off: float | None = None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Reference wing angles (phi, theta, alpha) in rad at ``phase`` (cycles, periodic).
+
+    Parameters
+    ----------
+    phase : array_like
+        Wingbeat phase in cycles; any shape.
+    Phi, phi_off : float, optional
+        Stroke amplitude (half peak-to-peak) and stroke offset (mid-point) of Eq 1-2, rad. When
+        given, the measured stroke is scaled about its mid-point and shifted:
+        ``phi = phi_off + (Phi / STROKE_AMPLITUDE) (phi_ref - STROKE_OFFSET)``, so its extremes
+        are ``phi_off +- Phi``. Defaults: the measured values.
+
+    Returns
+    -------
+    phi, theta, alpha : ndarray
+        Stroke, deviation and rotation, rad, each of the shape of ``phase``.
+    """
+    phase = np.asarray(phase, dtype=float)
+    phi = fourier_eval(phase, *_coeff_arrays("phi"))
+    theta = fourier_eval(phase, *_coeff_arrays("theta"))
+    alpha = fourier_eval(phase, *_coeff_arrays("alpha"))
+    if Phi is not None or phi_off is not None:
+        gain = 1.0 if Phi is None else float(Phi) / STROKE_AMPLITUDE
+        off = STROKE_OFFSET if phi_off is None else float(phi_off)
+        phi = off + gain * (phi - STROKE_OFFSET)
+    return phi, theta, alpha
+
+
+def reference_wingbeat_rates(
+    phase: np.ndarray, f_hz: float, *, Phi: float | None = None, order: int = 1
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Time derivatives of the reference angles at wingbeat frequency ``f_hz``.
+
+    Parameters
+    ----------
+    phase : array_like
+        Wingbeat phase in cycles.
+    f_hz : float
+        Wingbeat frequency, Hz (phase = f t).
+    Phi : float, optional
+        Stroke amplitude as in :func:`reference_wingbeat` (scales the stroke rate).
+    order : int
+        1 for rates (rad/s), 2 for accelerations (rad/s^2).
+
+    Returns
+    -------
+    dphi, dtheta, dalpha : ndarray
+        rad/s**order, each of the shape of ``phase``.
+    """
+    f_hz = float(f_hz)
+    if not np.isfinite(f_hz) or f_hz <= 0:
+        raise ValueError(f"f_hz: must be a positive frequency, got {f_hz}")
+    phase = np.asarray(phase, dtype=float)
+    s = f_hz**order
+    dphi = s * fourier_derivative(phase, *_coeff_arrays("phi"), order=order)
+    if Phi is not None:
+        dphi = dphi * (float(Phi) / STROKE_AMPLITUDE)
+    dtheta = s * fourier_derivative(phase, *_coeff_arrays("theta"), order=order)
+    dalpha = s * fourier_derivative(phase, *_coeff_arrays("alpha"), order=order)
+    return dphi, dtheta, dalpha
+
+
+def stroke_extremes(n: int = 4096) -> tuple[float, float]:
+    """(min, max) of the reference stroke angle, rad, on a grid of ``n`` phases."""
+    p = np.arange(n) / n
+    phi = fourier_eval(p, *_coeff_arrays("phi"))
+    return float(phi.min()), float(phi.max())
+
+
+_lo, _hi = stroke_extremes()
+STROKE_MEAN: float = float(COEFFICIENTS["phi"]["a0"])  # cycle average, rad (~ +17.1 deg)
+STROKE_AMPLITUDE: float = 0.5 * (_hi - _lo)  # Eq 1 Phi: half peak-to-peak, rad (~ 64.1 deg)
+STROKE_OFFSET: float = 0.5 * (_hi + _lo)  # Eq 1 phi_off: mid-point, rad (~ +14.8 deg)
+STROKE_PEAK_TO_PEAK: float = _hi - _lo  # rad (~ 128.2 deg)
+del _lo, _hi
+
+
+def load_steady_wingbeat_csv(path: str | Path) -> dict[str, np.ndarray]:
+    """Read ``steady-wingbeat.csv``: returns ``phase`` and the mean ``phi, theta, alpha`` in rad.
+
+    Raises
+    ------
+    ValueError
+        A required column is missing or a value is not numeric; the message names file and column.
+    """
+    path = Path(path)
+    try:
+        data = np.genfromtxt(path, delimiter=",", names=True, dtype=float)
+    except OSError as exc:
+        raise ValueError(f"{path}: cannot read ({exc})") from None
+    names = data.dtype.names or ()
+    out = {}
+    for key, col in [("phase", "phase"), *_CSV_COLUMNS.items()]:
+        if col not in names:
+            raise ValueError(f"{path}: missing column '{col}'")
+        v = np.asarray(data[col], dtype=float)
+        if not np.all(np.isfinite(v)):
+            raise ValueError(f"{path}: column '{col}' has non-numeric or missing values")
+        out[key] = v if key == "phase" else np.deg2rad(v)
+    return out
+
+
+def _refit_report(path: str | Path, n_harmonics: int = N_HARMONICS) -> str:
+    d = load_steady_wingbeat_csv(path)
+    lines = [f"# fit of {path} with {n_harmonics} harmonics (rad)"]
+    for name in ("phi", "theta", "alpha"):
+        a0, a, b = fit_fourier(d["phase"], d[name], n_harmonics)
+        r = np.rad2deg(d[name] - fourier_eval(d["phase"], a0, a, b))
+        lines.append(f"{name}: a0 = {a0!r}")
+        lines.append(f"  a = ({', '.join(f'{v:.10e}' for v in a)})")
+        lines.append(f"  b = ({', '.join(f'{v:.10e}' for v in b)})")
+        lines.append(
+            f"  RMS residual {np.sqrt(np.mean(r**2)):.4f} deg, max {np.abs(r).max():.3f} deg"
+        )
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Re-derive and print the coefficients: ``python -m oidviz.wingbeat [CSV] [N_HARMONICS]``."""
+    argv = sys.argv[1:] if argv is None else argv
+    default = Path(__file__).resolve().parents[2] / "shared" / "data" / "steady-wingbeat.csv"
+    path = Path(argv[0]) if argv else default
+    n = int(argv[1]) if len(argv) > 1 else N_HARMONICS
+    print(_refit_report(path, n))
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,155 @@
+"""Per-trial insect OID (issue 4 item 5): statuses, routes, settings, population summary."""
+
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+
+from oidviz.cli import main
+from oidviz.control import lqr, simulate
+from oidviz.insect import (
+    AnalysisSettings,
+    _direct_gain,
+    analyze,
+    analyze_trial,
+    population_summary,
+    prepare_trial,
+)
+from oidviz.io import save_dataset
+from oidviz.plants import drosophila_hydei
+from oidviz.synth import SynthConfig, generate_trial
+
+
+@pytest.fixture(scope="module")
+def clean_trial():
+    # Straight segment guaranteed, no tracking noise, no dropouts: the pipeline's own
+    # errors only (ground truth used only to score).
+    cfg = SynthConfig(straight_fraction=1.0, tracking_noise_scale=0.0, dropout_rate_hz=0.0)
+    return generate_trial(5, 0, config=cfg, straight=True)
+
+
+@pytest.fixture(scope="module")
+def prepared(clean_trial):
+    return prepare_trial(clean_trial)
+
+
+def test_direct_gain_exact_for_noise_free_feedback():
+    # Analytic: u = −K x + c exactly ⇒ least squares returns K.
+    rng = np.random.default_rng(0)
+    K = rng.standard_normal((3, 4))
+    x = rng.standard_normal((500, 4))
+    u = -x @ K.T + np.array([0.1, -0.2, 0.3])
+    np.testing.assert_allclose(_direct_gain(x, u), K, atol=1e-10)
+
+
+def test_clean_trial_accepts_generator_segment_and_scores_both_routes(clean_trial, prepared):
+    res = analyze(prepared, AnalysisSettings())
+    gt = clean_trial.ground_truth
+    t0, t1 = gt.straight_segments[0]
+    assert res.segment is not None
+    # The accepted segment overlaps the generator's straight segment by most of its length.
+    overlap = min(res.segment[1], t1) - max(res.segment[0], t0)
+    assert overlap > 0.7 * (t1 - t0)
+    assert res.route == "direct"
+    assert res.K_hat.shape == (3, 4) and res.K_closed_loop.shape == (3, 4)
+    assert res.K_error == pytest.approx(res.K_error_direct)
+    assert np.isfinite(res.K_distance)
+    assert res.status in ("ok", "approximate", "infeasible")
+    assert res.filter["kind"] == "matched" and res.filter["period_s"] > 0
+    d = res.to_dict()
+    json.dumps(d)  # JSON-able
+    for key in ("trial", "status", "reason", "segment", "u0", "fit_pct", "route", "K_hat",
+                "Q_hat", "R_hat", "inverse_status", "K_true", "K_error"):
+        assert key in d
+
+
+def test_route_choice_is_recorded(prepared):
+    res = analyze(prepared, AnalysisSettings(route="closed_loop"))
+    assert res.route == "closed_loop"
+    np.testing.assert_array_equal(res.K_hat, res.K_closed_loop)
+
+
+def test_crop_outside_accepted_region_warns(prepared):
+    t = prepared.t
+    res = analyze(prepared, AnalysisSettings(crop=(float(t[-800]), float(t[-10]))))
+    assert "leaves the accepted region" in res.crop_warning or "no segment" in res.crop_warning
+    assert res.crop_warning in res.reason
+
+
+def test_short_segment_gets_status(prepared):
+    t = prepared.t
+    res = analyze(prepared, AnalysisSettings(crop=(float(t[1000]), float(t[1000 + 40]))))
+    assert res.status == "too_short" and "wingbeats" in res.reason
+
+
+def test_dropouts_inside_segment_are_reported(clean_trial):
+    gt = clean_trial.ground_truth
+    t0, t1 = gt.straight_segments[0]
+    valid = clean_trial.valid.copy()
+    t = clean_trial.t
+    # Knock out most of the segment in two long runs: no clean run of two wingbeats survives.
+    inside = np.flatnonzero((t >= t0) & (t <= t1))
+    for k in range(0, inside.size, 12):
+        valid[inside[k: k + 10]] = False
+    nan = np.where(valid[:, None], 1.0, np.nan)
+    broken = dataclasses.replace(clean_trial, valid=valid, position=clean_trial.position * nan,
+                                 q_body=clean_trial.q_body * nan)
+    res = analyze_trial(broken, AnalysisSettings(crop=(float(t0), float(t1))))
+    assert res.status in ("too_short", "no_segment", "failed")
+    assert res.reason
+
+
+def test_no_segment_trial_and_rest_of_dataset(tmp_path, clean_trial):
+    cfg = SynthConfig(straight_fraction=0.0)
+    curvy = generate_trial(5, 1, config=cfg, straight=False)
+    res = analyze_trial(curvy)
+    assert res.status == "no_segment" and "no straight-flight segment" in res.reason
+    path = tmp_path / "two.h5"
+    save_dataset(path, [clean_trial, curvy])
+    assert main(["analyze", str(path), "--json"]) == 0
+
+
+def test_population_summary_counts_statuses(prepared):
+    res = analyze(prepared, AnalysisSettings())
+    failed = dataclasses.replace(res, trial_id="x", status="no_segment", Q_hat=None, R_hat=None)
+    pop = population_summary([res, failed])
+    assert pop["n_trials"] == 2 and pop["status_counts"]["no_segment"] == 1
+    if res.Q_hat is not None:
+        row = pop["rows"][0]
+        assert sum(row["Q_rel"]) == pytest.approx(1.0)
+        assert sum(row["R_rel"]) == pytest.approx(1.0)
+
+
+def test_settings_round_trip_and_errors():
+    s = AnalysisSettings(crop=(0.1, 0.3), route="closed_loop", filter_kind="butterworth")
+    assert AnalysisSettings.from_dict(json.loads(json.dumps(s.to_dict()))) == s
+    with pytest.raises(ValueError, match="crop"):
+        AnalysisSettings(crop=(0.3, 0.1))
+    with pytest.raises(ValueError, match="route"):
+        AnalysisSettings(route="sideways")
+    with pytest.raises(ValueError, match="unknown field"):
+        AnalysisSettings.from_dict({"colour": 1})
+
+
+def test_failed_stage_is_a_status_not_an_exception(prepared):
+    res = analyze(prepared, AnalysisSettings(plant="/nonexistent/plant.json"))
+    assert res.status == "failed" and "plant" in res.reason.lower()
+
+
+def test_bootstrap_interval_on_simulated_loop():
+    # Bootstrap machinery on a simulated loop where the direct route is well posed.
+    plant = drosophila_hydei()
+    K, _ = lqr(plant.A, plant.B, np.diag([1e4, 1e4, 1.0, 100.0]), np.eye(3) * 100)
+    from oidviz.insect import _bootstrap
+
+    rng = np.random.default_rng(1)
+    fs, N = 7500.0, 2250
+    t = np.arange(N) / fs
+    g = rng.standard_normal((N, 4)) * [1.0, 1.0, 500.0, 0.0]
+    x = simulate(plant.A - plant.B @ K, np.eye(4), t, g)
+    u = -x @ K.T
+    settings = AnalysisSettings(bootstrap=20)
+    ci = _bootstrap(plant, x - x.mean(0), u - u.mean(0), fs, 188.7, settings)
+    assert ci["n_optimal"] == 20
+    assert all(lo <= hi for lo, hi in zip(ci["Q_rel_lo"], ci["Q_rel_hi"], strict=True))

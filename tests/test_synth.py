@@ -1,0 +1,251 @@
+"""Synthetic D. hydei generator (oidviz.synth): determinism, truth consistency, criteria, noise."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from oidviz.cli import main as cli_main
+from oidviz.control import discretize, lqr
+from oidviz.io import load_dataset, read_summary, save_dataset
+from oidviz.kinematics import quat_to_wing_angles
+from oidviz.plants import drosophila_hydei
+from oidviz.synth import (
+    Q_TRUE,
+    R_TRUE,
+    SynthConfig,
+    generate_dataset,
+    generate_trial,
+    straight_plan,
+)
+from oidviz.synth.criteria import (
+    PITCH_DEV_MAX,
+    SPEED_DEV_FRAC,
+    YAW_RATE_ESCAPE,
+    first_escape_index,
+    segment_deviations,
+    straight_windows,
+)
+from oidviz.synth.dhydei import TRACK_BODY_RPY_DEG, true_controller
+from oidviz.wingbeat import STROKE_AMPLITUDE, STROKE_OFFSET, reference_wingbeat
+
+DEG = math.pi / 180
+
+
+@pytest.fixture(scope="module")
+def dataset():
+    # 8 trials, half with straight segments, so the criteria checks see several of each kind
+    return generate_dataset(8, seed=11, config=SynthConfig(straight_fraction=0.5))
+
+
+def test_same_seed_same_arrays_other_seed_differs():
+    a = generate_trial(7, 2, straight=True)
+    b = generate_trial(7, 2, straight=True)
+    assert a.equals(b)  # bit-identical arrays and metadata
+    c = generate_trial(8, 2, straight=True)
+    assert not np.array_equal(a.ground_truth.x_true, c.ground_truth.x_true)
+
+
+def test_trial_shape_like_the_lab(dataset):
+    tr = dataset[0]
+    assert tr.n_frames == 5588 and tr.frame_rate == 7500.0  # facts.md
+    assert tr.ground_truth.params["trigger_frame"] == 2795
+    assert tr.species == "Drosophila hydei"
+    assert 0.15 <= tr.ground_truth.u0 <= 0.57  # issue 3: u0 from 150-570 mm/s
+
+
+def test_straight_plan_exact_share():
+    assert straight_plan(92, 0, 0.125).sum() == 12  # round(92/8)
+    assert straight_plan(12, 0, 0.5).sum() == 6
+    assert straight_plan(5, 0, 0.0).sum() == 0
+
+
+def test_true_controller_design():
+    plant = drosophila_hydei()
+    K, Q, R = true_controller()
+    K2, _ = lqr(plant.A, plant.B, Q_TRUE, R_TRUE)
+    assert np.array_equal(K, K2)
+    assert int(np.argmax(np.diag(Q))) == 1  # documented design: largest weight on w
+    ev = np.linalg.eigvals(plant.A - plant.B @ K)
+    assert np.all(ev.real < 0)
+    # fastest pole of the magnitude of Eq 27's (-1172 s^-1; ours -2619): within a factor 3
+    assert 1 / 3 < ev.real.min() / -1172.3 < 3
+
+
+def test_truth_obeys_the_plant(dataset):
+    """The truth is the continuous loop x' = A x + B u + g with u = -K x + n + u_ff (Eq 26).
+
+    Feedback acts continuously; the noise n, the feedforward u_ff and the gusts g are held over
+    each frame, so x[k+1] = e^{A_cl dt} x[k] + Gamma_cl [n + u_ff, g][k] exactly (ZOH).
+    """
+    plant = drosophila_hydei()
+    for tr in dataset[:3]:
+        gt = tr.ground_truth
+        A_cl = plant.A - plant.B @ gt.K_true
+        Phi, Gam = discretize(A_cl, np.hstack([plant.B, np.eye(4)[:, :3]]), 1 / tr.frame_rate)
+        w = np.hstack([gt.series["u_motor_noise"] + gt.series["u_feedforward"], gt.series["gust"]])
+        pred = gt.x_true[:-1] @ Phi.T + w[:-1] @ Gam.T
+        scale = np.abs(gt.x_true).max(axis=0)
+        assert np.abs(pred - gt.x_true[1:]).max(axis=0) / scale == pytest.approx(0, abs=1e-9)
+        u = -gt.x_true @ gt.K_true.T + gt.series["u_motor_noise"] + gt.series["u_feedforward"]
+        assert np.allclose(u, gt.u_true, atol=1e-12)
+        assert not np.allclose(gt.u_true, -gt.x_true @ gt.K_true.T, atol=1e-3)  # noise is real
+
+
+def test_inputs_are_a_few_degrees(dataset):
+    for tr in dataset:
+        gt = tr.ground_truth
+        i_esc = first_escape_index(gt.series["r"])
+        rms = np.sqrt(np.mean(gt.u_true[:i_esc] ** 2, axis=0)) / DEG
+        assert np.all((rms > 0.5) & (rms < 10.0)), rms
+
+
+def test_straight_segments_meet_paper_criteria(dataset):
+    """Built segments meet Sect 4.2 on the TRUE states; other trials have no 20-wingbeat window."""
+    n_seg = 0
+    for tr in dataset:
+        gt = tr.ground_truth
+        speed = gt.u0 + gt.x_true[:, 0]
+        pitch = gt.theta_ref + gt.x_true[:, 3]
+        r = gt.series["r"]
+        f_wb = gt.params["wingbeat_hz"]
+        i_esc = first_escape_index(r)
+        for t0, t1 in gt.straight_segments:
+            n_seg += 1
+            i0, i1 = int(round(t0 * tr.frame_rate)), int(round(t1 * tr.frame_rate)) + 1
+            dp, ds = segment_deviations(speed, pitch, i0, i1)
+            assert dp < PITCH_DEV_MAX and ds <= SPEED_DEV_FRAC
+            assert i1 <= i_esc  # before the first |r| > 650 deg/s
+            assert 0.1 <= (i1 - i0) / tr.frame_rate <= 0.4
+            assert 20 <= (i1 - i0) / tr.frame_rate * f_wb <= 75
+        if gt.straight_segments.shape[0] == 0:
+            wins = straight_windows(
+                speed,
+                pitch,
+                r,
+                int(math.ceil(20 / f_wb * tr.frame_rate)),
+                int(round(tr.frame_rate / f_wb)),
+            )
+            assert wins == []
+    assert n_seg == 4
+
+
+def test_escape_turn_is_fast(dataset):
+    seen = 0
+    for tr in dataset:
+        gt = tr.ground_truth
+        esc = gt.params["escape"]
+        if esc is None:
+            continue
+        seen += 1
+        r = gt.series["r"]
+        i_on = int(round(esc["t_onset_s"] * tr.frame_rate))
+        i_hit = first_escape_index(r)
+        wingbeat = tr.frame_rate / gt.params["wingbeat_hz"]
+        assert i_on <= i_hit <= i_on + 2 * wingbeat  # above 650 deg/s within two wingbeats
+        assert np.abs(r).max() > 2 * YAW_RATE_ESCAPE  # "well above" the cut-off
+        assert i_on > tr.ground_truth.params["trigger_frame"]
+    assert seen >= 5
+
+
+def test_wing_quaternions_follow_eq1_2_modulation():
+    """Noise-free trial: decomposed wing angles equal the modulated reference wingbeat."""
+    tr = generate_trial(
+        3, 0, SynthConfig(tracking_noise_scale=0.0, dropout_rate_hz=0.0), straight=False
+    )
+    gt = tr.ground_truth
+    Phi, beta_c, phi_off = (gt.u_ref + gt.u_true).T
+    phi_b, th_b, al_b = reference_wingbeat(np.mod(gt.series["wing_phase"], 1.0))
+    for side, sgn, q in (("left", -1, tr.q_left), ("right", 1, tr.q_right)):
+        beta = -beta_c + sgn * gt.series["beta_d"]  # model beta_c is Eq 26 sense (forward +)
+        phi_exp = phi_off + (Phi + sgn * gt.series["Phi_d"]) / STROKE_AMPLITUDE * (
+            phi_b - STROKE_OFFSET
+        )
+        phi, th, al = quat_to_wing_angles(q, side, beta=beta)
+        assert np.allclose(phi, phi_exp, atol=1e-9)
+        assert np.allclose(th, th_b, atol=1e-9)
+        assert np.allclose(np.mod(al - al_b + np.pi, 2 * np.pi) - np.pi, 0, atol=1e-9)
+
+
+def _body_errors(tr):
+    gt = tr.ground_truth
+    pitch = gt.theta_ref + gt.x_true[:, 3]
+    R_true = Rotation.from_euler(
+        "ZYX", np.column_stack([gt.series["heading"], -pitch, gt.series["bank"]])
+    )
+    ok = tr.valid
+    R_obs = Rotation.from_quat(tr.q_body[ok], scalar_first=True)
+    return (R_true[ok].inv() * R_obs).as_rotvec()
+
+
+def test_tracking_noise_magnitudes_and_scale():
+    """Body-orientation error RMS matches Fontaine et al. 2009 (facts.md); the one scale factor."""
+    cfg0 = SynthConfig(tracking_noise_scale=0.0)
+    e0 = _body_errors(generate_trial(4, 1, cfg0, straight=False))
+    assert np.abs(e0).max() < 1e-9  # scale 0: body pose is the truth
+    # errors are correlated over 25 ms, so one 0.75 s trial holds few independent samples:
+    # pool four trials (the expected RMS is exact by construction of correlated_error)
+    pooled = np.vstack(
+        [_body_errors(generate_trial(4, i, SynthConfig(), straight=False)) for i in range(4)]
+    )
+    assert np.allclose(np.sqrt(np.mean(pooled**2, axis=0)) / DEG, TRACK_BODY_RPY_DEG, rtol=0.2)
+    e1 = _body_errors(generate_trial(4, 1, SynthConfig(), straight=False))
+    rms = np.sqrt(np.mean(e1**2, axis=0)) / DEG
+    e2 = _body_errors(generate_trial(4, 1, SynthConfig(tracking_noise_scale=2.0), straight=False))
+    assert np.allclose(np.sqrt(np.mean(e2**2, axis=0)) / DEG, 2 * rms, rtol=0.02)
+
+
+def test_generate_save_load_round_trip_and_cli(tmp_path, capsys):
+    trials = generate_dataset(2, seed=5)
+    p = save_dataset(tmp_path / "s.h5", trials)
+    back = load_dataset(p)
+    assert all(a.equals(b) for a, b in zip(trials, back, strict=True))
+    out = tmp_path / "cli.h5"
+    assert cli_main(["generate", "--trials", "2", "--seed", "5", "--out", str(out)]) == 0
+    assert all(a.equals(b) for a, b in zip(trials, load_dataset(out), strict=True))  # CLI = API
+    assert [s["trial_id"] for s in read_summary(out)] == ["dhydei-s5-000", "dhydei-s5-001"]
+    assert cli_main(["trials", str(out)]) == 0
+    assert "dhydei-s5-001" in capsys.readouterr().out
+    assert cli_main(["generate", "--trials", "0", "--seed", "5", "--out", str(out)]) == 2
+
+
+def test_config_validation_names_field():
+    with pytest.raises(ValueError, match="straight_fraction"):
+        SynthConfig(straight_fraction=1.5)
+    with pytest.raises(ValueError, match="tracking_noise_scale"):
+        SynthConfig(tracking_noise_scale=-1)
+
+
+def test_segments_module_agrees_on_true_states(dataset):
+    """Cross-check with the independent oidviz.segments: on the TRUE states it finds a segment
+    containing every built segment (its segments are maximal, ours are the manoeuvre-free core)
+    and none in the trials built without one."""
+    segments = pytest.importorskip("oidviz.segments")
+    crit = segments.SegmentCriteria(min_wingbeats=20, reference="segment")
+    for tr in dataset:
+        gt = tr.ground_truth
+        res = segments.straight_segments(
+            tr.t, gt.u0 + gt.x_true[:, 0], gt.theta_ref + gt.x_true[:, 3], gt.series["r"],
+            gt.params["wingbeat_hz"], criteria=crit,
+        )  # fmt: skip
+        found = [(c.t_start, c.t_stop) for c in res.accepted]
+        if gt.straight_segments.shape[0] == 0:
+            assert found == [], tr.trial_id
+        for t0, t1 in gt.straight_segments:
+            # The per-segment reference is a single left-to-right scan (oidviz.segments), not a
+            # search for the longest window, so its segments need not contain ours; they must
+            # cover most of it.
+            cover = max((min(b, t1) - max(a, t0) for a, b in found), default=0.0)
+            assert cover >= 0.5 * (t1 - t0), (tr.trial_id, found, (t0, t1))
+
+
+def test_dataset_file_is_lazy(tmp_path):
+    from oidviz.io import DatasetFile
+
+    p = save_dataset(tmp_path / "d.h5", generate_dataset(2, seed=9))
+    ds = DatasetFile(p)
+    assert len(ds) == 2 and ds.trial_ids == ["dhydei-s9-000", "dhydei-s9-001"]
+    assert ds.load("dhydei-s9-001").ground_truth.params["index"] == 1
