@@ -36,15 +36,19 @@ def main(argv=None) -> int:
     preps_default = None
     for scale in (0.0, 0.5, 1.0, 2.0):
         cfg = SynthConfig(straight_fraction=1.0, tracking_noise_scale=scale)
-        preps = [prepare_trial(generate_trial(args.seed, i, cfg, straight=True))
-                 for i in range(args.trials)]
+        preps = [
+            prepare_trial(generate_trial(args.seed, i, cfg, straight=True))
+            for i in range(args.trials)
+        ]
         if scale == 1.0:
             preps_default = preps
         res = [analyze(p) for p in preps]
         ok = [r for r in res if r.K_hat is not None]
-        print(f"×{scale:<11g}{len(ok):>4}{med([r.K_error_direct for r in ok]):>10.3f}"
-              f"{med([r.K_error_closed_loop for r in ok]):>13.3f}"
-              f"{sum(r.status == 'ok' for r in res):>9}")
+        print(
+            f"×{scale:<11g}{len(ok):>4}{med([r.K_error_direct for r in ok]):>10.3f}"
+            f"{med([r.K_error_closed_loop for r in ok]):>13.3f}"
+            f"{sum(r.status == 'ok' for r in res):>9}"
+        )
     print(f"\n{'segment s':<12}{'n':>4}{'direct':>10}{'closed_loop':>13}   (noise ×1)")
     for length in (0.1, 0.2, 0.3):
         errs_d, errs_c = [], []
@@ -56,8 +60,10 @@ def main(argv=None) -> int:
             errs_d.append(r.K_error_direct)
             errs_c.append(r.K_error_closed_loop)
         print(f"{length:<12g}{len(errs_d):>4}{med(errs_d):>10.3f}{med(errs_c):>13.3f}")
-    print(f"\n{args.trials} trials per noise scale, seed {args.seed}; "
-          f"{time.perf_counter() - t0:.1f} s")
+    print(
+        f"\n{args.trials} trials per noise scale, seed {args.seed}; "
+        f"{time.perf_counter() - t0:.1f} s"
+    )
     return 0
 
 

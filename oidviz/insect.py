@@ -39,14 +39,14 @@ from typing import Any
 
 import numpy as np
 
+from oidviz.control import simulate
 from oidviz.extract import extract_gain
 from oidviz.filters import FilterSpec, apply_filter
 from oidviz.identify import Structure, fit_percent, identify
 from oidviz.inverse import InverseLQRResult, inverse_lqr
 from oidviz.kinematics import body_kinematics, wing_kinematics
 from oidviz.plants import LinearPlant, drosophila_hydei, load_plant
-from oidviz.segments import SegmentCriteria, Segmentation, straight_segments_from_body
-from oidviz.control import simulate
+from oidviz.segments import Segmentation, SegmentCriteria, straight_segments_from_body
 
 __all__ = [
     "AnalysisSettings",
@@ -112,12 +112,14 @@ class AnalysisSettings:
         if self.crop is not None:
             a, b = (float(v) for v in self.crop)
             if not (math.isfinite(a) and math.isfinite(b) and b > a):
-                raise ValueError(f"crop: expected [t_start, t_stop] with t_stop > t_start, "
-                                 f"got {self.crop!r}")
+                raise ValueError(
+                    f"crop: expected [t_start, t_stop] with t_stop > t_start, got {self.crop!r}"
+                )
             object.__setattr__(self, "crop", (a, b))
         if self.filter_kind not in ("matched", "butterworth", "none"):
-            raise ValueError(f"filter_kind: expected matched, butterworth or none, got "
-                             f"{self.filter_kind!r}")
+            raise ValueError(
+                f"filter_kind: expected matched, butterworth or none, got {self.filter_kind!r}"
+            )
         if self.route not in ROUTES:
             raise ValueError(f"route: expected one of {ROUTES}, got {self.route!r}")
         if int(self.bootstrap) != self.bootstrap or self.bootstrap < 0:
@@ -214,8 +216,9 @@ def prepare_trial(trial) -> PreparedTrial:
     x = body.states
     u = model_inputs(wings)
     seg = straight_segments_from_body(body, wings.f_wingbeat, SegmentCriteria())
-    return PreparedTrial(trial, body, wings, x, u, float(wings.f_wingbeat), seg,
-                         time.perf_counter() - t0)
+    return PreparedTrial(
+        trial, body, wings, x, u, float(wings.f_wingbeat), seg, time.perf_counter() - t0
+    )
 
 
 @dataclass(frozen=True)
@@ -313,8 +316,11 @@ class TrialResult:
             "status": self.status,
             "reason": self.reason,
             "segment": None if self.segment is None else list(self.segment),
-            "segment_candidates": (None if self.segmentation is None else
-                                   [c.to_dict() for c in self.segmentation.candidates]),
+            "segment_candidates": (
+                None
+                if self.segmentation is None
+                else [c.to_dict() for c in self.segmentation.candidates]
+            ),
             "crop_warning": self.crop_warning,
             "u0": self.u0,
             "fit_pct": arr(self.fit_pct),
@@ -340,8 +346,13 @@ class TrialResult:
             "plant": self.plant,
             "settings": self.settings,
             "timings": self.timings,
-            "units": {"u0": "m/s", "segment": "s", "K": "rad per (m/s, m/s, rad/s, rad)",
-                      "states": list(STATE_NAMES), "inputs": list(INPUT_NAMES)},
+            "units": {
+                "u0": "m/s",
+                "segment": "s",
+                "K": "rad per (m/s, m/s, rad/s, rad)",
+                "states": list(STATE_NAMES),
+                "inputs": list(INPUT_NAMES),
+            },
         }
 
 
@@ -356,8 +367,10 @@ def resolve_plant(spec: str, u0: float | None = None) -> LinearPlant:
     path = Path(spec)
     plant = load_plant(path)
     if plant.A.shape != (4, 4) or plant.B.shape != (4, 3):
-        raise ValueError(f"plant: {path} has A {plant.A.shape}, B {plant.B.shape}; the insect "
-                         "analysis needs 4 states [u, w, q, theta] and 3 inputs")
+        raise ValueError(
+            f"plant: {path} has A {plant.A.shape}, B {plant.B.shape}; the insect "
+            "analysis needs 4 states [u, w, q, theta] and 3 inputs"
+        )
     return plant
 
 
@@ -380,8 +393,10 @@ def _closed_loop_structure() -> Structure:
     free[3] = False
     value = np.zeros((4, 5))
     value[3, 2] = 1.0
-    names = np.array([[f"a_cl[{i},{j}]" if j < 4 else f"c[{i}]" for j in range(5)]
-                      for i in range(4)], dtype=object)
+    names = np.array(
+        [[f"a_cl[{i},{j}]" if j < 4 else f"c[{i}]" for j in range(5)] for i in range(4)],
+        dtype=object,
+    )
     return Structure(free, value, names)
 
 
@@ -397,11 +412,15 @@ def _pick_segment(prep: PreparedTrial, settings: AnalysisSettings, seg: Segmenta
         if not inside:
             if accepted:
                 spans = ", ".join(f"{c.t_start:.3f}–{c.t_stop:.3f} s" for c in accepted)
-                warning = (f"crop {a:.3f}–{b:.3f} s leaves the accepted region ({spans}); "
-                           "the straight-flight criteria do not hold throughout")
+                warning = (
+                    f"crop {a:.3f}–{b:.3f} s leaves the accepted region ({spans}); "
+                    "the straight-flight criteria do not hold throughout"
+                )
             else:
-                warning = (f"crop {a:.3f}–{b:.3f} s: no segment of this trial meets the "
-                           "straight-flight criteria")
+                warning = (
+                    f"crop {a:.3f}–{b:.3f} s: no segment of this trial meets the "
+                    "straight-flight criteria"
+                )
         return i0, i1, warning
     if not accepted:
         return None, None, ""
@@ -418,8 +437,7 @@ def analyze(prep: PreparedTrial, settings: AnalysisSettings | None = None) -> Tr
     try:
         return _analyze(prep, settings, timings, base)
     except Exception as exc:  # a failed stage is a status, never a crash of the caller
-        return TrialResult(tid, "failed", f"{type(exc).__name__}: {exc}", timings=timings,
-                           **base)
+        return TrialResult(tid, "failed", f"{type(exc).__name__}: {exc}", timings=timings, **base)
 
 
 def _analyze(prep, settings, timings, base) -> TrialResult:
@@ -431,21 +449,37 @@ def _analyze(prep, settings, timings, base) -> TrialResult:
         seg = straight_segments_from_body(prep.body, prep.f_wingbeat, settings.criteria)
     timings["segments_s"] = time.perf_counter() - tic
     if seg.status == "failed":
-        return TrialResult(tid, "failed", f"segmentation failed: {seg.reason}",
-                           segmentation=seg, timings=timings, **base)
+        return TrialResult(
+            tid,
+            "failed",
+            f"segmentation failed: {seg.reason}",
+            segmentation=seg,
+            timings=timings,
+            **base,
+        )
     i0, i1, warning = _pick_segment(prep, settings, seg)
     if i0 is None:
         reasons = "; ".join(c.reason for c in seg.candidates[:3]) or seg.reason
-        return TrialResult(tid, "no_segment", f"no straight-flight segment: {reasons}",
-                           segmentation=seg, timings=timings, **base)
+        return TrialResult(
+            tid,
+            "no_segment",
+            f"no straight-flight segment: {reasons}",
+            segmentation=seg,
+            timings=timings,
+            **base,
+        )
     fs, fwb = prep.fs, prep.f_wingbeat
     t = prep.t
     seg_t = (float(t[i0]), float(t[min(i1, t.size) - 1]))
     n_wb = (i1 - i0) * fwb / fs
     common = dict(segment=seg_t, segmentation=seg, crop_warning=warning, timings=timings, **base)
     if n_wb < 2:
-        return TrialResult(tid, "too_short", f"segment is {n_wb:.2f} wingbeats long; at least "
-                           "two are needed to filter and identify", **common)
+        return TrialResult(
+            tid,
+            "too_short",
+            f"segment is {n_wb:.2f} wingbeats long; at least two are needed to filter and identify",
+            **common,
+        )
     # Filter the whole trial (matched windows need context), then cut the segment.
     tic = time.perf_counter()
     spec = settings.filter_spec(fs, fwb)
@@ -462,9 +496,14 @@ def _analyze(prep, settings, timings, base) -> TrialResult:
         clean = [r for r in runs if ok[r[0]]]
         longest = max(clean, key=len) if clean else np.array([], int)
         if longest.size * fwb / fs < 2:
-            return TrialResult(tid, "too_short", f"{bad.size} undefined frames (dropouts or "
-                               f"filter edges) inside the segment leave no clean run of two "
-                               f"wingbeats", **common)
+            return TrialResult(
+                tid,
+                "too_short",
+                f"{bad.size} undefined frames (dropouts or "
+                f"filter edges) inside the segment leave no clean run of two "
+                f"wingbeats",
+                **common,
+            )
         i0, i1 = i0 + int(longest[0]), i0 + int(longest[-1]) + 1
         sl = slice(i0, i1)
         common["segment"] = (float(t[i0]), float(t[i1 - 1]))
@@ -487,9 +526,15 @@ def _analyze(prep, settings, timings, base) -> TrialResult:
     tic = time.perf_counter()
     K_cl, rel_res = None, float("nan")
     try:
-        ident = identify(ts, xs, np.ones((ts.size, 1)), structure=_closed_loop_structure(),
-                         method="equation_error", derivative="savgol",
-                         savgol_window=_odd(fs / fwb / 2))
+        ident = identify(
+            ts,
+            xs,
+            np.ones((ts.size, 1)),
+            structure=_closed_loop_structure(),
+            method="equation_error",
+            derivative="savgol",
+            savgol_window=_odd(fs / fwb / 2),
+        )
         gain = extract_gain(plant.A, plant.B, ident.A_cl)
         K_cl, rel_res = gain.K, gain.relative_residual
     except ValueError as exc:
@@ -497,8 +542,11 @@ def _analyze(prep, settings, timings, base) -> TrialResult:
     timings["closed_loop_s"] = time.perf_counter() - tic
     K_hat = K_direct if settings.route == "direct" or K_cl is None else K_cl
     route = "direct" if K_hat is K_direct else "closed_loop"
-    K_dist = (float("nan") if K_cl is None else
-              float(np.linalg.norm(K_direct - K_cl) / np.linalg.norm(K_direct)))
+    K_dist = (
+        float("nan")
+        if K_cl is None
+        else float(np.linalg.norm(K_direct - K_cl) / np.linalg.norm(K_direct))
+    )
     # Simulation (Fig 13): closed loop A − BK̂ driven by the non-feedback part of the input.
     A_cl_hat = plant.A - plant.B @ K_hat
     if np.all(np.linalg.eigvals(A_cl_hat).real < 0):
@@ -514,9 +562,12 @@ def _analyze(prep, settings, timings, base) -> TrialResult:
     gt = getattr(prep.trial, "ground_truth", None)
     if gt is not None:
         K_true = np.asarray(gt.K_true)
-        truth = dict(K_true=K_true, K_error=_rel_err(K_hat, K_true),
-                     K_error_direct=_rel_err(K_direct, K_true),
-                     K_error_closed_loop=None if K_cl is None else _rel_err(K_cl, K_true))
+        truth = dict(
+            K_true=K_true,
+            K_error=_rel_err(K_hat, K_true),
+            K_error_direct=_rel_err(K_direct, K_true),
+            K_error_closed_loop=None if K_cl is None else _rel_err(K_cl, K_true),
+        )
     status = {"optimal": "ok"}.get(inv.status, inv.status)
     reason = inv.reason
     if warning:
@@ -528,10 +579,28 @@ def _analyze(prep, settings, timings, base) -> TrialResult:
         timings["bootstrap_s"] = time.perf_counter() - tic
     common.pop("closed_loop_error", None)
     return TrialResult(
-        tid, status, reason, u0=u0, fit_pct=fit, route=route, K_hat=K_hat, K_direct=K_direct,
-        K_closed_loop=K_cl, K_distance=K_dist, Q_hat=inv.Q, R_hat=inv.R, inverse=inv,
-        gain_relative_residual=rel_res, t_seg=t[sl], x_seg=xs, u_seg=us, x_sim=x_sim, ci=ci,
-        **truth, **common)
+        tid,
+        status,
+        reason,
+        u0=u0,
+        fit_pct=fit,
+        route=route,
+        K_hat=K_hat,
+        K_direct=K_direct,
+        K_closed_loop=K_cl,
+        K_distance=K_dist,
+        Q_hat=inv.Q,
+        R_hat=inv.R,
+        inverse=inv,
+        gain_relative_residual=rel_res,
+        t_seg=t[sl],
+        x_seg=xs,
+        u_seg=us,
+        x_sim=x_sim,
+        ci=ci,
+        **truth,
+        **common,
+    )
 
 
 def _odd(n: float) -> int:
@@ -558,8 +627,13 @@ def _bootstrap(plant, xs, us, fs, fwb, settings) -> dict:
         q, r = np.diag(inv.Q), np.diag(inv.R)
         qs.append(q / q.sum())
         rs.append(r / r.sum())
-    out = {"n_resamples": settings.bootstrap, "n_optimal": len(qs), "n_not_optimal": fails,
-           "block": "one wingbeat", "level": 0.95}
+    out = {
+        "n_resamples": settings.bootstrap,
+        "n_optimal": len(qs),
+        "n_not_optimal": fails,
+        "block": "one wingbeat",
+        "level": 0.95,
+    }
     if qs:
         out["Q_rel_lo"], out["Q_rel_hi"] = np.percentile(qs, [2.5, 97.5], axis=0).tolist()
         out["R_rel_lo"], out["R_rel_hi"] = np.percentile(rs, [2.5, 97.5], axis=0).tolist()
@@ -571,8 +645,11 @@ def analyze_trial(trial, settings: AnalysisSettings | None = None) -> TrialResul
     try:
         prep = prepare_trial(trial)
     except Exception as exc:
-        return TrialResult(getattr(trial, "trial_id", "?"), "failed",
-                           f"kinematics failed: {type(exc).__name__}: {exc}")
+        return TrialResult(
+            getattr(trial, "trial_id", "?"),
+            "failed",
+            f"kinematics failed: {type(exc).__name__}: {exc}",
+        )
     return analyze(prep, settings)
 
 
@@ -589,10 +666,18 @@ def population_summary(results) -> dict[str, Any]:
         rw = res.relative_weights()
         if rw is None:
             continue
-        rows.append({"trial": res.trial_id, "u0": res.u0, "status": res.status,
-                     "inverse_status": res.inverse_status, "Q_rel": rw[0].tolist(),
-                     "R_rel": rw[1].tolist(), "ci": res.ci,
-                     "largest_state": STATE_NAMES[int(np.argmax(rw[0]))]})
+        rows.append(
+            {
+                "trial": res.trial_id,
+                "u0": res.u0,
+                "status": res.status,
+                "inverse_status": res.inverse_status,
+                "Q_rel": rw[0].tolist(),
+                "R_rel": rw[1].tolist(),
+                "ci": res.ci,
+                "largest_state": STATE_NAMES[int(np.argmax(rw[0]))],
+            }
+        )
     rows.sort(key=lambda r: r["u0"])
     largest = [r["largest_state"] for r in rows]
     return {

@@ -59,8 +59,21 @@ def test_clean_trial_accepts_generator_segment_and_scores_both_routes(clean_tria
     assert res.filter["kind"] == "matched" and res.filter["period_s"] > 0
     d = res.to_dict()
     json.dumps(d)  # JSON-able
-    for key in ("trial", "status", "reason", "segment", "u0", "fit_pct", "route", "K_hat",
-                "Q_hat", "R_hat", "inverse_status", "K_true", "K_error"):
+    for key in (
+        "trial",
+        "status",
+        "reason",
+        "segment",
+        "u0",
+        "fit_pct",
+        "route",
+        "K_hat",
+        "Q_hat",
+        "R_hat",
+        "inverse_status",
+        "K_true",
+        "K_error",
+    ):
         assert key in d
 
 
@@ -91,10 +104,14 @@ def test_dropouts_inside_segment_are_reported(clean_trial):
     # Knock out most of the segment in two long runs: no clean run of two wingbeats survives.
     inside = np.flatnonzero((t >= t0) & (t <= t1))
     for k in range(0, inside.size, 12):
-        valid[inside[k: k + 10]] = False
+        valid[inside[k : k + 10]] = False
     nan = np.where(valid[:, None], 1.0, np.nan)
-    broken = dataclasses.replace(clean_trial, valid=valid, position=clean_trial.position * nan,
-                                 q_body=clean_trial.q_body * nan)
+    broken = dataclasses.replace(
+        clean_trial,
+        valid=valid,
+        position=clean_trial.position * nan,
+        q_body=clean_trial.q_body * nan,
+    )
     res = analyze_trial(broken, AnalysisSettings(crop=(float(t0), float(t1))))
     assert res.status in ("too_short", "no_segment", "failed")
     assert res.reason

@@ -31,18 +31,25 @@ def register(sub) -> None:
     p.add_argument("dataset", nargs="?", help="HDF5 dataset (default: the shipped one)")
     p.add_argument("--trial", action="append", help="analyse only this trial id (repeatable)")
     p.add_argument("--json", action="store_true", help="print a JSON list of per-trial objects")
-    p.add_argument("--route", choices=ROUTES, default="direct",
-                   help="which K̂ is reported and inverted (both are always computed)")
-    p.add_argument("--plant", default="eq26",
-                   help="eq26, quasi_steady, or a JSON/TOML plant file")
+    p.add_argument(
+        "--route",
+        choices=ROUTES,
+        default="direct",
+        help="which K̂ is reported and inverted (both are always computed)",
+    )
+    p.add_argument("--plant", default="eq26", help="eq26, quasi_steady, or a JSON/TOML plant file")
     p.add_argument("--objective", choices=OBJECTIVES, default="max_diagonal")
     p.add_argument("--filter", choices=("matched", "butterworth", "none"), default="matched")
     p.add_argument("--pitch-tol-deg", type=float, default=12.0)
     p.add_argument("--speed-tol", type=float, default=0.10, help="fraction of u0")
     p.add_argument("--yaw-rate-max-deg-s", type=float, default=650.0)
     p.add_argument("--min-wingbeats", type=float, default=20.0)
-    p.add_argument("--bootstrap", type=int, default=0,
-                   help="wingbeat-block bootstrap resamples for confidence intervals")
+    p.add_argument(
+        "--bootstrap",
+        type=int,
+        default=0,
+        help="wingbeat-block bootstrap resamples for confidence intervals",
+    )
     p.set_defaults(func=run)
 
 
@@ -64,17 +71,24 @@ def run(args) -> int:
             raise ValueError(f"--trial: {missing} not in {path} (has {len(ids)} trials)")
         ids = [i for i in ids if i in set(args.trial)]
     settings = AnalysisSettings(
-        criteria=SegmentCriteria.from_degrees(args.pitch_tol_deg, args.speed_tol,
-                                              args.yaw_rate_max_deg_s, args.min_wingbeats),
-        filter_kind=args.filter, plant=args.plant, route=args.route,
-        objective=args.objective, bootstrap=args.bootstrap)
+        criteria=SegmentCriteria.from_degrees(
+            args.pitch_tol_deg, args.speed_tol, args.yaw_rate_max_deg_s, args.min_wingbeats
+        ),
+        filter_kind=args.filter,
+        plant=args.plant,
+        route=args.route,
+        objective=args.objective,
+        bootstrap=args.bootstrap,
+    )
     results = [analyze_trial(ds.load(i), settings) for i in ids]
     pop = population_summary(results)
     if args.json:
         print(json.dumps([r.to_dict() for r in results], indent=1, default=float))
         return 0
-    print(f"dataset {path}: {len(results)} trials; route={args.route} plant={args.plant} "
-          f"filter={args.filter}")
+    print(
+        f"dataset {path}: {len(results)} trials; route={args.route} plant={args.plant} "
+        f"filter={args.filter}"
+    )
     for r in results:
         seg = "—" if r.segment is None else f"{r.segment[0]:.3f}–{r.segment[1]:.3f} s"
         print(f"\n{r.trial_id}: {r.status}  segment {seg}  u0 {_fmt(r.u0 * 1e3, '{:.0f}')} mm/s")
@@ -85,26 +99,45 @@ def run(args) -> int:
         if r.fit_pct is None:
             print("  fit %: — (A − BK̂ is unstable: no simulation)")
         else:
-            print("  fit % (" + ", ".join(STATE_NAMES) + "): "
-                  + ", ".join(_fmt(v, "{:.1f}") for v in r.fit_pct))
-        print(f"  K̂ ({r.route} route; rows {', '.join(INPUT_NAMES)}; cols "
-              f"{', '.join(STATE_NAMES)}):")
+            print(
+                "  fit % ("
+                + ", ".join(STATE_NAMES)
+                + "): "
+                + ", ".join(_fmt(v, "{:.1f}") for v in r.fit_pct)
+            )
+        print(
+            f"  K̂ ({r.route} route; rows {', '.join(INPUT_NAMES)}; cols {', '.join(STATE_NAMES)}):"
+        )
         for row in np.atleast_2d(r.K_hat):
             print("    " + "  ".join(f"{v:>10.4g}" for v in row))
         if r.K_error is not None:
-            print(f"  ‖K̂−K_true‖/‖K_true‖: reported {_fmt(r.K_error)}, direct "
-                  f"{_fmt(r.K_error_direct)}, closed-loop {_fmt(r.K_error_closed_loop)}")
+            print(
+                f"  ‖K̂−K_true‖/‖K_true‖: reported {_fmt(r.K_error)}, direct "
+                f"{_fmt(r.K_error_direct)}, closed-loop {_fmt(r.K_error_closed_loop)}"
+            )
         print(f"  inverse LQR: {r.inverse_status}")
         if r.Q_hat is not None:
-            print("  diag Q̂: " + "  ".join(f"{v:.4g}" for v in np.diag(r.Q_hat))
-                  + "   diag R̂: " + "  ".join(f"{v:.4g}" for v in np.diag(r.R_hat)))
+            print(
+                "  diag Q̂: "
+                + "  ".join(f"{v:.4g}" for v in np.diag(r.Q_hat))
+                + "   diag R̂: "
+                + "  ".join(f"{v:.4g}" for v in np.diag(r.R_hat))
+            )
     print("\npopulation (relative diagonal weights, Fig 15):")
-    print(f"{'trial':<22}{'u0 mm/s':>8}  " + "".join(f"{s:>8}" for s in STATE_NAMES)
-          + "  " + "".join(f"{s:>9}" for s in INPUT_NAMES) + "  status")
+    print(
+        f"{'trial':<22}{'u0 mm/s':>8}  "
+        + "".join(f"{s:>8}" for s in STATE_NAMES)
+        + "  "
+        + "".join(f"{s:>9}" for s in INPUT_NAMES)
+        + "  status"
+    )
     for row in pop["rows"]:
-        print(f"{row['trial']:<22}{row['u0'] * 1e3:>8.0f}  "
-              + "".join(f"{v:>8.3f}" for v in row["Q_rel"]) + "  "
-              + "".join(f"{v:>9.3f}" for v in row["R_rel"]) + f"  {row['inverse_status']}")
-    print(f"status counts: {pop['status_counts']}; largest Q̂ weight: "
-          f"{pop['largest_state_counts']}")
+        print(
+            f"{row['trial']:<22}{row['u0'] * 1e3:>8.0f}  "
+            + "".join(f"{v:>8.3f}" for v in row["Q_rel"])
+            + "  "
+            + "".join(f"{v:>9.3f}" for v in row["R_rel"])
+            + f"  {row['inverse_status']}"
+        )
+    print(f"status counts: {pop['status_counts']}; largest Q̂ weight: {pop['largest_state_counts']}")
     return 0

@@ -52,6 +52,12 @@ def register(sub) -> None:
         help="mean tracking-loss runs per second (default 2)",
     )
     p.add_argument("--frames", type=int, default=5588, help="frames per trial (default 5588)")
+    p.add_argument(
+        "--instroke-forces",
+        action="store_true",
+        help="also drive the body with the within-wingbeat quasi-steady loads (Eq 23-25), "
+        "so q oscillates at the wingbeat frequency as in the paper's Fig 13",
+    )
     p.set_defaults(func=run_generate)
 
     q = sub.add_parser(
@@ -78,6 +84,7 @@ def run_generate(args) -> int:
         tracking_noise_scale=args.tracking_noise_scale,
         escape_fraction=args.escape_fraction,
         dropout_rate_hz=args.dropout_rate,
+        instroke_forces=args.instroke_forces,
     )
     t0 = time.perf_counter()
     trials = generate_dataset(args.trials, args.seed, cfg)
@@ -85,7 +92,7 @@ def run_generate(args) -> int:
     desc = (
         f"synthetic Drosophila hydei, oidviz generate --trials {args.trials} --seed {args.seed} "
         f"--straight-fraction {args.straight_fraction} --tracking-noise-scale "
-        f"{args.tracking_noise_scale}"
+        f"{args.tracking_noise_scale}" + (" --instroke-forces" if args.instroke_forces else "")
     )
     save_dataset(args.out, trials, description=desc)
     t2 = time.perf_counter()

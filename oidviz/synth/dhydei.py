@@ -73,6 +73,13 @@ Each trial mimics one of the paper's 92 tracked sequences (Sect 4.2; facts.md): 
    ``Phi_{R,L} = Phi ± Phi_d``, stroke plane ``beta_{R,L} = beta_c ± beta_d``; composed into
    wing -> body quaternions only through :func:`oidviz.kinematics.wing_angles_to_quat`.
 
+7. **In-stroke loads (option ``instroke_forces``, CLI ``--instroke-forces``).** The linear
+   loop carries only stroke-averaged loads; with this option the body is also driven by the
+   within-wingbeat quasi-steady loads of :mod:`oidviz.aero` (Eq 23–25), superposed on the
+   linear closed loop (:func:`_add_instroke`), giving q a wingbeat-frequency oscillation of
+   ≈ 3–4 rad/s RMS as in the paper's Fig 13. Straight segments are certified before it is
+   added (it is zero-mean over each wingbeat).
+
 Tracking-noise model (applied to the stored poses, not to the truth)
 --------------------------------------------------------------------
 RMS magnitudes of Fontaine et al. 2009 (facts.md), all multiplied by ONE factor
@@ -114,7 +121,7 @@ from scipy import signal
 from scipy.spatial.transform import Rotation
 
 from oidviz import __version__
-from oidviz.control import closed_loop, discretize, lqr
+from oidviz.control import closed_loop, discretize, lqr, simulate
 from oidviz.kinematics import BETA_DEFAULT, wing_angles_to_quat
 from oidviz.plants import drosophila_hydei
 from oidviz.synth.criteria import (
@@ -185,6 +192,9 @@ class SynthConfig:
         The one factor on every tracking-noise magnitude (0 = perfect tracking).
     dropout_rate_hz
         Mean number of tracking-loss runs per second.
+    instroke_forces
+        Also drive the body with the within-wingbeat quasi-steady loads (issue 5 hook; see
+        :func:`_add_instroke`), so q carries the wingbeat-frequency oscillation of Fig 13.
     """
 
     n_frames: int = 5588
@@ -200,6 +210,7 @@ class SynthConfig:
     gust_heave: tuple[float, float] = (1.0, 2.0)
     gust_pitch: tuple[float, float] = (700.0, 1300.0)
     heading_rate_rms_deg: tuple[float, float] = (20.0, 60.0)
+    instroke_forces: bool = False
     extra: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -563,6 +574,47 @@ def _pose_and_wings(rng, cfg: SynthConfig, s: dict):
     return pos_obs, q_body, wings, phase
 
 
+def _add_instroke(s: dict, phase: np.ndarray, loop: _Loop) -> None:
+    """Superpose the closed loop's response to the within-wingbeat quasi-steady loads.
+
+    The Eq 26 loop carries the stroke-AVERAGED loads; real bodies also feel the load
+    oscillation at the wingbeat frequency and its harmonics (paper Fig 13). We evaluate the
+    blade-element model (:func:`oidviz.aero.instroke_forces`, Eq 23–25) frame by frame on this
+    trial's true wing motion (the same Eq 1–2 modulation as the stored wings) and body state,
+    convert (X, Z, M) to accelerations (mass and I_yy of :class:`oidviz.aero.Morphology`),
+    remove their one-wingbeat moving average (the part the linear model already holds), and
+    add the closed loop's ZOH response to that zero-mean oscillation to ``x_true``; the
+    feedback then acts on it too (``u_true -= K_true x_osc``). One pass: the loads are
+    computed from the motion before the oscillation is added (the oscillation changes the
+    loads by second-order terms).
+    """
+    from oidviz.aero import QSModel
+    from oidviz.aero.instroke import instroke_forces, longitudinal_body_state, longitudinal_loads
+    from oidviz.filters import moving_average
+
+    model = QSModel()
+    t, x, fs = s["t"], s["x_true"], s["fs"]
+    u_abs = s["u_ref"] + s["u_true"]
+    phi_b, th_b, al_b = reference_wingbeat(np.mod(phase, 1.0))
+    Phi, beta_c, phi_off = u_abs[:, 0], u_abs[:, 1], u_abs[:, 2]
+    phi = phi_off + (Phi / STROKE_AMPLITUDE) * (phi_b - STROKE_OFFSET)
+    pitch = s["theta_ref"] + x[:, 3]
+    v_b, w_b = longitudinal_body_state(s["u0"] + x[:, 0], x[:, 1], x[:, 2], pitch)
+    loads = instroke_forces(t, (v_b, w_b), np.stack([phi, th_b, al_b]), beta=-beta_c,
+                            model=model)
+    X, Z, M = longitudinal_loads(loads, pitch)
+    m, Iyy = model.morphology.mass, model.morphology.I_yy
+    acc = np.column_stack([X / m, Z / m, M / Iyy])
+    acc_osc = acc - moving_average(acc, fs, 1.0 / s["f_wb"], edges="shrink")
+    x_osc = simulate(loop.A_cl, np.eye(4)[:, :3], t, acc_osc)
+    s["x_true"] = x + x_osc
+    s["u_true"] = s["u_true"] - x_osc @ loop.K.T
+    s["noise"]["instroke_forces"] = {
+        "q_osc_rms_rad_s": float(np.sqrt(np.mean(x_osc[:, 2] ** 2))),
+        "accel_osc_rms": np.sqrt(np.mean(acc_osc**2, axis=0)).tolist(),
+    }
+
+
 def _dropouts(rng, cfg: SynthConfig, N: int) -> np.ndarray:
     valid = np.ones(N, dtype=bool)
     n_runs = rng.poisson(cfg.dropout_rate_hz * N / cfg.frame_rate)
@@ -608,7 +660,13 @@ def generate_trial(
             break
     else:
         raise SynthError(f"trial {index} (seed {seed}): no valid draw in {MAX_ATTEMPTS} attempts")
+    rng_state = rng.bit_generator.state
     pos, q_body, wings, phase = _pose_and_wings(rng, cfg, s)
+    if cfg.instroke_forces:
+        _add_instroke(s, phase, loop)
+        # Same draws again (phase, tracking noise) on the updated states and inputs.
+        rng.bit_generator.state = rng_state
+        pos, q_body, wings, phase = _pose_and_wings(rng, cfg, s)
     N = s["t"].size
     valid = _dropouts(rng, cfg, N)
     for arr in (pos, q_body, wings["left"], wings["right"]):
