@@ -8,15 +8,18 @@ Each trial mimics one of the paper's 92 tracked sequences (Sect 4.2; facts.md): 
 1. **Trim.** Forward speed ``u0 ~ U(150, 570) mm/s`` (the paper's 152–571 mm/s), reference body
    pitch ``theta_ref ~ N(47.5°, 1.5°)``, wingbeat frequency ``f ~ N(188.7, 5) Hz``, reference
    inputs ``u_ref = [Phi, beta_c, phi_off]`` = the measured wingbeat's half peak-to-peak stroke,
-   the default stroke plane -47.5° and the stroke mid-point (:mod:`oidviz.wingbeat`,
-   :mod:`oidviz.kinematics`), each shifted by an individual ``N(0, 2°)``.
+   the default stroke plane (+47.5° in Eq 26's beta_c sense, forward tilt positive, i.e. the
+   kinematic -47.5° of :data:`oidviz.kinematics.BETA_DEFAULT`) and the stroke mid-point
+   (:mod:`oidviz.wingbeat`, :mod:`oidviz.kinematics`), each shifted by an individual
+   ``N(0, 2°)``.
 2. **Longitudinal closed loop.** The Eq 26 plant ``x' = A x + B u + g`` with
    ``x = [u, w, q, theta]`` and the fly's inputs ``u = -K_true x + n + u_ff``:
 
    * ``K_true = lqr(A, B, Q_TRUE, R_TRUE)`` with ``Q_TRUE = diag(1.8e4, 3.0e4, 0.13, 1.35)``
      and ``R_TRUE = diag(26, 257, 269)`` (SI units: m/s, m/s, rad/s, rad; rad). Closed-loop
      poles −2619, −293, −59 ± 13j s⁻¹ against Eq 27's −1172, −51, −24 and −0.015; inputs
-     about 1–4° RMS. The largest weight is on w (then u). This design replaced a first one
+     a few degrees RMS (1–4° from the feedback alone in simulation; 3–8° before the escape
+     with the voluntary pitch manoeuvres). The largest weight is on w (then u). This design replaced a first one
      (``Q = diag(Eq 31's Q̂ diagonal)``, ``R = 1e5·diag(Eq 31's R̂ diagonal)``, largest weight
      on q as the paper finds) because that controller's feedback was so weak (|K| ~ 0.02 rad
      per unit state; feedback ≈ motor noise in the inputs) that no method could recover it:
@@ -70,7 +73,8 @@ Each trial mimics one of the paper's 92 tracked sequences (Sect 4.2; facts.md): 
 6. **Wings.** Phase ``∫ f dt`` (f wanders 0.5%); angles from the Fourier reference wingbeat
    (:func:`oidviz.wingbeat.reference_wingbeat`) with the stroke modulated per Eq 1–2:
    ``phi = phi_off + (Phi_side / STROKE_AMPLITUDE)(phi_ref - STROKE_OFFSET)`` with
-   ``Phi_{R,L} = Phi ± Phi_d``, stroke plane ``beta_{R,L} = beta_c ± beta_d``; composed into
+   ``Phi_{R,L} = Phi ± Phi_d``, kinematic stroke plane ``beta_{R,L} = -beta_c ± beta_d``
+   (model beta_c is Eq 26's forward-positive sense); composed into
    wing -> body quaternions only through :func:`oidviz.kinematics.wing_angles_to_quat`.
 
 7. **In-stroke loads (option ``instroke_forces``, CLI ``--instroke-forces``).** The linear
@@ -600,8 +604,7 @@ def _add_instroke(s: dict, phase: np.ndarray, loop: _Loop) -> None:
     phi = phi_off + (Phi / STROKE_AMPLITUDE) * (phi_b - STROKE_OFFSET)
     pitch = s["theta_ref"] + x[:, 3]
     v_b, w_b = longitudinal_body_state(s["u0"] + x[:, 0], x[:, 1], x[:, 2], pitch)
-    loads = instroke_forces(t, (v_b, w_b), np.stack([phi, th_b, al_b]), beta=-beta_c,
-                            model=model)
+    loads = instroke_forces(t, (v_b, w_b), np.stack([phi, th_b, al_b]), beta=-beta_c, model=model)
     X, Z, M = longitudinal_loads(loads, pitch)
     m, Iyy = model.morphology.mass, model.morphology.I_yy
     acc = np.column_stack([X / m, Z / m, M / Iyy])
