@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import json
 import os
-import tempfile
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -35,6 +34,7 @@ import h5py
 import numpy as np
 
 from oidviz import __version__
+from oidviz.atomic import atomic_path
 from oidviz.io.errors import DatasetError
 from oidviz.trials import GroundTruth, Trial, TrialError
 
@@ -281,13 +281,7 @@ def save_dataset(
         raise DatasetError(path, "compression", f"unknown filter {compression!r} (gzip, lzf, None)")
     if not path.parent.is_dir():
         raise DatasetError(path, "file", f"folder {path.parent} does not exist")
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
-    try:
-        # mkstemp makes the file 0600; give the result the mode of a normally created file
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, path.stat().st_mode & 0o7777 if path.exists() else 0o666 & ~umask)
+    with atomic_path(path) as tmp:
         seen: set[str] = set()
         with h5py.File(tmp, "w", track_order=True) as f:
             f.attrs["schema"] = SCHEMA_NAME
@@ -307,15 +301,6 @@ def save_dataset(
                 seen.add(trial.trial_id)
                 _write_trial(grp, trial, compression)
             f.attrs["n_trials"] = len(seen)
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
     return path
 
 
