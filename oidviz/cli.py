@@ -16,6 +16,7 @@ COMMAND_MODULES = (
     "oidviz.commands.analyze",
     "oidviz.commands.generate",
     "oidviz.commands.qs_model",
+    "oidviz.commands.serve",
 )
 
 

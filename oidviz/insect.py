@@ -428,19 +428,26 @@ def _pick_segment(prep: PreparedTrial, settings: AnalysisSettings, seg: Segmenta
     return best.start, best.stop, ""
 
 
-def analyze(prep: PreparedTrial, settings: AnalysisSettings | None = None) -> TrialResult:
-    """Analyse one prepared trial; never raises for a failed stage (status + reason)."""
+def analyze(
+    prep: PreparedTrial, settings: AnalysisSettings | None = None, *, inverse: bool = True
+) -> TrialResult:
+    """Analyse one prepared trial; never raises for a failed stage (status + reason).
+
+    With ``inverse=False`` only the fast stages run (segment, filter, both K̂ routes,
+    simulation) and the status is ``"preview"``: the app logs that first, because the
+    approximate inverse LQR can take ~1 s.
+    """
     settings = settings or AnalysisSettings()
     tid = prep.trial.trial_id
     timings: dict[str, float] = {}
     base = {"settings": settings.to_dict()}
     try:
-        return _analyze(prep, settings, timings, base)
+        return _analyze(prep, settings, timings, base, inverse)
     except Exception as exc:  # a failed stage is a status, never a crash of the caller
         return TrialResult(tid, "failed", f"{type(exc).__name__}: {exc}", timings=timings, **base)
 
 
-def _analyze(prep, settings, timings, base) -> TrialResult:
+def _analyze(prep, settings, timings, base, inverse: bool = True) -> TrialResult:
     tid = prep.trial.trial_id
     tic = time.perf_counter()
     if settings.criteria == SegmentCriteria():
@@ -555,6 +562,12 @@ def _analyze(prep, settings, timings, base) -> TrialResult:
         fit = fit_percent(xs, x_sim)
     else:  # an unstable closed loop diverges; a fit % would be meaningless
         x_sim, fit = None, None
+    if not inverse:
+        return TrialResult(
+            tid, "preview", "fast stages done; inverse LQR running", u0=u0, fit_pct=fit,
+            route=route, K_hat=K_hat, K_direct=K_direct, K_closed_loop=K_cl, K_distance=K_dist,
+            gain_relative_residual=rel_res, t_seg=t[sl], x_seg=xs, u_seg=us, x_sim=x_sim,
+            **{k: v for k, v in common.items() if k != "closed_loop_error"})
     tic = time.perf_counter()
     inv = inverse_lqr(plant.A, plant.B, K_hat, objective=settings.objective)
     timings["inverse_s"] = time.perf_counter() - tic

@@ -6,4 +6,5 @@ PY=${PYTHON:-python3}
 [ -d .venv ] || "$PY" -m venv .venv
 .venv/bin/python -m pip install -q --upgrade pip
 .venv/bin/python -m pip install -q -e ".[app]"
-exec .venv/bin/oidviz "${@:-microquad}"
+if [ "$#" -eq 0 ]; then set -- serve; fi
+exec .venv/bin/oidviz "$@"

@@ -1,0 +1,436 @@
+"""The app's one adapter to the numerical core (``oidviz.insect``, ``oidviz.microquad``, ...).
+
+Everything the app computes goes through the functions here, so that a renamed field in the
+core is a one-file fix. No viser or rerun import.
+
+* :class:`TrialStore` loads trials lazily from the dataset (only the summary is read at start)
+  and keeps an LRU cache of prepared trials (:func:`oidviz.insect.prepare_trial`, the
+  expensive kinematics) so a crop change only re-runs :func:`oidviz.insect.analyze`.
+* :func:`make_settings` builds :class:`oidviz.insect.AnalysisSettings` from the GUI's edge
+  values (degrees, fractions, Hz), converting once.
+* :func:`result_summary` turns a ``TrialResult`` into the small JSON-able dict the GUI,
+  the project file and the population view use.
+* :func:`run_microquad_case` wraps :func:`oidviz.microquad.run_microquad`.
+
+``oidviz.insect`` is imported lazily: while it is missing, :func:`insect_status` says so and
+the app still shows kinematics, the 3D scene and the micro-quadrotor page.
+"""
+
+from __future__ import annotations
+
+import importlib
+import math
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from oidviz.io import load_trial, read_summary
+from oidviz.kinematics import (
+    BodyKinematics,
+    WingKinematics,
+    body_kinematics,
+    wing_kinematics,
+)
+from oidviz.trials import Trial
+
+__all__ = [
+    "InsectUnavailable",
+    "insect",
+    "insect_status",
+    "TrialData",
+    "TrialStore",
+    "make_settings",
+    "default_settings",
+    "settings_to_dict",
+    "settings_from_dict",
+    "settings_crop",
+    "with_crop",
+    "analyze",
+    "result_summary",
+    "population_summary",
+    "run_microquad_case",
+    "PLANT_CHOICES",
+    "FILTER_KINDS",
+]
+
+PLANT_CHOICES = ("eq26", "quasi_steady")
+ROUTES = ("direct", "closed_loop")
+FILTER_KINDS = ("matched", "butterworth", "none")
+
+
+class InsectUnavailable(RuntimeError):
+    """``oidviz.insect`` (the per-trial insect analysis) cannot be imported."""
+
+
+def insect():
+    """The ``oidviz.insect`` module, or raise :class:`InsectUnavailable` with the reason."""
+    try:
+        return importlib.import_module("oidviz.insect")
+    except ImportError as exc:
+        raise InsectUnavailable(f"per-trial insect analysis unavailable: {exc}") from None
+
+
+def insect_status() -> str:
+    """ "" when the insect analysis is importable, else the reason it is not."""
+    try:
+        insect()
+    except InsectUnavailable as exc:
+        return str(exc)
+    return ""
+
+
+# ---------------------------------------------------------------------------------------------
+# Trials, lazily
+
+
+@dataclass(frozen=True, eq=False)
+class TrialData:
+    """One loaded trial with its kinematics and (if available) the prepared insect analysis.
+
+    Attributes
+    ----------
+    trial : Trial
+    body : BodyKinematics
+    wings : WingKinematics
+    prepared : object or None
+        :func:`oidviz.insect.prepare_trial` output; None while the module is unavailable.
+    prepare_error : str
+        Why ``prepared`` is None ("" otherwise).
+    """
+
+    trial: Trial
+    body: BodyKinematics
+    wings: WingKinematics
+    prepared: Any
+    prepare_error: str
+
+    @property
+    def f_wingbeat(self) -> float:
+        f = getattr(self.prepared, "f_wingbeat", None) if self.prepared is not None else None
+        return float(f) if f is not None else float(self.wings.f_wingbeat)
+
+
+def _prepare(trial: Trial) -> TrialData:
+    prepared, err = None, ""
+    try:
+        prepared = insect().prepare_trial(trial)
+    except InsectUnavailable as exc:
+        err = str(exc)
+    except Exception as exc:  # noqa: BLE001 - shown in the UI
+        err = f"prepare_trial failed: {type(exc).__name__}: {exc}"
+    body = getattr(prepared, "body", None)
+    wings = getattr(prepared, "wings", None)
+    if not isinstance(body, BodyKinematics):
+        body = body_kinematics(trial.position, trial.q_body, trial.frame_rate, trial.valid)
+    if not isinstance(wings, WingKinematics):
+        wings = wing_kinematics(
+            trial.frame_rate, trial.q_body, trial.q_left, trial.q_right, trial.valid
+        )
+    return TrialData(trial, body, wings, prepared, err)
+
+
+class TrialStore:
+    """Dataset access for the app: summary at start, trials on demand, small LRU cache.
+
+    Parameters
+    ----------
+    path : path-like
+        HDF5 dataset (:mod:`oidviz.io.hdf5`).
+    cache_size : int
+        Prepared trials kept in memory (each ~ tens of MB at 7500 Hz); bounds the resident
+        size however many trials the dataset holds.
+    """
+
+    def __init__(self, path: str | Path, cache_size: int = 4):
+        self.path = Path(path)
+        self.summary: list[dict] = read_summary(self.path)
+        self.ids = [s["trial_id"] for s in self.summary]
+        self._by_id = {s["trial_id"]: s for s in self.summary}
+        self._cache: OrderedDict[str, TrialData] = OrderedDict()
+        self._cache_size = max(1, int(cache_size))
+        self._lock = threading.Lock()
+        self._loading: dict[str, threading.Lock] = {}
+
+    def info(self, trial_id: str) -> dict:
+        if trial_id not in self._by_id:
+            raise KeyError(f"trial_id: {trial_id!r} is not in {self.path}")
+        return self._by_id[trial_id]
+
+    def get(self, trial_id: str) -> TrialData:
+        """Load and prepare a trial (cached); thread-safe, one load per trial at a time."""
+        self.info(trial_id)
+        with self._lock:
+            if trial_id in self._cache:
+                self._cache.move_to_end(trial_id)
+                return self._cache[trial_id]
+            lock = self._loading.setdefault(trial_id, threading.Lock())
+        with lock:
+            with self._lock:
+                if trial_id in self._cache:
+                    return self._cache[trial_id]
+            data = _prepare(load_trial(self.path, trial_id))
+            with self._lock:
+                self._cache[trial_id] = data
+                while len(self._cache) > self._cache_size:
+                    self._cache.popitem(last=False)
+            return data
+
+    def cached_ids(self) -> list[str]:
+        with self._lock:
+            return list(self._cache)
+
+
+# ---------------------------------------------------------------------------------------------
+# Settings
+
+
+def default_settings(data: TrialData | None = None):
+    """``AnalysisSettings()`` with its defaults (the paper's criteria, matched filter)."""
+    return insect().AnalysisSettings()
+
+
+def make_settings(
+    base,
+    data: TrialData,
+    *,
+    pitch_tol_deg: float,
+    speed_tol_frac: float,
+    yaw_rate_max_deg_s: float,
+    min_wingbeats: float,
+    crop: tuple[float, float] | None,
+    filter_kind: str,
+    filter_periods: float,
+    cutoff_hz: float,
+    order: int,
+    plant: str,
+    objective: str,
+    route: str = "direct",
+):
+    """New settings from GUI values (degrees and Hz at this edge, SI inside).
+
+    Raises ``ValueError`` naming the field for bad values (zero-length crop, cutoff above
+    Nyquist, a plant file with wrong shapes, ...), which the GUI shows.
+    """
+    from oidviz.segments import SegmentCriteria
+
+    criteria = SegmentCriteria.from_degrees(
+        pitch_tol_deg, speed_tol_frac, yaw_rate_max_deg_s, min_wingbeats
+    )
+    if filter_kind not in FILTER_KINDS:
+        raise ValueError(f"filter: expected one of {FILTER_KINDS}, got {filter_kind!r}")
+    if crop is not None:
+        lo, hi = float(crop[0]), float(crop[1])
+        if not (math.isfinite(lo) and math.isfinite(hi)) or hi - lo <= 0:
+            raise ValueError(f"crop: zero-length or reversed range [{lo:.4f}, {hi:.4f}] s")
+        crop = (lo, hi)
+    if plant not in PLANT_CHOICES:
+        p = Path(plant).expanduser()
+        if not p.is_file():
+            raise ValueError(f"plant: {plant!r} is neither {PLANT_CHOICES} nor an existing file")
+        insect().resolve_plant(str(p))  # validates the file and the 4x4 / 4x3 shapes now
+        plant = str(p)
+    settings = base.replace(
+        criteria=criteria,
+        crop=crop,
+        filter_kind=filter_kind,
+        filter_periods=float(filter_periods),
+        cutoff_hz=float(cutoff_hz),
+        filter_order=int(order),
+        plant=plant,
+        objective=objective,
+        route=route,
+    )
+    # Validate the filter for this trial (e.g. a cutoff above Nyquist) before analysing.
+    settings.filter_spec(float(data.trial.frame_rate), data.f_wingbeat)
+    return settings
+
+
+def validate_plant_file(path: str | Path) -> None:
+    """Raise ``ValueError`` naming the file and field if it is not a 4-state, 3-input plant."""
+    insect().resolve_plant(str(path))
+
+
+def settings_to_dict(settings) -> dict:
+    return settings.to_dict()
+
+
+def settings_from_dict(d: dict):
+    return insect().AnalysisSettings.from_dict(d)
+
+
+def settings_crop(settings) -> tuple[float, float] | None:
+    return settings.crop
+
+
+def with_crop(settings, crop: tuple[float, float] | None):
+    return settings.replace(crop=crop)
+
+
+def gui_values(settings) -> dict:
+    """Settings in GUI units (degrees, fractions, Hz)."""
+    c = settings.criteria
+    return {
+        "pitch_tol_deg": math.degrees(c.pitch_tol),
+        "speed_tol_frac": c.speed_tol_frac,
+        "yaw_rate_max_deg_s": math.degrees(c.yaw_rate_max),
+        "min_wingbeats": c.min_wingbeats,
+        "filter_kind": settings.filter_kind,
+        "filter_periods": settings.filter_periods,
+        "cutoff_hz": settings.cutoff_hz,
+        "filter_order": settings.filter_order,
+        "plant": settings.plant,
+        "objective": settings.objective,
+        "route": settings.route,
+    }
+
+
+def criteria_degrees(settings) -> dict:
+    """The criteria in GUI units."""
+    c = settings.criteria
+    return {
+        "pitch_tol_deg": math.degrees(c.pitch_tol),
+        "speed_tol_frac": c.speed_tol_frac,
+        "yaw_rate_max_deg_s": math.degrees(c.yaw_rate_max),
+        "min_wingbeats": c.min_wingbeats,
+    }
+
+
+# ---------------------------------------------------------------------------------------------
+# Analysis
+
+
+def analyze(data: TrialData, settings):
+    """:func:`oidviz.insect.analyze` on the cached prepared trial (never raises for a stage)."""
+    if data.prepared is None:
+        raise InsectUnavailable(data.prepare_error or "trial not prepared")
+    return insect().analyze(data.prepared, settings)
+
+
+def _num(x) -> float | None:
+    if x is None:
+        return None
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _arr(x) -> list | None:
+    if x is None:
+        return None
+    a = np.asarray(x, dtype=float)
+    return np.where(np.isfinite(a), a, np.nan).tolist() if a.size else []
+
+
+def _clean(obj):
+    """JSON-safe (NaN/Inf -> None)."""
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    return obj
+
+
+def result_summary(result) -> dict:
+    """The figures the GUI, the project file and the population view show, JSON-safe.
+
+    Keys: ``status, reason, segment, crop_warning, u0, fit_pct, route, K_hat, K_distance,
+    Q_hat, R_hat, QR_diag_rel`` (Fig 15 relative weights ``{"Q": diag Q̂ / sum, "R": diag R̂ /
+    sum}``, :meth:`oidviz.insect.TrialResult.relative_weights`), ``inverse_status,
+    inverse_reason, inverse_gain_error, gain_relative_residual, K_error, n_accepted,
+    timings``.
+    """
+    inv = result.inverse
+    rw = result.relative_weights()
+    seg = result.segmentation
+    out = {
+        "status": result.status,
+        "reason": result.reason,
+        "segment": None if result.segment is None else [float(v) for v in result.segment],
+        "crop_warning": result.crop_warning,
+        "u0": _num(result.u0),
+        "fit_pct": _arr(result.fit_pct),
+        "route": result.route,
+        "K_hat": _arr(result.K_hat),
+        "K_distance": _num(result.K_distance),
+        "Q_hat": _arr(result.Q_hat),
+        "R_hat": _arr(result.R_hat),
+        "QR_diag_rel": None if rw is None else {"Q": rw[0].tolist(), "R": rw[1].tolist()},
+        "inverse_status": result.inverse_status,
+        "inverse_reason": None if inv is None else inv.reason,
+        "inverse_gain_error": None if inv is None else _num(inv.gain_error),
+        "gain_relative_residual": _num(result.gain_relative_residual),
+        "K_error": _num(result.K_error),
+        "n_accepted": 0 if seg is None else len(seg.accepted),
+        "timings": _clean(dict(result.timings or {})),
+    }
+    return _clean(out)
+
+
+def result_dict(result) -> dict:
+    """The full JSON-able result (``TrialResult.to_dict``)."""
+    return _clean(result.to_dict())
+
+
+def population_summary(results: list) -> dict:
+    """:func:`oidviz.insect.population_summary` (Fig 15 relative weights vs u0)."""
+    return _clean(insect().population_summary(results))
+
+
+# ---------------------------------------------------------------------------------------------
+# Micro-quadrotor
+
+
+def run_microquad_case(q_diag, r: float, noise: float, seed: int = 0, objective="max_diagonal"):
+    """Run :func:`oidviz.microquad.run_microquad` with design ``Q = diag(q_diag)``, ``R = r``.
+
+    Returns ``(case, summary_dict)``; ``summary_dict`` is ``MicroquadCase.to_dict()``.
+    """
+    from oidviz.microquad import run_microquad
+
+    q_diag = np.asarray(q_diag, float)
+    if q_diag.shape != (5,) or not np.all(np.isfinite(q_diag)) or np.any(q_diag < 0):
+        raise ValueError(f"Q: expected 5 non-negative diagonal entries, got {q_diag.tolist()}")
+    if not (math.isfinite(r) and r > 0):
+        raise ValueError(f"R: expected a positive number, got {r}")
+    case = run_microquad(
+        noise, seed, Q=np.diag(q_diag), R=np.array([[float(r)]]), objective=objective
+    )
+    return case, _clean(case.to_dict())
+
+
+# ---------------------------------------------------------------------------------------------
+# Fast stages first
+
+
+def analyze_fast(data: TrialData, settings):
+    """The fast stages only (:func:`oidviz.insect.analyze` with ``inverse=False``): segment,
+    filter, K̂ and the model simulation, status ``"preview"``.
+
+    The inverse LQR can take ~0.7 s (the approximate inverse of Priess et al. 2015), so the
+    worker logs this preview first and the inverse after. Returns None when a stage stops
+    early (then only the full analysis is shown).
+    """
+    prep = data.prepared
+    if prep is None:
+        return None
+    res = insect().analyze(prep, settings, inverse=False)
+    return res if res.status == "preview" else None
+
+
+def same_fast_stages(preview, full) -> bool:
+    """True when the full analysis reproduced the preview's segment and K̂ (then only the
+    inverse needs logging on top of the preview)."""
+    if preview is None or full.K_hat is None or full.segment is None:
+        return False
+    if (preview.x_sim is None) != (full.x_sim is None):
+        return False
+    if preview.x_sim is not None and not np.allclose(preview.x_sim, full.x_sim):
+        return False
+    return tuple(preview.segment) == tuple(full.segment) and np.allclose(
+        preview.K_hat, full.K_hat, rtol=1e-12, atol=1e-15
+    )

@@ -1,0 +1,221 @@
+"""End-to-end tests of ``oidviz serve`` in real headless Chromium (Debian package + playwright).
+
+Each test starts the app on a small generated dataset in a subprocess on free ports, drives
+the viser GUI like a user (dropdown, multi-slider drag, checkbox, buttons, file upload), then
+stops the server with SIGTERM and reads the session ``.rrd`` back with rerun's RrdReader and
+the project file with :class:`oidviz.app.project.Project`.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+
+import numpy as np
+import pytest
+
+from ..app_rrd import ServeProcess, read_rrd, settings_versions
+
+pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+TIMEOUT = 60_000  # ms; generous: software rendering on a 2-core machine
+
+
+def open_app(browser, url):
+    ctx = browser.new_context(viewport={"width": 1400, "height": 1000})
+    page = ctx.new_page()
+    page.set_default_timeout(TIMEOUT)
+    page.goto(url)
+    page.get_by_role("combobox", name="trial").wait_for()
+    return ctx, page
+
+
+def pick_trial(page, trial_id: str) -> None:
+    page.get_by_role("combobox", name="trial").click()
+    page.get_by_role("option", name=re.compile(re.escape(trial_id))).click()
+    page.get_by_text(re.compile(rf"version: v\d+ \(rerun trial/{re.escape(trial_id)}/")).wait_for()
+
+
+def drag_thumb(page, index: int, frac: float) -> None:
+    """Drag crop-slider thumb ``index`` to ``frac`` of the track, like a mouse user."""
+    thumb = page.locator(".multi-slider-thumb").nth(index)
+    thumb.scroll_into_view_if_needed()
+    track = page.locator(".multi-slider-track").first.bounding_box()
+    box = thumb.bounding_box()
+    y = box["y"] + box["height"] / 2
+    page.mouse.move(box["x"] + box["width"] / 2, y)
+    page.mouse.down()
+    page.mouse.move(track["x"] + frac * track["width"], y, steps=12)
+    page.mouse.up()
+
+
+def shown_crop(page, trial_id: str, after_version: int = 0) -> tuple[int, tuple[float, float]]:
+    """Wait for a *manual* crop result newer than ``after_version``; return (version, crop)."""
+    pat = re.compile(r"version: v(\d+) \(rerun trial/" + re.escape(trial_id))
+    crop_pat = re.compile(r"crop: manual ([0-9.]+)–([0-9.]+) s")
+
+    def current():
+        text = page.locator("body").inner_text()
+        v, c = pat.search(text), crop_pat.search(text)
+        return (int(v.group(1)), (float(c.group(1)), float(c.group(2)))) if v and c else None
+
+    page.wait_for_function(
+        """([vpat, cpat, after]) => {
+            const t = document.body.innerText;
+            const v = t.match(new RegExp(vpat)); const c = t.match(new RegExp(cpat));
+            // the final result, not the fast-stages preview shown while the inverse runs
+            return v && c && parseInt(v[1]) > after && !t.includes("preview —");
+        }""",
+        arg=[pat.pattern, crop_pat.pattern, after_version],
+    )
+    got = current()
+    assert got is not None
+    return got
+
+
+def expected_summary(dataset, trial_id, crop):
+    """What the worker must have logged for this crop, computed here independently."""
+    from oidviz.app import compute
+
+    data = compute.TrialStore(dataset).get(trial_id)
+    s = compute.make_settings(
+        compute.default_settings(data),
+        data,
+        pitch_tol_deg=12.0,
+        speed_tol_frac=0.1,
+        yaw_rate_max_deg_s=650.0,
+        min_wingbeats=20.0,
+        crop=crop,
+        filter_kind="matched",
+        filter_periods=1.0,
+        cutoff_hz=50.0,
+        order=4,
+        plant="eq26",
+        objective="max_diagonal",
+    )
+    return compute.result_summary(compute.analyze(data, s))
+
+
+def copy_dataset(src, tmp_path):
+    dst = tmp_path / src.name
+    shutil.copy(src, dst)
+    return dst
+
+
+def test_pick_drag_crop_logs_new_qr(browser, small_dataset, tmp_path, artifacts):
+    dataset = copy_dataset(small_dataset, tmp_path)
+    from oidviz.io import read_summary
+
+    tid = read_summary(dataset)[1]["trial_id"]
+    srv = ServeProcess(dataset, tmp_path / "sessions")
+    try:
+        ctx, page = open_app(browser, srv.url)
+        pick_trial(page, tid)
+        drag_thumb(page, 1, 0.62)
+        version, crop = shown_crop(page, tid)
+        page.screenshot(path=str(artifacts / "app-crop.png"), full_page=True)
+        # A second drag: a newer version for another crop.
+        drag_thumb(page, 0, 0.15)
+        version2, crop2 = shown_crop(page, tid, after_version=version)
+        # Micro-quadrotor page: R = 10 makes the design diag(Q)/R = [1, 1, 0.5, 0.1, 0.1]
+        # (Eq 19's Q over the new R, analytic), recomputed live.
+        page.get_by_role("tab", name="Micro-quadrotor").click()
+        page.get_by_text(re.compile(r"mean Q/R error")).wait_for()
+        r_box = page.get_by_label("R", exact=True)
+        r_box.fill("10")
+        r_box.press("Enter")
+        page.get_by_text("Q/R design: [1, 1, 0.5, 0.1, 0.1]").wait_for()
+        ctx.close()
+    finally:
+        code = srv.stop()
+    assert code == 0, "".join(srv.lines)
+    assert crop2 != crop
+    logged = settings_versions(read_rrd(srv.session_path), tid)
+    for v, c in ((version, crop), (version2, crop2)):
+        assert v in logged, sorted(logged)
+        got = logged[v]
+        assert got["crop"] == pytest.approx(list(c), abs=6e-4)  # GUI shows 3 decimals
+        want = expected_summary(dataset, tid, tuple(got["crop"]))
+        assert got["status"] == want["status"]
+        np.testing.assert_allclose(got["K_hat"], want["K_hat"], rtol=1e-9, atol=1e-12)
+        # New Q̂/R̂ relative weights for the new crop (None when the inverse is infeasible:
+        # then the logged value says so and must match too).
+        assert got["QR"] == want["QR_diag_rel"] or np.allclose(
+            got["QR"]["Q"] + got["QR"]["R"], want["QR_diag_rel"]["Q"] + want["QR_diag_rel"]["R"]
+        )
+    assert not np.allclose(logged[version]["K_hat"], logged[version2]["K_hat"])
+    rrd = read_rrd(srv.session_path)
+    designs = [e for e in rrd if e.startswith("/microquad/v") and e.endswith("/QR_design")]
+    assert len(designs) >= 2  # Eq 19 at connect, then R = 10
+
+
+def test_two_tabs_different_trials_at_once(browser, small_dataset, tmp_path):
+    dataset = copy_dataset(small_dataset, tmp_path)
+    from oidviz.app.project import Project, project_path_for
+    from oidviz.io import read_summary
+
+    t0, t1 = (s["trial_id"] for s in read_summary(dataset)[:2])
+    srv = ServeProcess(dataset, tmp_path / "sessions", viewer=False)
+    try:
+        ca, pa = open_app(browser, srv.url)
+        cb, pb = open_app(browser, srv.url)
+        pick_trial(pa, t0)
+        pick_trial(pb, t1)
+        # Interleaved edits: both drags are in flight before either result is read.
+        drag_thumb(pa, 1, 0.55)
+        drag_thumb(pb, 0, 0.2)
+        va, crop_a = shown_crop(pa, t0)
+        vb, crop_b = shown_crop(pb, t1)
+        for page in (pa, pb):
+            page.get_by_text("curated (use in population)").click()
+        pa.get_by_role("button", name="save curation").click()
+        pb.get_by_role("button", name="save curation").click()
+        pa.get_by_text(re.compile(rf"saved {re.escape(t0)}")).wait_for()
+        pb.get_by_text(re.compile(rf"saved {re.escape(t1)}")).wait_for()
+        # Each tab still shows its own trial.
+        assert f"rerun trial/{t0}/" in pa.locator("body").inner_text()
+        assert f"rerun trial/{t1}/" in pb.locator("body").inner_text()
+        ca.close()
+        cb.close()
+    finally:
+        assert srv.stop() == 0, "".join(srv.lines)
+    path = project_path_for(dataset)
+    json.loads(path.read_text())  # parses
+    pr = Project(path)  # and validates
+    ea, eb = pr.trial(t0), pr.trial(t1)
+    assert ea["curated"] and eb["curated"]
+    assert ea["settings"]["crop"] == pytest.approx(list(crop_a), abs=6e-4)
+    assert eb["settings"]["crop"] == pytest.approx(list(crop_b), abs=6e-4)
+    assert ea["segment"] is not None and eb["segment"] is not None
+
+
+def test_bad_input_shows_message_and_server_survives(browser, small_dataset, tmp_path):
+    dataset = copy_dataset(small_dataset, tmp_path)
+    from oidviz.io import read_summary
+    from oidviz.plants import microquad_position, save_plant
+
+    t0, t1 = (s["trial_id"] for s in read_summary(dataset)[:2])
+    wrong = save_plant(microquad_position(), tmp_path / "mq_plant.json")  # 5 states, 1 input
+    srv = ServeProcess(dataset, tmp_path / "sessions", viewer=False)
+    try:
+        ctx, page = open_app(browser, srv.url)
+        pick_trial(page, t0)
+        upload = page.locator("input[type=file]").first
+        upload.set_input_files(
+            files=[{"name": "bad.json", "mimeType": "application/json", "buffer": b"{bad"}]
+        )
+        page.get_by_text(re.compile(r"'bad.json' rejected: .*not valid JSON")).first.wait_for()
+        upload.set_input_files(str(wrong))
+        page.get_by_text(re.compile(r"'mq_plant.json' rejected: .*\(5, 5\)")).first.wait_for()
+        # Collapse the crop to (near) zero length: the left thumb onto the right one.
+        page.locator(".multi-slider-thumb").nth(1).scroll_into_view_if_needed()
+        right = page.locator(".multi-slider-thumb").nth(1).bounding_box()
+        track = page.locator(".multi-slider-track").first.bounding_box()
+        drag_thumb(page, 0, (right["x"] + right["width"] / 2 - track["x"]) / track["width"])
+        page.get_by_text(re.compile(r"zero-length|too_short")).first.wait_for()
+        # The server keeps running: another trial still analyses.
+        pick_trial(page, t1)
+        ctx.close()
+    finally:
+        assert srv.stop() == 0, "".join(srv.lines)

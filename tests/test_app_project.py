@@ -1,0 +1,115 @@
+"""The curation project file: atomic writes, validation, threads, and kill -9 at any moment."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from oidviz.app.project import Project, ProjectError, project_path_for
+
+
+def test_path_beside_dataset(tmp_path):
+    assert project_path_for(tmp_path / "d.h5") == tmp_path / "d.h5.oidviz.json"
+
+
+def test_round_trip(tmp_path):
+    path = tmp_path / "p.json"
+    pr = Project(path, dataset="d.h5")
+    pr.update("t1", curated=True, segment=[0.1, 0.4], settings={"crop": [0.1, 0.4]})
+    again = Project(path)
+    e = again.trial("t1")
+    assert e["curated"] is True and e["segment"] == [0.1, 0.4]
+    assert e["settings"] == {"crop": [0.1, 0.4]}
+    assert again.curated_ids() == ["t1"]
+
+
+@pytest.mark.parametrize(
+    "text, field",
+    [
+        ("{not json", "not valid JSON"),
+        ('{"schema": "other", "version": 1, "trials": {}}', "schema"),
+        ('{"schema": "oidviz-project", "version": 1, "trials": []}', "trials"),
+        (
+            '{"schema": "oidviz-project", "version": 1, "trials": {"a": {"segment": [2, 1]}}}',
+            "trials.a.segment",
+        ),
+    ],
+)
+def test_malformed_file_named(tmp_path, text, field):
+    path = tmp_path / "p.json"
+    path.write_text(text)
+    with pytest.raises(ProjectError, match=field) as exc:
+        Project(path)
+    assert str(path) in str(exc.value)
+    assert path.read_text() == text  # left untouched
+
+
+def test_bad_edit_rejected_state_unchanged(tmp_path):
+    pr = Project(tmp_path / "p.json")
+    pr.update("t", segment=[0.1, 0.2])
+    with pytest.raises(ProjectError, match="segment"):
+        pr.update("t", segment=[0.3, 0.3])  # zero-length
+    with pytest.raises(ValueError):
+        pr.update("t", last={"x": float("nan")})  # not JSON
+    assert Project(tmp_path / "p.json").trial("t")["segment"] == [0.1, 0.2]
+
+
+def test_threads_editing_different_trials(tmp_path):
+    path = tmp_path / "p.json"
+    pr = Project(path)
+
+    def edit(tid):
+        for i in range(40):
+            pr.update(tid, segment=[0.0, 0.1 + i], curated=i % 2 == 0)
+
+    ts = [threading.Thread(target=edit, args=(f"t{k}",)) for k in range(4)]
+    for t in ts:
+        t.start()
+    for t in ts:
+        t.join()
+    doc = json.loads(path.read_text())
+    # Every thread's last edit survives, none overwrote another's trial.
+    assert {k: v["segment"] for k, v in doc["trials"].items()} == {
+        f"t{k}": [0.0, 39.1] for k in range(4)
+    }
+
+
+HAMMER = r"""
+import sys
+from oidviz.app.project import Project
+pr = Project(sys.argv[1])
+i = 0
+print("go", flush=True)
+while True:
+    i += 1
+    pr.update("t", segment=[0.0, float(i)], last={"i": i, "pad": "x" * (i % 5000)})
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("delay", [0.05, 0.13, 0.31, 0.52])
+def test_kill_9_never_corrupts(tmp_path, delay):
+    path = tmp_path / "p.json"
+    proc = subprocess.Popen(
+        [sys.executable, "-c", HAMMER, str(path)], stdout=subprocess.PIPE, text=True
+    )
+    assert proc.stdout.readline().strip() == "go"
+    deadline = time.time() + 10
+    while not path.exists() and time.time() < deadline:
+        time.sleep(0.005)
+    time.sleep(delay)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(10)
+    assert proc.returncode == -signal.SIGKILL
+    pr = Project(path)  # parses and validates: never half-written
+    e = pr.trial("t")
+    i = e["last"]["i"]
+    assert i >= 1 and e["segment"] == [0.0, float(i)]  # one consistent edit
+    assert e["last"]["pad"] == "x" * (i % 5000)

@@ -1,0 +1,139 @@
+"""``oidviz serve``: starts on loopback only, serves the GUI, stops on SIGTERM with a final .rrd."""
+
+from __future__ import annotations
+
+import signal
+import urllib.request
+
+import pytest
+
+pytest.importorskip("viser")
+psutil = pytest.importorskip("psutil")
+
+from .app_rrd import ServeProcess, generate  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    return generate(tmp_path_factory.mktemp("ds") / "d.h5", trials=2, seed=2)
+
+
+def _listening(pid: int) -> list[tuple[str, int, str]]:
+    procs = [psutil.Process(pid), *psutil.Process(pid).children(recursive=True)]
+    out = []
+    for p in procs:
+        for c in p.net_connections(kind="inet"):
+            if c.status == psutil.CONN_LISTEN:
+                out.append((c.laddr.ip, c.laddr.port, p.name()))
+    return out
+
+
+@pytest.mark.slow
+def test_serve_loopback_and_sigterm_finalises_rrd(dataset, tmp_path):
+    srv = ServeProcess(dataset, tmp_path / "sessions")
+    try:
+        listening = _listening(srv.proc.pid)
+        ports = {port for _, port, _ in listening}
+        # viser, rerun gRPC and the rerun web viewer: three listening sockets, all loopback.
+        assert len(ports) >= 3, listening
+        assert all(ip in ("127.0.0.1", "::1") for ip, _, _ in listening), listening
+        assert srv.url.startswith("http://127.0.0.1:")
+        with urllib.request.urlopen(srv.url, timeout=10) as r:
+            assert r.status == 200
+        with urllib.request.urlopen(srv.info["rerun"], timeout=10) as r:
+            assert r.status == 200  # the bundled (offline) web viewer
+        assert srv.info["project"].endswith("d.h5.oidviz.json")
+    finally:
+        code = srv.stop(signal.SIGTERM)
+    assert code == 0, "".join(srv.lines)
+    assert "stopped" in "".join(srv.lines)
+    from rerun.chunk import RrdReader
+
+    # .store() needs the footer/manifest (RrdReader docs: footer-less files are not
+    # supported there), so this passing shows the SIGTERM path finalised the file.
+    reader = RrdReader(str(srv.session_path))
+    assert reader.recordings()
+    reader.store()
+
+
+def test_missing_dataset_is_a_clear_error(tmp_path):
+    from oidviz.cli import main
+
+    assert main(["serve", str(tmp_path / "nope.h5")]) == 2
+
+
+@pytest.mark.slow
+def test_app_population_and_export_in_process(dataset, tmp_path):
+    import csv
+    import json
+    import shutil
+
+    from oidviz.app import compute
+    from oidviz.app.server import App
+
+    from .app_rrd import free_port, read_rrd
+
+    ds = tmp_path / "d.h5"
+    shutil.copy(dataset, ds)
+    app = App(
+        ds,
+        port=free_port(),
+        rerun_grpc_port=free_port(),
+        rerun_web_port=None,
+        sessions_dir=tmp_path / "s",
+    )
+    try:
+        assert app.url.startswith("http://127.0.0.1:")
+        tids = app.store.ids
+        for tid in tids:
+            data = app.store.get(tid)
+            res = compute.analyze(data, compute.default_settings(data))
+            app.remember_result(tid, res)
+            summ = compute.result_summary(res)
+            app.project.update(tid, curated=True, segment=summ["segment"], last=summ)
+        rows = app.update_population()
+        # Fig 15 rows: exactly the curated trials whose inverse gave weights (insect docs).
+        with_weights = [t for t in tids if app.results[t].relative_weights() is not None]
+        assert sorted(r["trial_id"] for r in rows) == sorted(with_weights)
+        jpath, cpath, _, _ = app.export_results()
+        doc = json.loads(jpath.read_text())
+        assert sorted(doc["trials"]) == sorted(tids)
+        table = list(csv.DictReader(cpath.open()))
+        assert [r["trial_id"] for r in table] == sorted(tids)
+        for r in table:
+            assert r["status"] == app.results[r["trial_id"]].status
+        assert jpath.parent == ds.parent and cpath.name == "d.h5.oidviz-results.csv"
+    finally:
+        app.close()
+    rrd = read_rrd(app.session.path)
+    assert "/population/v1/report" in rrd
+
+
+@pytest.mark.slow
+def test_viewer_dies_with_a_killed_server(dataset, tmp_path):
+    import time
+
+    srv = ServeProcess(dataset, tmp_path / "sessions")
+    kids = psutil.Process(srv.proc.pid).children(recursive=True)
+    assert kids, "the rerun web viewer runs as a child process"
+    srv.stop(signal.SIGKILL)
+    deadline = time.time() + 10
+    while time.time() < deadline and any(k.is_running() and k.status() != "zombie" for k in kids):
+        time.sleep(0.1)
+    assert not [k for k in kids if k.is_running() and k.status() != "zombie"]
+
+
+def test_taken_rerun_port_is_a_clear_error(dataset, tmp_path, capsys):
+    import socket
+
+    from oidviz.cli import main
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        code = main(
+            ["serve", str(dataset), "--rerun-port", str(port), "--sessions", str(tmp_path / "s")]
+        )
+    assert code == 2
+    assert f"--rerun-port: cannot listen on 127.0.0.1:{port}" in capsys.readouterr().err
