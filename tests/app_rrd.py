@@ -55,7 +55,7 @@ def settings_versions(rrd: dict, trial_id: str) -> dict[int, dict]:
     return found
 
 
-def generate(path: Path, trials: int = 2, seed: int = 1) -> Path:
+def generate(path: Path, trials: int = 2, seed: int = 1, tracking_noise: float = 1.0) -> Path:
     """A small synthetic dataset with straight segments and no escapes (``oidviz generate``)."""
     subprocess.run(
         [
@@ -71,6 +71,8 @@ def generate(path: Path, trials: int = 2, seed: int = 1) -> Path:
             "1",
             "--escape-fraction",
             "0",
+            "--tracking-noise-scale",
+            str(tracking_noise),
             "--out",
             str(path),
         ],

@@ -18,8 +18,9 @@ Each trial mimics one of the paper's 92 tracked sequences (Sect 4.2; facts.md): 
    * ``K_true = lqr(A, B, Q_TRUE, R_TRUE)`` with ``Q_TRUE = diag(1.8e4, 3.0e4, 0.13, 1.35)``
      and ``R_TRUE = diag(26, 257, 269)`` (SI units: m/s, m/s, rad/s, rad; rad). Closed-loop
      poles −2619, −293, −59 ± 13j s⁻¹ against Eq 27's −1172, −51, −24 and −0.015; inputs
-     a few degrees RMS (1–4° from the feedback alone in simulation; 3–8° before the escape
-     with the voluntary pitch manoeuvres). The largest weight is on w (then u). This design replaced a first one
+     a few degrees RMS (1–4° from the feedback alone in simulation; 3–8° before escapes
+     with the voluntary pitch manoeuvres). The largest weight is on w (then u). This design
+     replaced a first one
      (``Q = diag(Eq 31's Q̂ diagonal)``, ``R = 1e5·diag(Eq 31's R̂ diagonal)``, largest weight
      on q as the paper finds) because that controller's feedback was so weak (|K| ~ 0.02 rad
      per unit state; feedback ≈ motor noise in the inputs) that no method could recover it:

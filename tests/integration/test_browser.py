@@ -74,6 +74,22 @@ def shown_crop(page, trial_id: str, after_version: int = 0) -> tuple[int, tuple[
     return got
 
 
+def settled_crop(page, trial_id: str, after_version: int = 0) -> tuple[int, tuple[float, float]]:
+    """Like :func:`shown_crop`, but wait until no newer result arrives for 2 s.
+
+    A drag sends many intermediate crops; the worker computes whichever is latest when it
+    is free, so the first final result shown can be an intermediate one.
+    """
+    got = shown_crop(page, trial_id, after_version)
+    for _ in range(30):
+        page.wait_for_timeout(2000)
+        again = shown_crop(page, trial_id, got[0] - 1)
+        if again == got:
+            return got
+        got = again
+    raise AssertionError(f"results for {trial_id} did not settle: last {got}")
+
+
 def expected_summary(dataset, trial_id, crop):
     """What the worker must have logged for this crop, computed here independently."""
     from oidviz.app import compute
@@ -139,10 +155,12 @@ def test_pick_drag_crop_logs_new_qr(browser, small_dataset, tmp_path, artifacts)
         want = expected_summary(dataset, tid, tuple(got["crop"]))
         assert got["status"] == want["status"]
         np.testing.assert_allclose(got["K_hat"], want["K_hat"], rtol=1e-9, atol=1e-12)
-        # New Q̂/R̂ relative weights for the new crop (None when the inverse is infeasible:
-        # then the logged value says so and must match too).
-        assert got["QR"] == want["QR_diag_rel"] or np.allclose(
-            got["QR"]["Q"] + got["QR"]["R"], want["QR_diag_rel"]["Q"] + want["QR_diag_rel"]["R"]
+        # New Q̂/R̂ relative weights for the new crop, as computed independently here.
+        assert got["QR"] is not None and want["QR_diag_rel"] is not None, (got, want)
+        np.testing.assert_allclose(
+            got["QR"]["Q"] + got["QR"]["R"],
+            want["QR_diag_rel"]["Q"] + want["QR_diag_rel"]["R"],
+            rtol=1e-6,
         )
     assert not np.allclose(logged[version]["K_hat"], logged[version2]["K_hat"])
     rrd = read_rrd(srv.session_path)
@@ -165,8 +183,8 @@ def test_two_tabs_different_trials_at_once(browser, small_dataset, tmp_path):
         # Interleaved edits: both drags are in flight before either result is read.
         drag_thumb(pa, 1, 0.55)
         drag_thumb(pb, 0, 0.2)
-        va, crop_a = shown_crop(pa, t0)
-        vb, crop_b = shown_crop(pb, t1)
+        va, crop_a = settled_crop(pa, t0)
+        vb, crop_b = settled_crop(pb, t1)
         for page in (pa, pb):
             page.get_by_text("curated (use in population)").click()
         pa.get_by_role("button", name="save curation").click()
@@ -187,7 +205,7 @@ def test_two_tabs_different_trials_at_once(browser, small_dataset, tmp_path):
     assert ea["curated"] and eb["curated"]
     assert ea["settings"]["crop"] == pytest.approx(list(crop_a), abs=6e-4)
     assert eb["settings"]["crop"] == pytest.approx(list(crop_b), abs=6e-4)
-    assert ea["segment"] is not None and eb["segment"] is not None
+    assert ea["segment"] is not None and eb["segment"] is not None, (ea, eb)
 
 
 def test_bad_input_shows_message_and_server_survives(browser, small_dataset, tmp_path):
