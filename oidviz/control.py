@@ -17,6 +17,8 @@ from scipy import signal
 
 __all__ = [
     "LQRError",
+    "check_matrix",
+    "check_system",
     "lqr",
     "is_stabilizable",
     "is_hurwitz",
@@ -39,7 +41,11 @@ class LQRError(ValueError):
     """The LQR problem is ill-posed; the message names the failing condition."""
 
 
-def _finite_matrix(name: str, M, shape=None) -> np.ndarray:
+def check_matrix(name: str, M, shape=None) -> np.ndarray:
+    """``M`` as a finite 2-D float array (1-D and scalars promoted to one row).
+
+    Raises ``ValueError`` naming ``name`` for a wrong shape or NaN/Inf.
+    """
     M = np.atleast_2d(np.asarray(M, dtype=float))
     if M.ndim != 2:
         raise ValueError(f"{name}: expected a 2-D matrix, got shape {M.shape}")
@@ -48,6 +54,18 @@ def _finite_matrix(name: str, M, shape=None) -> np.ndarray:
     if not np.all(np.isfinite(M)):
         raise ValueError(f"{name}: contains NaN or Inf")
     return M
+
+
+def check_system(A, B) -> tuple[np.ndarray, np.ndarray]:
+    """Validate a state-space pair: A square (n, n), B (n, p); a 1-D B is one column."""
+    A = check_matrix("A", A)
+    n = A.shape[0]
+    if A.shape != (n, n):
+        raise ValueError(f"A: must be square, got shape {A.shape}")
+    B = check_matrix("B", np.reshape(B, (n, -1)) if np.ndim(B) == 1 else B)
+    if B.shape[0] != n:
+        raise ValueError(f"B: expected {n} rows, got shape {B.shape}")
+    return A, B
 
 
 def is_hurwitz(A: np.ndarray, margin: float = 0.0) -> bool:
@@ -128,16 +146,10 @@ def lqr(A, B, Q, R) -> tuple[np.ndarray, np.ndarray]:
     ----------
     Faruque et al. 2018, Sect 3.5 (LQR control problem); Eq 19–20.
     """
-    A = _finite_matrix("A", A)
-    n = A.shape[0]
-    if A.shape != (n, n):
-        raise ValueError(f"A: must be square, got shape {A.shape}")
-    B = _finite_matrix("B", np.reshape(B, (n, -1)) if np.ndim(B) == 1 else B)
-    if B.shape[0] != n:
-        raise ValueError(f"B: expected {n} rows, got shape {B.shape}")
-    p = B.shape[1]
-    Q = _finite_matrix("Q", Q, (n, n))
-    R = _finite_matrix("R", np.atleast_2d(R), (p, p))
+    A, B = check_system(A, B)
+    n, p = B.shape
+    Q = check_matrix("Q", Q, (n, n))
+    R = check_matrix("R", R, (p, p))
     Q = check_symmetric_psd("Q", Q, strict=False)
     R = check_symmetric_psd("R", R, strict=True)
     bad = uncontrollable_unstable_modes(A, B)

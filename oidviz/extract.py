@@ -13,6 +13,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from oidviz.control import check_matrix, check_system
+
 __all__ = ["GainResult", "extract_gain"]
 
 
@@ -45,17 +47,6 @@ class GainResult:
     rank_B: int
 
 
-def _matrix(name, M, shape=None):
-    M = np.asarray(M, dtype=float)
-    if M.ndim != 2:
-        raise ValueError(f"{name}: expected a 2-D matrix, got shape {M.shape}")
-    if shape is not None and M.shape != shape:
-        raise ValueError(f"{name}: expected shape {shape}, got {M.shape}")
-    if not np.all(np.isfinite(M)):
-        raise ValueError(f"{name}: contains NaN or Inf")
-    return M
-
-
 def extract_gain(A, B, A_cl) -> GainResult:
     """Extract K̂ from ``A_cl = A − B K`` in the least-squares sense (Eq 7–8).
 
@@ -81,14 +72,9 @@ def extract_gain(A, B, A_cl) -> GainResult:
     ----------
     Faruque et al. 2018, Eq 4–8.
     """
-    A = _matrix("A", A)
+    A, B = check_system(A, B)
     n = A.shape[0]
-    if A.shape != (n, n):
-        raise ValueError(f"A: must be square, got shape {A.shape}")
-    B = _matrix("B", np.reshape(B, (n, -1)) if np.ndim(B) == 1 else B)
-    if B.shape[0] != n:
-        raise ValueError(f"B: expected {n} rows, got shape {B.shape}")
-    A_cl = _matrix("A_cl", A_cl, (n, n))
+    A_cl = check_matrix("A_cl", A_cl, (n, n))
     D = A - A_cl
     K, _, rank, _ = np.linalg.lstsq(B, D, rcond=None)
     res = float(np.linalg.norm(B @ K - D, "fro"))

@@ -51,7 +51,13 @@ import cvxpy as cp
 import numpy as np
 from scipy import optimize
 
-from oidviz.control import LQRError, lqr, uncontrollable_unstable_modes
+from oidviz.control import (
+    LQRError,
+    check_matrix,
+    check_system,
+    lqr,
+    uncontrollable_unstable_modes,
+)
 
 __all__ = [
     "InverseLQRResult",
@@ -108,19 +114,6 @@ class InverseLQRResult:
     conditions: dict = field(default_factory=dict)
     solver_stats: dict = field(default_factory=dict)
     S: np.ndarray | None = None
-
-
-def _matrix(name, M, shape=None):
-    M = np.asarray(M, dtype=float)
-    if M.ndim == 1 and name == "K":
-        M = M[None, :]
-    if M.ndim != 2:
-        raise ValueError(f"{name}: expected a 2-D matrix, got shape {M.shape}")
-    if shape is not None and M.shape != shape:
-        raise ValueError(f"{name}: expected shape {shape}, got {M.shape}")
-    if not np.all(np.isfinite(M)):
-        raise ValueError(f"{name}: contains NaN or Inf")
-    return M
 
 
 def necessary_conditions(A, B, K) -> dict[str, tuple[bool, str]]:
@@ -221,27 +214,7 @@ class InverseLQRProblem:
 
     def solve(self, A, B, K) -> tuple[str, dict, tuple | None]:
         """Solve for (A, B, K); returns (cvxpy status, stats, (P, Q, R) or None)."""
-        with self.lock:
-            self.A.value, self.B.value, self.K.value = A, B, K
-            self.BK.value = B @ K
-            t0 = time.perf_counter()
-            try:
-                with warnings.catch_warnings():
-                    # "Solution may be inaccurate": the status says so and every
-                    # candidate is verified by a forward LQR solve.
-                    warnings.simplefilter("ignore", UserWarning)
-                    self.problem.solve(solver=cp.CLARABEL)
-                status = self.problem.status
-            except cp.error.SolverError as exc:
-                status = f"solver_error: {exc}"
-            stats = _stats(self.problem, time.perf_counter() - t0, status)
-            if status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and self.P.value is not None:
-                return (
-                    status,
-                    stats,
-                    (self.P.value.copy(), self.Q.value.copy(), self.R.value.copy()),
-                )
-            return status, stats, None
+        return _solve_dpp(self, A, B, K, (self.P, self.Q, self.R))
 
 
 class _CrossTermProblem:
@@ -269,27 +242,28 @@ class _CrossTermProblem:
         self.lock = threading.Lock()
 
     def solve(self, A, B, K):
-        with self.lock:
-            self.A.value, self.B.value, self.K.value = A, B, K
-            self.BK.value = B @ K
-            t0 = time.perf_counter()
-            try:
-                with warnings.catch_warnings():
-                    # "Solution may be inaccurate": the status says so and every
-                    # candidate is verified by a forward LQR solve.
-                    warnings.simplefilter("ignore", UserWarning)
-                    self.problem.solve(solver=cp.CLARABEL)
-                status = self.problem.status
-            except cp.error.SolverError as exc:
-                status = f"solver_error: {exc}"
-            stats = _stats(self.problem, time.perf_counter() - t0, status)
-            if status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and self.Q.value is not None:
-                return (
-                    status,
-                    stats,
-                    (self.Q.value.copy(), self.R.value.copy(), self.S.value.copy()),
-                )
-            return status, stats, None
+        """Solve for (A, B, K); returns (cvxpy status, stats, (Q, R, S) or None)."""
+        return _solve_dpp(self, A, B, K, (self.Q, self.R, self.S))
+
+
+def _solve_dpp(prob, A, B, K, outputs) -> tuple[str, dict, tuple | None]:
+    """Set the parameters of a built problem, re-solve it with Clarabel, copy ``outputs``."""
+    with prob.lock:
+        prob.A.value, prob.B.value, prob.K.value = A, B, K
+        prob.BK.value = B @ K
+        t0 = time.perf_counter()
+        try:
+            with warnings.catch_warnings():
+                # "Solution may be inaccurate": the status says so and every
+                # candidate is verified by a forward LQR solve.
+                warnings.simplefilter("ignore", UserWarning)
+                prob.problem.solve(solver=cp.CLARABEL)
+            status = prob.problem.status
+        except cp.error.SolverError as exc:
+            status = f"solver_error: {exc}"
+        stats = _stats(prob.problem, time.perf_counter() - t0, status)
+        ok = status in (cp.OPTIMAL, cp.OPTIMAL_INACCURATE) and outputs[0].value is not None
+        return status, stats, (tuple(v.value.copy() for v in outputs) if ok else None)
 
 
 def _stats(problem: cp.Problem, wall: float, status: str) -> dict:
@@ -483,15 +457,9 @@ def inverse_lqr(
     """
     if objective not in OBJECTIVES:
         raise ValueError(f"objective: unknown '{objective}'; choose one of {OBJECTIVES}")
-    A = _matrix("A", A)
-    n = A.shape[0]
-    if A.shape != (n, n):
-        raise ValueError(f"A: must be square, got shape {A.shape}")
-    B = _matrix("B", np.reshape(B, (n, -1)) if np.ndim(B) == 1 else B)
-    if B.shape[0] != n:
-        raise ValueError(f"B: expected {n} rows, got shape {B.shape}")
-    p = B.shape[1]
-    K = _matrix("K", K, (p, n))
+    A, B = check_system(A, B)
+    n, p = B.shape
+    K = check_matrix("K", K, (p, n))
 
     cond = necessary_conditions(A, B, K)
     for name in ("stabilisable", "closed_loop_hurwitz"):

@@ -55,7 +55,9 @@ def settings_versions(rrd: dict, trial_id: str) -> dict[int, dict]:
     return found
 
 
-def generate(path: Path, trials: int = 2, seed: int = 1, tracking_noise: float = 1.0) -> Path:
+def generate(
+    path: Path, trials: int = 2, seed: int = 1, tracking_noise: float = 1.0, dropouts: float = 2.0
+) -> Path:
     """A small synthetic dataset with straight segments and no escapes (``oidviz generate``)."""
     subprocess.run(
         [
@@ -73,6 +75,8 @@ def generate(path: Path, trials: int = 2, seed: int = 1, tracking_noise: float =
             "0",
             "--tracking-noise-scale",
             str(tracking_noise),
+            "--dropout-rate",
+            str(dropouts),
             "--out",
             str(path),
         ],

@@ -42,11 +42,13 @@ def artifacts() -> Path:
 def small_dataset(tmp_path_factory) -> Path:
     """Two synthetic trials with straight segments (``oidviz generate``).
 
-    Seed 2 without tracking noise: at the default noise the insect inverse is mostly
-    "infeasible" (no Q̂/R̂ at all), while here trial 1 gives weights for both crops the
-    browser test drags to ("optimal", then "approximate"; measured 2026-12-13), so the test
-    reads real Q̂/R̂ values back from the .rrd.
+    Seed 3 without tracking noise or dropouts: at the default noise the insect inverse is
+    mostly "infeasible" (no Q̂/R̂ at all); here trial 1 gives weights for most crops (about
+    60% of those near the ones the browser test drags to, measured 2026-12-13), and the test
+    picks crops whose neighbourhood gives weights, so it reads real Q̂/R̂ back from the .rrd.
     """
     from ..app_rrd import generate
 
-    return generate(tmp_path_factory.mktemp("ds") / "d.h5", trials=2, seed=2, tracking_noise=0.0)
+    return generate(
+        tmp_path_factory.mktemp("ds") / "d.h5", trials=2, seed=3, tracking_noise=0.0, dropouts=0.0
+    )

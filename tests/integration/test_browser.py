@@ -113,6 +113,32 @@ def expected_summary(dataset, trial_id, crop):
     return compute.result_summary(compute.analyze(data, s))
 
 
+def crop_fractions_with_weights(dataset, trial_id) -> tuple[float, float]:
+    """Slider fractions (end, start) whose crops, and crops 4 ms either side, all give Q̂/R̂.
+
+    The drag lands within a few pixels of the target, and with this synthetic trial about
+    40% of crops give no weights (the inverse is infeasible), so aim where it is robust.
+    """
+    from oidviz.io import load_trial
+
+    t = load_trial(dataset, trial_id).t
+    t0, t1 = float(t[0]), float(t[-1])
+    auto = expected_summary(dataset, trial_id, None)["segment"]
+
+    def has_weights(crop):
+        return expected_summary(dataset, trial_id, crop)["QR_diag_rel"] is not None
+
+    for fe in (0.62, 0.58, 0.66, 0.55, 0.7, 0.52):
+        e = t0 + fe * (t1 - t0)
+        if not all(has_weights((auto[0], e + d)) for d in (-0.004, 0.0, 0.004)):
+            continue
+        for fs in (0.15, 0.2, 0.1, 0.25, 0.3):
+            s = t0 + fs * (t1 - t0)
+            if s < e - 0.06 and all(has_weights((s + d, e)) for d in (-0.004, 0.0, 0.004)):
+                return fe, fs
+    pytest.fail(f"no crop pair of {trial_id} gives Q̂/R̂ robustly; regenerate the test dataset")
+
+
 def copy_dataset(src, tmp_path):
     dst = tmp_path / src.name
     shutil.copy(src, dst)
@@ -124,15 +150,16 @@ def test_pick_drag_crop_logs_new_qr(browser, small_dataset, tmp_path, artifacts)
     from oidviz.io import read_summary
 
     tid = read_summary(dataset)[1]["trial_id"]
+    f_end, f_start = crop_fractions_with_weights(dataset, tid)
     srv = ServeProcess(dataset, tmp_path / "sessions")
     try:
         ctx, page = open_app(browser, srv.url)
         pick_trial(page, tid)
-        drag_thumb(page, 1, 0.62)
+        drag_thumb(page, 1, f_end)
         version, crop = shown_crop(page, tid)
         page.screenshot(path=str(artifacts / "app-crop.png"), full_page=True)
         # A second drag: a newer version for another crop.
-        drag_thumb(page, 0, 0.15)
+        drag_thumb(page, 0, f_start)
         version2, crop2 = shown_crop(page, tid, after_version=version)
         # Micro-quadrotor page: R = 10 makes the design diag(Q)/R = [1, 1, 0.5, 0.1, 0.1]
         # (Eq 19's Q over the new R, analytic), recomputed live.
