@@ -7,17 +7,11 @@ from pathlib import Path
 
 import pytest
 
+# facts.md: the flags that make Debian's chromium run headless here (software WebGL);
+# the same list the screenshot tool uses.
+from oidviz.app.screenshot import CHROMIUM_ARGS
+
 CHROMIUM = Path(os.environ.get("OIDVIZ_CHROMIUM", "/usr/bin/chromium"))
-# facts.md: the flags that make Debian's chromium run headless here (software WebGL).
-CHROMIUM_ARGS = [
-    "--headless",
-    "--no-sandbox",
-    "--disable-gpu",
-    "--disable-background-networking",
-    "--disable-component-update",
-    "--disable-sync",
-    "--no-first-run",
-]
 ARTIFACTS = Path(__file__).resolve().parents[2] / "test-artifacts"
 
 
