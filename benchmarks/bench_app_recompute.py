@@ -64,27 +64,12 @@ def bench_recompute(dataset: Path, repeats: int, seed: int = 0) -> dict:
     session = RerunSession(tmp, grpc_port=free_port(), web_port=None)
     data = store.get(tid)
     log_trial_kinematics(session, data)
-    base = compute.default_settings(data)
     t_end = float(data.trial.t[-1])
     rng = np.random.default_rng(seed)
     fast_times: list[float] = []
 
     def one(d, crop):
-        s = compute.make_settings(
-            base,
-            d,
-            pitch_tol_deg=12.0,
-            speed_tol_frac=0.10,
-            yaw_rate_max_deg_s=650.0,
-            min_wingbeats=20.0,
-            crop=crop,
-            filter_kind="matched",
-            filter_periods=1.0,
-            cutoff_hz=50.0,
-            order=4,
-            plant="eq26",
-            objective="max_diagonal",
-        )
+        s = compute.gui_default_settings(d, crop)
         t_start = time.perf_counter()
         fast = {}
 
@@ -125,7 +110,6 @@ def bench_recompute(dataset: Path, repeats: int, seed: int = 0) -> dict:
         if r0.inverse is not None and r0.Q_hat is not None:
             slow_tid, slow_status = info["trial_id"], r0.status
             log_trial_kinematics(session, d)
-            base = compute.default_settings(d)
             fast_times.clear()
             for _ in range(max(5, repeats // 6)):
                 t0 = time.perf_counter()

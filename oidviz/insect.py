@@ -514,13 +514,11 @@ def _analyze(prep, settings, timings, base, inverse: bool = True) -> TrialResult
         i0, i1 = i0 + int(longest[0]), i0 + int(longest[-1]) + 1
         sl = slice(i0, i1)
         common["segment"] = (float(t[i0]), float(t[i1 - 1]))
-        common["reason_note"] = None
     ts = t[sl] - t[i0]
     xs_abs, us_abs = fx.y[sl], fu.y[sl]
     u0 = float(np.mean(xs_abs[:, 0]))
     xs = xs_abs - xs_abs.mean(0)
     us = us_abs - us_abs.mean(0)
-    common.pop("reason_note", None)
     tic = time.perf_counter()
     plant = resolve_plant(settings.plant, u0)
     timings["plant_s"] = time.perf_counter() - tic
@@ -531,7 +529,7 @@ def _analyze(prep, settings, timings, base, inverse: bool = True) -> TrialResult
     timings["direct_s"] = time.perf_counter() - tic
     # Route 2: the paper's — identify A_cl, then Eq 7.
     tic = time.perf_counter()
-    K_cl, rel_res = None, float("nan")
+    K_cl, rel_res, cl_error = None, float("nan"), ""
     try:
         ident = identify(
             ts,
@@ -545,7 +543,7 @@ def _analyze(prep, settings, timings, base, inverse: bool = True) -> TrialResult
         gain = extract_gain(plant.A, plant.B, ident.A_cl)
         K_cl, rel_res = gain.K, gain.relative_residual
     except ValueError as exc:
-        common["closed_loop_error"] = str(exc)
+        cl_error = f"closed-loop route failed: {exc}"
     timings["closed_loop_s"] = time.perf_counter() - tic
     K_hat = K_direct if settings.route == "direct" or K_cl is None else K_cl
     route = "direct" if K_hat is K_direct else "closed_loop"
@@ -564,10 +562,11 @@ def _analyze(prep, settings, timings, base, inverse: bool = True) -> TrialResult
         x_sim, fit = None, None
     if not inverse:
         return TrialResult(
-            tid, "preview", "fast stages done; inverse LQR running", u0=u0, fit_pct=fit,
+            tid, "preview", "; ".join(r for r in ("fast stages done; inverse LQR running",
+                                                  cl_error) if r), u0=u0, fit_pct=fit,
             route=route, K_hat=K_hat, K_direct=K_direct, K_closed_loop=K_cl, K_distance=K_dist,
             gain_relative_residual=rel_res, t_seg=t[sl], x_seg=xs, u_seg=us, x_sim=x_sim,
-            **{k: v for k, v in common.items() if k != "closed_loop_error"})
+            **common)
     tic = time.perf_counter()
     inv = inverse_lqr(plant.A, plant.B, K_hat, objective=settings.objective)
     timings["inverse_s"] = time.perf_counter() - tic
@@ -582,15 +581,13 @@ def _analyze(prep, settings, timings, base, inverse: bool = True) -> TrialResult
             K_error_closed_loop=None if K_cl is None else _rel_err(K_cl, K_true),
         )
     status = {"optimal": "ok"}.get(inv.status, inv.status)
-    reason = inv.reason
-    if warning:
-        reason = (reason + "; " if reason else "") + warning
+    # Everything a user should know, in one line: inverse, crop, the paper's route.
+    reason = "; ".join(r for r in (inv.reason, warning, cl_error) if r)
     ci = {}
     if settings.bootstrap > 0:
         tic = time.perf_counter()
         ci = _bootstrap(plant, xs, us, fs, fwb, settings)
         timings["bootstrap_s"] = time.perf_counter() - tic
-    common.pop("closed_loop_error", None)
     return TrialResult(
         tid,
         status,

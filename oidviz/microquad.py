@@ -14,7 +14,6 @@ import numpy as np
 from oidviz.control import (
     lqr,
     noisy_chirp_reference,
-    position_tracking_E,
     simulate_closed_loop,
     square_wave_reference,
     time_vector,
@@ -181,7 +180,6 @@ def run_microquad(
         objective=objective,
         validation_data=(tv, xv, rv),
     )
-    assert np.allclose(result.identification.E, position_tracking_E())
     return MicroquadCase(
         K_true, np.diag(Q) / R[0, 0], result, t, x_true, x_meas, r, float(noise), int(seed)
     )

@@ -27,21 +27,7 @@ def dataset(tmp_path_factory):
 
 
 def _settings(data, crop):
-    return compute.make_settings(
-        compute.default_settings(data),
-        data,
-        pitch_tol_deg=12.0,
-        speed_tol_frac=0.1,
-        yaw_rate_max_deg_s=650.0,
-        min_wingbeats=20.0,
-        crop=crop,
-        filter_kind="matched",
-        filter_periods=1.0,
-        cutoff_hz=50.0,
-        order=4,
-        plant="eq26",
-        objective="max_diagonal",
-    )
+    return compute.gui_default_settings(data, crop)
 
 
 @pytest.mark.slow

@@ -193,6 +193,29 @@ def default_settings(data: TrialData | None = None):
     return insect().AnalysisSettings()
 
 
+#: The GUI's initial values in edge units (degrees, fractions, Hz): the paper's criteria
+#: (Sect 4.2), the minimum length of :class:`oidviz.segments.SegmentCriteria`, the matched
+#: filter, the Eq 26 plant. The server's widgets start from these; tests and benchmarks that
+#: reproduce what the worker computes build their settings from them too.
+GUI_DEFAULTS = {
+    "pitch_tol_deg": 12.0,
+    "speed_tol_frac": 0.10,
+    "yaw_rate_max_deg_s": 650.0,
+    "min_wingbeats": 20.0,
+    "filter_kind": "matched",
+    "filter_periods": 1.0,
+    "cutoff_hz": 50.0,
+    "order": 4,
+    "plant": "eq26",
+    "objective": "max_diagonal",
+}
+
+
+def gui_default_settings(data: TrialData, crop: tuple[float, float] | None = None):
+    """Settings as the GUI builds them from :data:`GUI_DEFAULTS`, with ``crop``."""
+    return make_settings(default_settings(data), data, crop=crop, **GUI_DEFAULTS)
+
+
 def make_settings(
     base,
     data: TrialData,

@@ -355,16 +355,32 @@ class ClientUI:
                 self.gui_trial_info = gui.add_markdown("")
             with gui.add_folder("Segment criteria"):
                 self.gui_pitch_tol = gui.add_number(
-                    "pitch tol (deg)", 12.0, min=0.1, max=90.0, step=0.5
+                    "pitch tol (deg)",
+                    compute.GUI_DEFAULTS["pitch_tol_deg"],
+                    min=0.1,
+                    max=90.0,
+                    step=0.5,
                 )
                 self.gui_speed_tol = gui.add_number(
-                    "speed tol (frac)", 0.10, min=0.005, max=1.0, step=0.005
+                    "speed tol (frac)",
+                    compute.GUI_DEFAULTS["speed_tol_frac"],
+                    min=0.005,
+                    max=1.0,
+                    step=0.005,
                 )
                 self.gui_yaw_max = gui.add_number(
-                    "yaw-rate max (deg/s)", 650.0, min=1.0, max=20000.0, step=10.0
+                    "yaw-rate max (deg/s)",
+                    compute.GUI_DEFAULTS["yaw_rate_max_deg_s"],
+                    min=1.0,
+                    max=20000.0,
+                    step=10.0,
                 )
                 self.gui_min_wb = gui.add_number(
-                    "min wingbeats", 20.0, min=0.0, max=500.0, step=1.0
+                    "min wingbeats",
+                    compute.GUI_DEFAULTS["min_wingbeats"],
+                    min=0.0,
+                    max=500.0,
+                    step=1.0,
                 )
                 self.gui_segment = gui.add_markdown("automatic segment: —")
                 with gui.add_folder("candidates", expand_by_default=False):
@@ -377,13 +393,23 @@ class ClientUI:
                 self.gui_crop_warning = gui.add_markdown("")
             with gui.add_folder("Filter"):
                 self.gui_filter = gui.add_dropdown(
-                    "filter", list(compute.FILTER_KINDS), initial_value="matched"
+                    "filter",
+                    list(compute.FILTER_KINDS),
+                    initial_value=compute.GUI_DEFAULTS["filter_kind"],
                 )
                 self.gui_periods = gui.add_number(
-                    "window (wingbeats)", 1.0, min=0.1, max=20.0, step=0.1
+                    "window (wingbeats)",
+                    compute.GUI_DEFAULTS["filter_periods"],
+                    min=0.1,
+                    max=20.0,
+                    step=0.1,
                 )
-                self.gui_cutoff = gui.add_number("cutoff (Hz)", 50.0, min=0.1, max=3000.0, step=1.0)
-                self.gui_order = gui.add_number("order", 4, min=1, max=10, step=1)
+                self.gui_cutoff = gui.add_number(
+                    "cutoff (Hz)", compute.GUI_DEFAULTS["cutoff_hz"], min=0.1, max=3000.0, step=1.0
+                )
+                self.gui_order = gui.add_number(
+                    "order", compute.GUI_DEFAULTS["order"], min=1, max=10, step=1
+                )
             with gui.add_folder("Plant and inverse LQR"):
                 self.gui_plant = gui.add_dropdown(
                     "plant", list(PLANT_LABELS), initial_value="Eq 26 (paper)"
@@ -391,7 +417,7 @@ class ClientUI:
                 self.gui_plant_path = gui.add_text("plant file", "")
                 self.gui_plant_upload = gui.add_upload_button("upload plant file (.json/.toml)")
                 self.gui_objective = gui.add_dropdown(
-                    "objective", list(OBJECTIVES), initial_value=OBJECTIVES[0]
+                    "objective", list(OBJECTIVES), initial_value=compute.GUI_DEFAULTS["objective"]
                 )
                 self.gui_route = gui.add_dropdown(
                     "K̂ route", list(compute.ROUTES), initial_value=compute.ROUTES[0]

@@ -95,21 +95,7 @@ def expected_summary(dataset, trial_id, crop):
     from oidviz.app import compute
 
     data = compute.TrialStore(dataset).get(trial_id)
-    s = compute.make_settings(
-        compute.default_settings(data),
-        data,
-        pitch_tol_deg=12.0,
-        speed_tol_frac=0.1,
-        yaw_rate_max_deg_s=650.0,
-        min_wingbeats=20.0,
-        crop=crop,
-        filter_kind="matched",
-        filter_periods=1.0,
-        cutoff_hz=50.0,
-        order=4,
-        plant="eq26",
-        objective="max_diagonal",
-    )
+    s = compute.gui_default_settings(data, crop)
     return compute.result_summary(compute.analyze(data, s))
 
 
