@@ -560,16 +560,6 @@ def _analyze(prep, settings, timings, base, inverse: bool = True) -> TrialResult
         fit = fit_percent(xs, x_sim)
     else:  # an unstable closed loop diverges; a fit % would be meaningless
         x_sim, fit = None, None
-    if not inverse:
-        return TrialResult(
-            tid, "preview", "; ".join(r for r in ("fast stages done; inverse LQR running",
-                                                  cl_error) if r), u0=u0, fit_pct=fit,
-            route=route, K_hat=K_hat, K_direct=K_direct, K_closed_loop=K_cl, K_distance=K_dist,
-            gain_relative_residual=rel_res, t_seg=t[sl], x_seg=xs, u_seg=us, x_sim=x_sim,
-            **common)
-    tic = time.perf_counter()
-    inv = inverse_lqr(plant.A, plant.B, K_hat, objective=settings.objective)
-    timings["inverse_s"] = time.perf_counter() - tic
     truth = {}
     gt = getattr(prep.trial, "ground_truth", None)
     if gt is not None:
@@ -580,6 +570,29 @@ def _analyze(prep, settings, timings, base, inverse: bool = True) -> TrialResult
             K_error_direct=_rel_err(K_direct, K_true),
             K_error_closed_loop=None if K_cl is None else _rel_err(K_cl, K_true),
         )
+    if not inverse:
+        return TrialResult(
+            tid,
+            "preview",
+            "; ".join(r for r in ("fast stages done; inverse LQR running", cl_error) if r),
+            u0=u0,
+            fit_pct=fit,
+            route=route,
+            K_hat=K_hat,
+            K_direct=K_direct,
+            K_closed_loop=K_cl,
+            K_distance=K_dist,
+            gain_relative_residual=rel_res,
+            t_seg=t[sl],
+            x_seg=xs,
+            u_seg=us,
+            x_sim=x_sim,
+            **truth,
+            **common,
+        )
+    tic = time.perf_counter()
+    inv = inverse_lqr(plant.A, plant.B, K_hat, objective=settings.objective)
+    timings["inverse_s"] = time.perf_counter() - tic
     status = {"optimal": "ok"}.get(inv.status, inv.status)
     # Everything a user should know, in one line: inverse, crop, the paper's route.
     reason = "; ".join(r for r in (inv.reason, warning, cl_error) if r)

@@ -214,13 +214,24 @@ def test_eq3_structure_fixed_entries(built):
     np.testing.assert_array_equal(built.B[3], [0, 0, 0])
 
 
+# Why three signs differ at the default (full, moment-balanced) trim: measured by
+# benchmarks/qs_sign_study.py (hinge height, beta_c / phi_off / w sign conventions, Phi as
+# amplitude or peak-to-peak, mirrored wingbeat data, body pitch and u0). No sign convention
+# explains them; the linearisation point does. The tests after this one pin those findings.
 _KNOWN_SIGN_DIFFERENCES = {
-    "Z_u": "forward speed raises the mean lift of the measured wingbeat in our model "
-    "(-0.89 vs Eq 26's +0.119, which is 3% of |Z_w|)",
-    "X_phioff": "about 0 at full trim (-0.0043 vs +0.377); positive with trim_mode='forces'",
-    "M_Phi": "with the pitch moment trimmed to zero, scaling the stroke barely moves the "
-    "centre of pressure (-1844 vs +31066); Eq 26's sign (2 M / Phi for an untrimmed nose-up "
-    "moment) is reproduced with trim_mode='forces' (+5199)",
+    "Z_u": "speed-dependent, not a convention: our Z_u is +0.15 at hover and changes sign at "
+    "u0 ~ 0.05 m/s (forward speed raises the dynamic pressure of the forward stroke more than "
+    "the inflow through the forward-tilted stroke plane removes lift); -0.89 at u0 = 0.368 vs "
+    "Eq 26's +0.119 (3% of |Z_w|). Only a w-up convention flips it, and that breaks Z_Phi "
+    "and M_w",
+    "X_phioff": "near zero at a moment-balanced trim (-0.004 vs +0.377): the trim puts the "
+    "stroke at phi_off ~ 0, where the offset derivative of X is close to symmetric; it is "
+    "+0.61 at the measured phi_off (trim_mode='forces')",
+    "M_Phi": "set by the pitch moment left at the linearisation point: -1844 at M = 0 (centre "
+    "of pressure shift only) vs Eq 26's +31066; positive once phi_off is about 4 deg or more "
+    "ahead of the moment trim, +5212 at the measured offset (trim_mode='forces'). Eq 26's "
+    "M_Phi/M_phioff = 0.53 rad implies a point ~17 deg ahead of moment trim; the measured "
+    "wingbeat is 14.6 deg ahead",
 }
 
 
@@ -242,6 +253,56 @@ def test_free_entry_sign_matches_eq26(built, name):
     else:
         i, j = aero.EQ3_FREE_B[name]
         assert np.sign(built.B[i, j]) == np.sign(eq26.B[i, j])
+
+
+def _free(res, name):
+    if name in aero.EQ3_FREE_A:
+        return res.A[aero.EQ3_FREE_A[name]]
+    return res.B[aero.EQ3_FREE_B[name]]
+
+
+@pytest.fixture(scope="module")
+def built_forces():
+    return aero.build_qs_plant(aero.QSModel(), 0.368, trim_mode="forces")
+
+
+def test_phioff_and_Phi_signs_follow_the_linearisation_point(built, built_forces):
+    # Eq 26 signs of X_phioff (+) and M_Phi (+) vs the pitch moment at the linearisation point
+    # (benchmarks/qs_sign_study.py [2]). At the moment-balanced trim both are small residues
+    # (X_phioff << X_beta ~ g, |M_Phi| << M_phioff), so their sign carries no information ...
+    assert abs(_free(built, "X_phioff")) < 0.01 * abs(built.B[0, 1])
+    assert abs(_free(built, "M_Phi")) < 0.15 * abs(_free(built, "M_phioff"))
+    # ... at the measured stroke offset (nose-up moment left) both have Eq 26's sign
+    eq26 = drosophila_hydei()
+    assert built_forces.trim.residual[2] > 0  # nose-up moment left unbalanced
+    for name in ("X_phioff", "M_Phi"):
+        i, j = aero.EQ3_FREE_B[name]
+        assert np.sign(_free(built_forces, name)) == np.sign(eq26.B[i, j]), name
+
+
+def test_Zu_sign_depends_on_forward_speed():
+    # Eq 26: Z_u = +0.119. Our Z_u has that sign near hover only and falls with u0
+    # (benchmarks/qs_sign_study.py [1]); a speed effect, not a sign convention.
+    zu = [
+        aero.build_qs_plant(aero.QSModel(n_phases=100), u0, trim_mode="forces").A[1, 0]
+        for u0 in (0.0, 0.1, 0.368)
+    ]
+    assert zu[0] > 0
+    assert zu[0] > zu[1] > zu[2]
+    assert zu[2] < 0
+
+
+def test_hinge_above_centre_of_mass_gives_eq26_M_u_sign():
+    # Eq 26: M_u = +6281 (nose-up with speed): the extra backward force of a speed increase
+    # (X_u < 0) acts above the centre of mass. At fixed kinematics (measured phi_off, forces
+    # trimmed) the sign follows the hinge height: dorsal (+0.1477 L, our z_b dorsal, i.e. the
+    # lab's -0.1477 in its z-down body-model frame) matches, ventral does not.
+    def M_u(z):
+        model = aero.QSModel(morphology=aero.Morphology(hinge=(0.2021, 0.1055, z)), n_phases=100)
+        return aero.build_qs_plant(model, 0.368, trim_mode="forces").A[2, 0]
+
+    assert M_u(0.1477) > 0 > M_u(-0.1477)
+    assert np.sign(M_u(0.1477)) == np.sign(drosophila_hydei().A[2, 0])
 
 
 def _eigen_structure(ev):

@@ -217,6 +217,33 @@ def test_config_validation_names_field():
         SynthConfig(straight_fraction=1.5)
     with pytest.raises(ValueError, match="tracking_noise_scale"):
         SynthConfig(tracking_noise_scale=-1)
+    with pytest.raises(ValueError, match="tracking_tau_body_s"):
+        SynthConfig(tracking_tau_body_s=0.0)
+    with pytest.raises(ValueError, match="straight_wingbeats"):
+        SynthConfig(straight_wingbeats=(70, 57))
+
+
+def test_body_error_time_constant_changes_only_the_body_error():
+    """tracking_tau_body_s: same truth and wings; a slower error has smaller frame-to-frame
+    changes (AR(1): RMS of the first difference ∝ sqrt(1 − exp(−dt/τ)))."""
+    a = generate_trial(4, 1, SynthConfig(), straight=True)
+    b = generate_trial(4, 1, SynthConfig(tracking_tau_body_s=0.4), straight=True)
+    assert np.array_equal(a.ground_truth.x_true, b.ground_truth.x_true)
+    assert np.array_equal(a.q_left, b.q_left, equal_nan=True)
+    ea, eb = _body_errors(a), _body_errors(b)
+    assert not np.allclose(ea, eb)
+    # the 2 % white part dominates the first difference at τ = 0.4 s; still smaller
+    assert np.sqrt(np.mean(np.diff(eb, axis=0) ** 2)) < np.sqrt(np.mean(np.diff(ea, axis=0) ** 2))
+
+
+def test_straight_window_length_option():
+    """straight_wingbeats sets the drawn window length (capped by the time before the escape)."""
+    cfg = SynthConfig(straight_fraction=1.0, straight_wingbeats=(57, 70))
+    for i in range(3):
+        tr = generate_trial(3, i, cfg, straight=True)
+        a, b = tr.ground_truth.straight_segments[0]
+        n_wb = (b - a) * tr.ground_truth.params["wingbeat_hz"]
+        assert 56 <= n_wb <= 71  # [first frame, last frame] spans n_wb − 1/frame ... n_wb
 
 
 def test_segments_module_agrees_on_true_states(dataset):

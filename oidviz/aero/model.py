@@ -36,10 +36,28 @@ follow the measured profile in phase; both wings move symmetrically.
 
 Trim at u0 (:func:`trim`), mode "full" (default): solved for Phi, beta (stroke-plane angle) and
 phi_off so that X = 0, Z = -m g, M = 0 with w = q = 0. Mode "forces": Phi and beta for X = 0,
-Z = -m g, with phi_off held at the measured value and the pitch moment left unbalanced (the
-paper's Eq 26 signs suggest a linearisation point with a nose-up moment; see the test notes).
+Z = -m g, with phi_off held at the measured value and the pitch moment left unbalanced.
 Held in both: body pitch (47.5 deg, facts.md), wingbeat frequency, the deviation and rotation
 profiles, morphology and mass.
+
+Signs against Eq 26 (measured by ``benchmarks/qs_sign_study.py``): "full" gives 10 of the 13
+free Eq 3 signs, "forces" 11. None of the sign conventions explains the differences (hinge
+height, the beta_c, phi_off and w signs, Phi as amplitude or peak-to-peak, mirrored wingbeat
+data and body pitch were all tried; each flip fixes at most one entry and breaks others). The
+linearisation point does:
+
+* X_phioff and M_Phi follow the pitch moment left at that point. At M = 0 the stroke sits at
+  phi_off ~ 0 and both are small residues (X_phioff = -0.004, M_Phi = -1844 from the
+  centre-of-pressure shift alone). Both take Eq 26's sign once phi_off is about 4 deg ahead
+  of the moment trim. At the measured offset (14.6 deg ahead, a nose-up moment of
+  0.13 mg L_body) they are +0.61 and +5212. Eq 26's M_Phi / M_phioff = 0.53 rad implies
+  (M_Phi ~ 2 M0 / Phi) a point about 17 deg ahead, so the paper apparently linearised about
+  the measured reference kinematics (Sect 3.1: "the ensemble average of all recorded wing
+  kinematics") without balancing the moment.
+* Z_u depends on the speed: +0.15 at hover (Eq 26: +0.119), zero at u0 ~ 0.05 m/s, -0.84 at
+  0.368 m/s. At speed, the extra dynamic pressure on the forward stroke outweighs the lift lost
+  to the inflow through the forward-tilted stroke plane. Only a w-up convention would flip
+  Z_u, and Eq 26's Z_Phi < 0 and Z_w < 0 rule that out (w is positive down there, as here).
 
 At the D. hydei defaults (u0 = 0.368 m/s) the measured wingbeat gives 0.85 of body weight, a
 backward force of 0.32 mg and a nose-up moment of 0.20 mg L_body; full trim needs

@@ -38,10 +38,13 @@ MORPHOLOGY_SOURCES = {
     "body_length": "3.14 mm, facts.md",
     "hinge": "[0.2021, 0.1055, 0.1477] body lengths from the centre of mass (x fwd, y left, "
     "z dorsal), facts.md lists [0.2021, +-0.1055, -0.1477] from the Dickinson-lab body-model "
-    "origin. ASSUMPTIONS: that origin is the centre of mass, and that frame's z axis is "
-    "ventral, so the hinge is dorsal of the centre of mass (anatomy: the wings articulate on "
-    "the dorsal thorax; a hinge above the centre of mass is also what gives Eq 26 its "
-    "nose-down M_beta for a forward-tilted stroke plane)",
+    "origin. That frame is x forward, y right, z down: the Dickinson-lab flycity code "
+    "(FlyRanch/flycity, Initial_cg_and_orientation.m) sets the body's initial orientation "
+    "with R_strk' * diag(1, -1, -1). So its z = -0.1477 is dorsal, +0.1477 in our z-dorsal "
+    "frame, as anatomy says (the wings articulate on the dorsal thorax). Eq 26 agrees: at fixed "
+    "kinematics its M_u > 0 needs the hinge above the centre of mass "
+    "(benchmarks/qs_sign_study.py [3]). ASSUMPTION: that origin is the centre of mass (the "
+    "flycity body model also stores a separate cg_b, value not available here)",
     "I_yy": "1.6e-12 kg m^2, pitch moment of inertia, facts.md (cylinder model, derived)",
 }
 

@@ -51,6 +51,23 @@ def register(sub) -> None:
         metavar="HZ",
         help="mean tracking-loss runs per second (default 2)",
     )
+    p.add_argument(
+        "--tracking-tau-body",
+        type=float,
+        default=0.025,
+        metavar="S",
+        help="correlation time of the body tracking error, s (default 0.025: the worst case "
+        "consistent with the real tracker; benchmarks/bench_insect_routes.py shows its effect)",
+    )
+    p.add_argument(
+        "--straight-wingbeats",
+        type=int,
+        nargs=2,
+        default=(22, 70),
+        metavar=("LO", "HI"),
+        help="length range of the built straight windows, wingbeats (default 22 70; capped by "
+        "the time before the escape, about 0.36 s)",
+    )
     p.add_argument("--frames", type=int, default=5588, help="frames per trial (default 5588)")
     p.add_argument(
         "--instroke-forces",
@@ -85,6 +102,8 @@ def run_generate(args) -> int:
         escape_fraction=args.escape_fraction,
         dropout_rate_hz=args.dropout_rate,
         instroke_forces=args.instroke_forces,
+        tracking_tau_body_s=args.tracking_tau_body,
+        straight_wingbeats=tuple(args.straight_wingbeats),
     )
     t0 = time.perf_counter()
     trials = generate_dataset(args.trials, args.seed, cfg)
@@ -92,7 +111,18 @@ def run_generate(args) -> int:
     desc = (
         f"synthetic Drosophila hydei, oidviz generate --trials {args.trials} --seed {args.seed} "
         f"--straight-fraction {args.straight_fraction} --tracking-noise-scale "
-        f"{args.tracking_noise_scale}" + (" --instroke-forces" if args.instroke_forces else "")
+        f"{args.tracking_noise_scale}"
+        + (
+            f" --tracking-tau-body {args.tracking_tau_body}"
+            if args.tracking_tau_body != 0.025
+            else ""
+        )
+        + (
+            " --straight-wingbeats {} {}".format(*args.straight_wingbeats)
+            if tuple(args.straight_wingbeats) != (22, 70)
+            else ""
+        )
+        + (" --instroke-forces" if args.instroke_forces else "")
     )
     save_dataset(args.out, trials, description=desc)
     t2 = time.perf_counter()

@@ -197,6 +197,13 @@ class SynthConfig:
         The one factor on every tracking-noise magnitude (0 = perfect tracking).
     dropout_rate_hz
         Mean number of tracking-loss runs per second.
+    tracking_tau_body_s
+        Correlation time of the body position/orientation tracking error, s (default 25 ms:
+        the shortest consistent with the real tracker's 0.2–0.8° frame-to-frame changes,
+        i.e. the worst case for identification; see the module docstring).
+    straight_wingbeats
+        Length range of the straight window of a straight trial, in wingbeats (inclusive;
+        capped by the time before the escape, about 0.36 s).
     instroke_forces
         Also drive the body with the within-wingbeat quasi-steady loads (issue 5 hook; see
         :func:`_add_instroke`), so q carries the wingbeat-frequency oscillation of Fig 13.
@@ -215,6 +222,8 @@ class SynthConfig:
     gust_heave: tuple[float, float] = (1.0, 2.0)
     gust_pitch: tuple[float, float] = (700.0, 1300.0)
     heading_rate_rms_deg: tuple[float, float] = (20.0, 60.0)
+    tracking_tau_body_s: float = TRACK_TAU_BODY_S
+    straight_wingbeats: tuple[int, int] = (22, 70)
     instroke_forces: bool = False
     extra: dict = field(default_factory=dict)
 
@@ -237,6 +246,16 @@ class SynthConfig:
         if not (math.isfinite(self.tracking_noise_scale) and self.tracking_noise_scale >= 0):
             raise ValueError(
                 f"tracking_noise_scale: must be finite and >= 0, got {self.tracking_noise_scale!r}"
+            )
+        if not (math.isfinite(self.tracking_tau_body_s) and self.tracking_tau_body_s > 0):
+            raise ValueError(
+                f"tracking_tau_body_s: must be finite and > 0 s, got {self.tracking_tau_body_s!r}"
+            )
+        lo_wb, hi_wb = self.straight_wingbeats
+        if not (22 <= lo_wb <= hi_wb):
+            raise ValueError(
+                "straight_wingbeats: need 22 <= lo <= hi wingbeats (the segmentation's "
+                f"20-wingbeat floor plus margin), got {self.straight_wingbeats!r}"
             )
         if not (math.isfinite(self.dropout_rate_hz) and self.dropout_rate_hz >= 0):
             raise ValueError(f"dropout_rate_hz: must be >= 0, got {self.dropout_rate_hz!r}")
@@ -423,7 +442,7 @@ def _simulate_attempt(rng, cfg: SynthConfig, straight: bool, loop: _Loop):
     events: list[dict] = []
     guard = 0.005
     if straight:
-        n_wb = int(rng.integers(22, 71))
+        n_wb = int(rng.integers(cfg.straight_wingbeats[0], cfg.straight_wingbeats[1] + 1))
         L = n_wb / f_wb
         room = t_pre - 0.03
         if room < 22 / f_wb:
@@ -561,8 +580,9 @@ def _pose_and_wings(rng, cfg: SynthConfig, s: dict):
         # dropouts and noise realisation.
         return k * correlated_error(rng, N, fs, np.asarray(rms, float), tau, TRACK_WHITE_FRACTION)
 
-    pos_obs = pos + err(np.full(3, TRACK_POS_RMS_M / math.sqrt(3.0)), TRACK_TAU_BODY_S)
-    e_body = err(np.asarray(TRACK_BODY_RPY_DEG) * DEG, TRACK_TAU_BODY_S)
+    tau_b = cfg.tracking_tau_body_s
+    pos_obs = pos + err(np.full(3, TRACK_POS_RMS_M / math.sqrt(3.0)), tau_b)
+    e_body = err(np.asarray(TRACK_BODY_RPY_DEG) * DEG, tau_b)
     q_body = (rot_true * Rotation.from_rotvec(e_body)).as_quat(scalar_first=True)
     wings = {}
     for side, sgn in (("left", -1.0), ("right", 1.0)):
@@ -709,7 +729,7 @@ def generate_trial(
             "position_m": TRACK_POS_RMS_M,
             "body_roll_pitch_yaw_deg": list(TRACK_BODY_RPY_DEG),
             "wing_stroke_dev_rot_deg": list(TRACK_WING_DEG),
-            "tau_body_s": TRACK_TAU_BODY_S,
+            "tau_body_s": cfg.tracking_tau_body_s,
             "tau_wing_s": TRACK_TAU_WING_S,
             "white_fraction": TRACK_WHITE_FRACTION,
         },
