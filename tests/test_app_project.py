@@ -113,3 +113,25 @@ def test_kill_9_never_corrupts(tmp_path, delay):
     i = e["last"]["i"]
     assert i >= 1 and e["segment"] == [0.0, float(i)]  # one consistent edit
     assert e["last"]["pad"] == "x" * (i % 5000)
+
+
+def test_stale_temporaries_of_interrupted_writes_are_removed(tmp_path):
+    """A kill -9 between write and rename leaves ``.<name>.<rand>.tmp`` (oidviz.atomic); the
+    next Project removes those older than STALE_TEMP_S and leaves fresh ones (a write in
+    progress elsewhere) and other files alone."""
+    from oidviz.app.project import STALE_TEMP_S
+
+    path = tmp_path / "p.json"
+    Project(path).update("t", curated=True)
+    old = tmp_path / ".p.json.abc123.tmp"
+    fresh = tmp_path / ".p.json.def456.tmp"
+    other = tmp_path / ".q.json.abc123.tmp"
+    for f in (old, fresh, other):
+        f.write_text("{half")
+    t_old = time.time() - STALE_TEMP_S - 5
+    os.utime(old, (t_old, t_old))
+    os.utime(other, (t_old, t_old))
+    pr = Project(path)
+    assert pr.removed_temporaries == [old]
+    assert not old.exists() and fresh.exists() and other.exists()
+    assert pr.trial("t")["curated"] is True

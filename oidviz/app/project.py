@@ -18,6 +18,7 @@ This module imports neither viser nor rerun (it is tested on its own).
 from __future__ import annotations
 
 import copy
+import glob
 import json
 import math
 import os
@@ -82,6 +83,32 @@ def _validate(path: Path, doc: Any) -> dict:
     return doc
 
 
+STALE_TEMP_S = 60.0
+
+
+def remove_stale_temporaries(path: str | os.PathLike, older_than_s: float = STALE_TEMP_S):
+    """Delete temporary files that an interrupted atomic write of ``path`` left behind.
+
+    :func:`oidviz.atomic.atomic_path` writes ``.<name>.<random>.tmp`` beside the target and
+    renames it; a ``kill -9`` between the two leaves the temporary (the target is intact).
+    Only files older than ``older_than_s`` are removed, so a write in progress in another
+    process is never touched (a write takes milliseconds). Returns the removed paths.
+    """
+    path = Path(path)
+    removed = []
+    if not path.parent.is_dir():
+        return removed
+    now = time.time()
+    for tmp in path.parent.glob(f".{glob.escape(path.name)}.*.tmp"):
+        try:
+            if now - tmp.stat().st_mtime > older_than_s:
+                tmp.unlink()
+                removed.append(tmp)
+        except FileNotFoundError:  # removed by someone else meanwhile
+            continue
+    return removed
+
+
 class Project:
     """Thread-safe per-trial curation state backed by an atomically written JSON file.
 
@@ -108,6 +135,7 @@ class Project:
             "trials": {},
         }
         self.n_writes = 0
+        self.removed_temporaries = remove_stale_temporaries(self.path)
         if self.path.exists():
             try:
                 doc = json.loads(self.path.read_text(encoding="utf-8"))
