@@ -411,19 +411,39 @@ TRACKS = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "fonta
 TRACK_FILES = sorted(TRACKS.glob("*.npz")) if TRACKS.is_dir() else []
 
 
-def _track_angles(path, side):
-    """In-plane stroke angle from the quaternions (scalar-LAST, tracker model frame) and the
-    tracker's own stroke angle, NaN where our stroke plane is undefined (same frames)."""
+def _track_tip(path, side):
+    """Frame rate, wing +y (span) unit vectors from the quaternions (scalar-LAST, tracker model
+    frame) and the tracker's own stroke and deviation angles."""
     d = np.load(path)
-    fs = float(d["fps"])
     q = d[f"quat_{side}"][:, [3, 0, 1, 2]]  # scalar-last -> scalar-first
     tip = kin.quat_rotate(kin.quat_normalize(q), np.array([0.0, 1.0, 0.0]))  # wing +y axis
+    phi_t = d[f"tracker_phi_{side}"].astype(float)
+    theta_t = d[f"tracker_theta_{side}"].astype(float)
+    return float(d["fps"]), tip, phi_t, theta_t
+
+
+def _track_angles(path, side, fit_out=None):
+    """In-plane stroke angle from the quaternions in the moving one-wingbeat fitted plane and
+    the tracker's own stroke angle, NaN where our stroke plane is undefined (same frames)."""
+    fs, tip, tracker, _ = _track_tip(path, side)
     n0 = np.linalg.eigh(tip.T @ tip)[1][:, 0]  # whole-sequence plane: starts the moving fit
-    tracker = d[f"tracker_phi_{side}"].astype(float)
     f0 = kin.wingbeat_frequency(tracker, fs).f
     fit = kin.fit_stroke_plane(tip, fs, f0, n_ref=n0, min_coverage=0.5)
+    if fit_out is not None:
+        fit_out.append(fit)
     gamma = kin.in_plane_angle(tip, fit.normal)
     return fs, gamma, np.where(np.isfinite(gamma), tracker, np.nan)
+
+
+def _tracker_plane_normal(tip, theta_t):
+    """The tracker's own (body-fixed) stroke-plane normal, recovered from its deviation angle:
+    least squares of ``tip . n = sin(theta_tracker)`` (3 unknowns). Returns (unit n, |n| of the
+    unconstrained solution, RMS of asin(tip . n_unit) - theta_tracker in rad)."""
+    ok = np.isfinite(theta_t) & np.all(np.isfinite(tip), axis=1)
+    n = np.linalg.lstsq(tip[ok], np.sin(theta_t[ok]), rcond=None)[0]
+    nu = n / np.linalg.norm(n)
+    el = np.arcsin(np.clip(tip[ok] @ nu, -1, 1))
+    return nu, float(np.linalg.norm(n)), float(np.sqrt(np.mean((el - theta_t[ok]) ** 2)))
 
 
 def _matched_half_strokes(hs_a, hs_b, f, tol=0.15):
@@ -437,6 +457,28 @@ def _matched_half_strokes(hs_a, hs_b, f, tol=0.15):
         if hit.size:
             pairs.append((i, ib[hit[0]]))
     return pairs
+
+
+def _wingbeat_p2p(gamma, tracker, fs, f):
+    """Per-wingbeat peak-to-peak of ours and the tracker's, rad, for the matched wingbeats.
+
+    A wingbeat = two consecutive half-strokes matched by their reversal times (not by index, so a
+    half-stroke missing at an edge in one signal cannot shift the pairing); its peak-to-peak is
+    the mean of the two half-strokes' 2*Phi = Phi_a + Phi_b. Returns (ours, tracker's, the
+    reversal-time span of each wingbeat in s as (M, 2), number of good tracker half-strokes,
+    number of matched half-strokes)."""
+    hq = kin.half_strokes(gamma, fs, f)
+    ht = kin.half_strokes(tracker, fs, f)
+    pairs = _matched_half_strokes(ht, hq, f)
+    wb = [
+        (p0, p1)
+        for p0, p1 in zip(pairs[:-1], pairs[1:], strict=True)
+        if p1[0] == p0[0] + 1 and p1[1] == p0[1] + 1
+    ]
+    ours = np.array([hq.Phi[p0[1]] + hq.Phi[p1[1]] for p0, p1 in wb])
+    theirs = np.array([ht.Phi[p0[0]] + ht.Phi[p1[0]] for p0, p1 in wb])
+    span = np.array([(ht.t_peak[p0[0]], ht.t_peak[p1[0] + 1]) for p0, p1 in wb]).reshape(-1, 2)
+    return ours, theirs, span, int(np.count_nonzero(ht.ok)), len(pairs)
 
 
 TRACK_CASES = [(p, s) for p in TRACK_FILES for s in SIDES]
@@ -453,9 +495,25 @@ def test_fontaine_wingbeat_frequency(path, side):
     assert abs(f_q.f / f_t.f - 1) < 0.02, (f_q.f, f_t.f)
 
 
-# exp083c is a take-off: the wings start from rest and the first wingbeats sweep far out of
-# any single plane (RMS out-of-plane 5-13 deg); there the moving one-wingbeat plane and the
-# tracker's body-fixed stroke plane give peak-to-peak amplitudes up to ~7 deg apart.
+# exp083c left wing (a take-off) is a strict xfail, measured (see
+# test_fontaine_takeoff_xfail_is_the_stroke_plane for the asserted part):
+# * the tracker's stroke angle is the azimuth of the wing's +y axis about ONE body-fixed plane
+#   (normal recovered from tracker_theta by least squares: |n| = 0.998, RMS elevation residual
+#   1.0 deg; the same plane, ~62 deg from the model x axis, on all 16 wings). Measured in that
+#   plane, our quaternion path gives the tracker's per-wingbeat peak-to-peak within 1.45 deg on
+#   the wingbeats compared here (3.05 on the first one out of rest, frames 55-72, which the
+#   fitted-plane comparison does not pair; 1.95 worst on the other 15 wings): the tracker and
+#   the quaternions agree;
+# * our fitted one-wingbeat plane on this wing is tilted from that body-fixed plane by a median
+#   15-25 deg per wingbeat (per-wing medians 3-11 deg on the other 15 wings), and is the better
+#   plane: per wingbeat the RMS out-of-plane angle is 4.7-7.6 deg about it against 10.2-18.3 deg
+#   about the tracker's. Peak-to-peak amplitude depends on
+#   the plane for such a non-planar path: per wingbeat ours - tracker's = +6.26, +6.62, +7.05,
+#   +4.91, +1.99, +2.47, +5.40 deg (frames 62-147; the worst is mid-sequence, not an edge);
+# * not the method's knobs: a 0.5/0.75/1.5/2 wingbeat window (max 16.8/10.1/5.9/13.1 deg), one
+#   plane over all flapping frames (6.45), or no peak smoothing (7.05) do not bring it under 5;
+#   peaks match the raw extrema within 0.84 deg and the wingbeats are matched by time.
+# So the two amplitudes are measured in planes 15-25 deg apart; the 5 deg bound cannot hold here.
 _TAKEOFF = {("exp083c", "left")}
 
 
@@ -464,24 +522,68 @@ _TAKEOFF = {("exp083c", "left")}
 def test_fontaine_peak_to_peak_amplitude(path, side, request):
     # issue 4: per-wingbeat peak-to-peak in-plane amplitude within 5 deg of the tracker's
     if (path.stem, side) in _TAKEOFF:
-        request.applymarker(pytest.mark.xfail(strict=True, reason="take-off sequence, see note"))
+        request.applymarker(
+            pytest.mark.xfail(
+                strict=True,
+                reason="take-off: fitted stroke plane 15-25 deg from the tracker's body-fixed "
+                "plane; differences up to 7.05 deg (see note)",
+            )
+        )
     fs, gamma, tracker = _track_angles(path, side)
     f = kin.wingbeat_frequency(tracker, fs).f
-    hq = kin.half_strokes(gamma, fs, f)
-    ht = kin.half_strokes(tracker, fs, f)
-    pairs = _matched_half_strokes(ht, hq, f)
-    assert len(pairs) >= 0.6 * np.count_nonzero(ht.ok)
-    # a wingbeat = two consecutive matched half-strokes; its peak-to-peak = mean of the two
-    wb = [
-        (p0, p1)
-        for p0, p1 in zip(pairs[:-1], pairs[1:], strict=True)
-        if p1[0] == p0[0] + 1 and p1[1] == p0[1] + 1
-    ]
-    assert len(wb) >= 2
-    diff = [
-        (hq.Phi[p0[1]] + hq.Phi[p1[1]]) - (ht.Phi[p0[0]] + ht.Phi[p1[0]]) for p0, p1 in wb
-    ]  # 2*Phi is the peak-to-peak; the mean of two half-strokes' 2*Phi is Phi_a + Phi_b
-    assert np.max(np.abs(np.rad2deg(diff))) < 5.0
+    ours, theirs, _, n_good, n_pairs = _wingbeat_p2p(gamma, tracker, fs, f)
+    assert n_pairs >= 0.6 * n_good
+    assert ours.size >= 2
+    assert np.max(np.abs(np.rad2deg(ours - theirs))) < 5.0
+
+
+@pytest.mark.skipif(not TRACK_FILES, reason="../shared/data/fontaine-tracks not present")
+@pytest.mark.parametrize("path, side", TRACK_CASES, ids=[f"{p.stem}-{s}" for p, s in TRACK_CASES])
+def test_fontaine_amplitude_in_tracker_plane(path, side):
+    # Cross-check of the data and of the peak picking / wingbeat matching, independent of our
+    # plane fit: the tracker's stroke angle is the azimuth about a body-fixed plane whose normal
+    # follows from its deviation angle (sin(theta_tracker) = tip . n, least squares). In that
+    # plane the quaternion path must reproduce the tracker's per-wingbeat peak-to-peak (measured
+    # worst 3.05 deg: exp083c left, its first wingbeat out of rest, where the tracker's deviation
+    # reaches -38 deg; 1.95 deg worst on the other 15 wings; bound 3.5 deg).
+    fs, tip, tracker, theta_t = _track_tip(path, side)
+    n_t, norm, rms_el = _tracker_plane_normal(tip, theta_t)
+    assert abs(norm - 1) < 0.05 and np.rad2deg(rms_el) < 2.5, (norm, np.rad2deg(rms_el))
+    fs, gamma_fit, tracker_m = _track_angles(path, side)  # same frames as the main test
+    gamma_t = np.where(
+        np.isfinite(gamma_fit), kin.in_plane_angle(tip, np.tile(n_t, (len(tip), 1))), np.nan
+    )
+    f = kin.wingbeat_frequency(tracker, fs).f
+    ours, theirs, _, n_good, n_pairs = _wingbeat_p2p(gamma_t, tracker_m, fs, f)
+    assert n_pairs >= 0.6 * n_good and ours.size >= 2
+    assert np.max(np.abs(np.rad2deg(ours - theirs))) < 3.5
+
+
+@pytest.mark.skipif(not TRACK_FILES, reason="../shared/data/fontaine-tracks not present")
+@pytest.mark.parametrize("stem, side", sorted(_TAKEOFF))
+def test_fontaine_takeoff_xfail_is_the_stroke_plane(stem, side):
+    # The measured reason of the xfail above: every wingbeat of that wing that misses the 5 deg
+    # bound has our fitted plane tilted > 12 deg from the tracker's body-fixed plane (median over
+    # the wingbeat's frames; 3-11 deg typical on the passing wings), and on those wingbeats the
+    # tip path lies closer to our plane than to the tracker's (RMS out-of-plane angle).
+    path = TRACKS / f"{stem}.npz"
+    fs, tip, tracker, theta_t = _track_tip(path, side)
+    n_t, _, _ = _tracker_plane_normal(tip, theta_t)
+    fits = []
+    fs, gamma, tracker_m = _track_angles(path, side, fit_out=fits)
+    normal = fits[0].normal
+    f = kin.wingbeat_frequency(tracker, fs).f
+    ours, theirs, span, _, _ = _wingbeat_p2p(gamma, tracker_m, fs, f)
+    bad = np.flatnonzero(np.abs(np.rad2deg(ours - theirs)) >= 5.0)
+    assert bad.size >= 1  # else the xfail above would XPASS (strict) and this note is moot
+    for k in bad:
+        a, b = int(np.floor(span[k, 0] * fs)), int(np.ceil(span[k, 1] * fs)) + 1
+        tilt = np.rad2deg(np.arccos(np.clip(np.abs(normal[a:b] @ n_t), 0, 1)))
+        assert np.nanmedian(tilt) > 12.0, (k, np.nanmedian(tilt))
+        seg = tip[a:b]
+        rms_fit = np.sqrt(np.nanmean(np.sum(seg * normal[a:b], axis=1) ** 2))
+        rms_trk = np.sqrt(np.mean((seg @ n_t) ** 2))
+        assert rms_trk > 1.25 * rms_fit, (k, rms_trk, rms_fit)
 
 
 def test_streamed_plane_fit_equals_direct_eigh():
