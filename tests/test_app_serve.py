@@ -137,3 +137,41 @@ def test_taken_rerun_port_is_a_clear_error(dataset, tmp_path, capsys):
         )
     assert code == 2
     assert f"--rerun-port: cannot listen on 127.0.0.1:{port}" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_sigterm_during_startup_still_shuts_down_cleanly(dataset, tmp_path):
+    """A SIGTERM that arrives while the servers start (imports and start-up take 1–2 s) is
+    held until the app exists, then stops it: exit 0, no surviving child, final .rrd."""
+    import os
+    import subprocess
+    import sys
+    import time
+
+    from .app_rrd import free_port
+
+    cmd = [sys.executable, "-m", "oidviz.cli", "serve", str(dataset), "--port", str(free_port()),
+           "--rerun-port", str(free_port()), "--rerun-web-port", str(free_port()),
+           "--sessions", str(tmp_path / "s")]  # fmt: skip
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env=env)  # fmt: skip
+    first = proc.stdout.readline()
+    assert "starting" in first, first
+    os.kill(proc.pid, signal.SIGTERM)  # before the App exists
+    t0 = time.time()
+    kids = []
+    while proc.poll() is None and time.time() - t0 < 60:
+        try:
+            kids = psutil.Process(proc.pid).children(recursive=True) or kids
+        except psutil.NoSuchProcess:
+            break
+        time.sleep(0.05)
+    out = first + proc.stdout.read()
+    assert proc.wait(60) == 0, out
+    assert "ready" not in out and "stopped" in out, out
+    assert not [k for k in kids if k.is_running() and k.status() != "zombie"]
+    from rerun.chunk import RrdReader
+
+    (rrd,) = (tmp_path / "s").glob("*.rrd")
+    RrdReader(str(rrd)).store()  # footer written: the recording was finalised

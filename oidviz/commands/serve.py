@@ -11,6 +11,7 @@ Ctrl-C or SIGTERM stops everything and finalises the ``.rrd`` (footer written).
 
 from __future__ import annotations
 
+import os
 import signal
 import sys
 import threading
@@ -55,24 +56,28 @@ def run(args) -> int:
         if not 0 < v < 65536:
             raise ValueError(f"--{name.replace('_', '-')}: expected a port 1-65535, got {v}")
 
-    from oidviz.app.server import App
-
     stop = threading.Event()
 
     def on_signal(signum, frame):  # noqa: ARG001
         stop.set()
 
-    app = App(
-        path,
-        host=args.host,
-        port=args.port,
-        rerun_grpc_port=args.rerun_port,
-        rerun_web_port=None if args.no_rerun_viewer else args.rerun_web_port,
-        sessions_dir=args.sessions,
-        cache_size=args.cache,
-    )
+    # Installed before the (1–2 s) import and start-up, so a SIGTERM or Ctrl-C that arrives
+    # while the servers start still ends in a clean shutdown with a finalised recording.
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
+    app = None
+    print(f"oidviz serve: starting  (pid {os.getpid()})", flush=True)
     try:
+        from oidviz.app.server import App
+
+        app = App(
+            path,
+            host=args.host,
+            port=args.port,
+            rerun_grpc_port=args.rerun_port,
+            rerun_web_port=None if args.no_rerun_viewer else args.rerun_web_port,
+            sessions_dir=args.sessions,
+            cache_size=args.cache,
+        )
         print(f"oidviz serve: dataset   {path} ({len(app.store.ids)} trials)", flush=True)
         print(f"oidviz serve: project   {app.project.path}", flush=True)
         print(f"oidviz serve: app       {app.url}", flush=True)
@@ -82,13 +87,16 @@ def run(args) -> int:
         print(f"oidviz serve: session   {app.session.path}", flush=True)
         if app.insect_reason:
             print(f"oidviz serve: warning   {app.insect_reason}", flush=True)
-        print("oidviz serve: ready (Ctrl-C or SIGTERM to stop)", flush=True)
+        if not stop.is_set():
+            print("oidviz serve: ready (Ctrl-C or SIGTERM to stop)", flush=True)
         while not stop.wait(0.5):
             pass
     finally:
-        app.close()
+        if app is not None:
+            app.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-        print(f"oidviz serve: stopped; session recorded to {app.session.path}", flush=True)
+        if app is not None:
+            print(f"oidviz serve: stopped; session recorded to {app.session.path}", flush=True)
         sys.stdout.flush()
     return 0
