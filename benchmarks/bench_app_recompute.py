@@ -7,11 +7,20 @@ Run:  python benchmarks/bench_app_recompute.py [--dataset /tmp/dh92.h5] [--repea
 
 1. Worker path of one crop change, exactly what ``ClientUI._job_analyze`` runs, browser
    rendering excluded: prepared trial cached -> ``compute.make_settings`` ->
-   ``compute.analyze`` (oidviz.insect) -> ``compute.result_summary`` -> ``rr_log.
-   log_trial_result`` into a live session (``.rrd`` file sink + loopback gRPC server) -> flush.
-   Crops are 0.5 s (3750 frames at 7500 Hz) at random offsets. Baseline in the same run: the
-   uncached path (load the trial from HDF5 + ``prepare_trial`` + the same), i.e. what a
-   recompute would cost without the cache. Prints p50/p95 and the ratio.
+   ``server.run_analysis`` (``compute.analyze`` -> oidviz.insect, ``compute.result_summary``,
+   ``rr_log.log_trial_result`` into a live session: ``.rrd`` file sink + loopback gRPC
+   server) -> flush. Crops are 0.5 s (3750 frames at 7500 Hz).
+   a. Random crops of the trial with the most straight segments, with the tab's
+      ``WarmStartCache`` (the server's path: no fast-stages preview once the inverse is
+      known to be fast) and without it (preview + full analysis each time); baseline in the
+      same run: uncached (load the trial from HDF5 + ``prepare_trial`` + the same).
+   b. A crop drag where the approximate inverse LQR runs (found by scanning the dataset for
+      a 0.5 s crop with a stable closed loop and no exact weights): successive crops shifted
+      by steps ~N(0, 2 ms) rounded to the GUI's 1 ms. Warm = the server's path with the
+      per-tab cache (the drag starts from one solved crop, not timed); cold = the same crops
+      without a warm start; uncached = load + prepare + cold. Also the warm start's
+      use/rejection counts and the gain errors of warm and cold on the same crops.
+   Prints p50/p95 and the ratios.
 2. Memory: ``oidviz serve DATASET`` as a subprocess with the 92-trial dataset open (trials
    load lazily: only the summary is read), its resident set (VmRSS of the server and of the
    rerun web-viewer child); and, in this process, the peak RSS after loading and preparing
@@ -50,6 +59,40 @@ def pct(v, q):
     return float(np.percentile(np.asarray(v), q))
 
 
+def find_drag_start(store, compute, step: float = 0.02):
+    """(trial id, crop start) of a 0.5 s crop whose inverse LQR takes the approximate route
+    (stable closed loop, no exact weights), searched over the dataset's trials; or None."""
+    ins = compute.insect()
+    for info in sorted(store.summary, key=lambda s: -s["n_straight_segments"]):
+        d = store.get(info["trial_id"])
+        t_end = float(d.trial.t[-1])
+        for a in np.arange(0.0, max(0.0, t_end - 0.5) + 1e-9, step):
+            s = compute.gui_default_settings(d, (float(a), float(a) + 0.5))
+            r = ins.analyze(d.prepared, s, inverse=False)
+            if r.K_hat is None:
+                continue
+            plant = ins.resolve_plant(s.plant, r.u0)
+            if np.linalg.eigvals(plant.A - plant.B @ r.K_hat).real.max() >= 0:
+                continue  # the inverse stops at once at the Hurwitz check
+            full = compute.analyze(d, s)
+            if full.inverse is not None and full.inverse.status == "approximate":
+                return info["trial_id"], float(a)
+    return None
+
+
+def drag_offsets(rng, a0: float, lo: float, hi: float, n: int, sigma: float = 0.002):
+    """Crop starts as a slider drag produces them: steps ~ N(0, sigma) s rounded to the GUI's
+    1 ms, never zero, reflected at the ends of [lo, hi]."""
+    out, a = [], a0
+    for _ in range(n):
+        step = round(float(rng.normal(0.0, sigma)), 3) or 0.001
+        a = a + step
+        if a < lo or a > hi:
+            a = a - 2 * step
+        out.append(round(min(max(a, lo), hi), 3))
+    return out
+
+
 def bench_recompute(dataset: Path, repeats: int, seed: int = 0) -> dict:
     from oidviz.app import compute
     from oidviz.app.rr_log import RerunSession, log_trial_kinematics
@@ -66,78 +109,95 @@ def bench_recompute(dataset: Path, repeats: int, seed: int = 0) -> dict:
     log_trial_kinematics(session, data)
     t_end = float(data.trial.t[-1])
     rng = np.random.default_rng(seed)
-    fast_times: list[float] = []
 
-    def one(d, crop):
+    def one(d, crop, cache=None):
+        """One recompute as ClientUI._job_analyze runs it; returns (seconds, result, times)."""
         s = compute.gui_default_settings(d, crop)
-        t_start = time.perf_counter()
-        fast = {}
-
-        def on_preview(preview, psum, version, t_fast):
-            session.rec.flush(timeout_sec=10.0)
-            fast["s"] = time.perf_counter() - t_start
-
-        _, r, _, _ = run_analysis(session, d, s, on_preview=on_preview)
+        t0 = time.perf_counter()
+        _, r, _, times = run_analysis(session, d, s, warm_cache=cache)
         session.rec.flush(timeout_sec=10.0)
-        fast_times.append(fast.get("s", float("nan")))
-        return r
+        return time.perf_counter() - t0, r, times
 
     for _ in range(3):  # warm-up (imports, cvxpy problem cache)
         one(data, (0.05, 0.55))
-    fast_times.clear()
-    cached, stages, statuses = [], [], {}
-    for _ in range(repeats):
-        a = float(rng.uniform(0.0, max(0.0, t_end - 0.5)))
-        t0 = time.perf_counter()
-        r = one(data, (a, a + 0.5))
-        cached.append(time.perf_counter() - t0)
-        stages.append(sum(r.timings.values()))
-        statuses[r.status] = statuses.get(r.status, 0) + 1
-    cached_fast = list(fast_times)
+    out: dict = {"trial": tid, "fs": data.trial.frame_rate}
+    out["crop_frames"] = int(round(0.5 * data.trial.frame_rate))
+
+    # 1. Random 0.5 s crops of the most-curated trial, with the tab's cache (as the server
+    #    runs) and without it (preview + full analysis every time, as before the cache).
+    crops = [float(rng.uniform(0.0, max(0.0, t_end - 0.5))) for _ in range(repeats)]
+    for name, cache in (("random_cache", compute.WarmStartCache()), ("random_nocache", None)):
+        ts, statuses = [], {}
+        for a in crops:
+            dt, r, _ = one(data, (a, a + 0.5), cache)
+            ts.append(dt)
+            statuses[r.status] = statuses.get(r.status, 0) + 1
+        out[name] = ts
+        out[name + "_statuses"] = statuses
     uncached = []
-    for _ in range(max(5, repeats // 6)):
-        a = float(rng.uniform(0.0, max(0.0, t_end - 0.5)))
+    for a in crops[: max(5, repeats // 6)]:
         t0 = time.perf_counter()
         d = compute._prepare(load_trial(dataset, tid))
         one(d, (a, a + 0.5))
         uncached.append(time.perf_counter() - t0)
-    # The slow case: a trial whose inverse really solves (the approximate inverse of Priess
-    # et al. 2015, or the exact LMI), automatic segment, so the inverse runs each time.
-    slow, slow_tid, slow_status = [], None, None
-    for info in store.summary:
-        d = store.get(info["trial_id"])
-        r0 = compute.analyze(d, compute.default_settings(d))
-        if r0.inverse is not None and r0.Q_hat is not None:
-            slow_tid, slow_status = info["trial_id"], r0.status
-            log_trial_kinematics(session, d)
-            fast_times.clear()
-            for _ in range(max(5, repeats // 6)):
-                t0 = time.perf_counter()
-                one(d, None)
-                slow.append(time.perf_counter() - t0)
-            break
+    out["random_uncached"] = uncached
+
+    # 2. A crop drag where the approximate inverse runs: successive 0.5 s crops shifted by
+    #    small random steps. warm = the server's path (per-tab WarmStartCache); cold = the
+    #    same sequence without a cache; uncached = load + prepare + cold.
+    found = find_drag_start(store, compute)
+    out["drag"] = None
+    if found is not None:
+        dtid, a0 = found
+        d = store.get(dtid)
+        log_trial_kinematics(session, d)
+        hi = float(d.trial.t[-1]) - 0.5
+        offs = drag_offsets(rng, a0, 0.0, hi, repeats)
+        cache = compute.WarmStartCache()
+        one(d, (a0, a0 + 0.5), cache)  # the drag starts from a solved crop (cold, not timed)
+        warm, cold, ws_used, ws_rej, st_w, errs = [], [], 0, 0, {}, []
+        for a in offs:
+            dt, r, _ = one(d, (a, a + 0.5), cache)
+            warm.append(dt)
+            st_w[r.status] = st_w.get(r.status, 0) + 1
+            info = compute.warm_start_info(r)
+            ws_used += bool(info.get("used"))
+            ws_rej += bool(info) and not info.get("used")
+            dt_c, rc, _ = one(d, (a, a + 0.5))
+            cold.append(dt_c)
+            if r.inverse is not None and rc.inverse is not None and r.Q_hat is not None:
+                if rc.Q_hat is not None:
+                    errs.append((r.inverse.gain_error, rc.inverse.gain_error))
+        unc = []
+        for a in offs[: max(5, repeats // 6)]:
+            t0 = time.perf_counter()
+            d2 = compute._prepare(load_trial(dataset, dtid))
+            one(d2, (a, a + 0.5))
+            unc.append(time.perf_counter() - t0)
+        e = np.array(errs) if errs else np.zeros((0, 2))
+        out["drag"] = {
+            "trial": dtid,
+            "a0": a0,
+            "span": (min(offs), max(offs)),
+            "warm": warm,
+            "cold": cold,
+            "uncached": unc,
+            "statuses": st_w,
+            "ws_used": ws_used,
+            "ws_rejected": ws_rej,
+            "n_both": len(errs),
+            "err_warm_med": float(np.median(e[:, 0])) if len(e) else float("nan"),
+            "err_cold_med": float(np.median(e[:, 1])) if len(e) else float("nan"),
+            "err_diff_max": float(np.max(e[:, 0] - e[:, 1])) if len(e) else float("nan"),
+            "err_diff_min": float(np.min(e[:, 0] - e[:, 1])) if len(e) else float("nan"),
+        }
     session.close()
-    return {
-        "slow_trial": slow_tid,
-        "slow_status": slow_status,
-        "slow_p50_ms": 1e3 * pct(slow, 50) if slow else float("nan"),
-        "slow_p95_ms": 1e3 * pct(slow, 95) if slow else float("nan"),
-        "slow_n": len(slow),
-        "slow_fast_p95_ms": 1e3 * pct(fast_times, 95) if slow else float("nan"),
-        "cached_fast_p95_ms": 1e3 * np.nanpercentile(cached_fast, 95)
-        if np.isfinite(cached_fast).any()
-        else float("nan"),
-        "trial": tid,
-        "fs": data.trial.frame_rate,
-        "crop_frames": int(round(0.5 * data.trial.frame_rate)),
-        "cached_p50_ms": 1e3 * pct(cached, 50),
-        "cached_p95_ms": 1e3 * pct(cached, 95),
-        "analyze_stages_p50_ms": 1e3 * pct(stages, 50),
-        "uncached_p50_ms": 1e3 * pct(uncached, 50),
-        "ratio_uncached_over_cached": statistics.median(uncached) / statistics.median(cached),
-        "statuses": statuses,
-        "rrd_mib": session.path.stat().st_size / 2**20,
-    }
+    out["rrd_mib"] = session.path.stat().st_size / 2**20
+    return out
+
+
+def fmt(ts) -> str:
+    return f"p50 {1e3 * pct(ts, 50):.1f} ms, p95 {1e3 * pct(ts, 95):.1f} ms (n={len(ts)})"
 
 
 def url_of(lines) -> str:
@@ -268,34 +328,47 @@ def main() -> int:
         f"--repeats {args.repeats} --browse {args.browse}"
     )
     r = bench_recompute(dataset, args.repeats)
+    med = statistics.median
     print(
         f"recompute on {r['trial']} ({r['fs']:.0f} Hz, 0.5 s crops = {r['crop_frames']} "
-        f"frames), {args.repeats} crop changes:"
+        f"frames), {args.repeats} random crop changes; worker path = settings -> analyze "
+        f"-> log -> flush (target p95 < 100 ms):"
     )
+    rc, rn, ru = r["random_cache"], r["random_nocache"], r["random_uncached"]
+    print(f"  with the tab's cache (server path): {fmt(rc)}; statuses {r['random_cache_statuses']}")
+    print(f"  no cache (preview + full analysis): {fmt(rn)}; ratio p50 {med(rn) / med(rc):.2f}x")
     print(
-        f"  cached worker path (settings -> analyze -> log -> flush): "
-        f"p50 {r['cached_p50_ms']:.1f} ms, p95 {r['cached_p95_ms']:.1f} ms "
-        f"(target p95 < 100 ms); its fast stages logged after p95 "
-        f"{r['cached_fast_p95_ms']:.1f} ms"
+        f"  baseline uncached (load + prepare + no cache): {fmt(ru)}; ratio p50 "
+        f"{med(ru) / med(rc):.1f}x"
     )
-    print(
-        f"  of which oidviz.insect.analyze stages (its timings): p50 "
-        f"{r['analyze_stages_p50_ms']:.1f} ms"
-    )
-    print(
-        f"  baseline uncached (load + prepare + same): p50 {r['uncached_p50_ms']:.1f} ms; "
-        f"ratio uncached/cached {r['ratio_uncached_over_cached']:.1f}x"
-    )
-    print(f"  statuses: {r['statuses']}; session .rrd {r['rrd_mib']:.1f} MiB")
-    if r["slow_trial"]:
-        print(
-            f"  trial with Q̂/R̂ ({r['slow_trial']}, status {r['slow_status']}), automatic "
-            f"segment, {r['slow_n']} recomputes: p50 {r['slow_p50_ms']:.0f} ms, p95 "
-            f"{r['slow_p95_ms']:.0f} ms (the inverse-LQR solve dominates); fast stages "
-            f"(segment, filter, K̂, simulation) logged first: p95 {r['slow_fast_p95_ms']:.1f} ms"
-        )
+    dr = r["drag"]
+    if dr is None:
+        print("  no 0.5 s crop of this dataset takes the approximate inverse: no drag measured")
     else:
-        print("  no trial of this dataset gave Q̂/R̂ (every inverse short-circuited)")
+        w, c, u = dr["warm"], dr["cold"], dr["uncached"]
+        print(
+            f"crop drag on {dr['trial']} from {dr['a0']:.3f} s (starts within "
+            f"{dr['span'][0]:.3f}-{dr['span'][1]:.3f} s, steps ~N(0, 2 ms) rounded to 1 ms), "
+            f"{len(w)} steps; statuses {dr['statuses']}:"
+        )
+        print(
+            f"  warm start (server path, per-tab cache): {fmt(w)}; warm start used "
+            f"{dr['ws_used']}, rejected (full multi-start) {dr['ws_rejected']}"
+        )
+        print(
+            f"  cold (no warm start, preview + full): {fmt(c)}; ratio cold/warm p50 "
+            f"{med(c) / med(w):.1f}x, p95 {pct(c, 95) / pct(w, 95):.1f}x"
+        )
+        print(
+            f"  baseline uncached (load + prepare + cold): {fmt(u)}; ratio p50 "
+            f"{med(u) / med(w):.1f}x"
+        )
+        print(
+            f"  gain error ‖K_opt − K̂‖/‖K̂‖ over {dr['n_both']} steps with both approximate: "
+            f"median warm {dr['err_warm_med']:.4f}, cold {dr['err_cold_med']:.4f}; warm − cold "
+            f"from {dr['err_diff_min']:+.4f} to {dr['err_diff_max']:+.4f}"
+        )
+    print(f"  session .rrd {r['rrd_mib']:.1f} MiB")
     if not args.skip_memory:
         import shutil
 

@@ -272,7 +272,7 @@ class TrialResult:
     crop_warning: str = ""
     u0: float = float("nan")
     fit_pct: np.ndarray | None = None
-    route: str = "direct"
+    route: str | None = None
     K_hat: np.ndarray | None = None
     K_direct: np.ndarray | None = None
     K_closed_loop: np.ndarray | None = None
@@ -307,53 +307,80 @@ class TrialResult:
         return q / q.sum(), r / r.sum()
 
     def to_dict(self) -> dict[str, Any]:
+        """JSON-ready form (strict JSON: NaN and ±inf become None)."""
+
         def arr(a):
             return None if a is None else np.asarray(a).tolist()
 
         rw = self.relative_weights()
-        return {
-            "trial": self.trial_id,
-            "status": self.status,
-            "reason": self.reason,
-            "segment": None if self.segment is None else list(self.segment),
-            "segment_candidates": (
-                None
-                if self.segmentation is None
-                else [c.to_dict() for c in self.segmentation.candidates]
-            ),
-            "crop_warning": self.crop_warning,
-            "u0": self.u0,
-            "fit_pct": arr(self.fit_pct),
-            "route": self.route,
-            "K_hat": arr(self.K_hat),
-            "K_direct": arr(self.K_direct),
-            "K_closed_loop": arr(self.K_closed_loop),
-            "K_distance": self.K_distance,
-            "gain_relative_residual": self.gain_relative_residual,
-            "Q_hat": arr(self.Q_hat),
-            "R_hat": arr(self.R_hat),
-            "Q_rel": None if rw is None else rw[0].tolist(),
-            "R_rel": None if rw is None else rw[1].tolist(),
-            "inverse_status": self.inverse_status,
-            "inverse_reason": None if self.inverse is None else self.inverse.reason,
-            "inverse_gain_error": None if self.inverse is None else self.inverse.gain_error,
-            "K_true": arr(self.K_true),
-            "K_error": self.K_error,
-            "K_error_direct": self.K_error_direct,
-            "K_error_closed_loop": self.K_error_closed_loop,
-            "ci": self.ci,
-            "filter": self.filter,
-            "plant": self.plant,
-            "settings": self.settings,
-            "timings": self.timings,
-            "units": {
-                "u0": "m/s",
-                "segment": "s",
-                "K": "rad per (m/s, m/s, rad/s, rad)",
-                "states": list(STATE_NAMES),
-                "inputs": list(INPUT_NAMES),
-            },
-        }
+        return _json_safe(
+            {
+                "trial": self.trial_id,
+                "status": self.status,
+                "reason": self.reason,
+                "segment": None if self.segment is None else list(self.segment),
+                "segment_candidates": (
+                    None
+                    if self.segmentation is None
+                    else [c.to_dict() for c in self.segmentation.candidates]
+                ),
+                "crop_warning": self.crop_warning,
+                "u0": self.u0,
+                "fit_pct": arr(self.fit_pct),
+                "route": self.route,
+                "methods": None if self.K_hat is None else dict(METHODS),
+                "K_hat": arr(self.K_hat),
+                "K_direct": arr(self.K_direct),
+                "K_closed_loop": arr(self.K_closed_loop),
+                "K_distance": self.K_distance,
+                "gain_relative_residual": self.gain_relative_residual,
+                "Q_hat": arr(self.Q_hat),
+                "R_hat": arr(self.R_hat),
+                "Q_rel": None if rw is None else rw[0].tolist(),
+                "R_rel": None if rw is None else rw[1].tolist(),
+                "inverse_status": self.inverse_status,
+                "inverse_reason": None if self.inverse is None else self.inverse.reason,
+                "inverse_gain_error": None if self.inverse is None else self.inverse.gain_error,
+                "K_true": arr(self.K_true),
+                "K_error": self.K_error,
+                "K_error_direct": self.K_error_direct,
+                "K_error_closed_loop": self.K_error_closed_loop,
+                "ci": self.ci,
+                "filter": self.filter,
+                "plant": self.plant,
+                "settings": self.settings,
+                "timings": self.timings,
+                "units": {
+                    "u0": "m/s",
+                    "segment": "s",
+                    "K": "rad per (m/s, m/s, rad/s, rad)",
+                    "states": list(STATE_NAMES),
+                    "inputs": list(INPUT_NAMES),
+                },
+            }
+        )
+
+
+METHODS = {
+    "direct": "least squares of the inputs on the states with an intercept (u = −K x + c)",
+    "closed_loop": "equation error on the A_cl structure (rows u, w, q free, θ' = q) with "
+    "Savitzky–Golay state derivatives, as the paper's SIDPAC fit; then Eq 7. No output-error "
+    "refinement: this route has no measured input (the loop is driven by unmeasured "
+    "disturbances), so a simulation from x0 only decays and cannot be fitted",
+}
+
+
+def _json_safe(v):
+    """Replace non-finite floats with None, recursively (strict JSON has no NaN)."""
+    if isinstance(v, dict):
+        return {k: _json_safe(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_json_safe(x) for x in v]
+    if isinstance(v, (float, np.floating)):
+        return float(v) if np.isfinite(v) else None
+    if isinstance(v, np.integer):
+        return int(v)
+    return v
 
 
 def resolve_plant(spec: str, u0: float | None = None) -> LinearPlant:
@@ -429,25 +456,30 @@ def _pick_segment(prep: PreparedTrial, settings: AnalysisSettings, seg: Segmenta
 
 
 def analyze(
-    prep: PreparedTrial, settings: AnalysisSettings | None = None, *, inverse: bool = True
+    prep: PreparedTrial,
+    settings: AnalysisSettings | None = None,
+    *,
+    inverse: bool = True,
+    warm_start: tuple | None = None,
 ) -> TrialResult:
     """Analyse one prepared trial; never raises for a failed stage (status + reason).
 
     With ``inverse=False`` only the fast stages run (segment, filter, both K̂ routes,
     simulation) and the status is ``"preview"``: the app logs that first, because the
-    approximate inverse LQR can take ~1 s.
+    approximate inverse LQR can take ~1 s. ``warm_start`` is passed to
+    :func:`oidviz.inverse.inverse_lqr` (a previous approximate solution ``(Q, R, K_ref)``).
     """
     settings = settings or AnalysisSettings()
     tid = prep.trial.trial_id
     timings: dict[str, float] = {}
     base = {"settings": settings.to_dict()}
     try:
-        return _analyze(prep, settings, timings, base, inverse)
+        return _analyze(prep, settings, timings, base, inverse, warm_start)
     except Exception as exc:  # a failed stage is a status, never a crash of the caller
         return TrialResult(tid, "failed", f"{type(exc).__name__}: {exc}", timings=timings, **base)
 
 
-def _analyze(prep, settings, timings, base, inverse: bool = True) -> TrialResult:
+def _analyze(prep, settings, timings, base, inverse: bool = True, warm_start=None) -> TrialResult:
     tid = prep.trial.trial_id
     tic = time.perf_counter()
     if settings.criteria == SegmentCriteria():
@@ -496,6 +528,7 @@ def _analyze(prep, settings, timings, base, inverse: bool = True) -> TrialResult
     common["filter"] = spec.to_dict()
     sl = slice(i0, i1)
     ok = fx.defined[sl] & fu.defined[sl]
+    shrink_note = ""
     if not np.all(ok):
         bad = np.flatnonzero(~ok)
         # Dropouts (or filter edges) inside the segment: analyse the longest clean run.
@@ -514,6 +547,11 @@ def _analyze(prep, settings, timings, base, inverse: bool = True) -> TrialResult
         i0, i1 = i0 + int(longest[0]), i0 + int(longest[-1]) + 1
         sl = slice(i0, i1)
         common["segment"] = (float(t[i0]), float(t[i1 - 1]))
+        shrink_note = (
+            f"analysed {t[i0]:.3f}–{t[i1 - 1]:.3f} s of {seg_t[0]:.3f}–{seg_t[1]:.3f} s: the "
+            f"longest clean run ({bad.size} undefined frames inside: dropouts, frames before "
+            "the first half-stroke, or filter edges)"
+        )
     ts = t[sl] - t[i0]
     xs_abs, us_abs = fx.y[sl], fu.y[sl]
     u0 = float(np.mean(xs_abs[:, 0]))
@@ -574,7 +612,9 @@ def _analyze(prep, settings, timings, base, inverse: bool = True) -> TrialResult
         return TrialResult(
             tid,
             "preview",
-            "; ".join(r for r in ("fast stages done; inverse LQR running", cl_error) if r),
+            "; ".join(
+                r for r in ("fast stages done; inverse LQR running", shrink_note, cl_error) if r
+            ),
             u0=u0,
             fit_pct=fit,
             route=route,
@@ -591,11 +631,11 @@ def _analyze(prep, settings, timings, base, inverse: bool = True) -> TrialResult
             **common,
         )
     tic = time.perf_counter()
-    inv = inverse_lqr(plant.A, plant.B, K_hat, objective=settings.objective)
+    inv = inverse_lqr(plant.A, plant.B, K_hat, objective=settings.objective, warm_start=warm_start)
     timings["inverse_s"] = time.perf_counter() - tic
     status = {"optimal": "ok"}.get(inv.status, inv.status)
     # Everything a user should know, in one line: inverse, crop, the paper's route.
-    reason = "; ".join(r for r in (inv.reason, warning, cl_error) if r)
+    reason = "; ".join(r for r in (inv.reason, warning, shrink_note, cl_error) if r)
     ci = {}
     if settings.bootstrap > 0:
         tic = time.perf_counter()
@@ -632,17 +672,26 @@ def _odd(n: float) -> int:
 
 
 def _bootstrap(plant, xs, us, fs, fwb, settings) -> dict:
-    """Wingbeat-block bootstrap of the direct route's relative Q̂/R̂ diagonal weights."""
+    """Wingbeat-block bootstrap of the direct route: K̂ entries and relative Q̂/R̂ diagonals.
+
+    Whole wingbeats of the filtered segment are resampled with replacement; each resample
+    gives a direct-route K̂ (always) and, when the exact inverse LQR is feasible for it, the
+    relative weights (the approximate inverse, ~1 s a solve, is not run per resample).
+    Percentile intervals at 95 %. They measure sampling variation within the segment only,
+    not the errors-in-variables bias that tracking noise puts into the regression (README:
+    on the synthetic set K_true often lies outside them).
+    """
     rng = np.random.default_rng(settings.seed)
     L = max(2, int(round(fs / fwb)))
     nb = len(xs) // L
     if nb < 4:
         return {"status": "skipped", "reason": f"only {nb} whole wingbeats"}
     blocks = np.arange(nb * L).reshape(nb, L)
-    qs, rs, fails = [], [], 0
+    qs, rs, ks, fails = [], [], [], 0
     for _ in range(settings.bootstrap):
         idx = blocks[rng.integers(0, nb, nb)].ravel()
         K = _direct_gain(xs[idx], us[idx])
+        ks.append(K)
         inv = inverse_lqr(plant.A, plant.B, K, objective=settings.objective, approximate=False)
         if inv.status != "optimal":
             fails += 1
@@ -654,9 +703,11 @@ def _bootstrap(plant, xs, us, fs, fwb, settings) -> dict:
         "n_resamples": settings.bootstrap,
         "n_optimal": len(qs),
         "n_not_optimal": fails,
+        "route": "direct",
         "block": "one wingbeat",
         "level": 0.95,
     }
+    out["K_lo"], out["K_hi"] = (a.tolist() for a in np.percentile(ks, [2.5, 97.5], axis=0))
     if qs:
         out["Q_rel_lo"], out["Q_rel_hi"] = np.percentile(qs, [2.5, 97.5], axis=0).tolist()
         out["R_rel_lo"], out["R_rel_hi"] = np.percentile(rs, [2.5, 97.5], axis=0).tolist()

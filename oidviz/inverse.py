@@ -31,6 +31,12 @@ Levenberg–Marquardt steps on ``‖K_lqr(Q, R) − K‖_F`` to the nearest opti
 Each cvxpy problem is built once per (n, p, objective) with ``cp.Parameter``s (DPP)
 and re-solved with new data.
 
+The refinement is slow (~0.7 s for the insect: 3 starts, up to 300 LM steps each, and it
+usually stops at that budget rather than converging: the cost has long flat valleys). For
+interactive use (the app's crop drag, where K changes by ~1% a step) ``warm_start`` runs
+it from the previous solution alone for a few steps (~5–10 ms) and falls back to the full
+multi-start only when the acceptance bound documented in :func:`inverse_lqr` fails.
+
 References
 ----------
 Faruque et al. 2018, Eq 9–12.
@@ -98,9 +104,13 @@ class InverseLQRResult:
         Necessary conditions checked: name → (holds, detail).
     solver_stats : dict
         Solver name, status, solve and setup times (s), iterations; for the approximate
-        inverse also the cross-term norm and the refinement's evaluations.
+        inverse also the cross-term norm, the refinement's evaluations and objective, the
+        start that won (``"refine_start"``: ``"warm start"``, ``"cross term"``, ...) and,
+        when a warm start was given, ``"warm_start"``: whether it was used and why (the
+        acceptance bound of :func:`inverse_lqr`).
     S : ndarray, shape (n, p) or None
-        Cross term of the approximate inverse before refinement.
+        Cross term of the approximate inverse before refinement (None when the warm start
+        was accepted: that route skips the cross-term SDP).
     """
 
     status: str
@@ -362,9 +372,20 @@ def _chol_params(M):
     return L[np.tril_indices(M.shape[0])]
 
 
+_TRIL: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+
+
+def _tril(n: int) -> tuple[np.ndarray, np.ndarray]:
+    # np.tril_indices costs ~15 µs a call, a sizeable part of one residual evaluation.
+    idx = _TRIL.get(n)
+    if idx is None:
+        idx = _TRIL[n] = np.tril_indices(n)
+    return idx
+
+
 def _from_chol(v, n):
     L = np.zeros((n, n))
-    L[np.tril_indices(n)] = v
+    L[_tril(n)] = v
     return L @ L.T
 
 
@@ -372,9 +393,13 @@ def _lqr_fast(A, B, Q, R):
     """Riccati gain without the user-facing checks of :func:`oidviz.control.lqr` (hot loop)."""
     # Stable invariant subspace of the Hamiltonian by an eigendecomposition: ~50× faster
     # than scipy's QZ-based solver for n ≤ 10, which matters in the refinement loop.
+    # H is filled in place rather than with np.block (same values, a third of the cost).
     n = A.shape[0]
-    G = B @ np.linalg.solve(R, B.T)
-    H = np.block([[A, -G], [-Q, -A.T]])
+    H = np.empty((2 * n, 2 * n))
+    H[:n, :n] = A
+    H[:n, n:] = -(B @ np.linalg.solve(R, B.T))
+    H[n:, :n] = -Q
+    H[n:, n:] = -A.T
     w, V = np.linalg.eig(H)
     stable = w.real < 0
     if stable.sum() != n:
@@ -388,7 +413,9 @@ def _refine(A, B, K, starts, max_nfev: int = 300):
     """Levenberg–Marquardt on ``K_lqr(Q, R) − K`` over Cholesky factors of Q and R.
 
     The problem is not convex: run from each ``(Q0, R0)`` in ``starts`` and keep the best.
-    Returns (Q, R, evaluations, index of the winning start).
+    Returns (Q, R, evaluations, index of the winning start, objective), where the objective
+    is the relative residual ``‖K_lqr(Q, R) − K‖_F / ‖K‖_F`` in these coordinates and the
+    evaluations exclude those of the finite-difference Jacobian (scipy's ``nfev``).
     """
     n, p = A.shape[0], B.shape[1]
     nq = n * (n + 1) // 2
@@ -411,7 +438,43 @@ def _refine(A, B, K, starts, max_nfev: int = 300):
         if best is None or sol.cost < best[0].cost:
             best = (sol, i)
     sol, i = best
-    return _from_chol(sol.x[:nq], n), _from_chol(sol.x[nq:], p), int(nfev), i
+    objective = float(np.sqrt(2.0 * sol.cost))  # cost = ½‖r‖²
+    return _from_chol(sol.x[:nq], n), _from_chol(sol.x[nq:], p), int(nfev), i, objective
+
+
+def _check_warm_start(warm_start, n: int, p: int):
+    """Validate ``warm_start = (Q, R, K_ref)``; returns float copies or raises ValueError."""
+    if not isinstance(warm_start, (tuple, list)) or len(warm_start) != 3:
+        raise ValueError(
+            "warm_start: expected a tuple (Q, R, K_ref) from a previous approximate inverse, "
+            f"got {type(warm_start).__name__}"
+            + (f" of length {len(warm_start)}" if isinstance(warm_start, (tuple, list)) else "")
+        )
+    out = []
+    for name, M, shape in zip(
+        ("Q", "R", "K_ref"), warm_start, ((n, n), (p, p), (p, n)), strict=True
+    ):
+        try:
+            M = np.array(M, dtype=float)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"warm_start: {name} is not a numeric array ({exc})") from None
+        if M.shape != shape:
+            raise ValueError(f"warm_start: {name} has shape {M.shape}, expected {shape}")
+        if not np.all(np.isfinite(M)):
+            raise ValueError(f"warm_start: {name} contains NaN or Inf")
+        out.append(M)
+    Q, R, K_ref = out
+    for name, M, strict in (("Q", Q, False), ("R", R, True)):
+        scale = max(np.abs(M).max(), 1e-300)
+        if np.abs(M - M.T).max() > 1e-8 * scale:
+            raise ValueError(f"warm_start: {name} is not symmetric")
+        lo = np.linalg.eigvalsh(0.5 * (M + M.T)).min()
+        if (lo <= 0) if strict else (lo < -1e-8 * scale):
+            kind = "positive definite" if strict else "positive semidefinite"
+            raise ValueError(f"warm_start: {name} is not {kind} (smallest eigenvalue {lo:.3g})")
+    if not np.any(K_ref):
+        raise ValueError("warm_start: K_ref is zero")
+    return Q, R, K_ref
 
 
 def inverse_lqr(
@@ -422,6 +485,9 @@ def inverse_lqr(
     detectability: bool = True,
     gain_tol: float = 1e-3,
     approximate: bool = True,
+    warm_start: tuple | None = None,
+    warm_tol: float = 0.1,
+    warm_max_nfev: int = 15,
 ) -> InverseLQRResult:
     """Find (Q̂, R̂) for which ``u = −K x`` is the LQR law of ``x' = A x + B u``.
 
@@ -440,6 +506,30 @@ def inverse_lqr(
         reproduces K within this relative Frobenius error.
     approximate : bool
         Run the approximate inverse when the exact conditions are infeasible.
+    warm_start : tuple (Q, R, K_ref) or None
+        Weights of a previous approximate solution (shapes (n, n) and (p, p), Q ⪰ 0,
+        R ≻ 0, any common scale) and the gain ``K_ref`` (p, n) they were fitted to, e.g.
+        the previous crop of the same trial, plant and objective. Used only by the
+        approximate inverse (ignored, with a note in ``solver_stats["warm_start"]``,
+        when the exact weights exist). The refinement then runs from these weights
+        alone, for at most ``warm_max_nfev`` evaluations and without the cross-term SDP,
+        and its result is accepted when the bound below is at most ``warm_tol``;
+        otherwise the full multi-start runs as without a warm start. A malformed warm
+        start raises ``ValueError`` (it is a caller's bug, never silently ignored).
+    warm_tol : float
+        Acceptance bound for the warm-started result. With e(K) the relative residual
+        ``‖K_lqr(Q, R) − K‖_F / ‖K‖_F`` (in the balanced coordinates the refinement
+        minimises), e_w the warm result's for K, e_ref the warm start's for K_ref and
+        ``δ = ‖K − K_ref‖_F / ‖K‖_F``: by the triangle inequality no optimal gain is
+        closer to K than ``e_ref − δ`` if none was closer to K_ref than e_ref, so
+        ``e_w − e_ref + δ`` bounds how much worse the warm result can be than the best
+        attainable, on the premise that the previous solve found the best for K_ref
+        (only approximately true: the cold multi-start itself usually stops at its
+        budget). In the app's crop drags δ dominates the bound (K̂ moves by 0.2–6% a
+        1 ms crop step), so the default 0.1 takes steps up to δ ≈ 0.1 warm and sends
+        larger jumps to the full multi-start.
+    warm_max_nfev : int
+        Evaluation budget of the warm-started refinement (the cold one has 300 a start).
 
     Returns
     -------
@@ -449,7 +539,10 @@ def inverse_lqr(
     Raises
     ------
     ValueError
-        Wrong shapes or NaN/Inf in A, B, K, or an unknown objective.
+        Wrong shapes or NaN/Inf in A, B, K, an unknown objective, or a malformed
+        ``warm_start`` (wrong length or shapes, NaN/Inf, Q not symmetric positive
+        semidefinite, R not symmetric positive definite, K_ref zero); the message
+        names the argument.
 
     References
     ----------
@@ -460,6 +553,11 @@ def inverse_lqr(
     A, B = check_system(A, B)
     n, p = B.shape
     K = check_matrix("K", K, (p, n))
+    warm = None if warm_start is None else _check_warm_start(warm_start, n, p)
+    if not (np.isfinite(warm_tol) and warm_tol >= 0):
+        raise ValueError(f"warm_tol: expected a finite number ≥ 0, got {warm_tol}")
+    if int(warm_max_nfev) < 1:
+        raise ValueError(f"warm_max_nfev: expected a positive integer, got {warm_max_nfev}")
 
     cond = necessary_conditions(A, B, K)
     for name in ("stabilisable", "closed_loop_hurwitz"):
@@ -518,6 +616,12 @@ def inverse_lqr(
             err = _gain_error(K_opt, K)
             if err <= gain_tol:
                 stats.update(st)
+                if warm is not None:
+                    stats["warm_start"] = {
+                        "used": False,
+                        "reason": "exact weights exist; the warm start is for the approximate "
+                        "inverse only",
+                    }
                 note = (
                     ""
                     if obj == objective
@@ -538,7 +642,9 @@ def inverse_lqr(
         return InverseLQRResult(
             "infeasible", None, None, None, None, float("nan"), reason, objective, cond, stats
         )
-    return _approximate(A, B, K, objective, cond, reason, stats)
+    return _approximate(
+        A, B, K, objective, cond, reason, stats, warm, float(warm_tol), int(warm_max_nfev)
+    )
 
 
 def _analytic_cross_term(A, B, K):
@@ -566,33 +672,94 @@ def _analytic_cross_term(A, B, K):
     return 0.5 * (Qs + Qs.T), R, S
 
 
-def _approximate(A, B, K, objective, cond, reason, stats_exact) -> InverseLQRResult:
+def _warm_refine(As, Bs, Ks, warm, dx, du, warm_tol, max_nfev) -> tuple[dict, tuple | None]:
+    """Refine from a validated warm start (in the balanced coordinates of ``As, Bs, Ks``).
+
+    Returns (record for ``solver_stats["warm_start"]``, (Q̃, R̃, nfev, objective) when the
+    acceptance bound of :func:`inverse_lqr` holds, else None).
+    """
+    Qw, Rw, K_ref = warm
+    Qws = Qw * np.outer(dx, dx)  # Q̃ = Dx Q Dx
+    Rws = Rw * np.outer(du, du)
+    Krs = K_ref * dx[None, :] / du[:, None]
+    kn = max(np.linalg.norm(Ks), 1e-300)
+    rec: dict = {"used": False, "max_nfev": max_nfev, "tol": warm_tol}
+    try:
+        with np.errstate(all="ignore"):
+            K0 = _lqr_fast(As, Bs, Qws, Rws)
+        if not np.all(np.isfinite(K0)):
+            raise np.linalg.LinAlgError("non-finite gain")
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        rec["reason"] = f"the warm-start weights have no stabilising LQR gain ({exc})"
+        return rec, None
+    e_ref = float(np.linalg.norm(K0 - Krs) / kn)
+    delta = float(np.linalg.norm(Ks - Krs) / kn)
+    Qs, Rs, nfev, _, e_w = _refine(As, Bs, Ks, [(Qws, Rws)], max_nfev=max_nfev)
+    bound = e_w - e_ref + delta
+    rec.update(
+        objective=e_w,
+        objective_ref=e_ref,
+        delta=delta,
+        bound=bound,
+        nfev=nfev,
+        objective_start=float(np.linalg.norm(K0 - Ks) / kn),
+    )
+    if bound <= warm_tol:
+        rec["used"] = True
+        rec["reason"] = f"accepted: e_w − e_ref + δ = {bound:.3g} ≤ warm_tol = {warm_tol:g}"
+        return rec, (Qs, Rs, nfev, e_w)
+    rec["reason"] = (
+        f"rejected: e_w − e_ref + δ = {bound:.3g} > warm_tol = {warm_tol:g}; full multi-start"
+    )
+    return rec, None
+
+
+def _approximate(
+    A, B, K, objective, cond, reason, stats_exact, warm=None, warm_tol=0.1, warm_max_nfev=15
+) -> InverseLQRResult:
     n, p = A.shape[0], B.shape[1]
     dx, du = _balance(A, B, np.zeros_like(K))
     As = A * dx[None, :] / dx[:, None]
     Bs = B * du[None, :] / dx[:, None]
     Ks = K * dx[None, :] / du[:, None]
-    status, stats, sol = _problem("cross", n, p).solve(As, Bs, Ks)
-    stats = {"exact": stats_exact, "cross_term": stats}
-    if sol is not None:
-        Q0, R0, S = sol
-        stats["start"] = "minimum-norm cross term (SDP)"
-    else:
-        # The SDP is feasible in exact arithmetic but can fail numerically (the insect
-        # loop's eigenvalues span 1e5); fall back to an explicit feasible point.
-        Q0, R0, S = _analytic_cross_term(As, Bs, Ks)
-        stats["start"] = f"explicit cross-term point (SDP failed: {status})"
-    stats["cross_term_norm"] = float(np.linalg.norm(S))
+    stats: dict = {"exact": stats_exact}
     t0 = time.perf_counter()
-    starts = [(Q0, R0), (np.eye(n), np.eye(p)), (100.0 * np.eye(n), np.eye(p))]
-    Qs, Rs, nfev, i_start = _refine(As, Bs, Ks, starts)
-    stats["refine_start"] = ("cross term", "identity (scaled)", "100·identity (scaled)")[i_start]
+    warm_sol = None
+    if warm is not None:
+        stats["warm_start"], warm_sol = _warm_refine(
+            As, Bs, Ks, warm, dx, du, warm_tol, warm_max_nfev
+        )
+        stats["warm_start"]["time_s"] = time.perf_counter() - t0
+    if warm_sol is not None:
+        Qs, Rs, nfev, obj = warm_sol
+        S = None  # the cross-term SDP is skipped on this route
+        stats["start"] = "warm start (previous approximate solution)"
+        stats["refine_start"] = "warm start"
+    else:
+        status, st_cross, sol = _problem("cross", n, p).solve(As, Bs, Ks)
+        stats["cross_term"] = st_cross
+        if sol is not None:
+            Q0, R0, S = sol
+            stats["start"] = "minimum-norm cross term (SDP)"
+        else:
+            # The SDP is feasible in exact arithmetic but can fail numerically (the insect
+            # loop's eigenvalues span 1e5); fall back to an explicit feasible point.
+            Q0, R0, S = _analytic_cross_term(As, Bs, Ks)
+            stats["start"] = f"explicit cross-term point (SDP failed: {status})"
+        stats["cross_term_norm"] = float(np.linalg.norm(S))
+        starts = [(Q0, R0), (np.eye(n), np.eye(p)), (100.0 * np.eye(n), np.eye(p))]
+        Qs, Rs, nfev_cold, i_start, obj = _refine(As, Bs, Ks, starts)
+        nfev = nfev_cold + (stats["warm_start"].get("nfev", 0) if warm is not None else 0)
+        stats["refine_start"] = ("cross term", "identity (scaled)", "100·identity (scaled)")[
+            i_start
+        ]
+    stats["refine_objective"] = obj
     # Back to the original coordinates: Q = Dx⁻¹ Q̃ Dx⁻¹, R = Du⁻¹ R̃ Du⁻¹.
     Q = Qs / np.outer(dx, dx)
     R = Rs / np.outer(du, du)
     stats["scaling"] = {"dx": dx.tolist(), "du": du.tolist()}
     stats["refine_nfev"] = nfev
-    stats["refine_time_s"] = time.perf_counter() - t0
+    stats["approximate_time_s"] = time.perf_counter() - t0  # warm attempt, SDP, refinement
     Qn, Rn, _ = normalise_weights(Q, R)
     try:
         K_opt, P = lqr(A, B, Qn, Rn)

@@ -481,7 +481,7 @@ def straight_segments(
             )
         if cause == "speed":
             return (
-                f"|u - u0| = {abs(u[i] - u_ref) / u_ref * 100:.1f}% of u0 > "
+                f"|u - u0| = {abs(u[i] - u_ref) / u_ref * 100:.3f}% of u0 > "
                 f"{crit.speed_tol_frac * 100:.1f}% at frame {i} (t = {t[i]:.4f} s)"
             )
         if cause == "undefined":
@@ -489,7 +489,7 @@ def straight_segments(
         if cause == "yaw_rate_cutoff":
             return (
                 f"trial terminated at frame {cutoff} (t = {t[cutoff]:.4f} s): |r| = "
-                f"{_deg(abs(r[cutoff])):.0f} deg/s > {_deg(crit.yaw_rate_max):.0f} deg/s"
+                f"{_deg(abs(r[cutoff])):.1f} deg/s > {_deg(crit.yaw_rate_max):.0f} deg/s"
             )
         if cause == "adjacent_segment":
             return f"frame {i}, which belongs to a neighbouring segment with its own means"

@@ -1,14 +1,18 @@
-"""The app's compute worker: one thread, latest request per channel wins, errors survive."""
+"""The app's compute worker (one thread, latest request per channel wins, errors survive)
+and the per-tab warm-start cache of the inverse LQR."""
 
 from __future__ import annotations
 
 import threading
 import time
+import types
 
+import numpy as np
 import pytest
 
 pytest.importorskip("viser")  # the app extra; the worker itself imports neither
 
+from oidviz.app import compute
 from oidviz.app.worker import LatestWorker
 
 
@@ -61,3 +65,112 @@ def test_submit_never_blocks_on_running_work():
     finally:
         w.stop()
     assert elapsed < 0.5  # 1000 submissions while the worker is busy
+
+
+# --- The per-tab warm-start cache of the inverse LQR (oidviz.app.compute) -------------------
+
+
+def _result(status="approximate", q=1.0, reason="", inverse_s=0.5):
+    inv = types.SimpleNamespace(
+        status=status,
+        Q=q * np.eye(4),
+        R=np.eye(3),
+        solver_stats={"warm_start": {"used": True}} if status == "approximate" else {},
+    )
+    return types.SimpleNamespace(
+        inverse=inv,
+        K_hat=q * np.ones((3, 4)),
+        status=status,
+        reason=reason,
+        timings={"inverse_s": inverse_s},
+    )
+
+
+def _settings(plant="eq26", objective="max_diagonal"):
+    return types.SimpleNamespace(plant=plant, objective=objective)
+
+
+def test_warm_cache_keys_stores_only_approximate_and_is_read_only():
+    c = compute.WarmStartCache(max_entries=2)
+    k = c.key("t1", _settings())
+    assert c.get(k) is None
+    c.update(k, _result("infeasible"))
+    assert c.get(k) is None  # no weights to start from
+    c.update(k, _result("approximate", q=2.0))
+    Q, R, K = c.get(k)
+    np.testing.assert_array_equal(Q, 2.0 * np.eye(4))
+    np.testing.assert_array_equal(K, 2.0 * np.ones((3, 4)))
+    with pytest.raises(ValueError):
+        Q[0, 0] = 5.0  # entries are shared between threads: immutable
+    # Another plant or objective of the same trial is another key.
+    assert c.get(c.key("t1", _settings(plant="quasi_steady"))) is None
+    assert c.get(c.key("t1", _settings(objective="condition"))) is None
+    # LRU bound: a third key pushes out the least recently used.
+    c.update(c.key("t2", _settings()), _result())
+    c.get(k)
+    c.update(c.key("t3", _settings()), _result())
+    assert len(c) == 2 and c.get(k) is not None and c.get(c.key("t2", _settings())) is None
+
+
+def test_warm_cache_expect_fast():
+    c = compute.WarmStartCache()
+    k = c.key("t", _settings())
+    assert not c.expect_fast(k)  # nothing known: show the preview first
+    c.note_inverse_time(k, 0.001)  # e.g. an inverse that stopped at the Hurwitz check
+    assert c.expect_fast(k)
+    c.note_inverse_time(k, 0.8)
+    assert not c.expect_fast(k)
+    c.update(k, _result())  # a warm start is cached
+    assert c.expect_fast(k)
+
+
+def test_compute_analyze_threads_the_warm_start(monkeypatch):
+    calls = []
+
+    def fake_analyze(prep, settings, warm_start=None, **kw):
+        calls.append(warm_start)
+        if warm_start is not None and prep == "bad":
+            return _result("failed", reason="ValueError: warm_start: Q has shape (2, 2)")
+        return _result("approximate", q=float(len(calls)))
+
+    monkeypatch.setattr(compute, "insect", lambda: types.SimpleNamespace(analyze=fake_analyze))
+    data = types.SimpleNamespace(prepared="ok", trial=types.SimpleNamespace(trial_id="t"))
+    cache = compute.WarmStartCache()
+    compute.analyze(data, _settings(), warm_cache=cache)
+    compute.analyze(data, _settings(), warm_cache=cache)
+    assert calls[0] is None  # cold first
+    np.testing.assert_array_equal(calls[1][0], np.eye(4))  # the first solution's Q̂
+    np.testing.assert_array_equal(calls[1][2], np.ones((3, 4)))  # ... and its K̂
+    compute.analyze(data, _settings(), warm_cache=None)
+    assert calls[2] is None  # no cache, no warm start
+    # A cached start the inverse rejects as malformed is dropped and the solve re-run cold.
+    calls.clear()
+    bad = types.SimpleNamespace(prepared="bad", trial=types.SimpleNamespace(trial_id="t"))
+    r = compute.analyze(bad, _settings(), warm_cache=cache)
+    assert calls[0] is not None and calls[1] is None and r.status == "approximate"
+
+
+def test_warm_caches_of_two_tabs_are_independent_and_thread_safe():
+    tabs = [compute.WarmStartCache(max_entries=8) for _ in range(2)]
+    errors = []
+
+    def hammer(cache, q):
+        try:
+            for i in range(300):
+                k = cache.key(f"t{i % 5}", _settings())
+                cache.update(k, _result(q=q))
+                ws = cache.get(k)
+                assert ws is not None and ws[0][0, 0] == q
+        except Exception as exc:  # noqa: BLE001
+            errors.append(exc)
+
+    threads = [threading.Thread(target=hammer, args=(tabs[i % 2], 1.0 + i % 2)) for i in range(6)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(10)
+    assert not errors
+    # Each tab only ever saw its own solutions.
+    for q, cache in zip((1.0, 2.0), tabs, strict=True):
+        for i in range(5):
+            assert cache.get(cache.key(f"t{i}", _settings()))[0][0, 0] == q

@@ -113,18 +113,44 @@ def test_dropouts_inside_segment_are_reported(clean_trial):
         q_body=clean_trial.q_body * nan,
     )
     res = analyze_trial(broken, AnalysisSettings(crop=(float(t0), float(t1))))
-    assert res.status in ("too_short", "no_segment", "failed")
-    assert res.reason
+    assert res.status == "too_short"
+    assert "undefined frames" in res.reason and "two wingbeats" in res.reason
+    # One 20-frame dropout mid-segment: the longest clean run is analysed, and the reason
+    # says so (the analysed span is shorter than the crop).
+    valid = clean_trial.valid.copy()
+    mid = inside[inside.size // 2]
+    valid[mid : mid + 20] = False
+    nan = np.where(valid[:, None], 1.0, np.nan)
+    one = dataclasses.replace(
+        clean_trial,
+        valid=valid,
+        position=clean_trial.position * nan,
+        q_body=clean_trial.q_body * nan,
+    )
+    res = analyze_trial(one, AnalysisSettings(crop=(float(t0), float(t1))))
+    assert res.K_hat is not None and res.segment[1] - res.segment[0] < t1 - t0
+    assert "longest clean run" in res.reason
 
 
-def test_no_segment_trial_and_rest_of_dataset(tmp_path, clean_trial):
+def test_no_segment_trial_and_rest_of_dataset(tmp_path, clean_trial, capsys):
     cfg = SynthConfig(straight_fraction=0.0)
     curvy = generate_trial(5, 1, config=cfg, straight=False)
     res = analyze_trial(curvy)
     assert res.status == "no_segment" and "no straight-flight segment" in res.reason
+    assert res.route is None and res.K_hat is None  # no K̂, so no route to name
     path = tmp_path / "two.h5"
     save_dataset(path, [clean_trial, curvy])
+    capsys.readouterr()
     assert main(["analyze", str(path), "--json"]) == 0
+
+    def no_constants(c):  # strict JSON (RFC 8259) has no NaN / Infinity
+        raise AssertionError(f"non-standard JSON constant {c}")
+
+    rows = json.loads(capsys.readouterr().out, parse_constant=no_constants)
+    by_id = {r["trial"]: r for r in rows}
+    assert by_id[curvy.trial_id]["u0"] is None and by_id[curvy.trial_id]["route"] is None
+    ok = by_id[clean_trial.trial_id]
+    assert ok["route"] == "direct" and set(ok["methods"]) == {"direct", "closed_loop"}
 
 
 def test_population_summary_counts_statuses(prepared):
@@ -169,4 +195,20 @@ def test_bootstrap_interval_on_simulated_loop():
     settings = AnalysisSettings(bootstrap=20)
     ci = _bootstrap(plant, x - x.mean(0), u - u.mean(0), fs, 188.7, settings)
     assert ci["n_optimal"] == 20
-    assert all(lo <= hi for lo, hi in zip(ci["Q_rel_lo"], ci["Q_rel_hi"], strict=True))
+    # u = −K x exactly: every resample gives K, so the intervals collapse onto K and onto
+    # the design's relative weights (the max-diagonal inverse of an LQR gain of diagonal
+    # weights returns them; tests/test_inverse.py).
+    assert np.allclose(ci["K_lo"], K, rtol=1e-6, atol=1e-9)
+    assert np.allclose(ci["K_hi"], K, rtol=1e-6, atol=1e-9)
+    q_design = np.array([1e4, 1e4, 1.0, 100.0])
+    assert np.allclose(ci["Q_rel_lo"], q_design / q_design.sum(), rtol=1e-3)
+    assert np.allclose(ci["Q_rel_hi"], q_design / q_design.sum(), rtol=1e-3)
+    # White input noise independent of x (no feedback into x): the K interval widens in
+    # proportion to the noise (OLS standard error ∝ σ) — a 4× noise gives ≈ 4× the width.
+    n = rng.standard_normal(u.shape)
+    widths = []
+    for sigma in (0.005, 0.02):
+        un = u + sigma * n
+        c = _bootstrap(plant, x - x.mean(0), un - un.mean(0), fs, 188.7, settings)
+        widths.append(np.median(np.asarray(c["K_hi"]) - np.asarray(c["K_lo"])))
+    assert 3.0 < widths[1] / widths[0] < 5.0

@@ -158,3 +158,156 @@ def test_bad_input_names_argument(kwargs, word):
     args.update(kwargs)
     with pytest.raises(ValueError, match=word):
         inverse_lqr(**args)
+
+
+# --- Warm start of the approximate inverse (the app's crop drag) -----------------------------
+
+
+@pytest.fixture(scope="module")
+def eq27_cold():
+    """Eq 26 plant, K̂ from Eq 27 by Eq 7 (the approximate case above) and its cold solve."""
+    plant = drosophila_hydei()
+    K = extract_gain(plant.A, plant.B, A_CL_EQ27).K
+    return plant, K, inverse_lqr(plant.A, plant.B, K)
+
+
+@pytest.fixture(scope="module")
+def eq27_nearby(eq27_cold):
+    """The next crop of a drag, in effect: Eq 27's A_cl with every entry perturbed by 1%
+    (seed 0), then Eq 7 -- a K̂ 0.5% away -- and its cold solve."""
+    plant, K, _ = eq27_cold
+    rng = np.random.default_rng(0)
+    K1 = extract_gain(plant.A, plant.B, A_CL_EQ27 * (1 + 0.01 * rng.standard_normal((4, 4)))).K
+    assert 0 < np.linalg.norm(K1 - K) / np.linalg.norm(K) < 0.01
+    cold1 = inverse_lqr(plant.A, plant.B, K1)
+    assert cold1.status == "approximate", cold1.reason  # still stable, still no exact weights
+    return K1, cold1
+
+
+def _scaled_dist(plant, K_a, K_b, K_norm):
+    """‖K_a − K_b‖/‖K_norm‖ in the balanced coordinates the refinement minimises."""
+    from oidviz.inverse import _balance
+
+    dx, du = _balance(plant.A, plant.B, np.zeros_like(K_a))
+    s = dx[None, :] / du[:, None]
+    return np.linalg.norm((K_a - K_b) * s) / np.linalg.norm(K_norm * s)
+
+
+@settings(max_examples=30, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(lqr_problems())
+def test_property_refinement_riccati_matches_scipy(problem):
+    # The refinement's Hamiltonian-eigenvector Riccati solve (rewritten for speed) gives the
+    # gain of oidviz.control.lqr (scipy's solve_continuous_are) for every problem.
+    from oidviz.inverse import _lqr_fast
+
+    A, B, Q, R, _ = problem
+    try:
+        K, _ = lqr(A, B, Q, R)
+    except LQRError:
+        assume(False)
+    assume(np.linalg.norm(K) < 1e4)
+    try:
+        K_fast = _lqr_fast(A, B, Q, R)
+    except np.linalg.LinAlgError:
+        assume(False)  # eigenvalues near the imaginary axis: the refinement treats as invalid
+    assert np.linalg.norm(K_fast - K) <= 1e-7 * max(np.linalg.norm(K), 1.0)
+
+
+def test_cold_approximate_unchanged_by_faster_residual(eq27_cold):
+    # Regression value printed by the implementation before the residual was rewritten
+    # (np.block Hamiltonian, np.tril_indices on every call), this session: the LM iterates
+    # are deterministic, so a residual computing the same numbers gives the same answer.
+    _, _, cold = eq27_cold
+    assert cold.gain_error == pytest.approx(0.43555665655994513, rel=1e-3)
+    assert cold.solver_stats["refine_start"] == "identity (scaled)"
+    assert "warm_start" not in cold.solver_stats
+
+
+def test_warm_start_same_gain_reproduces_cold(eq27_cold):
+    # Warm start = the cold solution of the same K̂: the warm route is taken, skips the SDP,
+    # and returns the cold gain within 1e-3 relative (measured 2e-5: a few more LM steps
+    # from the cold end point), never a worse objective (LM only descends).
+    plant, K, cold = eq27_cold
+    warm = inverse_lqr(plant.A, plant.B, K, warm_start=(cold.Q, cold.R, K))
+    ws = warm.solver_stats["warm_start"]
+    assert warm.status == "approximate"
+    assert ws["used"] and warm.solver_stats["refine_start"] == "warm start"
+    assert ws["delta"] == 0.0 and ws["nfev"] <= 15
+    assert warm.S is None and "cross_term" not in warm.solver_stats
+    assert np.linalg.norm(warm.K_opt - cold.K_opt) <= 1e-3 * np.linalg.norm(cold.K_opt)
+    assert warm.solver_stats["refine_objective"] <= cold.solver_stats["refine_objective"] + 1e-12
+    # A genuine LQR gain of the returned weights, and its reported distance from K̂.
+    K_opt, _ = lqr(plant.A, plant.B, warm.Q, warm.R)
+    np.testing.assert_allclose(K_opt, warm.K_opt, rtol=1e-6, atol=1e-9)
+    assert warm.gain_error == pytest.approx(
+        np.linalg.norm(warm.K_opt - K) / np.linalg.norm(K), rel=1e-9
+    )
+
+
+def test_warm_start_nearby_gain_respects_its_bound(eq27_cold, eq27_nearby):
+    # Next crop of a drag: warm start = the previous crop's solution and K̂. The recorded
+    # δ and e_ref are recomputed independently here (triangle-inequality bound of
+    # inverse_lqr), and the accepted result's objective is within warm_tol of the cold solve
+    # of the new K̂. The bound's premise (the previous solve was the best for its K̂) cannot
+    # be checked: on this plant neither solve converges in its budget (measured: warm
+    # 0.0316, cold 0.0136 in the balanced relative residual, gains 0.437 vs 0.433 relative).
+    plant, K, cold = eq27_cold
+    K1, cold1 = eq27_nearby
+    warm = inverse_lqr(plant.A, plant.B, K1, warm_start=(cold.Q, cold.R, K))
+    ws = warm.solver_stats["warm_start"]
+    assert ws["used"], ws["reason"]
+    assert ws["delta"] == pytest.approx(_scaled_dist(plant, K1, K, K1), rel=1e-9)
+    assert ws["delta"] > 0
+    assert ws["objective_ref"] == pytest.approx(_scaled_dist(plant, cold.K_opt, K, K1), rel=1e-5)
+    assert ws["bound"] == pytest.approx(ws["objective"] - ws["objective_ref"] + ws["delta"])
+    assert ws["bound"] <= 0.1  # the default warm_tol (measured 0.0149)
+    assert ws["objective"] <= ws["objective_start"] + 1e-12
+    assert warm.solver_stats["refine_objective"] <= cold1.solver_stats["refine_objective"] + 0.1
+    K_opt, _ = lqr(plant.A, plant.B, warm.Q, warm.R)
+    np.testing.assert_allclose(K_opt, warm.K_opt, rtol=1e-6, atol=1e-9)
+
+
+def test_rejected_warm_start_falls_back_to_cold(eq27_cold, eq27_nearby):
+    # With warm_tol = 0 the bound (0.0149 here, > 0 as asserted) fails: the full multi-start
+    # runs and returns exactly the cold answer, with the rejection recorded.
+    plant, K, cold = eq27_cold
+    K1, cold1 = eq27_nearby
+    res = inverse_lqr(plant.A, plant.B, K1, warm_start=(cold.Q, cold.R, K), warm_tol=0.0)
+    ws = res.solver_stats["warm_start"]
+    assert not ws["used"] and ws["reason"].startswith("rejected")
+    assert ws["bound"] > 0
+    assert res.solver_stats["refine_start"] == cold1.solver_stats["refine_start"]
+    np.testing.assert_allclose(res.K_opt, cold1.K_opt, rtol=1e-9, atol=1e-12)
+    assert res.gain_error == pytest.approx(cold1.gain_error, rel=1e-9)
+
+
+def test_warm_start_ignored_when_exact_weights_exist():
+    plant = microquad_position()
+    K, _ = lqr(plant.A, plant.B, np.diag([10, 10, 5, 1, 1.0]), 20.0)
+    res = inverse_lqr(plant.A, plant.B, K, warm_start=(np.eye(5), np.eye(1), K))
+    assert res.status == "optimal"
+    assert res.solver_stats["warm_start"]["used"] is False
+    assert "exact" in res.solver_stats["warm_start"]["reason"]
+
+
+@pytest.mark.parametrize(
+    "warm, word",
+    [
+        ((np.eye(2), np.eye(1)), "tuple"),  # K_ref missing
+        ("not a tuple", "tuple"),
+        ((np.eye(3), np.eye(1), np.ones((1, 2))), "shape"),
+        ((np.eye(2), np.eye(2), np.ones((1, 2))), "shape"),
+        ((np.eye(2), np.eye(1), np.ones((2, 1))), "shape"),
+        ((np.eye(2), np.array([[np.nan]]), np.ones((1, 2))), "NaN"),
+        ((np.array([[1.0, np.inf], [np.inf, 1]]), np.eye(1), np.ones((1, 2))), "NaN"),
+        ((-np.eye(2), np.eye(1), np.ones((1, 2))), "semidefinite"),
+        ((np.eye(2), np.zeros((1, 1)), np.ones((1, 2))), "positive definite"),
+        ((np.array([[1.0, 0.5], [0.0, 1.0]]), np.eye(1), np.ones((1, 2))), "symmetric"),
+        ((np.eye(2), np.eye(1), np.zeros((1, 2))), "zero"),
+        ((np.eye(2), np.eye(1), [["a", "b"]]), "numeric"),
+    ],
+)
+def test_bad_warm_start_raises_naming_it(warm, word):
+    with pytest.raises(ValueError, match="warm_start") as exc:
+        inverse_lqr(-np.eye(2), np.ones((2, 1)), np.ones((1, 2)), warm_start=warm)
+    assert word in str(exc.value)

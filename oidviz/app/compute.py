@@ -50,6 +50,8 @@ __all__ = [
     "settings_crop",
     "with_crop",
     "analyze",
+    "WarmStartCache",
+    "warm_start_info",
     "result_summary",
     "population_summary",
     "run_microquad_case",
@@ -326,11 +328,110 @@ def criteria_degrees(settings) -> dict:
 # Analysis
 
 
-def analyze(data: TrialData, settings):
-    """:func:`oidviz.insect.analyze` on the cached prepared trial (never raises for a stage)."""
+class WarmStartCache:
+    """The last approximate inverse-LQR solution per (trial id, plant, objective).
+
+    One per browser tab (:class:`oidviz.app.server.ClientUI`): a crop drag changes K̂ a
+    little at a time, so the previous solution of the same trial, plant and objective is an
+    excellent start for :func:`oidviz.inverse.inverse_lqr`'s ``warm_start`` (which accepts
+    it only when its bound holds, else runs the full multi-start). Entries are immutable
+    tuples ``(Q̂, R̂, K̂)`` (read-only copies); every access holds the lock, so a cache may be
+    shared across threads. At most ``max_entries`` keys are kept (least recently used out).
+    """
+
+    def __init__(self, max_entries: int = 16):
+        self._d: OrderedDict[tuple, tuple] = OrderedDict()
+        self._inverse_s: OrderedDict[tuple, float] = OrderedDict()
+        self._max = max(1, int(max_entries))
+        self._lock = threading.Lock()
+        self.hits = 0
+        self.misses = 0
+
+    @staticmethod
+    def key(trial_id: str, settings) -> tuple:
+        return (str(trial_id), str(settings.plant), str(settings.objective))
+
+    def get(self, key: tuple) -> tuple | None:
+        with self._lock:
+            ws = self._d.get(key)
+            if ws is None:
+                self.misses += 1
+            else:
+                self.hits += 1
+                self._d.move_to_end(key)
+            return ws
+
+    def update(self, key: tuple, result) -> None:
+        """Remember ``result``'s weights when its inverse is approximate (else leave as is)."""
+        inv = getattr(result, "inverse", None)
+        if inv is None or inv.status != "approximate" or inv.Q is None or result.K_hat is None:
+            return
+        entry = []
+        for M in (inv.Q, inv.R, result.K_hat):
+            M = np.array(M, dtype=float)
+            M.flags.writeable = False
+            entry.append(M)
+        with self._lock:
+            self._d[key] = tuple(entry)
+            self._d.move_to_end(key)
+            while len(self._d) > self._max:
+                self._d.popitem(last=False)
+
+    def discard(self, key: tuple) -> None:
+        with self._lock:
+            self._d.pop(key, None)
+
+    def note_inverse_time(self, key: tuple, seconds: float | None) -> None:
+        """Record how long the last full inverse LQR of ``key`` took."""
+        if seconds is None or not math.isfinite(seconds):
+            return
+        with self._lock:
+            self._inverse_s[key] = float(seconds)
+            self._inverse_s.move_to_end(key)
+            while len(self._inverse_s) > 4 * self._max:
+                self._inverse_s.popitem(last=False)
+
+    def expect_fast(self, key: tuple, limit_s: float = 0.05) -> bool:
+        """True when the next inverse of ``key`` is expected to take < ``limit_s``: a warm
+        start is cached, or the last inverse of ``key`` was that fast (e.g. it stopped at a
+        failed necessary condition). The app then skips its fast-stages preview."""
+        with self._lock:
+            if key in self._d:
+                return True
+            t = self._inverse_s.get(key)
+            return t is not None and t < limit_s
+
+    def __len__(self) -> int:
+        with self._lock:
+            return len(self._d)
+
+
+def analyze(data: TrialData, settings, warm_cache: WarmStartCache | None = None):
+    """:func:`oidviz.insect.analyze` on the cached prepared trial (never raises for a stage).
+
+    With ``warm_cache``, the inverse LQR is warm-started from the last approximate solution
+    of the same (trial, plant, objective), and the cache is updated with the new one.
+    """
     if data.prepared is None:
         raise InsectUnavailable(data.prepare_error or "trial not prepared")
-    return insect().analyze(data.prepared, settings)
+    if warm_cache is None:
+        return insect().analyze(data.prepared, settings)
+    key = WarmStartCache.key(data.trial.trial_id, settings)
+    ws = warm_cache.get(key)
+    result = insect().analyze(data.prepared, settings, warm_start=ws)
+    if ws is not None and result.status == "failed" and "warm_start" in (result.reason or ""):
+        # A cached start the inverse rejects as malformed: drop it and solve cold.
+        warm_cache.discard(key)
+        result = insect().analyze(data.prepared, settings)
+    warm_cache.update(key, result)
+    warm_cache.note_inverse_time(key, (result.timings or {}).get("inverse_s"))
+    return result
+
+
+def warm_start_info(result) -> dict:
+    """``solver_stats["warm_start"]`` of ``result``'s inverse ({} when none was given)."""
+    inv = getattr(result, "inverse", None)
+    return dict((inv.solver_stats or {}).get("warm_start", {})) if inv is not None else {}
 
 
 def _num(x) -> float | None:

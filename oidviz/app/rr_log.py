@@ -217,6 +217,12 @@ class RerunSession:
 # Blueprints
 
 
+def _time_panel() -> rrb.TimePanel:
+    # Open on the data's own timeline (s); without this the viewer shows ``log_time`` first,
+    # on which the time-series views are empty.
+    return rrb.TimePanel(timeline="time", state="collapsed")
+
+
 def welcome_blueprint() -> rrb.Blueprint:
     return rrb.Blueprint(
         rrb.Tabs(
@@ -224,6 +230,7 @@ def welcome_blueprint() -> rrb.Blueprint:
             rrb.BarChartView(origin="/microquad", name="micro-quadrotor"),
             rrb.BarChartView(origin="/population", name="population"),
         ),
+        _time_panel(),
         collapse_panels=True,
     )
 
@@ -249,7 +256,7 @@ def trial_blueprint(
     # rerun resolves a tab *name* only for views; containers are selected by index.
     names = [str(t.name) if t.name is not None else "" for t in tabs]
     index = names.index(active) if active in names else None
-    return rrb.Blueprint(rrb.Tabs(*tabs, active_tab=index), collapse_panels=True)
+    return rrb.Blueprint(rrb.Tabs(*tabs, active_tab=index), _time_panel(), collapse_panels=True)
 
 
 def _trial_tabs(trial_id: str, version: int) -> list:
@@ -629,14 +636,19 @@ def log_microquad(session: RerunSession, summary: dict, version: int) -> None:
     session.refresh_blueprint(active="micro-quadrotor")
 
 
-def log_population(session: RerunSession, rows: list[dict], version: int) -> None:
+def log_population(
+    session: RerunSession, rows: list[dict], version: int, without: list[tuple[str, str]] = ()
+) -> None:
     """Fig 15: relative Q̂ and R̂ diagonal weights of each curated trial, bars at its u0.
 
-    ``rows``: ``{"trial_id", "u0" (m/s), "Q" (4,), "R" (3,)}`` (relative weights).
+    ``rows``: ``{"trial_id", "u0" (m/s), "Q" (4,), "R" (3,)}`` (relative weights);
+    ``without``: ``(trial_id, why)`` of curated trials that have no weights (listed in the
+    report so the count is not misread).
     """
     rec = session.rec
     p = f"population/v{version}"
     rows = [r for r in rows if r.get("Q") is not None and r.get("u0") is not None]
+    without = list(without)
     rows.sort(key=lambda r: r["u0"])
     u0 = np.array([1e3 * r["u0"] for r in rows])
     names = [f"Q_{s}" for s in STATE_NAMES] + [f"R_{s}" for s in INPUT_NAMES]
@@ -645,7 +657,10 @@ def log_population(session: RerunSession, rows: list[dict], version: int) -> Non
         for j, name in enumerate(names):
             rec.log(f"{p}/{name}", rr.BarChart(vals[:, j], abscissa=u0, widths=[8.0] * len(rows)))
     text = (
-        f"# population v{version}: {len(rows)} curated trial(s)\n\n| trial | u0 (mm/s) | "
+        f"# population v{version}: {len(rows) + len(without)} curated trial(s), "
+        f"{len(rows)} with Q̂/R̂"
+        + "".join(f"\n\n* {tid}: no weights ({why})" for tid, why in without)
+        + "\n\n| trial | u0 (mm/s) | "
         + " | ".join(names)
         + " |\n|---|---|"
         + "---|" * len(names)

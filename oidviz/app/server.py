@@ -80,7 +80,7 @@ def _fmt_vec(v, fmt="{:.3g}") -> str:
     return "[" + ", ".join("—" if x is None else fmt.format(x) for x in np.ravel(v).tolist()) + "]"
 
 
-def run_analysis(session: RerunSession, data, settings, on_preview=None):
+def run_analysis(session: RerunSession, data, settings, on_preview=None, warm_cache=None):
     """One recompute, fast stages first: what a settings change runs on the worker.
 
     1. :func:`compute.analyze_fast` (segment, filter, K̂, model simulation; a few ms) is logged
@@ -91,16 +91,28 @@ def run_analysis(session: RerunSession, data, settings, on_preview=None):
        same version (``stage="inverse"``), otherwise everything is logged to a new version so
        no plot mixes the two.
 
+    With ``warm_cache`` (a :class:`compute.WarmStartCache`, one per tab) the inverse is
+    warm-started from the last approximate solution of this trial, plant and objective, and
+    step 1 is skipped when the cache expects the inverse to be fast
+    (:meth:`compute.WarmStartCache.expect_fast`): the preview only exists to hide a slow
+    inverse, and running the fast stages twice costs more than the warm inverse. Should the
+    warm start then be rejected, that one recompute shows nothing until the cold solve ends.
+
     Returns ``(version, result, summary, times)``; ``times`` has ``fast_s`` (until the preview
-    was logged), ``analyze_s`` and ``log_s`` (s).
+    was logged; NaN without one), ``analyze_s``, ``log_s`` (s) and ``preview`` (bool).
     """
     tid = data.trial.trial_id
     sdict = compute.settings_to_dict(settings)
     t0 = time.perf_counter()
-    try:
-        preview = compute.analyze_fast(data, settings)
-    except Exception:  # noqa: BLE001 - the full analysis reports any failure itself
-        preview = None
+    skip_preview = warm_cache is not None and warm_cache.expect_fast(
+        compute.WarmStartCache.key(tid, settings)
+    )
+    preview = None
+    if not skip_preview:
+        try:
+            preview = compute.analyze_fast(data, settings)
+        except Exception:  # noqa: BLE001 - the full analysis reports any failure itself
+            preview = None
     version = session.next_version(tid)
     t_fast = float("nan")
     if preview is not None:
@@ -110,7 +122,7 @@ def run_analysis(session: RerunSession, data, settings, on_preview=None):
         if on_preview is not None:
             on_preview(preview, psum, version, t_fast)
     t1 = time.perf_counter()
-    result = compute.analyze(data, settings)
+    result = compute.analyze(data, settings, warm_cache=warm_cache)
     t2 = time.perf_counter()
     summary = compute.result_summary(result)
     if compute.same_fast_stages(preview, result):
@@ -120,7 +132,8 @@ def run_analysis(session: RerunSession, data, settings, on_preview=None):
             version = session.next_version(tid)
         log_trial_result(session, data, result, summary, sdict, version, stage="all")
     t3 = time.perf_counter()
-    return version, result, summary, {"fast_s": t_fast, "analyze_s": t2 - t1, "log_s": t3 - t2}
+    times = {"fast_s": t_fast, "analyze_s": t2 - t1, "log_s": t3 - t2, "preview": not skip_preview}
+    return version, result, summary, times
 
 
 class App:
@@ -327,6 +340,9 @@ class ClientUI:
         self._crop_by_code: tuple[float, float] | None = None
         self._last_sdict: dict | None = None
         self._label_to_id: dict[str, str] = {}
+        # This tab's last approximate inverse-LQR solutions (warm starts for crop drags);
+        # per tab so that two tabs never share one, locked inside for the worker's use.
+        self.warm_cache = compute.WarmStartCache()
         self._build()
 
     # -- layout --------------------------------------------------------------------------------
@@ -671,7 +687,7 @@ class ClientUI:
             self._show_result(psum, version, t_fast, 0.0, crop)
 
         version, result, summary, times = run_analysis(
-            self.app.session, data, settings, on_preview=on_preview
+            self.app.session, data, settings, on_preview=on_preview, warm_cache=self.warm_cache
         )
         self.settings, self.result, self.version = settings, result, version
         if settings.crop is None and result.segment is not None:

@@ -47,8 +47,9 @@ def register(sub) -> None:
     p.add_argument(
         "--bootstrap",
         type=int,
-        default=0,
-        help="wingbeat-block bootstrap resamples for confidence intervals",
+        default=100,
+        help="wingbeat-block bootstrap resamples for 95%% intervals of K̂ and of the relative "
+        "Q̂/R̂ weights (default 100; 0 = off)",
     )
     p.set_defaults(func=run)
 
@@ -83,7 +84,7 @@ def run(args) -> int:
     results = [analyze_trial(ds.load(i), settings) for i in ids]
     pop = population_summary(results)
     if args.json:
-        print(json.dumps([r.to_dict() for r in results], indent=1, default=float))
+        print(json.dumps([r.to_dict() for r in results], indent=1, allow_nan=False))
         return 0
     print(
         f"dataset {path}: {len(results)} trials; route={args.route} plant={args.plant} "
@@ -115,6 +116,17 @@ def run(args) -> int:
                 f"  ‖K̂−K_true‖/‖K_true‖: reported {_fmt(r.K_error)}, direct "
                 f"{_fmt(r.K_error_direct)}, closed-loop {_fmt(r.K_error_closed_loop)}"
             )
+        ci = r.ci or {}
+        if "K_lo" in ci:
+            lo, hi = np.asarray(ci["K_lo"]), np.asarray(ci["K_hi"])
+            print(f"  95% bootstrap interval of the direct K̂ ({ci['n_resamples']} resamples):")
+            for a, b in zip(lo, hi, strict=True):
+                print(
+                    "    "
+                    + "  ".join(f"[{x:.3g}, {y:.3g}]".rjust(21) for x, y in zip(a, b, strict=True))
+                )
+        elif ci.get("status") == "skipped":
+            print(f"  bootstrap skipped: {ci['reason']}")
         print(f"  inverse LQR: {r.inverse_status}")
         if r.Q_hat is not None:
             print(
@@ -139,5 +151,24 @@ def run(args) -> int:
             + "".join(f"{v:>9.3f}" for v in row["R_rel"])
             + f"  {row['inverse_status']}"
         )
+        ci = row.get("ci") or {}
+        if "Q_rel_lo" in ci:
+            print(
+                f"{'  95% interval':<30}"
+                + "".join(
+                    f"{f'{a:.2f}-{b:.2f}':>8}"
+                    for a, b in zip(ci["Q_rel_lo"], ci["Q_rel_hi"], strict=True)
+                )
+                + "  "
+                + "".join(
+                    f"{f'{a:.2f}-{b:.2f}':>9}"
+                    for a, b in zip(ci["R_rel_lo"], ci["R_rel_hi"], strict=True)
+                )
+                + f"  ({ci['n_optimal']} of {ci['n_resamples']} resamples with exact weights)"
+            )
+        elif ci:
+            print(
+                f"{'  95% interval':<30}none: {ci.get('n_optimal', 0)} resamples had exact weights"
+            )
     print(f"status counts: {pop['status_counts']}; largest Q̂ weight: {pop['largest_state_counts']}")
     return 0
