@@ -353,17 +353,22 @@ def _coloured_cov(Z: np.ndarray, v: np.ndarray, max_lag: int | None = None) -> n
 
     ``Cov = (ZᵀZ)⁻¹ [Σ_i Σ_j z_i R_vv(i−j) z_jᵀ] (ZᵀZ)⁻¹`` with the sample autocorrelation
     ``R_vv`` (Klein & Morelli 2006, Eq 5.65); reduces to σ²(ZᵀZ)⁻¹ for white residuals.
+    The double sum is ``Zᵀ T Z`` with the banded Toeplitz ``T_ij = R_vv(|i − j|)``
+    (``|i − j| ≤ L``): ``T Z`` is one FFT convolution per column, and ``R_vv`` one FFT
+    autocorrelation (equal to the direct sums to rounding; tested).
     """
     N = v.size
     L = min(N - 1, max_lag if max_lag is not None else max(10, min(N // 4, 400)))
     vc = v - v.mean()
-    R = np.array([vc[: N - k] @ vc[k:] / N for k in range(L + 1)])
-    middle = R[0] * (Z.T @ Z)
-    for k in range(1, L + 1):
-        if abs(R[k]) < 1e-12 * abs(R[0]):
-            continue
-        C = Z[:-k].T @ Z[k:]
-        middle += R[k] * (C + C.T)
+    nfft = int(2 ** np.ceil(np.log2(2 * N)))
+    fv = np.fft.rfft(vc, nfft)
+    R = np.fft.irfft(fv.conj() * fv, nfft)[: L + 1] / N
+    R[0] = vc @ vc / N
+    R[1:] = np.where(np.abs(R[1:]) < 1e-12 * abs(R[0]), 0.0, R[1:])
+    kernel = np.concatenate([R[:0:-1], R])  # R(|k|), k = −L … L
+    TZ = signal.fftconvolve(Z, kernel[:, None], mode="same", axes=0)
+    middle = Z.T @ TZ
+    middle = 0.5 * (middle + middle.T)
     G = np.linalg.pinv(Z.T @ Z)
     cov = G @ middle @ G
     # A truncated autocorrelation sum can go slightly indefinite; fall back to white.

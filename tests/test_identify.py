@@ -159,3 +159,31 @@ def test_unknown_method_and_structure_mismatch(loop):
         identify(loop["t"], loop["x"], loop["r"], structure=eq3_structure())
     with pytest.raises(ValueError, match="xdot"):
         identify(loop["t"], loop["x"], loop["r"], method="equation_error", derivative="exact")
+
+
+def _coloured_cov_direct(Z, v, max_lag=None):
+    # Klein & Morelli 2006 Eq 5.65 summed lag by lag: the reference for the FFT form.
+    N = v.size
+    L = min(N - 1, max_lag if max_lag is not None else max(10, min(N // 4, 400)))
+    vc = v - v.mean()
+    R = np.array([vc[: N - k] @ vc[k:] / N for k in range(L + 1)])
+    middle = R[0] * (Z.T @ Z)
+    for k in range(1, L + 1):
+        if abs(R[k]) < 1e-12 * abs(R[0]):
+            continue
+        C = Z[:-k].T @ Z[k:]
+        middle += R[k] * (C + C.T)
+    G = np.linalg.pinv(Z.T @ Z)
+    d = np.diag(G @ middle @ G)
+    white = (v @ v) / max(N - Z.shape[1], 1) * G
+    return np.where(d > 0, d, np.diag(white))
+
+
+@pytest.mark.parametrize("N, p, lag", [(3750, 5, None), (400, 3, None), (37, 2, 5), (12, 1, None)])
+def test_coloured_cov_fft_equals_direct_sum(N, p, lag):
+    from oidviz.identify import _coloured_cov
+
+    rng = np.random.default_rng(N + p)
+    Z = rng.standard_normal((N, p)).cumsum(0)  # correlated regressors
+    v = np.convolve(rng.standard_normal(N), np.ones(7), "same")  # coloured residual
+    assert np.allclose(_coloured_cov(Z, v, lag), _coloured_cov_direct(Z, v, lag), rtol=1e-9)
