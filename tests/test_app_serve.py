@@ -107,6 +107,11 @@ def test_app_population_and_export_in_process(dataset, tmp_path):
         app.close()
     rrd = read_rrd(app.session.path)
     assert "/population/v1/report" in rrd
+    text = " ".join(str(v) for col in rrd["/population/v1/report"].values() for v in col)
+    # the report counts every curated trial and names those without weights, with why
+    assert f"{len(tids)} curated trial(s), {len(with_weights)} with Q̂/R̂" in text
+    for t in set(tids) - set(with_weights):
+        assert f"{t}: no weights ({app.results[t].status})" in text
 
 
 @pytest.mark.slow

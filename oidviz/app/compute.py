@@ -206,7 +206,7 @@ GUI_DEFAULTS = {
     "min_wingbeats": 20.0,
     "filter_kind": "matched",
     "filter_periods": 1.0,
-    "cutoff_hz": 50.0,
+    "cutoff_hz": 0.0,  # 0 = half the detected wingbeat frequency, as the library default
     "order": 4,
     "plant": "eq26",
     "objective": "max_diagonal",
@@ -263,7 +263,8 @@ def make_settings(
         crop=crop,
         filter_kind=filter_kind,
         filter_periods=float(filter_periods),
-        cutoff_hz=float(cutoff_hz),
+        # 0 (the GUI default) = None = half the wingbeat frequency (AnalysisSettings)
+        cutoff_hz=float(cutoff_hz) if float(cutoff_hz) > 0 else None,
         filter_order=int(order),
         plant=plant,
         objective=objective,

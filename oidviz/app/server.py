@@ -57,16 +57,26 @@ PLANT_LABELS = {
 
 
 def trial_label(info: dict, entry: dict) -> str:
-    """One line per trial: id, u0, duration, accepted segments, last status."""
-    u0 = info.get("u0_m_s")
-    u0s = "u0 ?" if u0 is None or not math.isfinite(u0) else f"u0 {1e3 * u0:.0f} mm/s"
+    """One line per trial: id, speed, duration, accepted segments, last status.
+
+    Measured values only: before the first analysis the speed is the trial's mean tracked
+    speed and the segment count is unknown ("? seg"); afterwards u0 is the analysed
+    segment's mean forward speed and the count is the segmentation's (never the synthetic
+    generator's ground truth).
+    """
     last = entry.get("last", {}) or {}
-    n_acc = last.get("n_accepted", info.get("n_straight_segments", 0))
+    u0 = last.get("u0")
+    if u0 is not None and math.isfinite(u0):
+        u0s = f"u0 {1e3 * u0:.0f} mm/s"
+    else:
+        v = info.get("mean_speed_m_s")
+        u0s = "speed ?" if v is None or not math.isfinite(v) else f"mean {1e3 * v:.0f} mm/s"
+    n_acc = last.get("n_accepted")
     status = last.get("status", "not run")
     mark = "✔ " if entry.get("curated") else ""
     return (
         f"{mark}{info['trial_id']} | {u0s} | {info.get('duration_s', 0):.2f} s | "
-        f"{n_acc} seg | {status}"
+        f"{'?' if n_acc is None else n_acc} seg | {status}"
     )
 
 
@@ -246,7 +256,15 @@ class App:
             rel = last.get("QR_diag_rel")
             if tid not in seen and rel and last.get("u0") is not None:
                 rows.append({"trial_id": tid, "u0": last["u0"], "Q": rel["Q"], "R": rel["R"]})
-        log_population(self.session, rows, self.session.next_version("population"))
+        with_weights = {r["trial_id"] for r in rows}
+        live_status = {r.trial_id: r.status for r in live}
+        without = [
+            (tid, live_status.get(tid) or (entries[tid].get("last") or {}).get("status")
+             or "not analysed")
+            for tid in curated
+            if tid not in with_weights
+        ]  # fmt: skip
+        log_population(self.session, rows, self.session.next_version("population"), without)
         return rows
 
     def microquad(self, q, r, noise, seed) -> dict:
@@ -421,7 +439,11 @@ class ClientUI:
                     step=0.1,
                 )
                 self.gui_cutoff = gui.add_number(
-                    "cutoff (Hz)", compute.GUI_DEFAULTS["cutoff_hz"], min=0.1, max=3000.0, step=1.0
+                    "cutoff (Hz; 0 = f_wb/2)",
+                    compute.GUI_DEFAULTS["cutoff_hz"],
+                    min=0.0,
+                    max=3000.0,
+                    step=1.0,
                 )
                 self.gui_order = gui.add_number(
                     "order", compute.GUI_DEFAULTS["order"], min=1, max=10, step=1
@@ -624,8 +646,7 @@ class ClientUI:
         self.gui_min_wb.value = g["min_wingbeats"]
         self.gui_filter.value = g["filter_kind"]
         self.gui_periods.value = g["filter_periods"]
-        if g["cutoff_hz"] is not None:
-            self.gui_cutoff.value = g["cutoff_hz"]
+        self.gui_cutoff.value = 0.0 if g["cutoff_hz"] is None else g["cutoff_hz"]
         self.gui_order.value = int(g["filter_order"])
         if g["plant"] in compute.PLANT_CHOICES:
             self.gui_plant.value = next(k for k, v in PLANT_LABELS.items() if v == g["plant"])
