@@ -3,11 +3,13 @@
 Scene units are millimetres. The fly sits at the scene origin (a body-following view); its
 orientation is the trial's ``q_body`` (body -> lab; viser frames take ``wxyz``, scalar-first
 like oidviz). Under the body frame, each wing hangs from a hinge frame at the D. hydei hinge
-position (facts.md: ``[0.2021, +-0.1055, -0.1477]`` body lengths) with the wing -> body
+position (facts.md ``[0.2021, ±0.1055, −0.1477]`` body lengths in the lab's z-down body
+model, i.e. ``+0.1477`` dorsal here, as :mod:`oidviz.aero.morphology`) with the wing -> body
 quaternion ``q_left`` / ``q_right``; the wing is a thin box whose span lies along ``+y_w``
 (left) / ``-y_w`` (right) and chord along ``x_w`` (the :mod:`oidviz.kinematics` convention,
 applied through :func:`~oidviz.kinematics.wing_tip_body`). The stroke plane is drawn as a
-translucent square at ``R_y(-beta_c)`` (mean collective stroke-plane angle), the wing-tip
+translucent square at ``R_y(-beta_c[k])``, the collective stroke-plane angle fitted at the
+current frame (moving one-wingbeat plane fit of :mod:`oidviz.kinematics`), the wing-tip
 paths over the two wingbeats around the current frame as line segments, and the lab flight
 path (1 m -> 20 mm, shifted below the fly) with a marker at the current position.
 
@@ -27,7 +29,9 @@ __all__ = ["FlyScene", "BODY_LENGTH_MM", "WING_LENGTH_MM", "HINGE_BL"]
 BODY_LENGTH_MM = 3.14  # facts.md, D. hydei morphology
 WING_LENGTH_MM = 2.99
 CHORD_MM = 0.947
-HINGE_BL = np.array([0.2021, 0.1055, -0.1477])  # body lengths, left wing (+y)
+# body lengths, left wing (+y), z dorsal: facts.md lists −0.1477 in the lab's z-down body
+# model, i.e. above the centre of mass (oidviz.aero.morphology documents the evidence)
+HINGE_BL = np.array([0.2021, 0.1055, 0.1477])
 PATH_SCALE = 20.0  # scene mm per lab metre for the flight-path inset
 PATH_OFFSET = np.array([0.0, 0.0, -6.0])
 
@@ -73,9 +77,8 @@ class FlyScene:
             if ok.any():
                 tip[ok] = self.hinge[side] + WING_LENGTH_MM * wing_tip_body(q[ok], side)
             self.tip[side] = tip
-        beta_c = (
-            float(np.nanmean(data.wings.beta_c)) if np.isfinite(data.wings.beta_c).any() else -0.83
-        )
+        self.beta_c = np.asarray(data.wings.beta_c, float)  # per frame (moving plane fit)
+        beta_c = float(np.nanmean(self.beta_c)) if np.isfinite(self.beta_c).any() else -0.83
         self.period = max(2, int(round(tr.frame_rate / max(data.f_wingbeat, 1.0))))
         self._handles: list = []
         self._build(beta_c)
@@ -95,16 +98,15 @@ class FlyScene:
                 dimensions=(BODY_LENGTH_MM, 0.9, 0.9),
             )
         )
-        h.append(
-            s.add_box(
-                f"{r}/stroke_plane",
-                color=(100, 160, 255),
-                dimensions=(2.4 * WING_LENGTH_MM, 2.4 * WING_LENGTH_MM, 0.01),
-                opacity=0.25,
-                wxyz=_ry(-beta_c),
-                position=tuple(self.hinge["left"] * np.array([1.0, 0.0, 1.0])),
-            )
+        self.stroke_plane = s.add_box(
+            f"{r}/stroke_plane",
+            color=(100, 160, 255),
+            dimensions=(2.4 * WING_LENGTH_MM, 2.4 * WING_LENGTH_MM, 0.01),
+            opacity=0.25,
+            wxyz=_ry(-beta_c),
+            position=tuple(self.hinge["left"] * np.array([1.0, 0.0, 1.0])),
         )
+        h.append(self.stroke_plane)
         self.wing_frames = {}
         for side, sign, color in (("left", 1.0, (200, 60, 60)), ("right", -1.0, (60, 160, 60))):
             hinge = s.add_frame(
@@ -143,6 +145,8 @@ class FlyScene:
         self.body_frame.wxyz = _finite_quat(self.q_body[k])
         self.wing_frames["left"].wxyz = _finite_quat(self.q_left[k])
         self.wing_frames["right"].wxyz = _finite_quat(self.q_right[k])
+        if np.isfinite(self.beta_c[k]):  # the fitted stroke plane at this frame
+            self.stroke_plane.wxyz = _ry(-float(self.beta_c[k]))
         p = self.path_pts[k]
         if np.all(np.isfinite(p)):
             self.marker.position = tuple(p)
