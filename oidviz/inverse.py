@@ -786,7 +786,9 @@ def _approximate(
         K_opt,
         err,
         reason + f". Approximate inverse (Priess et al. 2015): the nearest optimal gain found "
-        f"differs from K by {100 * err:.3g}% (relative Frobenius)",
+        f"differs from K by {100 * err:.3g}% (relative Frobenius, SI units); 'nearest' is "
+        f"measured in balanced units (states and inputs scaled to comparable size), where "
+        f"it is {100 * obj:.3g}% off",
         objective,
         cond,
         stats,
