@@ -734,8 +734,12 @@ class ClientUI:
             ("crop", "automatic" if crop is None else f"manual {crop[0]:.3f}–{crop[1]:.3f} s"),
             ("u0", "—" if s.get("u0") is None else f"{1e3 * s['u0']:.0f} mm/s"),
             ("fit % (u w q θ)", _fmt_vec(s.get("fit_pct"), "{:.1f}")),
-            ("K̂ route", str(s.get("route"))),
-            ("K̂ relative residual", _fmt_vec(s.get("gain_relative_residual"))),
+            ("K̂ route", "—" if s.get("route") is None else str(s["route"])),
+            (
+                "K̂ relative residual (Eq 8, paper's route; ≈ 0 by construction when B spans "
+                "the identified rows)",
+                _fmt_vec(s.get("gain_relative_residual")),
+            ),
             ("inverse LQR", f"{s.get('inverse_status')} — {s.get('inverse_reason') or ''}"),
             ("inverse gain error", _fmt_vec(s.get("inverse_gain_error"))),
             (
