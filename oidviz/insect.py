@@ -608,28 +608,25 @@ def _analyze(prep, settings, timings, base, inverse: bool = True, warm_start=Non
             K_error_direct=_rel_err(K_direct, K_true),
             K_error_closed_loop=None if K_cl is None else _rel_err(K_cl, K_true),
         )
+    fast = dict(
+        u0=u0,
+        fit_pct=fit,
+        route=route,
+        K_hat=K_hat,
+        K_direct=K_direct,
+        K_closed_loop=K_cl,
+        K_distance=K_dist,
+        gain_relative_residual=rel_res,
+        t_seg=t[sl],
+        x_seg=xs,
+        u_seg=us,
+        x_sim=x_sim,
+        **truth,
+        **common,
+    )
     if not inverse:
-        return TrialResult(
-            tid,
-            "preview",
-            "; ".join(
-                r for r in ("fast stages done; inverse LQR running", shrink_note, cl_error) if r
-            ),
-            u0=u0,
-            fit_pct=fit,
-            route=route,
-            K_hat=K_hat,
-            K_direct=K_direct,
-            K_closed_loop=K_cl,
-            K_distance=K_dist,
-            gain_relative_residual=rel_res,
-            t_seg=t[sl],
-            x_seg=xs,
-            u_seg=us,
-            x_sim=x_sim,
-            **truth,
-            **common,
-        )
+        notes = ("fast stages done; inverse LQR running", shrink_note, cl_error)
+        return TrialResult(tid, "preview", "; ".join(r for r in notes if r), **fast)
     tic = time.perf_counter()
     inv = inverse_lqr(plant.A, plant.B, K_hat, objective=settings.objective, warm_start=warm_start)
     timings["inverse_s"] = time.perf_counter() - tic
@@ -641,29 +638,7 @@ def _analyze(prep, settings, timings, base, inverse: bool = True, warm_start=Non
         tic = time.perf_counter()
         ci = _bootstrap(plant, xs, us, fs, fwb, settings)
         timings["bootstrap_s"] = time.perf_counter() - tic
-    return TrialResult(
-        tid,
-        status,
-        reason,
-        u0=u0,
-        fit_pct=fit,
-        route=route,
-        K_hat=K_hat,
-        K_direct=K_direct,
-        K_closed_loop=K_cl,
-        K_distance=K_dist,
-        Q_hat=inv.Q,
-        R_hat=inv.R,
-        inverse=inv,
-        gain_relative_residual=rel_res,
-        t_seg=t[sl],
-        x_seg=xs,
-        u_seg=us,
-        x_sim=x_sim,
-        ci=ci,
-        **truth,
-        **common,
-    )
+    return TrialResult(tid, status, reason, Q_hat=inv.Q, R_hat=inv.R, inverse=inv, ci=ci, **fast)
 
 
 def _odd(n: float) -> int:

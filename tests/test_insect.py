@@ -99,34 +99,29 @@ def test_short_segment_gets_status(prepared):
 def test_dropouts_inside_segment_are_reported(clean_trial):
     gt = clean_trial.ground_truth
     t0, t1 = gt.straight_segments[0]
-    valid = clean_trial.valid.copy()
     t = clean_trial.t
-    # Knock out most of the segment in two long runs: no clean run of two wingbeats survives.
     inside = np.flatnonzero((t >= t0) & (t <= t1))
-    for k in range(0, inside.size, 12):
-        valid[inside[k : k + 10]] = False
-    nan = np.where(valid[:, None], 1.0, np.nan)
-    broken = dataclasses.replace(
-        clean_trial,
-        valid=valid,
-        position=clean_trial.position * nan,
-        q_body=clean_trial.q_body * nan,
-    )
-    res = analyze_trial(broken, AnalysisSettings(crop=(float(t0), float(t1))))
+
+    def with_dropouts(frames):
+        valid = clean_trial.valid.copy()
+        valid[frames] = False
+        nan = np.where(valid[:, None], 1.0, np.nan)
+        return dataclasses.replace(
+            clean_trial,
+            valid=valid,
+            position=clean_trial.position * nan,
+            q_body=clean_trial.q_body * nan,
+        )
+
+    # Knock out 10 of every 12 frames: no clean run of two wingbeats survives.
+    holes = np.concatenate([inside[k : k + 10] for k in range(0, inside.size, 12)])
+    res = analyze_trial(with_dropouts(holes), AnalysisSettings(crop=(float(t0), float(t1))))
     assert res.status == "too_short"
     assert "undefined frames" in res.reason and "two wingbeats" in res.reason
     # One 20-frame dropout mid-segment: the longest clean run is analysed, and the reason
     # says so (the analysed span is shorter than the crop).
-    valid = clean_trial.valid.copy()
     mid = inside[inside.size // 2]
-    valid[mid : mid + 20] = False
-    nan = np.where(valid[:, None], 1.0, np.nan)
-    one = dataclasses.replace(
-        clean_trial,
-        valid=valid,
-        position=clean_trial.position * nan,
-        q_body=clean_trial.q_body * nan,
-    )
+    one = with_dropouts(np.arange(mid, mid + 20))
     res = analyze_trial(one, AnalysisSettings(crop=(float(t0), float(t1))))
     assert res.K_hat is not None and res.segment[1] - res.segment[0] < t1 - t0
     assert "longest clean run" in res.reason
