@@ -150,13 +150,20 @@ def test_no_segment_trial_and_rest_of_dataset(tmp_path, clean_trial, capsys):
 
 def test_population_summary_counts_statuses(prepared):
     res = analyze(prepared, AnalysisSettings())
+    # Known weights (Fig 15's relative diagonals are diag/Σdiag): w largest, then u.
+    Q, R = np.diag([2.0, 5.0, 1.0, 2.0]), np.diag([1.0, 3.0, 4.0])
+    ok = dataclasses.replace(res, trial_id="a", status="ok", Q_hat=Q, R_hat=R, u0=0.3)
+    slow = dataclasses.replace(ok, trial_id="b", u0=0.2, Q_hat=np.diag([9.0, 1.0, 0.0, 0.0]))
     failed = dataclasses.replace(res, trial_id="x", status="no_segment", Q_hat=None, R_hat=None)
-    pop = population_summary([res, failed])
-    assert pop["n_trials"] == 2 and pop["status_counts"]["no_segment"] == 1
-    if res.Q_hat is not None:
-        row = pop["rows"][0]
-        assert sum(row["Q_rel"]) == pytest.approx(1.0)
-        assert sum(row["R_rel"]) == pytest.approx(1.0)
+    pop = population_summary([ok, failed, slow])
+    assert pop["n_trials"] == 3 and pop["status_counts"] == {"ok": 2, "no_segment": 1}
+    assert [r["trial"] for r in pop["rows"]] == ["b", "a"]  # sorted by u0, failed left out
+    row = pop["rows"][1]
+    assert np.allclose(row["Q_rel"], [0.2, 0.5, 0.1, 0.2]) and np.allclose(
+        row["R_rel"], [0.125, 0.375, 0.5]
+    )
+    assert row["largest_state"] == "w" and pop["rows"][0]["largest_state"] == "u"
+    assert pop["largest_state_counts"] == {"u": 1, "w": 1, "q": 0, "theta": 0}
 
 
 def test_settings_round_trip_and_errors():
