@@ -73,6 +73,16 @@ def test_true_controller_design():
     assert np.all(ev.real < 0)
     # fastest pole of the magnitude of Eq 27's (-1172 s^-1; ours -2619): within a factor 3
     assert 1 / 3 < ev.real.min() / -1172.3 < 3
+    # The ground truth is recoverable in principle: the max-diagonal inverse LQR of K_true
+    # returns Q_TRUE, R_TRUE up to the common scale (so a wrong largest weight on the
+    # synthetic data comes from K̂, not from the SDP).
+    from oidviz.inverse import inverse_lqr
+
+    inv = inverse_lqr(plant.A, plant.B, K)
+    assert inv.status == "optimal"
+    scale = R_TRUE[0, 0] / inv.R[0, 0]
+    assert np.allclose(np.diag(inv.Q) * scale, np.diag(Q_TRUE), rtol=1e-4)  # SDP tolerance
+    assert np.allclose(np.diag(inv.R) * scale, np.diag(R_TRUE), rtol=1e-4)
 
 
 def test_truth_obeys_the_plant(dataset):
