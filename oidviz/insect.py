@@ -544,14 +544,21 @@ def _analyze(prep, settings, timings, base, inverse: bool = True, warm_start=Non
                 f"wingbeats",
                 **common,
             )
+        n_seg, at_start, at_end = i1 - i0, i0 == 0, i1 >= t.size
+        lead, trail = int(longest[0]), n_seg - int(longest[-1]) - 1
         i0, i1 = i0 + int(longest[0]), i0 + int(longest[-1]) + 1
         sl = slice(i0, i1)
         common["segment"] = (float(t[i0]), float(t[i1 - 1]))
-        shrink_note = (
-            f"analysed {t[i0]:.3f}–{t[i1 - 1]:.3f} s of {seg_t[0]:.3f}–{seg_t[1]:.3f} s: the "
-            f"longest clean run ({bad.size} undefined frames inside: dropouts, frames before "
-            "the first half-stroke, or filter edges)"
-        )
+        # At the trial's first and last frames the loss is structural (no inputs before the
+        # first half-stroke, the filter's half window); say so only when dropouts split the
+        # segment or more than one wingbeat is lost elsewhere.
+        lost = (0 if at_start else lead) + (0 if at_end else trail)
+        if len(clean) > 1 or lost > fs / fwb:
+            shrink_note = (
+                f"analysed {t[i0]:.3f}–{t[i1 - 1]:.3f} s of {seg_t[0]:.3f}–{seg_t[1]:.3f} s: "
+                f"the longest clean run ({bad.size} undefined frames: dropouts, frames "
+                "before the first half-stroke, or filter edges)"
+            )
     ts = t[sl] - t[i0]
     xs_abs, us_abs = fx.y[sl], fu.y[sl]
     u0 = float(np.mean(xs_abs[:, 0]))
@@ -720,6 +727,7 @@ def population_summary(results) -> dict[str, Any]:
                 "trial": res.trial_id,
                 "u0": res.u0,
                 "status": res.status,
+                "route": res.route,
                 "inverse_status": res.inverse_status,
                 "Q_rel": rw[0].tolist(),
                 "R_rel": rw[1].tolist(),

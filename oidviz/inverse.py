@@ -525,8 +525,12 @@ def inverse_lqr(
         ``e_w − e_ref + δ`` bounds how much worse the warm result can be than the best
         attainable, on the premise that the previous solve found the best for K_ref
         (only approximately true: the cold multi-start itself usually stops at its
-        budget). In the app's crop drags δ dominates the bound (K̂ moves by 0.2–6% a
-        1 ms crop step), so the default 0.1 takes steps up to δ ≈ 0.1 warm and sends
+        budget). Since the refinement only descends from a start within δ of K_ref's
+        solution, ``e_w ≤ e_ref + δ`` and the bound never exceeds 2δ: in practice it caps
+        how far a warm result drifts per step, not its quality, and warm results depend
+        on the path of previous crops. The app therefore shows them as provisional and
+        re-solves cold when the crop rests and before saving. In crop drags K̂ moves by
+        0.2–6% a 1 ms step, so the default 0.1 takes steps up to δ ≈ 0.05 warm and sends
         larger jumps to the full multi-start.
     warm_max_nfev : int
         Evaluation budget of the warm-started refinement (the cold one has 300 a start).

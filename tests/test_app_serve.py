@@ -5,6 +5,7 @@ from __future__ import annotations
 import signal
 import urllib.request
 
+import numpy as np
 import pytest
 
 pytest.importorskip("viser")
@@ -84,6 +85,8 @@ def test_app_population_and_export_in_process(dataset, tmp_path):
     )
     try:
         assert app.url.startswith("http://127.0.0.1:")
+        import dataclasses
+
         tids = app.store.ids
         for tid in tids:
             data = app.store.get(tid)
@@ -91,10 +94,30 @@ def test_app_population_and_export_in_process(dataset, tmp_path):
             app.remember_result(tid, res)
             summ = compute.result_summary(res)
             app.project.update(tid, curated=True, segment=summ["segment"], last=summ)
+        # This noisy set gives no weights; give trial 0 known ones (as an "ok" inverse
+        # would) so the Fig 15 rows are exercised, not just the empty case.
+        r0 = dataclasses.replace(
+            app.results[tids[0]],
+            status="ok",
+            u0=0.3,
+            Q_hat=np.diag([1.0, 2.0, 1.0, 0.0]),
+            R_hat=np.diag([1.0, 1.0, 2.0]),
+        )
+        app.remember_result(tids[0], r0)
         rows = app.update_population()
         # Fig 15 rows: exactly the curated trials whose inverse gave weights (insect docs).
         with_weights = [t for t in tids if app.results[t].relative_weights() is not None]
-        assert sorted(r["trial_id"] for r in rows) == sorted(with_weights)
+        assert with_weights == [tids[0]]
+        assert [r["trial_id"] for r in rows] == with_weights
+        assert np.allclose(rows[0]["Q"], [0.25, 0.5, 0.25, 0.0]) and rows[0]["u0"] == 0.3
+        # A curated trial of an earlier session (no result in memory) enters from the
+        # relative weights stored in the project file.
+        with app._results_lock:
+            app.results.pop(tids[0])
+        app.project.update(tids[0], last=compute.result_summary(r0))
+        again = app.update_population()
+        assert [r["trial_id"] for r in again] == [tids[0]] and again[0]["Q"] == rows[0]["Q"]
+        app.remember_result(tids[0], r0)
         jpath, cpath, _, _ = app.export_results()
         doc = json.loads(jpath.read_text())
         assert sorted(doc["trials"]) == sorted(tids)
@@ -108,6 +131,7 @@ def test_app_population_and_export_in_process(dataset, tmp_path):
     rrd = read_rrd(app.session.path)
     assert "/population/v1/report" in rrd
     text = " ".join(str(v) for col in rrd["/population/v1/report"].values() for v in col)
+    assert "/population/v1/Q_w" in rrd  # the bar charts of the one trial with weights
     # the report counts every curated trial and names those without weights, with why
     assert f"{len(tids)} curated trial(s), {len(with_weights)} with Q̂/R̂" in text
     for t in set(tids) - set(with_weights):

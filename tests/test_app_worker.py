@@ -174,3 +174,50 @@ def test_warm_caches_of_two_tabs_are_independent_and_thread_safe():
     for q, cache in zip((1.0, 2.0), tabs, strict=True):
         for i in range(5):
             assert cache.get(cache.key(f"t{i}", _settings()))[0][0, 0] == q
+
+
+@pytest.mark.slow
+def test_warm_started_result_is_replaced_by_the_cold_solve(monkeypatch, tmp_path):
+    """A warm start makes Q̂/R̂ depend on the crops visited before; the tab's finaliser
+    re-solves the same settings cold, which is exactly what a fresh analysis gives (what
+    `oidviz analyze` and the saved project reproduce). Real data: the shipped trial 003,
+    whose 0.5 s crops near 0.24 s take the approximate inverse."""
+    from oidviz.app import server
+    from oidviz.app.project import Project
+    from oidviz.io import default_dataset_path
+
+    store = compute.TrialStore(default_dataset_path())
+    tid = "dhydei-s2018-003"
+    data = store.get(tid)
+    base = compute.default_settings(data)
+    s1, s2 = (base.replace(crop=(a, a + 0.5)) for a in (0.24, 0.241))
+    cache = compute.WarmStartCache()
+    r1 = compute.analyze(data, s1, warm_cache=cache)
+    assert r1.inverse_status == "approximate" and not compute.warm_started(r1)
+    r2 = compute.analyze(data, s2, warm_cache=cache)
+    assert compute.warm_started(r2)
+    logged = []
+    monkeypatch.setattr(server, "log_trial_result", lambda *a, **k: logged.append(k["stage"]))
+    ui = server.ClientUI.__new__(server.ClientUI)
+    ui.data, ui.settings, ui.result, ui.version = data, s2, r2, 1
+    ui.warm_cache = cache
+    ui._show_result = lambda *a, **k: None
+    ui.app = types.SimpleNamespace(
+        session=types.SimpleNamespace(next_version=lambda t: 2),
+        project=Project(tmp_path / "p.json"),
+        remember_result=lambda t, r: None,
+        update_population=lambda: [],
+    )
+    assert ui._job_finalise(tid, compute.settings_to_dict(s2))
+    cold = compute.analyze(data, s2)  # fresh, no cache
+    assert not compute.warm_started(ui.result) and ui.version == 2 and logged == ["all"]
+    np.testing.assert_array_equal(ui.result.Q_hat, cold.Q_hat)
+    np.testing.assert_array_equal(ui.result.R_hat, cold.R_hat)
+    assert (
+        ui.app.project.trial(tid)["last"]["QR_diag_rel"]
+        == compute.result_summary(cold)["QR_diag_rel"]
+    )
+    # the next warm start is anchored on the reproducible solution
+    Q, _, K = cache.get(cache.key(tid, s2))
+    np.testing.assert_array_equal(Q, cold.inverse.Q)
+    assert not ui._job_finalise(tid)  # nothing warm left to replace

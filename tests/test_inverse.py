@@ -260,9 +260,13 @@ def test_warm_start_nearby_gain_respects_its_bound(eq27_cold, eq27_nearby):
     assert ws["delta"] > 0
     assert ws["objective_ref"] == pytest.approx(_scaled_dist(plant, cold.K_opt, K, K1), rel=1e-5)
     assert ws["bound"] == pytest.approx(ws["objective"] - ws["objective_ref"] + ws["delta"])
-    assert ws["bound"] <= 0.1  # the default warm_tol (measured 0.0149)
-    assert ws["objective"] <= ws["objective_start"] + 1e-12
-    assert warm.solver_stats["refine_objective"] <= cold1.solver_stats["refine_objective"] + 0.1
+    assert ws["objective"] <= ws["objective_start"] + 1e-12  # LM only descends
+    # Hence the bound never exceeds 2δ (the start is within δ of the previous end point):
+    # it caps how far a warm result can drift per step, not its quality — the warm objective
+    # here is ~2× the cold one (0.0316 vs 0.0136). That is why the app shows warm results as
+    # provisional and re-solves cold when the crop rests (tests/test_app_worker.py).
+    assert ws["bound"] <= 2 * ws["delta"] + 1e-12
+    assert cold1.solver_stats["refine_objective"] < ws["objective"]
     K_opt, _ = lqr(plant.A, plant.B, warm.Q, warm.R)
     np.testing.assert_allclose(K_opt, warm.K_opt, rtol=1e-6, atol=1e-9)
 

@@ -350,7 +350,13 @@ class WarmStartCache:
 
     @staticmethod
     def key(trial_id: str, settings) -> tuple:
-        return (str(trial_id), str(settings.plant), str(settings.objective))
+        # route too: K̂ (and so the inverse's cost) differs between the two routes
+        return (
+            str(trial_id),
+            str(settings.plant),
+            str(settings.objective),
+            str(getattr(settings, "route", "direct")),
+        )
 
     def get(self, key: tuple) -> tuple | None:
         with self._lock:
@@ -383,7 +389,7 @@ class WarmStartCache:
             self._d.pop(key, None)
 
     def note_inverse_time(self, key: tuple, seconds: float | None) -> None:
-        """Record how long the last full inverse LQR of ``key`` took."""
+        """Record how long the last cold (not warm-started) inverse LQR of ``key`` took."""
         if seconds is None or not math.isfinite(seconds):
             return
         with self._lock:
@@ -425,8 +431,15 @@ def analyze(data: TrialData, settings, warm_cache: WarmStartCache | None = None)
         warm_cache.discard(key)
         result = insect().analyze(data.prepared, settings)
     warm_cache.update(key, result)
-    warm_cache.note_inverse_time(key, (result.timings or {}).get("inverse_s"))
+    if not warm_start_info(result).get("used"):  # only cold solves predict the next one
+        warm_cache.note_inverse_time(key, (result.timings or {}).get("inverse_s"))
     return result
+
+
+def warm_started(result) -> bool:
+    """True when ``result``'s Q̂/R̂ came from a warm start (they then depend on the crops
+    visited before; the app re-solves cold when the crop rests and before saving)."""
+    return bool(warm_start_info(result).get("used"))
 
 
 def warm_start_info(result) -> dict:
@@ -491,6 +504,7 @@ def result_summary(result) -> dict:
         "gain_relative_residual": _num(result.gain_relative_residual),
         "K_error": _num(result.K_error),
         "n_accepted": 0 if seg is None else len(seg.accepted),
+        "warm_started": warm_started(result),
         "timings": _clean(dict(result.timings or {})),
     }
     return _clean(out)

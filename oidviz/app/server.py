@@ -49,6 +49,9 @@ from oidviz.inverse import OBJECTIVES
 
 __all__ = ["App", "ClientUI", "trial_label"]
 
+#: seconds a crop must rest before a warm-started result is re-solved cold
+FINALISE_S = 0.6
+
 PLANT_LABELS = {
     "Eq 26 (paper)": "eq26",
     "quasi-steady (Eq 23–25)": "quasi_steady",
@@ -204,7 +207,9 @@ class App:
 
     def _on_disconnect(self, client) -> None:
         with self._clients_lock:
-            self.clients.pop(client.client_id, None)
+            ui = self.clients.pop(client.client_id, None)
+        if ui is not None:
+            ui.cancel_finalise()
 
     def _on_job_error(self, job: Job, exc: BaseException, tb: str) -> None:
         ui = job.meta.get("ui")
@@ -335,6 +340,10 @@ class App:
         if self.closed:
             return
         self.closed = True
+        with self._clients_lock:
+            uis = list(self.clients.values())
+        for ui in uis:
+            ui.cancel_finalise()
         self.worker.stop()
         try:
             self.session.close()
@@ -361,6 +370,7 @@ class ClientUI:
         # This tab's last approximate inverse-LQR solutions (warm starts for crop drags);
         # per tab so that two tabs never share one, locked inside for the worker's use.
         self.warm_cache = compute.WarmStartCache()
+        self._final_timer: threading.Timer | None = None
         self._build()
 
     # -- layout --------------------------------------------------------------------------------
@@ -565,8 +575,28 @@ class ClientUI:
     def submit_analysis(self) -> None:
         if self.data is None:
             return
+        self.cancel_finalise()
         tid = self.data.trial.trial_id
         self._submit("analysis", lambda: self._job_analyze(tid), f"analyse {tid}", trial_id=tid)
+
+    def cancel_finalise(self) -> None:
+        t, self._final_timer = self._final_timer, None
+        if t is not None:
+            t.cancel()
+
+    def _schedule_finalise(self, tid: str, sdict: dict) -> None:
+        """After a warm-started result: re-solve cold once the crop has rested FINALISE_S."""
+        self.cancel_finalise()
+
+        def fire():
+            self._submit(
+                "final", lambda: self._job_finalise(tid, sdict), f"re-solve {tid}", trial_id=tid
+            )
+
+        t = threading.Timer(FINALISE_S, fire)
+        t.daemon = True
+        self._final_timer = t
+        t.start()
 
     def submit_save(self) -> None:
         if self.data is None:
@@ -720,6 +750,40 @@ class ClientUI:
         self.app.project.update(tid, settings=sdict, last=summary)
         if self.app.project.trial(tid).get("curated"):
             self.app.update_population()
+        if compute.warm_started(result):
+            self._schedule_finalise(tid, sdict)
+
+    def _job_finalise(self, tid: str, sdict: dict | None = None) -> bool:
+        """Replace a warm-started result by a cold solve of the same settings.
+
+        A warm start makes Q̂/R̂ depend on the crops visited before (the refinement is local);
+        the cold solve is what ``oidviz analyze`` computes for these settings, so it is what
+        is shown at rest, saved, exported and used as the next warm start. Returns whether it
+        re-solved. Skipped when the trial or the settings have changed meanwhile.
+        """
+        data, res, settings = self.data, self.result, self.settings
+        if data is None or res is None or settings is None or data.trial.trial_id != tid:
+            return False
+        sd = compute.settings_to_dict(settings)
+        if (sdict is not None and sd != sdict) or not compute.warm_started(res):
+            return False
+        t0 = time.perf_counter()
+        result = compute.analyze(data, settings)  # cold: no warm start
+        t1 = time.perf_counter()
+        summary = compute.result_summary(result)
+        version = self.app.session.next_version(tid)
+        log_trial_result(self.app.session, data, result, summary, sd, version, stage="all")
+        t2 = time.perf_counter()
+        if self.data is not data or self.settings is not settings:
+            return False  # superseded while solving: the newer analysis has been shown
+        self.result, self.version = result, version
+        self.warm_cache.update(compute.WarmStartCache.key(tid, settings), result)
+        self._show_result(summary, version, t1 - t0, t2 - t1, compute.settings_crop(settings))
+        self.app.remember_result(tid, result)
+        self.app.project.update(tid, settings=sd, last=summary)
+        if self.app.project.trial(tid).get("curated"):
+            self.app.update_population()
+        return True
 
     def _show_result(self, s: dict, version: int, t_an: float, t_log: float, crop=None) -> None:
         seg = s.get("segment")
@@ -740,7 +804,16 @@ class ClientUI:
                 "the identified rows)",
                 _fmt_vec(s.get("gain_relative_residual")),
             ),
-            ("inverse LQR", f"{s.get('inverse_status')} — {s.get('inverse_reason') or ''}"),
+            (
+                "inverse LQR",
+                f"{s.get('inverse_status')} — {s.get('inverse_reason') or ''}"
+                + (
+                    " (warm-started from the previous crop: provisional; re-solved cold when "
+                    "the crop rests)"
+                    if s.get("warm_started")
+                    else ""
+                ),
+            ),
             ("inverse gain error", _fmt_vec(s.get("inverse_gain_error"))),
             (
                 "Q̂/R̂ rel diag",
@@ -776,6 +849,8 @@ class ClientUI:
         return head, "  \n".join(lines)
 
     def _job_save(self, tid: str, curated: bool) -> None:
+        self.cancel_finalise()
+        self._job_finalise(tid)  # save what `oidviz analyze` reproduces, never a warm start
         seg = None
         if (
             self.result is not None
@@ -798,6 +873,9 @@ class ClientUI:
             ui.refresh_trial_labels()
 
     def _job_export(self) -> None:
+        if self.data is not None:
+            self.cancel_finalise()
+            self._job_finalise(self.data.trial.trial_id)
         jpath, cpath, jbytes, cbytes = self.app.export_results()
         self.gui_curation_msg.content = f"exported `{jpath.name}` and `{cpath.name}`"
         self.client.send_file_download(cpath.name, cbytes)

@@ -152,9 +152,10 @@ def run(args) -> int:
             + f"  {row['inverse_status']}"
         )
         ci = row.get("ci") or {}
+        label = "  95% interval" + ("" if row.get("route") == "direct" else " (direct route)")
         if "Q_rel_lo" in ci:
             print(
-                f"{'  95% interval':<30}"
+                f"{label:<30}"
                 + "".join(
                     f"{f'{a:.2f}-{b:.2f}':>8}"
                     for a, b in zip(ci["Q_rel_lo"], ci["Q_rel_hi"], strict=True)
@@ -166,9 +167,9 @@ def run(args) -> int:
                 )
                 + f"  ({ci['n_optimal']} of {ci['n_resamples']} resamples with exact weights)"
             )
+        elif ci.get("status") == "skipped":
+            print(f"{label:<30}none: bootstrap skipped ({ci['reason']})")
         elif ci:
-            print(
-                f"{'  95% interval':<30}none: {ci.get('n_optimal', 0)} resamples had exact weights"
-            )
+            print(f"{label:<30}none: {ci.get('n_optimal', 0)} resamples had exact weights")
     print(f"status counts: {pop['status_counts']}; largest Q̂ weight: {pop['largest_state_counts']}")
     return 0
