@@ -48,6 +48,7 @@ doi:10.1109/TCST.2014.2343935.
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 import warnings
@@ -66,6 +67,8 @@ from oidviz.control import (
 )
 
 __all__ = [
+    "Cancelled",
+    "cancellable",
     "InverseLQRResult",
     "InverseLQRProblem",
     "inverse_lqr",
@@ -409,6 +412,30 @@ def _lqr_fast(A, B, Q, R):
     return np.linalg.solve(R, B.T @ (0.5 * (P + P.T)))
 
 
+class Cancelled(BaseException):  # noqa: N818 - the name says what happened
+    """The approximate inverse was abandoned because its :func:`cancellable` event was set.
+
+    A ``BaseException`` (like ``KeyboardInterrupt``) so that callers which turn every
+    ``Exception`` of a stage into a status (:func:`oidviz.insect.analyze`) let it through.
+    """
+
+
+_cancel = threading.local()
+
+
+@contextlib.contextmanager
+def cancellable(event: threading.Event):
+    """Within this block, on this thread, the approximate inverse's refinement checks
+    ``event`` at every residual evaluation (~0.1 ms) and raises :class:`Cancelled` once it
+    is set — e.g. the app abandons a re-solve when the user moves the crop again."""
+    prev = getattr(_cancel, "event", None)
+    _cancel.event = event
+    try:
+        yield
+    finally:
+        _cancel.event = prev
+
+
 def _refine(A, B, K, starts, max_nfev: int = 300):
     """Levenberg–Marquardt on ``K_lqr(Q, R) − K`` over Cholesky factors of Q and R.
 
@@ -420,8 +447,11 @@ def _refine(A, B, K, starts, max_nfev: int = 300):
     n, p = A.shape[0], B.shape[1]
     nq = n * (n + 1) // 2
     kscale = max(np.linalg.norm(K), 1e-300)
+    cancel = getattr(_cancel, "event", None)
 
     def res(v):
+        if cancel is not None and cancel.is_set():
+            raise Cancelled("approximate inverse LQR cancelled")
         try:
             with np.errstate(all="ignore"):
                 Kq = _lqr_fast(A, B, _from_chol(v[:nq], n), _from_chol(v[nq:], p))

@@ -221,3 +221,7 @@ def test_warm_started_result_is_replaced_by_the_cold_solve(monkeypatch, tmp_path
     Q, _, K = cache.get(cache.key(tid, s2))
     np.testing.assert_array_equal(Q, cold.inverse.Q)
     assert not ui._job_finalise(tid)  # nothing warm left to replace
+    # A re-solve scheduled before a newer crop request is dropped without solving.
+    ui.result, ui._n_requests = r2, 5
+    assert not ui._job_finalise(tid, compute.settings_to_dict(s2), requests=4)
+    assert ui.result is r2 and logged == ["all"]

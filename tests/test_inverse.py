@@ -315,3 +315,26 @@ def test_bad_warm_start_raises_naming_it(warm, word):
     with pytest.raises(ValueError, match="warm_start") as exc:
         inverse_lqr(-np.eye(2), np.ones((2, 1)), np.ones((1, 2)), warm_start=warm)
     assert word in str(exc.value)
+
+
+def test_cancellable_abandons_the_approximate_inverse(eq27_cold):
+    """With its event set, the refinement raises Cancelled (a BaseException, so status
+    handlers that catch Exception let it through); outside the block nothing changes."""
+    import threading
+
+    from oidviz.inverse import Cancelled, cancellable
+
+    plant, K, cold = eq27_cold
+    ev = threading.Event()
+    ev.set()
+    with pytest.raises(Cancelled), cancellable(ev):
+        inverse_lqr(plant.A, plant.B, K)
+    assert not issubclass(Cancelled, Exception)
+    with cancellable(threading.Event()):  # never set: the same answer as without
+        res = inverse_lqr(plant.A, plant.B, K)
+    np.testing.assert_array_equal(res.K_opt, cold.K_opt)
+    # exact cases never reach the refinement, so a set event does not matter there
+    mq = microquad_position()
+    Kq, _ = lqr(mq.A, mq.B, np.diag([10, 10, 5, 1, 1.0]), 20.0)
+    with cancellable(ev):
+        assert inverse_lqr(mq.A, mq.B, Kq).status == "optimal"

@@ -45,7 +45,7 @@ from oidviz.app.rr_log import (
 from oidviz.app.scene import FlyScene
 from oidviz.app.worker import Job, LatestWorker
 from oidviz.atomic import atomic_write_text
-from oidviz.inverse import OBJECTIVES
+from oidviz.inverse import OBJECTIVES, Cancelled, cancellable
 
 __all__ = ["App", "ClientUI", "trial_label"]
 
@@ -371,6 +371,8 @@ class ClientUI:
         # per tab so that two tabs never share one, locked inside for the worker's use.
         self.warm_cache = compute.WarmStartCache()
         self._final_timer: threading.Timer | None = None
+        self._final_cancel = threading.Event()  # set: abandon a running cold re-solve
+        self._n_requests = 0  # analysis requests so far (a re-solve for an older one is moot)
         self._build()
 
     # -- layout --------------------------------------------------------------------------------
@@ -575,11 +577,14 @@ class ClientUI:
     def submit_analysis(self) -> None:
         if self.data is None:
             return
+        self._n_requests += 1
         self.cancel_finalise()
         tid = self.data.trial.trial_id
         self._submit("analysis", lambda: self._job_analyze(tid), f"analyse {tid}", trial_id=tid)
 
     def cancel_finalise(self) -> None:
+        """Drop a scheduled cold re-solve and abandon a running one (a new crop came)."""
+        self._final_cancel.set()
         t, self._final_timer = self._final_timer, None
         if t is not None:
             t.cancel()
@@ -587,10 +592,14 @@ class ClientUI:
     def _schedule_finalise(self, tid: str, sdict: dict) -> None:
         """After a warm-started result: re-solve cold once the crop has rested FINALISE_S."""
         self.cancel_finalise()
+        n = self._n_requests
 
         def fire():
             self._submit(
-                "final", lambda: self._job_finalise(tid, sdict), f"re-solve {tid}", trial_id=tid
+                "final",
+                lambda: self._job_finalise(tid, sdict, requests=n),
+                f"re-solve {tid}",
+                trial_id=tid,
             )
 
         t = threading.Timer(FINALISE_S, fire)
@@ -753,13 +762,18 @@ class ClientUI:
         if compute.warm_started(result):
             self._schedule_finalise(tid, sdict)
 
-    def _job_finalise(self, tid: str, sdict: dict | None = None) -> bool:
+    def _job_finalise(
+        self, tid: str, sdict: dict | None = None, interruptible=True, requests: int | None = None
+    ) -> bool:
         """Replace a warm-started result by a cold solve of the same settings.
 
         A warm start makes Q̂/R̂ depend on the crops visited before (the refinement is local);
         the cold solve is what ``oidviz analyze`` computes for these settings, so it is what
         is shown at rest, saved, exported and used as the next warm start. Returns whether it
-        re-solved. Skipped when the trial or the settings have changed meanwhile.
+        re-solved. Skipped when the trial or the settings have changed meanwhile; when
+        ``interruptible`` (the at-rest re-solve), a new crop abandons it within one residual
+        evaluation (:func:`oidviz.inverse.cancellable`), so it never delays a drag; save and
+        export run it to the end.
         """
         data, res, settings = self.data, self.result, self.settings
         if data is None or res is None or settings is None or data.trial.trial_id != tid:
@@ -768,7 +782,16 @@ class ClientUI:
         if (sdict is not None and sd != sdict) or not compute.warm_started(res):
             return False
         t0 = time.perf_counter()
-        result = compute.analyze(data, settings)  # cold: no warm start
+        ev = threading.Event()
+        if interruptible:
+            self._final_cancel = ev
+            if requests is not None and requests != self._n_requests:
+                return False  # a newer crop is queued: its analysis comes first
+        try:
+            with cancellable(ev):
+                result = compute.analyze(data, settings)  # cold: no warm start
+        except Cancelled:
+            return False
         t1 = time.perf_counter()
         summary = compute.result_summary(result)
         version = self.app.session.next_version(tid)
@@ -850,7 +873,8 @@ class ClientUI:
 
     def _job_save(self, tid: str, curated: bool) -> None:
         self.cancel_finalise()
-        self._job_finalise(tid)  # save what `oidviz analyze` reproduces, never a warm start
+        # save what `oidviz analyze` reproduces, never a warm start
+        self._job_finalise(tid, interruptible=False)
         seg = None
         if (
             self.result is not None
@@ -875,7 +899,7 @@ class ClientUI:
     def _job_export(self) -> None:
         if self.data is not None:
             self.cancel_finalise()
-            self._job_finalise(self.data.trial.trial_id)
+            self._job_finalise(self.data.trial.trial_id, interruptible=False)
         jpath, cpath, jbytes, cbytes = self.app.export_results()
         self.gui_curation_msg.content = f"exported `{jpath.name}` and `{cpath.name}`"
         self.client.send_file_download(cpath.name, cbytes)
