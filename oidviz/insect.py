@@ -45,6 +45,7 @@ from oidviz.filters import FilterSpec, apply_filter
 from oidviz.identify import Structure, fit_percent, identify
 from oidviz.inverse import InverseLQRResult, inverse_lqr
 from oidviz.kinematics import body_kinematics, wing_kinematics
+from oidviz.noise_budget import TrackingNoise, noise_sd, reliability
 from oidviz.plants import LinearPlant, drosophila_hydei, load_plant
 from oidviz.segments import Segmentation, SegmentCriteria, straight_segments_from_body
 
@@ -94,6 +95,10 @@ class AnalysisSettings:
         Bootstrap resamples (wingbeat blocks) for confidence intervals; 0 = none.
     seed : int
         Bootstrap seed.
+    noise_budget : bool
+        Estimate how much of each filtered state's and input's variance over the segment is
+        tracking noise under the default :class:`oidviz.noise_budget.TrackingNoise` model
+        (Fontaine et al. 2009 magnitudes), and say so when it is most of u or w.
     """
 
     criteria: SegmentCriteria = field(default_factory=SegmentCriteria)
@@ -107,6 +112,7 @@ class AnalysisSettings:
     objective: str = "max_diagonal"
     bootstrap: int = 0
     seed: int = 0
+    noise_budget: bool = True
 
     def __post_init__(self) -> None:
         if self.crop is not None:
@@ -290,6 +296,7 @@ class TrialResult:
     K_error_direct: float | None = None
     K_error_closed_loop: float | None = None
     ci: dict = field(default_factory=dict)
+    noise_budget: dict = field(default_factory=dict)
     filter: dict = field(default_factory=dict)
     plant: dict = field(default_factory=dict)
     settings: dict = field(default_factory=dict)
@@ -346,6 +353,7 @@ class TrialResult:
                 "K_error_direct": self.K_error_direct,
                 "K_error_closed_loop": self.K_error_closed_loop,
                 "ci": self.ci,
+                "noise_budget": self.noise_budget,
                 "filter": self.filter,
                 "plant": self.plant,
                 "settings": self.settings,
@@ -568,6 +576,12 @@ def _analyze(prep, settings, timings, base, inverse: bool = True, warm_start=Non
     plant = resolve_plant(settings.plant, u0)
     timings["plant_s"] = time.perf_counter() - tic
     common["plant"] = {"description": plant.description, "source": plant.source}
+    budget, budget_note = {}, ""
+    if settings.noise_budget:
+        tic = time.perf_counter()
+        budget, budget_note = _noise_budget(prep, spec, xs, us)
+        timings["noise_budget_s"] = time.perf_counter() - tic
+    common["noise_budget"] = budget
     # Route 1: direct regression u on x.
     tic = time.perf_counter()
     K_direct = _direct_gain(xs, us)
@@ -632,20 +646,64 @@ def _analyze(prep, settings, timings, base, inverse: bool = True, warm_start=Non
         **common,
     )
     if not inverse:
-        notes = ("fast stages done; inverse LQR running", shrink_note, cl_error)
+        notes = ("fast stages done; inverse LQR running", shrink_note, budget_note, cl_error)
         return TrialResult(tid, "preview", "; ".join(r for r in notes if r), **fast)
     tic = time.perf_counter()
     inv = inverse_lqr(plant.A, plant.B, K_hat, objective=settings.objective, warm_start=warm_start)
     timings["inverse_s"] = time.perf_counter() - tic
     status = {"optimal": "ok"}.get(inv.status, inv.status)
     # Everything a user should know, in one line: inverse, crop, the paper's route.
-    reason = "; ".join(r for r in (inv.reason, warning, shrink_note, cl_error) if r)
+    reason = "; ".join(r for r in (inv.reason, warning, shrink_note, budget_note, cl_error) if r)
     ci = {}
     if settings.bootstrap > 0:
         tic = time.perf_counter()
         ci = _bootstrap(plant, xs, us, fs, fwb, settings)
         timings["bootstrap_s"] = time.perf_counter() - tic
     return TrialResult(tid, status, reason, Q_hat=inv.Q, R_hat=inv.R, inverse=inv, ci=ci, **fast)
+
+
+def _noise_budget(prep, spec, xs, us) -> tuple[dict, str]:
+    """Noise share of the segment's filtered states and inputs (:mod:`oidviz.noise_budget`).
+
+    The nominal flight for the noise propagation uses the whole trial's mean speed and
+    pitch (so it is computed once per trial and filter, then cached).
+    """
+    model = TrackingNoise()
+    try:
+        nx, nu = noise_sd(
+            prep.fs,
+            prep.t.size,
+            prep.f_wingbeat,
+            float(np.nanmean(prep.body.u)),
+            float(np.nanmean(prep.body.theta)),
+            spec,
+            model,
+        )
+    except Exception as exc:  # a diagnostic: never fail the analysis for it
+        return {"status": "failed", "reason": f"{type(exc).__name__}: {exc}"}, ""
+    rx, ru = reliability(xs, nx), reliability(us, nu)
+    budget = {
+        "status": "ok",
+        "model": model.source,
+        "state_noise_sd": nx.tolist(),
+        "input_noise_sd": nu.tolist(),
+        "state_reliability": rx.tolist(),
+        "input_reliability": ru.tolist(),
+        "states": list(STATE_NAMES),
+        "inputs": list(INPUT_NAMES),
+        "note": "reliability = 1 − var(noise)/var(measured) over the segment; an estimate "
+        "under the assumed model (the segment holds few independent noise samples)",
+    }
+    low = [f"{n} {100 * (1 - r):.0f}%" for n, r in zip(STATE_NAMES, rx, strict=True) if r < 0.5]
+    note = ""
+    if any(n.split()[0] in ("u", "w") for n in low):
+        note = (
+            "noise budget: assumed tracking noise (Fontaine et al. 2009) ≈ "
+            + ", ".join(low)
+            + " of the variance over the segment, so K̂ is biased toward zero (errors in "
+            "variables)"
+        )
+    return budget, note
 
 
 def _odd(n: float) -> int:

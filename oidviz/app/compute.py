@@ -505,6 +505,7 @@ def result_summary(result) -> dict:
         "K_error": _num(result.K_error),
         "n_accepted": 0 if seg is None else len(seg.accepted),
         "warm_started": warm_started(result),
+        "noise_budget": dict(getattr(result, "noise_budget", None) or {}),
         "timings": _clean(dict(result.timings or {})),
     }
     return _clean(out)

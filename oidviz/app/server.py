@@ -83,6 +83,18 @@ def trial_label(info: dict, entry: dict) -> str:
     )
 
 
+def _noise_share(nb) -> str:
+    """Share of each filtered state's / input's variance that the assumed tracking-noise
+    model explains (oidviz.noise_budget), e.g. ``99% 53% 45% 71% | 5% 21% 39%``."""
+    if not nb or nb.get("status") != "ok":
+        return "—" if not nb else f"— ({nb.get('reason', 'failed')})"
+
+    def pct(v):
+        return " ".join("—" if r is None else f"{100 * (1 - r):.0f}%" for r in v)
+
+    return f"{pct(nb['state_reliability'])} | {pct(nb['input_reliability'])} (assumed model)"
+
+
 def _md_table(rows: list[tuple[str, str]]) -> str:
     return "\n".join(f"**{k}**: {v}  " for k, v in rows)
 
@@ -844,6 +856,7 @@ class ClientUI:
                 if not s.get("QR_diag_rel")
                 else _fmt_vec(s["QR_diag_rel"]["Q"] + s["QR_diag_rel"]["R"]),
             ),
+            ("tracking-noise share (u w q θ | Φ β_c φ_off)", _noise_share(s.get("noise_budget"))),
             ("K error vs truth", _fmt_vec(s.get("K_error"))),
             ("time", f"analyse {1e3 * t_an:.0f} ms, log {1e3 * t_log:.0f} ms"),
         ]

@@ -116,6 +116,18 @@ def run(args) -> int:
                 f"  ‖K̂−K_true‖/‖K_true‖: reported {_fmt(r.K_error)}, direct "
                 f"{_fmt(r.K_error_direct)}, closed-loop {_fmt(r.K_error_closed_loop)}"
             )
+        nb = r.noise_budget or {}
+        if nb.get("status") == "ok":
+            share = [
+                f"{n} {100 * (1 - v):.0f}%"
+                for n, v in zip(
+                    nb["states"] + nb["inputs"],
+                    nb["state_reliability"] + nb["input_reliability"],
+                    strict=True,
+                )
+            ]
+            print("  noise budget (share of the variance that is assumed tracking noise): " +
+                  ", ".join(share))  # fmt: skip
         ci = r.ci or {}
         if "K_lo" in ci:
             lo, hi = np.asarray(ci["K_lo"]), np.asarray(ci["K_hi"])

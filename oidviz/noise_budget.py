@@ -1,0 +1,163 @@
+"""Noise budget: how much of each filtered state and input is tracking noise.
+
+The direct route regresses the inputs on the states; tracking noise in the states biases
+K̂ toward zero (errors in variables) by roughly the *reliability* of each state,
+``var(true) / var(measured)``. This module estimates the variance that a stated tracking-
+noise model alone puts into the pipeline's states and inputs — by propagating pure noise
+through the same kinematics and filter (Monte Carlo on a nominal straight, level flight at
+the trial's speed, pitch and wingbeat frequency) — and compares it with the measured
+variance over the analysed segment.
+
+The default model is the one of the synthetic generator (:mod:`oidviz.synth.dhydei`):
+Fontaine et al. 2009 RMS errors (position 4.4 % of the body length, body roll/pitch/yaw
+6.5°/3.2°/3.4°, stroke/deviation/rotation 3.3°/2.1°/8.8°), 98 % of the variance correlated
+(25 ms body, 2 ms wings) and 2 % white. The correlation times are assumptions (the real
+tracks only bound them from below; see the generator's docstring), so the budget is an
+estimate under a stated model, reported as such.
+
+No UI imports.
+"""
+
+from __future__ import annotations
+
+import functools
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from oidviz.filters import FilterSpec, apply_filter
+from oidviz.kinematics import BETA_DEFAULT, body_kinematics, wing_angles_to_quat, wing_kinematics
+from oidviz.synth.dhydei import (
+    TRACK_BODY_RPY_DEG,
+    TRACK_POS_RMS_M,
+    TRACK_TAU_BODY_S,
+    TRACK_TAU_WING_S,
+    TRACK_WHITE_FRACTION,
+    TRACK_WING_DEG,
+)
+from oidviz.synth.noise import correlated_error
+from oidviz.wingbeat import reference_wingbeat
+
+__all__ = ["TrackingNoise", "noise_sd", "reliability"]
+
+DEG = math.pi / 180.0
+
+
+@dataclass(frozen=True)
+class TrackingNoise:
+    """A tracking-noise model (RMS errors against ground truth; SI units unless ``_deg``)."""
+
+    position_rms_m: float = TRACK_POS_RMS_M  # 3-D RMS
+    body_rpy_deg: tuple[float, float, float] = TRACK_BODY_RPY_DEG
+    wing_deg: tuple[float, float, float] = TRACK_WING_DEG  # stroke, deviation, rotation
+    tau_body_s: float = TRACK_TAU_BODY_S
+    tau_wing_s: float = TRACK_TAU_WING_S
+    white_fraction: float = TRACK_WHITE_FRACTION
+    source: str = (
+        "Fontaine et al. 2009 RMS errors; correlation times 25 ms (body) and 2 ms (wings), "
+        "2% white (oidviz.synth.dhydei assumptions)"
+    )
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+@functools.lru_cache(maxsize=64)
+def _noise_sd_cached(
+    fs, n, f_wb, u0, theta, filter_key, noise: TrackingNoise, n_real: int, seed: int
+) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    spec = FilterSpec.from_dict(dict(filter_key))
+    t = np.arange(n) / fs
+    pos = np.column_stack([u0 * t, np.zeros(n), np.zeros(n)])
+    zeros = np.zeros(n)
+    rot = Rotation.from_euler("ZYX", np.column_stack([zeros, -np.full(n, theta), zeros]))
+    phi_b, th_b, al_b = reference_wingbeat(np.mod(f_wb * t, 1.0))
+    rng = np.random.default_rng(seed)
+    xs, us = [], []
+    x_nom = u_nom = None
+    for k in range(n_real + 1):
+        scale = 0.0 if k == 0 else 1.0  # realisation 0: the noise-free nominal
+
+        def err(rms, tau, scale=scale):
+            e = correlated_error(rng, n, fs, np.asarray(rms, float), tau, noise.white_fraction)
+            return scale * e
+
+        p = pos + err(np.full(3, noise.position_rms_m / math.sqrt(3.0)), noise.tau_body_s)
+        e_b = err(np.asarray(noise.body_rpy_deg) * DEG, noise.tau_body_s)
+        q_body = (rot * Rotation.from_rotvec(e_b)).as_quat(scalar_first=True)
+        wings = {}
+        for side in ("left", "right"):
+            e_w = err(np.asarray(noise.wing_deg) * DEG, noise.tau_wing_s)
+            wings[side] = wing_angles_to_quat(
+                phi_b + e_w[:, 0], th_b + e_w[:, 1], al_b + e_w[:, 2], side, beta=BETA_DEFAULT
+            )
+        bk = body_kinematics(p, q_body, fs)
+        wk = wing_kinematics(fs, q_body, wings["left"], wings["right"], f_wingbeat=f_wb)
+        x = apply_filter(spec, bk.states).y
+        u = apply_filter(spec, np.column_stack([wk.dPhi, -wk.dbeta_c, wk.dphi_off])).y
+        if k == 0:
+            x_nom, u_nom = x, u
+            continue
+        xs.append(x - x_nom)
+        us.append(u - u_nom)
+    x_err, u_err = np.concatenate(xs), np.concatenate(us)
+
+    def sd(a):
+        a = a[np.all(np.isfinite(a), axis=1)]
+        return tuple(float(v) for v in np.std(a, axis=0))
+
+    return sd(x_err), sd(u_err)
+
+
+def noise_sd(
+    fs: float,
+    n_frames: int,
+    f_wingbeat: float,
+    u0: float,
+    theta: float,
+    spec: FilterSpec,
+    noise: TrackingNoise | None = None,
+    n_real: int = 3,
+    seed: int = 0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """SD of the noise-only part of the filtered states ``[u, w, q, θ]`` and inputs
+    ``[Φ, β_c, φ_off]`` (SI units), by Monte Carlo through the pipeline's kinematics and
+    ``spec`` on a nominal straight, level flight of ``n_frames`` at ``u0`` (m/s), pitch
+    ``theta`` (rad) and wingbeat ``f_wingbeat`` (Hz). Cached (deterministic for ``seed``)."""
+    noise = noise or TrackingNoise()
+    key = tuple(sorted((k, _hashable(v)) for k, v in spec.to_dict().items()))
+    x, u = _noise_sd_cached(
+        float(fs),
+        int(n_frames),
+        round(float(f_wingbeat), 1),
+        round(float(u0), 3),
+        round(float(theta), 3),
+        key,
+        noise,
+        int(n_real),
+        int(seed),
+    )
+    return np.array(x), np.array(u)
+
+
+def _hashable(v):
+    if isinstance(v, list):
+        return tuple(_hashable(x) for x in v)
+    if isinstance(v, dict):
+        return tuple(sorted((k, _hashable(x)) for k, x in v.items()))
+    return v
+
+
+def reliability(measured: np.ndarray, noise_sd_: np.ndarray) -> np.ndarray:
+    """``1 − var(noise) / var(measured)`` per column, clipped to [0, 1] (NaN without data).
+
+    The share of a measured signal's variance that is not tracking noise: the factor by
+    which errors in variables shrink a regression slope on it (for one regressor).
+    """
+    measured = np.asarray(measured, float)
+    var = np.nanvar(measured, axis=0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        r = 1.0 - np.asarray(noise_sd_, float) ** 2 / var
+    return np.clip(r, 0.0, 1.0)
