@@ -51,6 +51,11 @@ def register(sub) -> None:
         help="wingbeat-block bootstrap resamples for 95%% intervals of K̂ and of the relative "
         "Q̂/R̂ weights (default 100; 0 = off)",
     )
+    p.add_argument(
+        "--no-noise-budget",
+        action="store_true",
+        help="skip the tracking-noise share estimate (oidviz.noise_budget)",
+    )
     p.set_defaults(func=run)
 
 
@@ -80,6 +85,7 @@ def run(args) -> int:
         route=args.route,
         objective=args.objective,
         bootstrap=args.bootstrap,
+        noise_budget=not args.no_noise_budget,
     )
     results = [analyze_trial(ds.load(i), settings) for i in ids]
     pop = population_summary(results)
