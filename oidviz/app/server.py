@@ -562,6 +562,12 @@ class ClientUI:
         self.gui_trial.options = opts
         self.gui_trial.value = new_value
 
+    def refresh_labels_if_changed(self) -> None:
+        """Refresh the picker after an analysis, only when a summary line changed (u0,
+        accepted segments, status), so a crop drag does not resend the options each step."""
+        if list(self.gui_trial.options)[1:] != self._trial_labels():
+            self.refresh_trial_labels()
+
     def selected_trial_id(self) -> str | None:
         return self._label_to_id.get(self.gui_trial.value)
 
@@ -771,6 +777,7 @@ class ClientUI:
         self.app.project.update(tid, settings=sdict, last=summary)
         if self.app.project.trial(tid).get("curated"):
             self.app.update_population()
+        self.refresh_labels_if_changed()
         if compute.warm_started(result):
             self._schedule_finalise(tid, sdict)
 
