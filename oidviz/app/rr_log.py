@@ -588,9 +588,19 @@ def trial_report(trial_id: str, version: int, summary: dict, settings_dict: dict
         "Q_hat",
         "R_hat",
         "K_error",
+        "warm_started",
         "timings",
     ):
         lines.append(f"* **{key}**: {_fmt(summary.get(key))}")
+    nb = summary.get("noise_budget") or {}
+    if nb.get("status") == "ok":
+        names = nb["states"] + nb["inputs"]
+        rel = nb["state_reliability"] + nb["input_reliability"]
+        share = ", ".join(
+            f"{n} {'—' if r is None else f'{100 * (1 - r):.0f}%'}"
+            for n, r in zip(names, rel, strict=True)
+        )
+        lines.append(f"* **tracking-noise share of the variance** ({nb['model']}): {share}")
     lines += ["", "## settings", "```json", json.dumps(settings_dict, indent=1), "```"]
     return "\n".join(lines)
 
