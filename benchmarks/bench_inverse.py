@@ -7,6 +7,11 @@ re-solve = ``InverseLQRProblem.solve`` on a problem built once (new parameter va
 no re-canonicalisation: cvxpy DPP); fresh = build the problem and solve it; and the
 whole ``inverse_lqr`` call (necessary conditions, cached re-solve, verifying forward
 LQR). Medians, and the ratio fresh / re-solve.
+
+Then the approximate inverse of the paper's own K̂ (Eq 27 → Eq 7): the cold solve's time,
+and how soon a cold solve running on another thread stops after its
+``oidviz.inverse.cancellable`` event is set 200 ms in (what the app relies on to abandon an
+at-rest re-solve when the crop moves again); ratio against the full solve.
 """
 
 from __future__ import annotations
@@ -71,7 +76,50 @@ def main(argv=None) -> int:
             f"{f_med / r_med:>8.1f}{1e3 * statistics.median(full):>16.2f}{solve_ms:>13.2f}"
         )
     print("Medians over --repeats runs (fresh: repeats/3, at least 5).")
+    bench_cancel(max(3, args.repeats // 10))
     return 0
+
+
+def bench_cancel(repeats: int) -> None:
+    import threading
+
+    from oidviz.extract import extract_gain
+    from oidviz.inverse import Cancelled, cancellable
+    from oidviz.plants import EQ27_A_CL as A_CL_EQ27  # the paper's printed closed loop
+
+    dh = drosophila_hydei()
+    K = extract_gain(dh.A, dh.B, A_CL_EQ27).K
+    full = timeit(lambda: inverse_lqr(dh.A, dh.B, K), repeats)
+    lat = []
+    for _ in range(repeats):
+        ev, done = threading.Event(), {}
+
+        def run(ev=ev, done=done):
+            try:
+                with cancellable(ev):
+                    inverse_lqr(dh.A, dh.B, K)
+                done["status"] = "finished"
+            except Cancelled:
+                done["status"] = "cancelled"
+            done["t"] = time.perf_counter()
+
+        th = threading.Thread(target=run)
+        th.start()
+        time.sleep(0.2)
+        t_set = time.perf_counter()
+        ev.set()
+        th.join()
+        if done["status"] == "cancelled":
+            lat.append(done["t"] - t_set)
+    f_med = statistics.median(full)
+    msg = f"median {1e3 * statistics.median(lat):.2f} ms" if lat else "none cancelled"
+    print(
+        f"approximate inverse of Eq 27's K̂: cold solve median {1e3 * f_med:.0f} ms; "
+        f"cancelled 200 ms in, stops after {msg} ({len(lat)}/{repeats} cancelled; "
+        f"ratio {f_med / statistics.median(lat):.0f}x)"
+        if lat
+        else f"approximate inverse: cold solve {1e3 * f_med:.0f} ms; {msg}"
+    )
 
 
 if __name__ == "__main__":

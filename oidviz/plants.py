@@ -28,6 +28,8 @@ import numpy as np
 from oidviz.atomic import atomic_write_text
 
 __all__ = [
+    "EQ27_A_CL",
+    "EQ29_K",
     "LinearPlant",
     "PlantFileError",
     "microquad",
@@ -280,6 +282,28 @@ def drosophila_hydei() -> LinearPlant:
         description="Drosophila hydei longitudinal forward-flight model (quasi-steady)",
         source={"reference": "Faruque et al. 2018, Eq 26"},
     )
+
+
+#: Paper Eq 27: the identified *D. hydei* closed loop ``A_cl`` at u0 = 368.4 mm/s (as printed).
+EQ27_A_CL = np.array(
+    [
+        [-511.4, 174.7, 0.0, -9.806],
+        [1795.0, -697.7, 368.4, 0.0],
+        [1.542, 0.6319, -37.9, 0.0],
+        [0.0, 0.0, 1.0, 0.0],
+    ]
+)
+EQ27_A_CL.flags.writeable = False
+
+#: Paper Eq 29: the *D. hydei* feedback gain K̂ as printed (4 significant digits).
+EQ29_K = np.array(
+    [
+        [106.5, -41.15, 21.91, 1.831e-6],
+        [48.57, -16.67, -0.3413, -0.0003465],
+        [-44.06, 17.7, -11.6, -8.536e-5],
+    ]
+)
+EQ29_K.flags.writeable = False
 
 
 BUILTIN_PLANTS = {

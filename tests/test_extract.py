@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from oidviz.extract import extract_gain
+from oidviz.plants import EQ27_A_CL as A_CL_EQ27
+from oidviz.plants import EQ29_K as K_EQ29
 from oidviz.plants import drosophila_hydei
-from tests.test_inverse import A_CL_EQ27, K_EQ29
 
 
 def test_eq26_eq27_reproduce_eq29():

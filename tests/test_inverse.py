@@ -10,25 +10,10 @@ from hypothesis import strategies as st
 from oidviz.control import LQRError, lqr
 from oidviz.extract import extract_gain
 from oidviz.inverse import inverse_lqr, necessary_conditions
-from oidviz.plants import drosophila_hydei, microquad_position
+from oidviz.plants import EQ27_A_CL, EQ29_K, drosophila_hydei, microquad_position
 
-# Eq 27: identified D. hydei closed loop at u0 = 368.4 mm/s.
-A_CL_EQ27 = np.array(
-    [
-        [-511.4, 174.7, 0.0, -9.806],
-        [1795.0, -697.7, 368.4, 0.0],
-        [1.542, 0.6319, -37.9, 0.0],
-        [0.0, 0.0, 1.0, 0.0],
-    ]
-)
-# Eq 29 as printed (4 significant digits).
-K_EQ29 = np.array(
-    [
-        [106.5, -41.15, 21.91, 1.831e-6],
-        [48.57, -16.67, -0.3413, -0.0003465],
-        [-44.06, 17.7, -11.6, -8.536e-5],
-    ]
-)
+# The paper's Eq 27 closed loop and Eq 29 gain, as printed (oidviz.plants).
+A_CL_EQ27, K_EQ29 = EQ27_A_CL, EQ29_K
 
 
 def test_microquad_exact_gain_recovers_design_ratio():
