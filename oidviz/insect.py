@@ -678,6 +678,7 @@ def _noise_budget(prep, spec, xs, us) -> tuple[dict, str]:
             float(np.nanmean(prep.body.theta)),
             spec,
             model,
+            segment_frames=len(xs),
         )
     except Exception as exc:  # a diagnostic: never fail the analysis for it
         return {"status": "failed", "reason": f"{type(exc).__name__}: {exc}"}, ""

@@ -64,10 +64,11 @@ class TrackingNoise:
         return asdict(self)
 
 
-@functools.lru_cache(maxsize=64)
-def _noise_sd_cached(
+@functools.lru_cache(maxsize=16)
+def _noise_realisations(
     fs, n, f_wb, u0, theta, filter_key, noise: TrackingNoise, n_real: int, seed: int
-) -> tuple[tuple[float, ...], tuple[float, ...]]:
+) -> tuple[np.ndarray, np.ndarray]:
+    """Noise-only filtered states (n_real, n, 4) and inputs (n_real, n, 3); read-only."""
     spec = FilterSpec.from_dict(dict(filter_key))
     t = np.arange(n) / fs
     pos = np.column_stack([u0 * t, np.zeros(n), np.zeros(n)])
@@ -102,13 +103,31 @@ def _noise_sd_cached(
             continue
         xs.append(x - x_nom)
         us.append(u - u_nom)
-    x_err, u_err = np.concatenate(xs), np.concatenate(us)
+    x_err, u_err = np.stack(xs), np.stack(us)
+    x_err.flags.writeable = False
+    u_err.flags.writeable = False
+    return x_err, u_err
 
-    def sd(a):
-        a = a[np.all(np.isfinite(a), axis=1)]
-        return tuple(float(v) for v in np.std(a, axis=0))
 
-    return sd(x_err), sd(u_err)
+def _windowed_sd(e: np.ndarray, length: int | None) -> np.ndarray:
+    """RMS deviation of ``e`` (R, n, k) about the mean of windows of ``length`` frames (the
+    analysis removes each segment's mean, which also removes the slow part of correlated
+    noise); the whole realisation when ``length`` is None or longer. NaN frames skipped."""
+    R, n, k = e.shape
+    if length is None or length >= n:
+        flat = e.reshape(-1, k)
+        flat = flat[np.all(np.isfinite(flat), axis=1)]
+        return np.std(flat, axis=0)
+    length = max(int(length), 2)
+    starts = np.arange(0, n - length + 1, max(1, length // 2))
+    vals = []
+    for r in range(R):
+        for s0 in starts:
+            w = e[r, s0 : s0 + length]
+            w = w[np.all(np.isfinite(w), axis=1)]
+            if len(w) > 1:
+                vals.append(np.var(w, axis=0))
+    return np.sqrt(np.mean(vals, axis=0)) if vals else np.full(k, np.nan)
 
 
 def noise_sd(
@@ -121,14 +140,18 @@ def noise_sd(
     noise: TrackingNoise | None = None,
     n_real: int = 3,
     seed: int = 0,
+    segment_frames: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """SD of the noise-only part of the filtered states ``[u, w, q, θ]`` and inputs
     ``[Φ, β_c, φ_off]`` (SI units), by Monte Carlo through the pipeline's kinematics and
     ``spec`` on a nominal straight, level flight of ``n_frames`` at ``u0`` (m/s), pitch
-    ``theta`` (rad) and wingbeat ``f_wingbeat`` (Hz). Cached (deterministic for ``seed``)."""
+    ``theta`` (rad) and wingbeat ``f_wingbeat`` (Hz). With ``segment_frames``, about the
+    means of windows of that length, as the analysis demeans each segment (this matters for
+    θ, whose error is correlated over 25 ms). Realisations are cached (deterministic for
+    ``seed``)."""
     noise = noise or TrackingNoise()
     key = tuple(sorted((k, _hashable(v)) for k, v in spec.to_dict().items()))
-    x, u = _noise_sd_cached(
+    x, u = _noise_realisations(
         float(fs),
         int(n_frames),
         round(float(f_wingbeat), 1),
@@ -139,7 +162,7 @@ def noise_sd(
         int(n_real),
         int(seed),
     )
-    return np.array(x), np.array(u)
+    return _windowed_sd(x, segment_frames), _windowed_sd(u, segment_frames)
 
 
 def _hashable(v):

@@ -204,3 +204,45 @@ def test_sigterm_during_startup_still_shuts_down_cleanly(dataset, tmp_path):
 
     (rrd,) = (tmp_path / "s").glob("*.rrd")
     RrdReader(str(rrd)).store()  # footer written: the recording was finalised
+
+
+@pytest.mark.slow
+def test_export_re_solves_warm_results_cold(tmp_path):
+    """A warm-started result left in the project (e.g. the tab switched trial before its
+    at-rest re-solve) is re-solved cold from its stored settings before exporting, so the
+    export equals a fresh analysis (what `oidviz analyze` gives). Shipped trial 003."""
+    import json
+    import shutil
+
+    from oidviz.app import compute
+    from oidviz.app.server import App
+    from oidviz.io import default_dataset_path
+
+    from .app_rrd import free_port
+
+    ds = tmp_path / "d.h5"
+    shutil.copy(default_dataset_path(), ds)
+    app = App(ds, port=free_port(), rerun_grpc_port=free_port(), rerun_web_port=None,
+              sessions_dir=tmp_path / "s")  # fmt: skip
+    try:
+        tid = "dhydei-s2018-003"
+        data = app.store.get(tid)
+        base = compute.default_settings(data)
+        s1, s2 = (base.replace(crop=(a, a + 0.5)) for a in (0.24, 0.241))
+        cache = compute.WarmStartCache()
+        compute.analyze(data, s1, warm_cache=cache)
+        warm = compute.analyze(data, s2, warm_cache=cache)
+        assert compute.warm_started(warm)
+        app.remember_result(tid, warm)
+        app.project.update(
+            tid, curated=True, settings=compute.settings_to_dict(s2),
+            last=compute.result_summary(warm),
+        )  # fmt: skip
+        jpath, _, _, _ = app.export_results()
+        exported = json.loads(jpath.read_text())["trials"][tid]["last"]
+        cold = compute.result_summary(compute.analyze(data, s2))
+        assert exported["warm_started"] is False
+        assert exported["QR_diag_rel"] == cold["QR_diag_rel"]
+        assert not compute.warm_started(app.results[tid])
+    finally:
+        app.close()

@@ -201,7 +201,9 @@ def test_warm_started_result_is_replaced_by_the_cold_solve(monkeypatch, tmp_path
     ui = server.ClientUI.__new__(server.ClientUI)
     ui.data, ui.settings, ui.result, ui.version = data, s2, r2, 1
     ui.warm_cache = cache
+    ui.closed, ui._n_requests = False, 0
     ui._show_result = lambda *a, **k: None
+    ui.refresh_labels_if_changed = lambda: None
     ui.app = types.SimpleNamespace(
         session=types.SimpleNamespace(next_version=lambda t: 2),
         project=Project(tmp_path / "p.json"),

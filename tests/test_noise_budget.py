@@ -70,3 +70,44 @@ def test_analysis_reports_the_budget_and_can_skip_it():
     assert nb["state_reliability"][0] < 0.5 and "noise budget" in res.reason
     off = analyze(prep, AnalysisSettings(noise_budget=False), inverse=False)
     assert off.noise_budget == {} and "noise budget" not in off.reason
+
+
+@pytest.mark.slow
+def test_short_segments_account_for_the_removed_segment_mean():
+    """The analysis removes each segment's mean, which also removes the slow part of the
+    25 ms-correlated body error: on 20-wingbeat crops θ's predicted noise is smaller than
+    over the whole trial, and still matches the actual error (pooled over 3 trials × 3
+    crops)."""
+    cfg = SynthConfig(straight_fraction=1.0, straight_wingbeats=(57, 70), dropout_rate_hz=0.0)
+    ratios, shrink = [], []
+    for i in range(3):
+        tr = generate_trial(3, i, cfg, straight=True)
+        prep = prepare_trial(tr)
+        base = analyze(prep, inverse=False)
+        spec = AnalysisSettings().filter_spec(prep.fs, prep.f_wingbeat)
+        gt = tr.ground_truth
+        ex_all = apply_filter(spec, prep.x).y - apply_filter(spec, gt.x_true).y
+        L = 20 / prep.f_wingbeat
+        for k in range(3):
+            a = base.segment[0] + k * L
+            res = analyze(prep, AnalysisSettings(crop=(a, a + L)), inverse=False)
+            c0, c1 = res.segment
+            sl = slice(int(np.searchsorted(prep.t, c0)), int(np.searchsorted(prep.t, c1, "right")))
+            ex = ex_all[sl]
+            ex = ex[np.all(np.isfinite(ex), axis=1)]
+            ratios.append(np.var(ex, 0) / np.square(res.noise_budget["state_noise_sd"]))
+            whole, _ = noise_sd(
+                prep.fs,
+                prep.t.size,
+                prep.f_wingbeat,
+                float(np.nanmean(prep.body.u)),
+                float(np.nanmean(prep.body.theta)),
+                spec,
+            )  # about the whole trial's mean (the same cached realisations)
+            shrink.append(res.noise_budget["state_noise_sd"][3] / whole[3])
+    r = np.sqrt(np.mean(ratios, 0))
+    print(
+        "short crops: actual/predicted RMS", r.round(2), "θ short/whole", np.mean(shrink).round(2)
+    )
+    assert np.mean(shrink) < 0.85  # θ: demeaning a 0.1 s window removes part of its noise
+    assert np.all((r > 0.6) & (r < 1.5)), r

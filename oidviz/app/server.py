@@ -221,7 +221,43 @@ class App:
         with self._clients_lock:
             ui = self.clients.pop(client.client_id, None)
         if ui is not None:
+            ui.closed = True
             ui.cancel_finalise()
+
+    def interrupt_resolves(self, requester=None) -> None:
+        """Abandon the at-rest cold re-solves running for other tabs (each reschedules
+        itself), so one tab's re-solve never delays another tab's drag."""
+        with self._clients_lock:
+            uis = [ui for ui in self.clients.values() if ui is not requester]
+        for ui in uis:
+            ui._final_cancel.set()
+
+    def settle_warm(self, trial_ids) -> int:
+        """Re-solve cold every listed trial whose stored result is warm-started (path-
+        dependent), from the settings stored with it, so exports and the population hold
+        what `oidviz analyze` reproduces. Returns how many were re-solved."""
+        n = 0
+        entries = self.project.trials()
+        for tid in trial_ids:
+            e = entries.get(tid) or {}
+            with self._results_lock:
+                res = self.results.get(tid)
+            warm = (res is not None and compute.warm_started(res)) or (
+                (e.get("last") or {}).get("warm_started")
+            )
+            if not warm or not e.get("settings"):
+                continue
+            try:
+                data = self.store.get(tid)
+                settings = compute.settings_from_dict(e["settings"])
+                cold = compute.analyze(data, settings)
+            except Exception as exc:  # noqa: BLE001 - report, keep the stored result
+                print(f"oidviz serve: re-solving {tid} cold failed: {exc}", flush=True)
+                continue
+            self.remember_result(tid, cold)
+            self.project.update(tid, last=compute.result_summary(cold))
+            n += 1
+        return n
 
     def _on_job_error(self, job: Job, exc: BaseException, tb: str) -> None:
         ui = job.meta.get("ui")
@@ -250,15 +286,20 @@ class App:
         with self._results_lock:
             self.results[trial_id] = result
 
-    def update_population(self) -> list[dict]:
+    def update_population(self, settle: bool = False) -> list[dict]:
         """Fig 15 over the curated trials, logged as a new ``population/v<k>``.
 
         Trials analysed in this session use :func:`oidviz.insect.population_summary` on their
         latest result; curated trials from an earlier session (no result in memory) use the
         relative weights stored in the project file (the same ``relative_weights`` numbers).
+        With ``settle`` (on save), warm-started results are first re-solved cold
+        (:meth:`settle_warm`); during a drag the view shows the provisional ones and the
+        at-rest re-solve updates it.
         """
+        curated = [tid for tid, e in self.project.trials().items() if e.get("curated")]
+        if settle:
+            self.settle_warm(curated)
         entries = self.project.trials()
-        curated = [tid for tid, e in entries.items() if e.get("curated")]
         with self._results_lock:
             live = [self.results[t] for t in curated if t in self.results]
         rows = []
@@ -300,7 +341,10 @@ class App:
         return summary
 
     def export_results(self) -> tuple[Path, Path, bytes, bytes]:
-        """Write ``<dataset>.oidviz-results.{json,csv}`` beside the dataset; return paths+bytes."""
+        """Write ``<dataset>.oidviz-results.{json,csv}`` beside the dataset; return paths+bytes.
+
+        Warm-started (path-dependent) results of any trial are re-solved cold first."""
+        self.settle_warm(list(self.project.trials()))
         trials = self.project.trials()
         doc = {"dataset": str(self.dataset), "exported": time.time(), "trials": trials}
         jtext = json.dumps(doc, indent=1, sort_keys=True)
@@ -355,6 +399,7 @@ class App:
         with self._clients_lock:
             uis = list(self.clients.values())
         for ui in uis:
+            ui.closed = True
             ui.cancel_finalise()
         self.worker.stop()
         try:
@@ -385,6 +430,7 @@ class ClientUI:
         self._final_timer: threading.Timer | None = None
         self._final_cancel = threading.Event()  # set: abandon a running cold re-solve
         self._n_requests = 0  # analysis requests so far (a re-solve for an older one is moot)
+        self.closed = False  # set when the tab disconnects or the app closes
         self._build()
 
     # -- layout --------------------------------------------------------------------------------
@@ -597,6 +643,7 @@ class ClientUI:
             return
         self._n_requests += 1
         self.cancel_finalise()
+        self.app.interrupt_resolves(self)  # other tabs' at-rest re-solves reschedule themselves
         tid = self.data.trial.trial_id
         self._submit("analysis", lambda: self._job_analyze(tid), f"analyse {tid}", trial_id=tid)
 
@@ -610,6 +657,8 @@ class ClientUI:
     def _schedule_finalise(self, tid: str, sdict: dict) -> None:
         """After a warm-started result: re-solve cold once the crop has rested FINALISE_S."""
         self.cancel_finalise()
+        if self.closed:
+            return
         n = self._n_requests
 
         def fire():
@@ -756,7 +805,11 @@ class ClientUI:
             return
         sdict = compute.settings_to_dict(settings)
         if sdict == self._last_sdict:
-            return  # nothing changed (e.g. a programmatic GUI update echoed back)
+            # nothing changed (e.g. a programmatic GUI update echoed back); the request did
+            # cancel a pending re-solve, so schedule it again if it is still needed
+            if self.result is not None and compute.warm_started(self.result):
+                self._schedule_finalise(tid, sdict)
+            return
         self._last_sdict = sdict
         crop = compute.settings_crop(settings)
 
@@ -795,6 +848,8 @@ class ClientUI:
         export run it to the end.
         """
         data, res, settings = self.data, self.result, self.settings
+        if self.closed and interruptible:
+            return False
         if data is None or res is None or settings is None or data.trial.trial_id != tid:
             return False
         sd = compute.settings_to_dict(settings)
@@ -810,6 +865,9 @@ class ClientUI:
             with cancellable(ev):
                 result = compute.analyze(data, settings)  # cold: no warm start
         except Cancelled:
+            # another tab's request (or a new crop of this one: then the requests check
+            # drops the rescheduled job) interrupted it: try again at the next rest
+            self._schedule_finalise(tid, sd)
             return False
         t1 = time.perf_counter()
         summary = compute.result_summary(result)
@@ -825,6 +883,7 @@ class ClientUI:
         self.app.project.update(tid, settings=sd, last=summary)
         if self.app.project.trial(tid).get("curated"):
             self.app.update_population()
+        self.refresh_labels_if_changed()
         return True
 
     def _show_result(self, s: dict, version: int, t_an: float, t_log: float, crop=None) -> None:
@@ -907,7 +966,7 @@ class ClientUI:
         if sdict is not None:
             fields["settings"] = sdict
         self.app.project.update(tid, **fields)
-        rows = self.app.update_population()
+        rows = self.app.update_population(settle=True)
         self.gui_curation_msg.content = (
             f"saved {tid} ({'curated' if curated else 'not curated'}) "
             f"to `{self.app.project.path.name}`; "
