@@ -662,24 +662,27 @@ def _analyze(prep, settings, timings, base, inverse: bool = True, warm_start=Non
     return TrialResult(tid, status, reason, Q_hat=inv.Q, R_hat=inv.R, inverse=inv, ci=ci, **fast)
 
 
-def _noise_budget(prep, spec, xs, us) -> tuple[dict, str]:
-    """Noise share of the segment's filtered states and inputs (:mod:`oidviz.noise_budget`).
+def trial_noise_sd(prep, spec, segment_frames=None, model=None):
+    """:func:`oidviz.noise_budget.noise_sd` for a prepared trial: the nominal flight uses
+    the whole trial's mean speed and pitch, so it is computed once per trial and filter
+    (then cached) and only the window length varies."""
+    return noise_sd(
+        prep.fs,
+        prep.t.size,
+        prep.f_wingbeat,
+        float(np.nanmean(prep.body.u)),
+        float(np.nanmean(prep.body.theta)),
+        spec,
+        model or TrackingNoise(),
+        segment_frames=segment_frames,
+    )
 
-    The nominal flight for the noise propagation uses the whole trial's mean speed and
-    pitch (so it is computed once per trial and filter, then cached).
-    """
+
+def _noise_budget(prep, spec, xs, us) -> tuple[dict, str]:
+    """Noise share of the segment's filtered states and inputs (:mod:`oidviz.noise_budget`)."""
     model = TrackingNoise()
     try:
-        nx, nu = noise_sd(
-            prep.fs,
-            prep.t.size,
-            prep.f_wingbeat,
-            float(np.nanmean(prep.body.u)),
-            float(np.nanmean(prep.body.theta)),
-            spec,
-            model,
-            segment_frames=len(xs),
-        )
+        nx, nu = trial_noise_sd(prep, spec, len(xs), model)
     except Exception as exc:  # a diagnostic: never fail the analysis for it
         return {"status": "failed", "reason": f"{type(exc).__name__}: {exc}"}, ""
     rx, ru = reliability(xs, nx), reliability(us, nu)

@@ -6,9 +6,17 @@ import numpy as np
 import pytest
 
 from oidviz.filters import apply_filter
-from oidviz.insect import AnalysisSettings, analyze, prepare_trial
+from oidviz.insect import AnalysisSettings, analyze, prepare_trial, trial_noise_sd
 from oidviz.noise_budget import TrackingNoise, noise_sd, reliability
 from oidviz.synth import SynthConfig, generate_trial
+
+
+@pytest.fixture(scope="module")
+def long_trials():
+    """Three synthetic trials (seed 3) with 57–70-wingbeat straight windows, no dropouts."""
+    cfg = SynthConfig(straight_fraction=1.0, straight_wingbeats=(57, 70), dropout_rate_hz=0.0)
+    trials = [generate_trial(3, i, cfg, straight=True) for i in range(3)]
+    return [(tr, prepare_trial(tr)) for tr in trials]
 
 
 def test_reliability_is_the_signal_share_of_variance():
@@ -29,16 +37,13 @@ def test_zero_noise_model_gives_zero_noise():
 
 
 @pytest.mark.slow
-def test_predicted_noise_matches_the_generators_actual_errors():
+def test_predicted_noise_matches_the_generators_actual_errors(long_trials):
     """The generator applies the same model to its poses; propagated through the pipeline,
     the predicted noise SD of every filtered state and input matches the actual error
     (measured − true, same filter) pooled over three trials' segments (a noisy statistic:
     the body error is correlated over 25 ms, so a 0.3 s segment holds ~12 samples)."""
-    cfg = SynthConfig(straight_fraction=1.0, straight_wingbeats=(57, 70), dropout_rate_hz=0.0)
     ratios_x, ratios_u = [], []
-    for i in range(3):
-        tr = generate_trial(3, i, cfg, straight=True)
-        prep = prepare_trial(tr)
+    for tr, prep in long_trials:
         res = analyze(prep, inverse=False)
         spec = AnalysisSettings().filter_spec(prep.fs, prep.f_wingbeat)
         a, b = res.segment
@@ -73,16 +78,13 @@ def test_analysis_reports_the_budget_and_can_skip_it():
 
 
 @pytest.mark.slow
-def test_short_segments_account_for_the_removed_segment_mean():
+def test_short_segments_account_for_the_removed_segment_mean(long_trials):
     """The analysis removes each segment's mean, which also removes the slow part of the
     25 ms-correlated body error: on 20-wingbeat crops θ's predicted noise is smaller than
     over the whole trial, and still matches the actual error (pooled over 3 trials × 3
     crops)."""
-    cfg = SynthConfig(straight_fraction=1.0, straight_wingbeats=(57, 70), dropout_rate_hz=0.0)
     ratios, shrink = [], []
-    for i in range(3):
-        tr = generate_trial(3, i, cfg, straight=True)
-        prep = prepare_trial(tr)
+    for tr, prep in long_trials:
         base = analyze(prep, inverse=False)
         spec = AnalysisSettings().filter_spec(prep.fs, prep.f_wingbeat)
         gt = tr.ground_truth
@@ -96,14 +98,7 @@ def test_short_segments_account_for_the_removed_segment_mean():
             ex = ex_all[sl]
             ex = ex[np.all(np.isfinite(ex), axis=1)]
             ratios.append(np.var(ex, 0) / np.square(res.noise_budget["state_noise_sd"]))
-            whole, _ = noise_sd(
-                prep.fs,
-                prep.t.size,
-                prep.f_wingbeat,
-                float(np.nanmean(prep.body.u)),
-                float(np.nanmean(prep.body.theta)),
-                spec,
-            )  # about the whole trial's mean (the same cached realisations)
+            whole, _ = trial_noise_sd(prep, spec)  # about the whole trial's mean
             shrink.append(res.noise_budget["state_noise_sd"][3] / whole[3])
     r = np.sqrt(np.mean(ratios, 0))
     print(
