@@ -33,7 +33,6 @@ import argparse
 import os
 import re
 import resource
-import socket
 import statistics
 import subprocess
 import sys
@@ -43,11 +42,8 @@ from pathlib import Path
 
 import numpy as np
 
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from oidviz.app.launch import ServeProcess, free_port
+from oidviz.app.screenshot import CHROMIUM_ARGS
 
 
 def rss_mib(pid: int) -> float:
@@ -200,13 +196,6 @@ def fmt(ts) -> str:
     return f"p50 {1e3 * pct(ts, 50):.1f} ms, p95 {1e3 * pct(ts, 95):.1f} ms (n={len(ts)})"
 
 
-def url_of(lines) -> str:
-    for line in lines:
-        if line.startswith("oidviz serve: app"):
-            return line.split()[-1]
-    raise RuntimeError("no app URL printed:\n" + "".join(lines))
-
-
 def browse(url: str, n: int, dataset: Path) -> int:
     """Pick ``n`` trials one after another in headless chromium (each fully analysed)."""
     import re as _re
@@ -215,18 +204,9 @@ def browse(url: str, n: int, dataset: Path) -> int:
 
     from oidviz.io import list_trials
 
-    args = [
-        "--headless",
-        "--no-sandbox",
-        "--disable-gpu",
-        "--disable-background-networking",
-        "--disable-component-update",
-        "--disable-sync",
-        "--no-first-run",
-    ]
     ids = list_trials(dataset)[:n]
     with sync_playwright() as p:
-        b = p.chromium.launch(executable_path="/usr/bin/chromium", args=args)
+        b = p.chromium.launch(executable_path="/usr/bin/chromium", args=CHROMIUM_ARGS)
         page = b.new_page(viewport={"width": 1400, "height": 1000})
         page.set_default_timeout(60_000)
         page.goto(url)
@@ -242,39 +222,17 @@ def bench_memory(dataset: Path, browse_n: int = 0) -> dict:
     from oidviz.app import compute
 
     tmp = tempfile.mkdtemp(prefix="oidviz-bench-serve-")
-    cmd = [
-        sys.executable,
-        "-m",
-        "oidviz.cli",
-        "serve",
-        str(dataset),
-        "--port",
-        str(free_port()),
-        "--rerun-port",
-        str(free_port()),
-        "--rerun-web-port",
-        str(free_port()),
-        "--sessions",
-        tmp,
-    ]
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-    out = []
+    srv = ServeProcess(dataset, Path(tmp), timeout=60.0)
+    proc = srv.proc
     try:
-        deadline = time.time() + 60
-        while time.time() < deadline:
-            line = proc.stdout.readline()
-            out.append(line)
-            if "ready" in line or not line:
-                break
         time.sleep(2.0)
         server_rss = rss_mib(proc.pid)
         kids = subprocess.run(["pgrep", "-P", str(proc.pid)], capture_output=True, text=True)
         viewer_rss = sum(rss_mib(int(p)) for p in kids.stdout.split())
-        browsed = browse(url_of(out), browse_n, dataset) if browse_n else 0
+        browsed = browse(srv.url, browse_n, dataset) if browse_n else 0
         server_rss_browsed = rss_mib(proc.pid) if browse_n else float("nan")
     finally:
-        proc.terminate()
-        proc.wait(30)
+        srv.stop()
     # In-process: every trial loaded + prepared once through the app's LRU cache.
     store = compute.TrialStore(dataset, cache_size=4)
     t0 = time.perf_counter()
@@ -283,7 +241,7 @@ def bench_memory(dataset: Path, browse_n: int = 0) -> dict:
     load_all_s = time.perf_counter() - t0
     peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     return {
-        "serve_cmd": " ".join(cmd[2:]),
+        "serve_cmd": " ".join(srv.cmd[2:]),
         "server_rss_mib": server_rss,
         "viewer_rss_mib": viewer_rss,
         "n_trials": len(store.ids),

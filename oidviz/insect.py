@@ -44,6 +44,7 @@ from oidviz.extract import extract_gain
 from oidviz.filters import FilterSpec, apply_filter
 from oidviz.identify import Structure, fit_percent, identify
 from oidviz.inverse import InverseLQRResult, inverse_lqr
+from oidviz.jsonsafe import json_safe
 from oidviz.kinematics import body_kinematics, wing_kinematics
 from oidviz.noise_budget import TrackingNoise, noise_sd, reliability
 from oidviz.plants import LinearPlant, drosophila_hydei, load_plant
@@ -320,7 +321,7 @@ class TrialResult:
             return None if a is None else np.asarray(a).tolist()
 
         rw = self.relative_weights()
-        return _json_safe(
+        return json_safe(
             {
                 "trial": self.trial_id,
                 "status": self.status,
@@ -376,19 +377,6 @@ METHODS = {
     "refinement: this route has no measured input (the loop is driven by unmeasured "
     "disturbances), so a simulation from x0 only decays and cannot be fitted",
 }
-
-
-def _json_safe(v):
-    """Replace non-finite floats with None, recursively (strict JSON has no NaN)."""
-    if isinstance(v, dict):
-        return {k: _json_safe(x) for k, x in v.items()}
-    if isinstance(v, (list, tuple)):
-        return [_json_safe(x) for x in v]
-    if isinstance(v, (float, np.floating)):
-        return float(v) if np.isfinite(v) else None
-    if isinstance(v, np.integer):
-        return int(v)
-    return v
 
 
 def resolve_plant(spec: str, u0: float | None = None) -> LinearPlant:

@@ -8,6 +8,8 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
+from oidviz.app.launch import ServeProcess, free_port  # noqa: F401 - re-exported
+
 
 def read_rrd(path) -> dict[str, dict[str, list]]:
     """``{entity_path: {column: [values...]}}`` of every data column (index columns skipped).
@@ -84,88 +86,3 @@ def generate(
         capture_output=True,
     )
     return path
-
-
-def free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-class ServeProcess:
-    """``oidviz serve`` in a subprocess on free ports; parses the URLs it prints."""
-
-    def __init__(self, dataset: Path, sessions: Path, *, viewer: bool = True, timeout=90.0):
-        import os
-        import time
-
-        self.cmd = [
-            sys.executable,
-            "-m",
-            "oidviz.cli",
-            "serve",
-            str(dataset),
-            "--port",
-            str(free_port()),
-            "--rerun-port",
-            str(free_port()),
-            "--rerun-web-port",
-            str(free_port()),
-            "--sessions",
-            str(sessions),
-        ]
-        if not viewer:
-            self.cmd.append("--no-rerun-viewer")
-        env = dict(os.environ, PYTHONUNBUFFERED="1")
-        self.proc = subprocess.Popen(
-            self.cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env
-        )
-        self.lines: list[str] = []
-        self.info: dict[str, str] = {}
-        deadline = time.time() + timeout
-        while time.time() < deadline:
-            line = self.proc.stdout.readline()
-            if not line:
-                break
-            self.lines.append(line)
-            if line.startswith("oidviz serve: "):
-                key, _, val = line[len("oidviz serve: ") :].partition(" ")
-                self.info[key] = val.strip()
-            if "ready" in line:
-                break
-        else:
-            self.stop()
-        if "ready" not in self.info:
-            out = "".join(self.lines)
-            self.stop()
-            raise RuntimeError(f"oidviz serve did not start:\n{out}")
-        import threading
-
-        # Keep draining stdout so the server never blocks on a full pipe.
-        threading.Thread(target=self._drain, daemon=True).start()
-
-    def _drain(self):
-        for line in self.proc.stdout:
-            self.lines.append(line)
-
-    @property
-    def url(self) -> str:
-        return self.info["app"]
-
-    @property
-    def session_path(self) -> Path:
-        return Path(self.info["session"])
-
-    def stop(self, sig=None, timeout: float = 30.0) -> int:
-        import signal
-
-        if self.proc.poll() is None:
-            self.proc.send_signal(sig or signal.SIGTERM)
-            try:
-                self.proc.wait(timeout)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(10)
-        return self.proc.returncode

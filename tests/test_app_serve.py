@@ -174,14 +174,11 @@ def test_sigterm_during_startup_still_shuts_down_cleanly(dataset, tmp_path):
     held until the app exists, then stops it: exit 0, no surviving child, final .rrd."""
     import os
     import subprocess
-    import sys
     import time
 
-    from .app_rrd import free_port
+    from oidviz.app.launch import serve_command
 
-    cmd = [sys.executable, "-m", "oidviz.cli", "serve", str(dataset), "--port", str(free_port()),
-           "--rerun-port", str(free_port()), "--rerun-web-port", str(free_port()),
-           "--sessions", str(tmp_path / "s")]  # fmt: skip
+    cmd = serve_command(dataset, tmp_path / "s")
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             env=env)  # fmt: skip

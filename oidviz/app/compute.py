@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 
 from oidviz.io import load_trial, read_summary
+from oidviz.jsonsafe import json_safe
 from oidviz.kinematics import (
     BodyKinematics,
     WingKinematics,
@@ -314,17 +315,6 @@ def gui_values(settings) -> dict:
     }
 
 
-def criteria_degrees(settings) -> dict:
-    """The criteria in GUI units."""
-    c = settings.criteria
-    return {
-        "pitch_tol_deg": math.degrees(c.pitch_tol),
-        "speed_tol_frac": c.speed_tol_frac,
-        "yaw_rate_max_deg_s": math.degrees(c.yaw_rate_max),
-        "min_wingbeats": c.min_wingbeats,
-    }
-
-
 # ---------------------------------------------------------------------------------------------
 # Analysis
 
@@ -462,17 +452,6 @@ def _arr(x) -> list | None:
     return np.where(np.isfinite(a), a, np.nan).tolist() if a.size else []
 
 
-def _clean(obj):
-    """JSON-safe (NaN/Inf -> None)."""
-    if isinstance(obj, dict):
-        return {k: _clean(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_clean(v) for v in obj]
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    return obj
-
-
 def result_summary(result) -> dict:
     """The figures the GUI, the project file and the population view show, JSON-safe.
 
@@ -506,19 +485,19 @@ def result_summary(result) -> dict:
         "n_accepted": 0 if seg is None else len(seg.accepted),
         "warm_started": warm_started(result),
         "noise_budget": dict(getattr(result, "noise_budget", None) or {}),
-        "timings": _clean(dict(result.timings or {})),
+        "timings": json_safe(dict(result.timings or {})),
     }
-    return _clean(out)
+    return json_safe(out)
 
 
 def result_dict(result) -> dict:
     """The full JSON-able result (``TrialResult.to_dict``)."""
-    return _clean(result.to_dict())
+    return json_safe(result.to_dict())
 
 
 def population_summary(results: list) -> dict:
     """:func:`oidviz.insect.population_summary` (Fig 15 relative weights vs u0)."""
-    return _clean(insect().population_summary(results))
+    return json_safe(insect().population_summary(results))
 
 
 # ---------------------------------------------------------------------------------------------
@@ -540,7 +519,7 @@ def run_microquad_case(q_diag, r: float, noise: float, seed: int = 0, objective=
     case = run_microquad(
         noise, seed, Q=np.diag(q_diag), R=np.array([[float(r)]]), objective=objective
     )
-    return case, _clean(case.to_dict())
+    return case, json_safe(case.to_dict())
 
 
 # ---------------------------------------------------------------------------------------------

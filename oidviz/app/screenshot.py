@@ -14,15 +14,14 @@ Usage::
 from __future__ import annotations
 
 import argparse
-import os
 import re
 import shutil
-import socket
-import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
+
+from oidviz.app.launch import ServeProcess
 
 CHROMIUM_ARGS = [
     "--headless",
@@ -33,12 +32,6 @@ CHROMIUM_ARGS = [
     "--disable-sync",
     "--no-first-run",
 ]
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -61,36 +54,9 @@ def main(argv: list[str] | None = None) -> int:
     tid = args.trial or next(
         (s["trial_id"] for s in summary if s["n_straight_segments"]), summary[0]["trial_id"]
     )
-    cmd = [
-        sys.executable,
-        "-m",
-        "oidviz.cli",
-        "serve",
-        str(ds),
-        "--port",
-        str(_free_port()),
-        "--rerun-port",
-        str(_free_port()),
-        "--rerun-web-port",
-        str(_free_port()),
-        "--sessions",
-        str(tmp / "sessions"),
-    ]
-    proc = subprocess.Popen(
-        cmd,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-        env=dict(os.environ, PYTHONUNBUFFERED="1"),
-    )
-    info = {}
+    srv = ServeProcess(ds, tmp / "sessions")
+    info = srv.info
     try:
-        for line in proc.stdout:
-            if line.startswith("oidviz serve: "):
-                key, _, val = line[len("oidviz serve: ") :].partition(" ")
-                info[key] = val.strip()
-            if "ready" in line:
-                break
         with sync_playwright() as p:
             b = p.chromium.launch(executable_path=args.chromium, args=CHROMIUM_ARGS)
             page = b.new_page(viewport={"width": 1500, "height": 1000})
@@ -110,8 +76,7 @@ def main(argv: list[str] | None = None) -> int:
             viewer.screenshot(path=str(out / "rerun.png"))
             b.close()
     finally:
-        proc.terminate()
-        proc.wait(30)
+        srv.stop()
     print(
         f"wrote {out / 'app.png'} and {out / 'rerun.png'} (trial {tid}); command: "
         f"python -m oidviz.app.screenshot --dataset {args.dataset} --out {args.out}"

@@ -609,9 +609,14 @@ class ClientUI:
         self.gui_trial.value = new_value
 
     def refresh_labels_if_changed(self) -> None:
-        """Refresh the picker after an analysis, only when a summary line changed (u0,
-        accepted segments, status), so a crop drag does not resend the options each step."""
-        if list(self.gui_trial.options)[1:] != self._trial_labels():
+        """Refresh the picker after an analysis of this tab's trial, only when its summary
+        line changed (u0, accepted segments, status): a crop drag neither resends the
+        options nor rebuilds all the lines each step."""
+        if self.data is None:
+            return
+        tid = self.data.trial.trial_id
+        line = trial_label(self.app.store.info(tid), self.app.project.trial(tid))
+        if line not in self.gui_trial.options:
             self.refresh_trial_labels()
 
     def selected_trial_id(self) -> str | None:

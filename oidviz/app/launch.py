@@ -1,0 +1,93 @@
+"""Run ``oidviz serve`` in a subprocess on free loopback ports and read what it prints.
+
+One launcher for the screenshot tool, the app benchmark and the tests (each used to build
+the command and parse ``oidviz serve: <key> <value>`` lines itself). No viser or rerun
+import here.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+__all__ = ["ServeProcess", "free_port", "serve_command"]
+
+
+def free_port() -> int:
+    """A TCP port free on 127.0.0.1 right now."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def serve_command(dataset, sessions, *, viewer: bool = True) -> list[str]:
+    """``python -m oidviz.cli serve DATASET`` on free ports with its sessions folder."""
+    cmd = [sys.executable, "-m", "oidviz.cli", "serve", str(dataset),
+           "--port", str(free_port()), "--rerun-port", str(free_port()),
+           "--rerun-web-port", str(free_port()), "--sessions", str(sessions)]  # fmt: skip
+    if not viewer:
+        cmd.append("--no-rerun-viewer")
+    return cmd
+
+
+class ServeProcess:
+    """``oidviz serve`` in a subprocess on free ports; waits for "ready" and parses the
+    printed URLs into ``info`` (``app``, ``rerun``, ``session``, ...).
+
+    Raises ``RuntimeError`` with the server's output when it does not become ready within
+    ``timeout`` s. Its stdout keeps being drained so the server never blocks on the pipe.
+    """
+
+    def __init__(self, dataset: Path, sessions: Path, *, viewer: bool = True, timeout=90.0):
+        self.cmd = serve_command(dataset, sessions, viewer=viewer)
+        env = dict(os.environ, PYTHONUNBUFFERED="1")
+        self.proc = subprocess.Popen(
+            self.cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env
+        )
+        self.lines: list[str] = []
+        self.info: dict[str, str] = {}
+        deadline = time.time() + timeout
+        while time.time() < deadline:
+            line = self.proc.stdout.readline()
+            if not line:
+                break
+            self.lines.append(line)
+            if line.startswith("oidviz serve: "):
+                key, _, val = line[len("oidviz serve: ") :].partition(" ")
+                self.info[key] = val.strip()
+            if "ready" in line:
+                break
+        if "ready" not in self.info:
+            out = "".join(self.lines)
+            self.stop()
+            raise RuntimeError(f"oidviz serve did not start:\n{out}")
+        threading.Thread(target=self._drain, daemon=True).start()
+
+    def _drain(self):
+        for line in self.proc.stdout:
+            self.lines.append(line)
+
+    @property
+    def url(self) -> str:
+        return self.info["app"]
+
+    @property
+    def session_path(self) -> Path:
+        return Path(self.info["session"])
+
+    def stop(self, sig=None, timeout: float = 30.0) -> int:
+        """Send ``sig`` (default SIGTERM), wait, kill after ``timeout``; the exit code."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(sig or signal.SIGTERM)
+            try:
+                self.proc.wait(timeout)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(10)
+        return self.proc.returncode
