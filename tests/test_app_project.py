@@ -135,3 +135,74 @@ def test_stale_temporaries_of_interrupted_writes_are_removed(tmp_path):
     assert pr.removed_temporaries == [old]
     assert not old.exists() and fresh.exists() and other.exists()
     assert pr.trial("t")["curated"] is True
+
+
+# --- curated records and drafts (saved means saved) -----------------------------------------
+
+
+def _settings(crop):
+    return {"crop": list(crop), "plant": "eq26"}
+
+
+def test_unsaved_draft_never_overwrites_the_curated_record(tmp_path):
+    """Save a crop, analyse other crops without saving, reopen: the curated crop is what the
+    file holds; the latest unsaved crop is there as a draft, apart from it."""
+    path = tmp_path / "p.json"
+    pr = Project(path)
+    pr.save_curated(
+        "t", curated=True, segment=[0.1, 0.4], settings=_settings((0.1, 0.4)), last={"u0": 0.5}
+    )
+    for hi in (0.45, 0.5, 0.55):  # a drag: one analysis per step, none saved
+        assert pr.set_draft("t", settings=_settings((0.1, hi)), last={"u0": hi})
+    again = Project(path)
+    saved = again.saved("t")
+    assert saved["settings"]["crop"] == [0.1, 0.4] and saved["segment"] == [0.1, 0.4]
+    assert saved["curated"] is True and saved["last"] == {"u0": 0.5}
+    draft = again.draft("t")
+    assert draft["settings"]["crop"] == [0.1, 0.55] and draft["last"] == {"u0": 0.55}
+    assert again.curated_ids() == ["t"]
+    # Saving the draft makes it the curated record and leaves no draft behind.
+    again.save_curated("t", curated=False, segment=[0.1, 0.55],
+                       settings=_settings((0.1, 0.55)), last=None)  # fmt: skip
+    third = Project(path)
+    assert third.draft("t") is None
+    assert third.saved("t")["settings"]["crop"] == [0.1, 0.55]
+    assert "last" not in third.saved("t")  # nothing of the earlier save survives
+    assert third.curated_ids() == []
+
+
+def test_draft_equal_to_the_curated_settings_is_no_draft(tmp_path):
+    pr = Project(tmp_path / "p.json")
+    assert pr.set_draft("t", settings=_settings((0.1, 0.2)))  # never saved: a draft
+    assert pr.saved("t") is None and pr.saved_ids() == []
+    pr.save_curated("t", curated=True, segment=None, settings=_settings((0.1, 0.2)), last=None)
+    assert pr.set_draft("t", settings=_settings((0.1, 0.3)))
+    assert not pr.set_draft("t", settings=_settings((0.1, 0.2)))  # dragged back: nothing unsaved
+    assert pr.draft("t") is None
+    pr.set_draft("t", settings=_settings((0.1, 0.3)))
+    pr.discard_draft("t")
+    assert Project(tmp_path / "p.json").draft("t") is None
+
+
+def test_version_1_file_is_read_as_records_and_drafts(tmp_path):
+    """A version 1 file: entries ever saved (curated/segment present) become curated records
+    marked as migrated; entries only analysed become drafts."""
+    path = tmp_path / "p.json"
+    doc = {
+        "schema": "oidviz-project",
+        "version": 1,
+        "trials": {
+            "a": {"curated": True, "segment": [0.1, 0.4], "settings": _settings((0.1, 0.4)),
+                  "last": {"u0": 0.5}, "modified": 10.0},
+            "b": {"settings": _settings((0.2, 0.3)), "last": {"u0": 0.4}, "modified": 11.0},
+        },
+    }  # fmt: skip
+    path.write_text(json.dumps(doc))
+    pr = Project(path)
+    assert (
+        pr.saved("a")["settings"]["crop"] == [0.1, 0.4] and "version 1" in pr.saved("a")["migrated"]
+    )
+    assert pr.saved("b") is None and pr.draft("b")["settings"]["crop"] == [0.2, 0.3]
+    pr.set_draft("b", settings=_settings((0.2, 0.35)))  # any write stores version 2
+    assert json.loads(path.read_text())["version"] == 2
+    assert Project(path).draft("b")["settings"]["crop"] == [0.2, 0.35]
