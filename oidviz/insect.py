@@ -5,9 +5,15 @@ and wing kinematics, model states and inputs, the wingbeat frequency); :func:`an
 does the rest for given :class:`AnalysisSettings` and never raises for a failed stage:
 the :class:`TrialResult` carries a ``status`` and a ``reason``.
 
-Two routes to K̂, both always computed and reported:
+Three routes to K̂; the two free-gain routes are always computed and reported, with the
+inverse-LQR SDP's verdict on their K̂:
 
-``"direct"`` (default)
+``"ml_lqr"`` (default; structured OID, :mod:`oidviz.ml_lqr`)
+    Estimate the LQR weights themselves: ``K = lqr(A, B, Q, R)`` with diagonal Q, R, by
+    maximising the likelihood of the raw tracked pose (arc length, height, pitch) and the
+    measured inputs under the closed loop with motor noise, gusts and tracking errors.
+    Every estimate is a stabilising LQR gain with weights, with Cramér–Rao intervals.
+``"direct"``
     The insect's inputs are measured, so regress the filtered inputs on the filtered
     states, ``u = −K x + c``, by least squares over the segment. Not in the paper; it is
     also a consistency check of the open-loop model (``K_distance``).
@@ -46,6 +52,14 @@ from oidviz.identify import Structure, fit_percent, identify
 from oidviz.inverse import InverseLQRResult, inverse_lqr
 from oidviz.jsonsafe import json_safe
 from oidviz.kinematics import body_kinematics, wing_kinematics
+from oidviz.ml_lqr import (
+    MLLQRResult,
+    NoiseShape,
+    default_noise_theta,
+    fit_ml_lqr,
+    nearest_lqr_theta,
+    segment_measurements,
+)
 from oidviz.noise_budget import TrackingNoise, noise_sd, reliability
 from oidviz.plants import LinearPlant, drosophila_hydei, load_plant
 from oidviz.segments import Segmentation, SegmentCriteria, straight_segments_from_body
@@ -65,7 +79,7 @@ __all__ = [
     "INPUT_NAMES",
 ]
 
-ROUTES = ("direct", "closed_loop")
+ROUTES = ("ml_lqr", "direct", "closed_loop")
 STATE_NAMES = ("u", "w", "q", "theta")
 INPUT_NAMES = ("Phi", "beta_c", "phi_off")
 
@@ -89,11 +103,13 @@ class AnalysisSettings:
     plant : str
         ``"eq26"`` (paper Eq 26), ``"quasi_steady"`` (:func:`oidviz.plants.from_quasi_steady`
         at the trial's u0) or a path to a JSON/TOML plant file.
-    route : {"direct", "closed_loop"}
-        Which K̂ is reported and inverted.
+    route : {"ml_lqr", "direct", "closed_loop"}
+        Which K̂ is reported: the structured estimate (weights directly) or a free gain
+        inverted by the SDP.
     objective : {"max_diagonal", "condition"}
     bootstrap : int
-        Bootstrap resamples (wingbeat blocks) for confidence intervals; 0 = none.
+        Bootstrap resamples (wingbeat blocks) for intervals of the direct route; 0 = none
+        (the ``ml_lqr`` route has its own Cramér–Rao intervals and skips it).
     seed : int
         Bootstrap seed.
     noise_budget : bool
@@ -109,7 +125,7 @@ class AnalysisSettings:
     cutoff_hz: float | None = None
     filter_order: int = 4
     plant: str = "eq26"
-    route: str = "direct"
+    route: str = "ml_lqr"
     objective: str = "max_diagonal"
     bootstrap: int = 0
     seed: int = 0
@@ -235,7 +251,8 @@ class TrialResult:
     Attributes
     ----------
     trial_id, status, reason : str
-        ``status``: "ok" (Q̂/R̂ optimal), "approximate" (no exact weights; nearest
+        ``status``: "ok" (Q̂/R̂ optimal for K̂), "flagged" (``ml_lqr`` weights the data do
+        not support well: see ``reason``), "approximate" (no exact weights; nearest
         optimal gain), "infeasible", "no_segment", "too_short", "failed".
     segment : (float, float) or None
         Analysed [t_start, t_stop], s.
@@ -262,7 +279,14 @@ class TrialResult:
     K_true, K_error, K_error_direct, K_error_closed_loop :
         For synthetic trials: ‖K̂ − K_true‖_F / ‖K_true‖_F.
     ci : dict
-        Bootstrap 95% intervals of the relative Q̂ and R̂ diagonal weights, when requested.
+        Intervals of K̂ and of the relative Q̂ and R̂ diagonal weights: 90 % Cramér–Rao
+        intervals of the ``ml_lqr`` route, or the direct route's 95 % bootstrap when
+        requested.
+    ml : MLLQRResult or None
+        The structured estimate (``ml_lqr`` route): noise levels, likelihood, information.
+    route_checks : dict
+        The inverse-LQR SDP's verdict on the free-gain routes' K̂ (``direct``,
+        ``closed_loop``) when the ``ml_lqr`` route is reported.
     filter : dict
         The filter spec applied.
     plant : dict
@@ -297,6 +321,8 @@ class TrialResult:
     K_error_direct: float | None = None
     K_error_closed_loop: float | None = None
     ci: dict = field(default_factory=dict)
+    ml: MLLQRResult | None = None
+    route_checks: dict = field(default_factory=dict)
     noise_budget: dict = field(default_factory=dict)
     filter: dict = field(default_factory=dict)
     plant: dict = field(default_factory=dict)
@@ -354,6 +380,8 @@ class TrialResult:
                 "K_error_direct": self.K_error_direct,
                 "K_error_closed_loop": self.K_error_closed_loop,
                 "ci": self.ci,
+                "ml_lqr": None if self.ml is None else _ml_dict(self.ml),
+                "route_checks": self.route_checks,
                 "noise_budget": self.noise_budget,
                 "filter": self.filter,
                 "plant": self.plant,
@@ -371,6 +399,9 @@ class TrialResult:
 
 
 METHODS = {
+    "ml_lqr": "maximum likelihood (posterior mode under a weak prior centred on Bryson's rule) "
+    "of diagonal LQR weights from the raw arc length, height, pitch and inputs: Kalman filter "
+    "over the closed loop with motor noise, gusts and tracking errors (oidviz.ml_lqr)",
     "direct": "least squares of the inputs on the states with an intercept (u = −K x + c)",
     "closed_loop": "equation error on the A_cl structure (rows u, w, q free, θ' = q) with "
     "Savitzky–Golay state derivatives, as the paper's SIDPAC fit; then Eq 7. No output-error "
@@ -592,8 +623,20 @@ def _analyze(prep, settings, timings, base, inverse: bool = True, warm_start=Non
     except ValueError as exc:
         cl_error = f"closed-loop route failed: {exc}"
     timings["closed_loop_s"] = time.perf_counter() - tic
-    K_hat = K_direct if settings.route == "direct" or K_cl is None else K_cl
-    route = "direct" if K_hat is K_direct else "closed_loop"
+    ml_res, ml_note = None, ""
+    if settings.route == "ml_lqr" and inverse:
+        tic = time.perf_counter()
+        ml_warm = warm_start if isinstance(warm_start, np.ndarray) else None
+        ml_res = _ml_estimate(prep, plant, i0, i1, xs, K_direct, ml_warm)
+        timings["ml_lqr_s"] = time.perf_counter() - tic
+        if ml_res.K is None:
+            ml_note = f"ML-LQR failed ({ml_res.reason}); reporting the direct route"
+            ml_res = None
+    if ml_res is not None:
+        K_hat, route = ml_res.K, "ml_lqr"
+    else:
+        K_hat = K_direct if settings.route != "closed_loop" or K_cl is None else K_cl
+        route = "direct" if K_hat is K_direct else "closed_loop"
     K_dist = (
         float("nan")
         if K_cl is None
@@ -634,20 +677,127 @@ def _analyze(prep, settings, timings, base, inverse: bool = True, warm_start=Non
         **common,
     )
     if not inverse:
-        notes = ("fast stages done; inverse LQR running", shrink_note, budget_note, cl_error)
+        running = "ML-LQR" if settings.route == "ml_lqr" else "inverse LQR"
+        notes = (f"fast stages done; {running} running", shrink_note, budget_note, cl_error)
         return TrialResult(tid, "preview", "; ".join(r for r in notes if r), **fast)
+    if ml_res is not None:
+        return _ml_result(
+            tid,
+            prep,
+            plant,
+            settings,
+            ml_res,
+            K_direct,
+            K_cl,
+            fast,
+            timings,
+            (warning, shrink_note, budget_note, cl_error),
+        )
     tic = time.perf_counter()
-    inv = inverse_lqr(plant.A, plant.B, K_hat, objective=settings.objective, warm_start=warm_start)
+    inv_ws = None if isinstance(warm_start, np.ndarray) else warm_start
+    inv = inverse_lqr(plant.A, plant.B, K_hat, objective=settings.objective, warm_start=inv_ws)
     timings["inverse_s"] = time.perf_counter() - tic
     status = {"optimal": "ok"}.get(inv.status, inv.status)
     # Everything a user should know, in one line: inverse, crop, the paper's route.
-    reason = "; ".join(r for r in (inv.reason, warning, shrink_note, budget_note, cl_error) if r)
+    notes = (ml_note, inv.reason, warning, shrink_note, budget_note, cl_error)
+    reason = "; ".join(r for r in notes if r)
     ci = {}
-    if settings.bootstrap > 0:
+    if settings.bootstrap > 0 and route == "direct":
         tic = time.perf_counter()
         ci = _bootstrap(plant, xs, us, fs, fwb, settings)
         timings["bootstrap_s"] = time.perf_counter() - tic
     return TrialResult(tid, status, reason, Q_hat=inv.Q, R_hat=inv.R, inverse=inv, ci=ci, **fast)
+
+
+def _ml_estimate(prep, plant, i0, i1, xs, K_direct, warm=None) -> MLLQRResult:
+    """The ``ml_lqr`` stage on frames ``[i0, i1)`` (:func:`oidviz.ml_lqr.fit_ml_lqr`)."""
+    track = TrackingNoise()
+    meas = segment_measurements(
+        prep.fs,
+        prep.trial.position,
+        prep.trial.q_body,
+        prep.trial.valid,
+        prep.body.velocity,
+        prep.u,
+        prep.f_wingbeat,
+        i0,
+        i1,
+    )
+    x_var = np.var(xs, axis=0)
+    u_var = np.nanvar(meas.y[:, 3:], axis=0)
+    a, b = -np.log(np.maximum(x_var, 1e-30)), -np.log(np.maximum(u_var, 1e-30))
+    bryson = np.concatenate([a - b.mean(), (b - b.mean())[:2]])  # Σ log R = 0
+    starts = [bryson]
+    if warm is None:
+        try:
+            starts.insert(0, nearest_lqr_theta(plant.A, plant.B, K_direct, bryson))
+        except (ValueError, np.linalg.LinAlgError):
+            pass
+    noise0 = default_noise_theta(
+        meas, track.position_rms_m / math.sqrt(3.0), math.radians(track.body_rpy_deg[1])
+    )
+    return fit_ml_lqr(
+        plant.A,
+        plant.B,
+        meas,
+        starts=starts,
+        noise_start=noise0,
+        shape=NoiseShape(tau_track_s=track.tau_body_s),
+        warm=warm,
+        K_reference=K_direct,
+        prior_mean=bryson,
+    )
+
+
+def _ml_result(tid, prep, plant, settings, ml, K_direct, K_cl, fast, timings, notes):
+    """The final TrialResult of the ``ml_lqr`` route, with the SDP verdict on the others."""
+    tic = time.perf_counter()
+    checks = {}
+    for name, K in (("direct", K_direct), ("closed_loop", K_cl)):
+        if K is None:
+            continue
+        inv = inverse_lqr(plant.A, plant.B, K, objective=settings.objective, approximate=False)
+        checks[name] = {"inverse_status": inv.status, "inverse_reason": inv.reason}
+    timings["route_checks_s"] = time.perf_counter() - tic
+    n_wb = (fast["t_seg"][-1] - fast["t_seg"][0]) * prep.f_wingbeat
+    floor = ""
+    if np.isfinite(ml.K_rel_sd):
+        need = n_wb * (ml.K_rel_sd / 0.10) ** 2
+        floor = (
+            f"this segment ({n_wb:.0f} wingbeats) determines K to ±{100 * ml.K_rel_sd:.0f} % "
+            f"(1 SD, Cramér–Rao under the fitted model); ±10 % needs ≈ {need:.0f} wingbeats "
+            "at this noise"
+        )
+    verdict = ", ".join(f"{k} K̂ {v['inverse_status']}" for k, v in checks.items())
+    parts = (ml.reason, floor, f"SDP on the free gains: {verdict}" if verdict else "") + notes
+    status = "ok" if ml.status == "ok" else "flagged"
+    return TrialResult(
+        tid,
+        status,
+        "; ".join(p for p in parts if p),
+        Q_hat=ml.Q,
+        R_hat=ml.R,
+        ci=dict(ml.intervals),
+        ml=ml,
+        route_checks=checks,
+        **fast,
+    )
+
+
+def _ml_dict(ml: MLLQRResult) -> dict:
+    return {
+        "status": ml.status,
+        "reason": ml.reason,
+        "noise_sd": ml.noise_sd,
+        "loglik": ml.loglik,
+        "K_sd": None if ml.K_sd is None else ml.K_sd.tolist(),
+        "K_rel_sd": ml.K_rel_sd,
+        "theta": None if ml.theta is None else ml.theta.tolist(),
+        "n_starts": ml.n_starts,
+        "n_evals": ml.n_evals,
+        "starts": ml.starts,
+        "timings": ml.timings,
+    }
 
 
 def trial_noise_sd(prep, spec, segment_frames=None, model=None):

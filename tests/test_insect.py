@@ -44,7 +44,7 @@ def test_direct_gain_exact_for_noise_free_feedback():
 
 
 def test_clean_trial_accepts_generator_segment_and_scores_both_routes(clean_trial, prepared):
-    res = analyze(prepared, AnalysisSettings())
+    res = analyze(prepared, AnalysisSettings(route="direct"))
     gt = clean_trial.ground_truth
     t0, t1 = gt.straight_segments[0]
     assert res.segment is not None
@@ -77,6 +77,29 @@ def test_clean_trial_accepts_generator_segment_and_scores_both_routes(clean_tria
         assert key in d
 
 
+def test_ml_lqr_route_gives_weights_with_intervals(prepared):
+    # Structured OID (default route): the estimate is an LQR gain by construction, so
+    # lqr(A, B, Q̂, R̂) reproduces K̂ (round trip), A − BK̂ is stable, the weights are
+    # positive, and each 90 % interval contains its point estimate.
+    res = analyze(prepared, AnalysisSettings(noise_budget=False))
+    assert res.route == "ml_lqr" and res.status in ("ok", "flagged")
+    plant = drosophila_hydei()
+    K, _ = lqr(plant.A, plant.B, res.Q_hat, res.R_hat)
+    np.testing.assert_allclose(K, res.K_hat, rtol=1e-8, atol=1e-10)
+    assert np.all(np.linalg.eigvals(plant.A - plant.B @ res.K_hat).real < 0)
+    q, r = res.relative_weights()
+    assert np.all(q > 0) and np.all(r > 0) and np.trace(res.R_hat) == pytest.approx(3.0)
+    ci = res.ci
+    assert ci["level"] == 0.90
+    assert np.all(np.asarray(ci["Q_rel_lo"]) <= q) and np.all(q <= np.asarray(ci["Q_rel_hi"]))
+    assert np.all(np.asarray(ci["R_rel_lo"]) <= r) and np.all(r <= np.asarray(ci["R_rel_hi"]))
+    assert set(res.route_checks) == {"direct", "closed_loop"}
+    assert "determines K to ±" in res.reason
+    d = res.to_dict()
+    json.dumps(d)
+    assert d["ml_lqr"]["noise_sd"] and d["methods"]["ml_lqr"]
+
+
 def test_route_choice_is_recorded(prepared):
     res = analyze(prepared, AnalysisSettings(route="closed_loop"))
     assert res.route == "closed_loop"
@@ -85,7 +108,9 @@ def test_route_choice_is_recorded(prepared):
 
 def test_crop_outside_accepted_region_warns(prepared):
     t = prepared.t
-    res = analyze(prepared, AnalysisSettings(crop=(float(t[-800]), float(t[-10]))))
+    res = analyze(
+        prepared, AnalysisSettings(crop=(float(t[-800]), float(t[-10])), route="direct")
+    )
     assert "leaves the accepted region" in res.crop_warning or "no segment" in res.crop_warning
     assert res.crop_warning in res.reason
 
@@ -145,11 +170,12 @@ def test_no_segment_trial_and_rest_of_dataset(tmp_path, clean_trial, capsys):
     by_id = {r["trial"]: r for r in rows}
     assert by_id[curvy.trial_id]["u0"] is None and by_id[curvy.trial_id]["route"] is None
     ok = by_id[clean_trial.trial_id]
-    assert ok["route"] == "direct" and set(ok["methods"]) == {"direct", "closed_loop"}
+    assert ok["route"] == "ml_lqr" and set(ok["methods"]) == {"ml_lqr", "direct", "closed_loop"}
+    assert ok["Q_rel"] is not None and ok["ci"]["Q_rel_lo"] is not None
 
 
 def test_population_summary_counts_statuses(prepared):
-    res = analyze(prepared, AnalysisSettings())
+    res = analyze(prepared, AnalysisSettings(route="direct"))
     # Known weights (Fig 15's relative diagonals are diag/Σdiag): w largest, then u.
     Q, R = np.diag([2.0, 5.0, 1.0, 2.0]), np.diag([1.0, 3.0, 4.0])
     ok = dataclasses.replace(res, trial_id="a", status="ok", Q_hat=Q, R_hat=R, u0=0.3)

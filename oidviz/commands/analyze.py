@@ -34,8 +34,10 @@ def register(sub) -> None:
     p.add_argument(
         "--route",
         choices=ROUTES,
-        default="direct",
-        help="which K̂ is reported and inverted (both are always computed)",
+        default="ml_lqr",
+        help="which K̂ is reported: ml_lqr estimates the LQR weights directly (structured "
+        "OID, default); direct and closed_loop are free gains inverted by the SDP (both are "
+        "always computed, with the SDP's verdict)",
     )
     p.add_argument("--plant", default="eq26", help="eq26, quasi_steady, or a JSON/TOML plant file")
     p.add_argument("--objective", choices=OBJECTIVES, default="max_diagonal")

@@ -1,0 +1,495 @@
+"""The estimator: Fisher scoring over the log-weights and noise levels, and its result."""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from oidviz.control import LQRError, lqr
+from oidviz.inverse import Cancelled, _cancel
+from oidviz.ml_lqr.likelihood import Measurements, loglik_batch
+from oidviz.ml_lqr.model import (
+    N_WEIGHTS,
+    NOISE_NAMES,
+    NoiseShape,
+    StructuredModel,
+    lqr_gain_gradient,
+    weights_from_theta,
+)
+
+
+@dataclass(frozen=True)
+class MLLQRResult:
+    """Maximum-likelihood LQR weights for one segment (or a pool of segments).
+
+    Attributes
+    ----------
+    status : str
+        "ok", "flagged" (an estimate the data do not support well: see ``reason``) or
+        "failed" (no estimate; ``K`` etc. are None).
+    reason : str
+    K : ndarray, shape (3, 4) or None
+        ``lqr(A, B, Q, R)``, rad per (m/s, m/s, rad/s, rad).
+    Q, R : ndarray or None
+        Diagonal weights normalised to tr R = 3 (SI units).
+    theta : ndarray, shape (17,) or None
+        Log-weights (6) then log noise SDs (11, :data:`NOISE_NAMES`).
+    noise_sd : dict
+        The fitted noise SDs by name (rad, m/s², rad/s², m).
+    loglik : float
+        Restricted log-likelihood at the estimate.
+    theta_cov : ndarray, shape (17, 17) or None
+        Inverse observed information (Cramér–Rao bound under the fitted model).
+    K_sd : ndarray, shape (3, 4) or None
+        Delta-method SD of ``K`` from ``theta_cov``.
+    K_rel_sd : float
+        ``sqrt(Σ var K_ij) / ‖K‖_F``: the relative error this segment determines K to.
+    intervals : dict
+        90 % intervals (``K_lo/hi``, ``Q_rel_lo/hi``, ``R_rel_lo/hi``).
+    n_starts, n_evals : int
+    starts : list of dict
+        Log-likelihood reached from each start.
+    timings : dict
+    """
+
+    status: str
+    reason: str
+    K: np.ndarray | None = None
+    Q: np.ndarray | None = None
+    R: np.ndarray | None = None
+    theta: np.ndarray | None = None
+    noise_sd: dict = field(default_factory=dict)
+    loglik: float = float("nan")
+    theta_cov: np.ndarray | None = None
+    K_sd: np.ndarray | None = None
+    K_rel_sd: float = float("nan")
+    intervals: dict = field(default_factory=dict)
+    n_starts: int = 0
+    n_evals: int = 0
+    starts: list = field(default_factory=list)
+    timings: dict = field(default_factory=dict)
+
+    def relative_weights(self) -> tuple[np.ndarray, np.ndarray] | None:
+        if self.Q is None or self.R is None:
+            return None
+        q, r = np.diag(self.Q), np.diag(self.R)
+        return q / q.sum(), r / r.sum()
+
+
+_Z90 = 1.6448536269514722
+
+
+class _Objective:
+    """Negative restricted log-likelihood, its gradient and Fisher information over θ.
+
+    θ = six log-weights then the log noise SDs. Derivatives come from one batch of Kalman
+    filters: the weight directions along the exact ``dK/dθ`` of :func:`lqr_gain_gradient`
+    (step ``h_w``), the noise directions by scaling one SD (step ``h_n``; these reuse the
+    base model's modal basis).
+    """
+
+    def __init__(
+        self,
+        model: StructuredModel,
+        meas_list: list[Measurements],
+        h_w: float = 1e-4,
+        h_n: float = 1e-5,
+        prior: tuple[np.ndarray, float] | None = None,
+    ):
+        self.model = model
+        self.meas_list = meas_list
+        self.h_w, self.h_n = h_w, h_n
+        self.prior = prior
+        self.n_evals = 0
+
+    def _penalty(self, th: np.ndarray) -> float:
+        if self.prior is None:
+            return 0.0
+        mu, sd = self.prior
+        return 0.5 * float(np.sum(((th[:N_WEIGHTS] - mu) / sd) ** 2))
+
+    def _batch(self, th: np.ndarray, free: np.ndarray):
+        th_w, th_n = th[:N_WEIGHTS], th[N_WEIGHTS:]
+        K, dK = lqr_gain_gradient(self.model.A, self.model.B, th_w)
+        sd = np.exp(th_n)
+        model = self.model
+        base = model.basis(K)
+        mods = [model.combine(base, sd)]
+        steps = []
+        for i in np.flatnonzero(free):
+            if i < N_WEIGHTS:
+                mods.append(model.combine(model.basis(K + self.h_w * dK[i]), sd))
+                steps.append(self.h_w)
+            else:
+                sd_i = sd.copy()
+                sd_i[i - N_WEIGHTS] = sd[i - N_WEIGHTS] * math.exp(self.h_n)
+                mods.append(model.combine(base, sd_i))
+                steps.append(self.h_n)
+        return mods, np.array(steps)
+
+    def score(self, th: np.ndarray, free=None) -> tuple[float, np.ndarray, np.ndarray]:
+        """``(f, g, I)``: −log-likelihood, its gradient and the Fisher information.
+
+        The information is the Gupta–Mehra (1974) form from the innovation sensitivities,
+        ``Σ_k ∂eᵀ S⁻¹ ∂e + ½ tr(S⁻¹ ∂S S⁻¹ ∂S)``, the expected Hessian of ``f``.
+        """
+        _check_cancel()
+        self.n_evals += 1
+        free = np.ones(th.size, bool) if free is None else np.asarray(free, bool)
+        mods, steps = self._batch(th, free)
+        nf = int(free.sum())
+        f, g = 0.0, np.zeros(nf)
+        info = np.zeros((nf, nf))
+        for meas in self.meas_list:
+            ll, e, S, ED = loglik_batch(mods, meas, innovations=True)
+            f -= float(ll[0])
+            g -= (ll[1:] - ll[0]) / steps
+            de = (e[1:] - e[0]) / steps[:, None, None]  # (n, M, p)
+            dS = (S[1:] - S[0]) / steps[:, None, None, None]  # (n, M, p, p)
+            ok = np.all(np.isfinite(meas.y), axis=1)
+            Si = np.linalg.inv(S[0][ok])  # (M', p, p)
+            de, dS, ED = de[:, ok], dS[:, ok], ED[ok]
+            # the offsets are profiled out: keep the part of de that they cannot absorb
+            SiED = Si @ ED  # (M', p, r)
+            Add = np.einsum("kpa,kpb->ab", ED, SiED)
+            c = np.linalg.solve(Add, np.einsum("kpa,nkp->an", SiED, de))  # (r, n)
+            de = de - np.einsum("kpa,an->nkp", ED, c)
+            Sde = np.einsum("kab,nkb->nka", Si, de)
+            info += np.einsum("nka,mka->nm", de, Sde)
+            SdS = np.einsum("kab,nkbc->nkac", Si, dS)
+            info += 0.5 * np.einsum("nkab,mkba->nm", SdS, SdS)
+        if not (np.isfinite(f) and np.all(np.isfinite(g)) and np.all(np.isfinite(info))):
+            raise np.linalg.LinAlgError("non-finite likelihood")
+        if self.prior is not None:
+            mu, sd = self.prior
+            f += self._penalty(th)
+            wi = np.flatnonzero(free[:N_WEIGHTS])
+            pos = np.cumsum(free) - 1  # index of each free entry in g
+            g[pos[wi]] += (th[wi] - mu[wi]) / sd**2
+            info[pos[wi], pos[wi]] += 1.0 / sd**2
+        return f, g, 0.5 * (info + info.T)
+
+    def value(self, th_list) -> np.ndarray:
+        """−log-likelihood at several θ in one batch (inf where no LQR gain exists)."""
+        _check_cancel()
+        mods, okmask = [], []
+        for th in th_list:
+            try:
+                K = lqr(self.model.A, self.model.B, *weights_from_theta(th[:N_WEIGHTS]))[0]
+                mods.append(self.model.discrete(K, np.exp(th[N_WEIGHTS:])))
+                okmask.append(True)
+            except (LQRError, np.linalg.LinAlgError, ValueError):
+                okmask.append(False)
+        out = np.full(len(th_list), np.inf)
+        if mods:
+            try:
+                ll = sum(loglik_batch(mods, m) for m in self.meas_list)
+            except np.linalg.LinAlgError:
+                return out
+            pen = [self._penalty(th) for th, k in zip(th_list, okmask, strict=True) if k]
+            vals = np.where(np.isfinite(ll), -ll + np.array(pen), np.inf)
+            out[np.flatnonzero(okmask)] = vals
+        return out
+
+
+def _check_cancel() -> None:
+    # the app abandons a fit when the crop moves again (oidviz.inverse.cancellable)
+    event = getattr(_cancel, "event", None)
+    if event is not None and event.is_set():
+        raise Cancelled("ML-LQR fit cancelled")
+
+
+def _scoring(
+    obj: _Objective, th0, lo, hi, maxiter: int, tol: float = 0.02, free=None, max_step: float = 2.0
+):
+    """Levenberg–Marquardt-damped Fisher scoring inside box bounds, over ``free`` entries.
+
+    Stops when the Newton decrement ``½ gᵀ I⁻¹ g`` (the log-likelihood a full step would
+    still gain) is below ``tol``: 0.02 is far below the 1.35 that separates a 90 %
+    likelihood-ratio interval's ends.
+    Returns ``(θ, f, g, I, n_iter, message)`` (``g`` and ``I`` over the free entries).
+    """
+    th = np.clip(np.asarray(th0, float), lo, hi)
+    free = np.ones(th.size, bool) if free is None else np.asarray(free, bool)
+    f, g, info = obj.score(th, free)
+    lam = 1e-3
+    message = "maximum iterations"
+    it = 0
+    idx = np.flatnonzero(free)
+    while it < maxiter:
+        it += 1
+        # active set: entries at a bound whose gradient pushes outward stay put
+        at_lo = (th[idx] <= lo[idx] + 1e-9) & (g > 0)
+        at_hi = (th[idx] >= hi[idx] - 1e-9) & (g < 0)
+        act = ~(at_lo | at_hi)
+        if not np.any(act):
+            message = "every free parameter at a bound"
+            break
+        gi, Ii = g[act], info[np.ix_(act, act)]
+        dg = np.diag(Ii)
+        try:  # Newton decrement: the log-likelihood a full scoring step would still gain
+            decrement = 0.5 * float(gi @ np.linalg.lstsq(Ii, gi, rcond=1e-12)[0])
+        except np.linalg.LinAlgError:
+            decrement = np.inf
+        if decrement < tol:
+            message = "converged"
+            break
+        # Marquardt scaling, floored so that a parameter the data say nothing about (zero
+        # information, e.g. a noise level at its bound) cannot take a huge step
+        d = np.sqrt(np.maximum(dg, 1e-8 * max(dg.max(), 1e-300)))
+        improved = False
+        for _ in range(10):
+            A_ = Ii / np.outer(d, d) + lam * np.eye(d.size)
+            step = np.zeros(idx.size)
+            step[act] = -np.linalg.solve(A_, gi / d) / d
+            big = np.max(np.abs(step))
+            if big > max_step:  # trust region in log units
+                step *= max_step / big
+            cand = th.copy()
+            cand[idx] = np.clip(th[idx] + step, lo[idx], hi[idx])
+            fc = obj.value([cand])[0]
+            if fc < f:
+                improved = True
+                break
+            lam *= 8.0
+        if not improved:
+            message = "no further decrease"
+            break
+        df = f - fc
+        th = cand
+        try:
+            f, g, info = obj.score(th, free)
+        except np.linalg.LinAlgError:
+            message = "likelihood failed at the new point"
+            break
+        lam = max(lam / 10.0, 1e-6)
+        if df < 1e-3 * tol:
+            message = "no further decrease"
+            break
+    return th, f, g, info, it, message
+
+
+def _bryson_theta(meas: Measurements, x_var: np.ndarray) -> np.ndarray:
+    """Bryson's rule: Q_ii = 1/var(x_i), R_jj = 1/var(u_j), scale fixed (Σ log R = 0)."""
+    u_var = np.nanvar(meas.y[:, 3:], axis=0)
+    a = -np.log(np.maximum(x_var, 1e-30))
+    b = -np.log(np.maximum(u_var, 1e-30))
+    shift = b.mean()
+    return np.concatenate([a - shift, (b - shift)[:2]])
+
+
+def default_noise_theta(meas: Measurements, track_pos_m: float, track_theta_rad: float):
+    """Start values of the log noise SDs from the measurements and the tracker's spec."""
+    u_sd = np.nanstd(meas.y[:, 3:], axis=0)
+    motor = np.maximum(0.5 * u_sd, 1e-4)
+    gust = np.array([0.2, 1.5, 1000.0])  # m/s², m/s², rad/s²: order of magnitude only
+    inp = np.maximum(0.3 * u_sd, 1e-4)
+    return np.log(np.concatenate([motor, gust, [track_pos_m, track_theta_rad], inp]))
+
+
+def fit_ml_lqr(
+    A,
+    B,
+    meas: Measurements | list[Measurements],
+    *,
+    starts: list[np.ndarray] | None = None,
+    noise_start: np.ndarray | None = None,
+    shape: NoiseShape | None = None,
+    maxiter: int = 60,
+    warm: np.ndarray | None = None,
+    gain_ratio_flag: float = 5.0,
+    weight_box: float = 10.0,
+    prior_mean: np.ndarray | None = None,
+    prior_sd: float | None = 3.0,
+    K_reference: np.ndarray | None = None,
+    uncertainty: bool = True,
+) -> MLLQRResult:
+    """Maximum-likelihood LQR weights from raw measurements (see the module docstring).
+
+    Parameters
+    ----------
+    A, B : array_like
+        Open-loop plant, shapes (4, 4) and (4, 3).
+    meas : Measurements or list of Measurements
+        One segment, or several sharing one controller (pooled).
+    starts : list of ndarray, shape (6,) each
+        Starting log-weights (e.g. Bryson's rule, the LQR gain nearest a regression).
+    noise_start : ndarray, shape (11,)
+        Starting log noise SDs.
+    warm : ndarray, shape (17,), optional
+        A previous solution (e.g. the previous crop's): refined from there alone.
+    prior_mean, prior_sd : ndarray, shape (6,), and float
+        A weak Gaussian prior on the log-weights (e.g. centred on Bryson's rule; SD in
+        natural-log units): it keeps the weights the data do not determine (the gain
+        hardly depends on them) at the prior instead of drifting along flat ridges, and
+        removes the high-gain optima a short segment can prefer. The estimate is then the
+        posterior mode; weights whose posterior SD exceeds 0.7 × ``prior_sd`` are named in
+        ``reason`` as set by the prior. None = pure maximum likelihood.
+    weight_box : float
+        How far (natural-log units) each log-weight may move from its start.
+    gain_ratio_flag : float
+        Flag an estimate whose ‖K‖ exceeds ``gain_ratio_flag`` × ‖K_reference‖.
+    uncertainty : bool
+        Compute the observed information, the Cramér–Rao SDs and the 90 % intervals.
+
+    Returns
+    -------
+    MLLQRResult
+    """
+    tic = time.perf_counter()
+    meas_list = [meas] if isinstance(meas, Measurements) else list(meas)
+    if not meas_list:
+        return MLLQRResult("failed", "no segment to fit")
+    dts = {round(m.dt, 12) for m in meas_list}
+    if len(dts) != 1:
+        raise ValueError(f"meas: all segments need one sample interval, got {sorted(dts)}")
+    model = StructuredModel(A, B, meas_list[0].dt, shape)
+    prior = None
+    if prior_mean is not None and prior_sd is not None:
+        prior = (np.asarray(prior_mean, float).reshape(N_WEIGHTS), float(prior_sd))
+    obj = _Objective(model, meas_list, prior=prior)
+    if warm is not None:
+        cand = [np.asarray(warm, float)]
+    else:
+        if not starts or noise_start is None:
+            raise ValueError("starts and noise_start are needed without a warm start")
+        cand = [np.concatenate([np.asarray(s, float), noise_start]) for s in starts]
+    lo = np.concatenate([np.full(N_WEIGHTS, -40.0), np.log(_NOISE_LO)])
+    hi = np.concatenate([np.full(N_WEIGHTS, 40.0), np.log(_NOISE_HI)])
+    # Rank the starts by their likelihood, then refine the best two.
+    cand = [np.clip(c, lo + 1e-6, hi - 1e-6) for c in cand]
+    f0 = obj.value(cand)
+    order = np.argsort(f0)[: min(2, len(cand))]
+    best, records = None, []
+    for j in order:
+        if not np.isfinite(f0[j]):
+            continue
+        # weights may move ±weight_box (log units) from their start; hitting it is flagged
+        lo_j, hi_j = lo.copy(), hi.copy()
+        lo_j[:N_WEIGHTS] = cand[j][:N_WEIGHTS] - weight_box
+        hi_j[:N_WEIGHTS] = cand[j][:N_WEIGHTS] + weight_box
+        try:
+            th1 = cand[j]
+            if warm is None:  # noise levels first, at the start's weights
+                noise_only = np.arange(th1.size) >= N_WEIGHTS
+                th1 = _scoring(obj, th1, lo_j, hi_j, 6, tol=1.0, free=noise_only)[0]
+            th, f, g, info, nit, msg = _scoring(obj, th1, lo_j, hi_j, maxiter)
+            box_hit = np.any(np.abs(th[:N_WEIGHTS] - cand[j][:N_WEIGHTS]) > weight_box - 1e-3)
+        except np.linalg.LinAlgError as exc:
+            records.append({"start": int(j), "message": f"failed: {exc}"})
+            continue
+        records.append(
+            {"start": int(j), "loglik": -f, "nit": nit, "message": msg, "box_hit": bool(box_hit)}
+        )
+        if best is None or f < best[1]:
+            best = (th, f, g, info, box_hit)
+    if best is None:
+        return MLLQRResult("failed", "the likelihood could not be evaluated at any start")
+    th = best[0]
+    try:
+        K, _ = lqr_gain_gradient(model.A, model.B, th[:N_WEIGHTS])
+    except (LQRError, np.linalg.LinAlgError, ValueError) as exc:
+        return MLLQRResult("failed", f"no stabilising LQR gain at the optimum: {exc}")
+    Q, R = weights_from_theta(th[:N_WEIGHTS])
+    scale = 3.0 / np.trace(R)
+    Q, R = Q * scale, R * scale
+    timings = {"fit_s": time.perf_counter() - tic}
+    flags, notes = [], []
+    th_n, lo_n, hi_n = th[N_WEIGHTS:], lo[N_WEIGHTS:], hi[N_WEIGHTS:]
+    at_bound = [
+        name
+        for name, v, a, b in zip(NOISE_NAMES, th_n, lo_n, hi_n, strict=True)
+        if v <= a + 1e-3 or v >= b - 1e-3
+    ]
+    if best[4]:
+        flags.append(
+            f"a weight moved {weight_box:g} log units from its start (the limit): the data "
+            "do not determine it"
+        )
+    if K_reference is not None:
+        ratio = np.linalg.norm(K) / max(np.linalg.norm(K_reference), 1e-30)
+        if ratio > gain_ratio_flag:
+            flags.append(
+                f"‖K̂‖ is {ratio:.1f}× the direct regression's: a high-gain optimum, "
+                "likely a misfit rather than the fly's controller"
+            )
+    intervals, cov, K_sd, K_rel = {}, None, None, float("nan")
+    if uncertainty:
+        tic2 = time.perf_counter()
+        cov, K_sd, K_rel, intervals = _uncertainty(best[3], model, th, K)
+        timings["uncertainty_s"] = time.perf_counter() - tic2
+    if cov is not None and prior is not None:
+        post_sd = np.sqrt(np.diag(cov)[:N_WEIGHTS])
+        names = ["Q_u", "Q_w", "Q_q", "Q_theta", "R_Phi/R_phi_off", "R_beta_c/R_phi_off"]
+        weak = [n for n, v in zip(names, post_sd, strict=True) if v > 0.7 * prior[1]]
+        if weak:
+            notes.append("set by the prior, not the data: " + ", ".join(weak))
+    status = "flagged" if flags else "ok"
+    what = "posterior-mode" if prior is not None else "maximum-likelihood"
+    reason = "; ".join([f"{what} LQR weights"] + flags + notes)
+    if at_bound:
+        reason += f"; noise level(s) at their bound: {', '.join(at_bound)}"
+    return MLLQRResult(
+        status,
+        reason,
+        K=K,
+        Q=Q,
+        R=R,
+        theta=th,
+        noise_sd=dict(zip(NOISE_NAMES, np.exp(th[N_WEIGHTS:]).tolist(), strict=True)),
+        loglik=-float(best[1]) + obj._penalty(th),
+        theta_cov=cov,
+        K_sd=K_sd,
+        K_rel_sd=K_rel,
+        intervals=intervals,
+        n_starts=len(cand),
+        n_evals=obj.n_evals,
+        starts=records,
+        timings=timings,
+    )
+
+
+_NOISE_LO = np.array([1e-5] * 3 + [1e-4, 1e-4, 1e-2] + [1e-7, 1e-5] + [1e-5] * 3)
+_NOISE_HI = np.array([0.5] * 3 + [1e2, 1e3, 1e6] + [1e-2, 0.5] + [0.5] * 3)
+
+
+def _uncertainty(info: np.ndarray, model: StructuredModel, th: np.ndarray, K: np.ndarray):
+    """Cramér–Rao covariance from the Fisher information; delta-method K and weights."""
+    w, V = np.linalg.eigh(info)
+    w = np.maximum(w, 1e-12 * max(w.max(), 1e-30))
+    cov = (V / w) @ V.T
+    _, dK = lqr_gain_gradient(model.A, model.B, th[:N_WEIGHTS])
+    J = dK.reshape(N_WEIGHTS, -1).T  # (12, 6)
+    cov_w = cov[:N_WEIGHTS, :N_WEIGHTS]
+    varK = np.einsum("ij,jk,ik->i", J, cov_w, J).reshape(K.shape)
+    K_sd = np.sqrt(np.maximum(varK, 0))
+    K_rel = float(np.sqrt(np.sum(varK)) / np.linalg.norm(K))
+    # relative weights: q_i / Σq, r_j / Σr, delta method in the log-weights
+    q = np.exp(th[:4])
+    b = np.array([th[4], th[5], -th[4] - th[5]])
+    r = np.exp(b)
+    qrel, rrel = q / q.sum(), r / r.sum()
+    Jq = np.zeros((4, N_WEIGHTS))
+    Jq[:, :4] = np.diag(qrel) - np.outer(qrel, qrel)
+    Jb = np.zeros((3, N_WEIGHTS))
+    dlogr = np.array([[1, 0], [0, 1], [-1, -1]], float)  # d b / d θ[4:6]
+    Jr_b = np.diag(rrel) - np.outer(rrel, rrel)
+    Jb[:, 4:] = Jr_b @ dlogr
+    sq = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", Jq, cov_w, Jq), 0))
+    sr = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", Jb, cov_w, Jb), 0))
+    # intervals on the log scale of the relative weights (they are positive)
+    intervals = {
+        "level": 0.90,
+        "method": "Wald, inverse observed information (Cramér–Rao under the fitted model), "
+        "delta method; relative weights on the log scale",
+        "K_lo": (K - _Z90 * K_sd).tolist(),
+        "K_hi": (K + _Z90 * K_sd).tolist(),
+        "Q_rel_lo": (qrel * np.exp(-_Z90 * sq / qrel)).tolist(),
+        "Q_rel_hi": (qrel * np.exp(_Z90 * sq / qrel)).tolist(),
+        "R_rel_lo": (rrel * np.exp(-_Z90 * sr / rrel)).tolist(),
+        "R_rel_hi": (rrel * np.exp(_Z90 * sr / rrel)).tolist(),
+    }
+    return cov, K_sd, K_rel, intervals

@@ -1,0 +1,377 @@
+"""The structured closed-loop model: LQR in the log-weights and the augmented noise model.
+
+References
+----------
+Kleinman D. L. (1968), "On an iterative technique for Riccati equation computations",
+IEEE TAC 13:114 (the Lyapunov form of the Riccati derivative).
+Van Loan C. F. (1978), "Computing integrals involving the matrix exponential", IEEE TAC 23.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+from scipy import optimize
+
+from oidviz.control import LQRError, lqr
+
+#: Names of the noise parameters (log standard deviations), in parameter order.
+NOISE_NAMES = (
+    "motor_Phi",
+    "motor_beta_c",
+    "motor_phi_off",
+    "gust_u",
+    "gust_w",
+    "gust_q",
+    "track_pos",
+    "track_theta",
+    "input_Phi",
+    "input_beta_c",
+    "input_phi_off",
+)
+N_WEIGHTS = 6  # log Q (4) + log R (2 free; Σ log R = 0)
+
+
+@dataclass(frozen=True)
+class NoiseShape:
+    """Spectral shapes of the unmeasured excitations and of the tracking error.
+
+    Attributes
+    ----------
+    motor_lowpass_hz, motor_highpass_hz : float
+        Corners of the motor noise on each input (2nd-order Butterworth low-pass, then a
+        1st-order high-pass): flies change their kinematics stroke by stroke, below half the
+        wingbeat frequency.
+    gust_lowpass_hz : float
+        Corner of the 2nd-order Butterworth low-pass of the gust accelerations on u', w', q'.
+    tau_track_s : float
+        Correlation time of the body position and pitch tracking errors, s.
+    white_floor : float
+        White measurement noise on the pose channels, as a fraction of their correlated
+        tracking-error SD (keeps the innovation covariance regular).
+    """
+
+    motor_lowpass_hz: float = 60.0
+    motor_highpass_hz: float = 10.0
+    gust_lowpass_hz: float = 5.0
+    tau_track_s: float = 0.025
+    white_floor: float = 0.05
+
+    def __post_init__(self) -> None:
+        for name in ("motor_lowpass_hz", "motor_highpass_hz", "gust_lowpass_hz", "tau_track_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0):
+                raise ValueError(f"{name}: must be finite and > 0, got {v!r}")
+        if not (0 < self.white_floor < 1):
+            raise ValueError(f"white_floor: must lie in (0, 1), got {self.white_floor!r}")
+
+
+# -------------------------------------------------------------------------------------------
+# LQR in the log-weights, with its exact gradient
+# -------------------------------------------------------------------------------------------
+
+
+def weights_from_theta(theta_w) -> tuple[np.ndarray, np.ndarray]:
+    """``(Q, R)`` from the six log-weights ``[log Q_11..Q_44, log R_11, log R_22]``.
+
+    ``log R_33 = −log R_11 − log R_22`` fixes the scale (LQR gains are scale-free).
+    """
+    a = np.asarray(theta_w, float)
+    if a.shape != (N_WEIGHTS,):
+        raise ValueError(f"theta_w: expected 6 log-weights, got shape {a.shape}")
+    b = np.array([a[4], a[5], -a[4] - a[5]])
+    return np.diag(np.exp(a[:4])), np.diag(np.exp(b))
+
+
+def _dR_basis() -> np.ndarray:
+    # d log R / d theta_w[4:6]
+    return np.array([[1.0, 0.0, -1.0], [0.0, 1.0, -1.0]])
+
+
+def lqr_gain_gradient(A, B, theta_w) -> tuple[np.ndarray, np.ndarray]:
+    """LQR gain ``K(θ)`` and its exact derivatives with respect to the log-weights.
+
+    Parameters
+    ----------
+    A : array_like, shape (n, n)
+    B : array_like, shape (n, p)
+    theta_w : array_like, shape (6,)
+        Log-weights (:func:`weights_from_theta`); the plant must have n = 4, p = 3.
+
+    Returns
+    -------
+    K : ndarray, shape (p, n)
+    dK : ndarray, shape (6, p, n)
+        ``∂K/∂θ_i``.
+
+    Notes
+    -----
+    With ``P`` the stabilising Riccati solution and ``A_cl = A − BK``, differentiating
+    ``AᵀP + PA − PBR⁻¹BᵀP + Q = 0`` gives the Lyapunov equation
+    ``A_clᵀ dP + dP A_cl = −(dQ + Kᵀ dR K)`` and ``dK = R⁻¹(Bᵀ dP − dR K)``
+    (Kleinman 1968, IEEE TAC 13:114). One Lyapunov solve per parameter, all from one Schur
+    form of ``A_cl``.
+    """
+    A = np.asarray(A, float)
+    B = np.asarray(B, float)
+    Q, R = weights_from_theta(theta_w)
+    K, _ = lqr(A, B, Q, R)
+    n, p = B.shape
+    A_cl = A - B @ K
+    q = np.diag(Q)
+    r = np.diag(R)
+    rhs = []
+    for i in range(n):
+        dQ = np.zeros((n, n))
+        dQ[i, i] = q[i]
+        rhs.append(dQ)
+    dlogr = _dR_basis()
+    dRs = []
+    for k in range(2):
+        dR = np.diag(r * dlogr[k])
+        dRs.append(dR)
+        rhs.append(K.T @ dR @ K)
+    dK = np.empty((N_WEIGHTS, p, n))
+    Rinv = 1.0 / r
+    for i, C in enumerate(rhs):
+        dP = sla.solve_continuous_lyapunov(A_cl.T, -C)
+        dP = 0.5 * (dP + dP.T)
+        dR = np.zeros((p, p)) if i < n else dRs[i - n]
+        dK[i] = Rinv[:, None] * (B.T @ dP - dR @ K)
+    return K, dK
+
+
+def nearest_lqr_theta(A, B, K_target, theta0, max_nfev: int = 60) -> np.ndarray:
+    """Log-weights whose LQR gain is nearest ``K_target`` (column-balanced Frobenius norm).
+
+    Gauss–Newton (trust region) with the exact Jacobian of :func:`lqr_gain_gradient`; a
+    starting point for the likelihood, not an estimate.
+    """
+    K_target = np.asarray(K_target, float)
+    col = np.linalg.norm(K_target, axis=0)
+    col = np.where(col > 0, col, 1.0)
+
+    def res(th):
+        try:
+            K, _ = lqr_gain_gradient(A, B, th)
+        except (LQRError, np.linalg.LinAlgError, ValueError):
+            return np.full(K_target.size, 1e3)
+        return ((K - K_target) / col).ravel()
+
+    def jac(th):
+        try:
+            _, dK = lqr_gain_gradient(A, B, th)
+        except (LQRError, np.linalg.LinAlgError, ValueError):
+            return np.zeros((K_target.size, N_WEIGHTS))
+        return (dK / col).reshape(N_WEIGHTS, -1).T
+
+    th0 = np.asarray(theta0, float)
+    sol = optimize.least_squares(
+        res, th0, jac=jac, bounds=(th0 - 25, th0 + 25), max_nfev=max_nfev, method="trf"
+    )
+    return sol.x
+
+
+# -------------------------------------------------------------------------------------------
+# The augmented closed-loop model
+# -------------------------------------------------------------------------------------------
+
+# state layout of the augmented model
+_X = slice(0, 4)
+_MOTOR = slice(4, 13)  # per input: LP2 (a, a'), HP state c; output n = a − c
+_GUST = slice(13, 19)  # per axis: LP2 (g, g')
+_S, _H = 19, 20
+_TRACK = slice(21, 24)  # e_s, e_h, e_theta
+NZ = 24  # augmented state size
+
+
+def _lp2(omega: float) -> np.ndarray:
+    return np.array([[0.0, 1.0], [-(omega**2), -math.sqrt(2.0) * omega]])
+
+
+def _filter_blocks(shape: NoiseShape):
+    """Fixed (θ-independent) parts of the augmented model and the unit-RMS intensities."""
+    wm = 2 * math.pi * shape.motor_lowpass_hz
+    wl = 2 * math.pi * shape.motor_highpass_hz
+    wg = 2 * math.pi * shape.gust_lowpass_hz
+    # motor filter for one input: z = [a, a', c]; a'' = −ω²a − √2ωa' + ω²ξ; c' = ωl(a − c)
+    Fm = np.zeros((3, 3))
+    Fm[:2, :2] = _lp2(wm)
+    Fm[2, 0], Fm[2, 2] = wl, -wl
+    gm = np.array([0.0, wm**2, 0.0])
+    cm = np.array([1.0, 0.0, -1.0])
+    Pm = sla.solve_continuous_lyapunov(Fm, -np.outer(gm, gm))
+    var_m = float(cm @ Pm @ cm)
+    Fg = _lp2(wg)
+    gg = np.array([0.0, wg**2])
+    Pg = sla.solve_continuous_lyapunov(Fg, -np.outer(gg, gg))
+    var_g = float(Pg[0, 0])
+    return Fm, gm, cm, var_m, Fg, gg, var_g
+
+
+class StructuredModel:
+    """The augmented closed loop for one plant and noise shape; builds discrete models.
+
+    Parameters
+    ----------
+    A, B : array_like, shapes (4, 4), (4, 3)
+        Open-loop plant (Eq 26 layout: states u, w, q, θ; inputs Φ, β_c, φ_off).
+    dt : float
+        Sample interval of the measurements, s.
+    shape : NoiseShape
+    """
+
+    def __init__(self, A, B, dt: float, shape: NoiseShape | None = None):
+        self.A = np.asarray(A, float)
+        self.B = np.asarray(B, float)
+        if self.A.shape != (4, 4) or self.B.shape != (4, 3):
+            raise ValueError(
+                f"plant: expected A (4, 4) and B (4, 3), got {self.A.shape}, {self.B.shape}"
+            )
+        self.dt = float(dt)
+        self.shape = shape or NoiseShape()
+        Fm, gm, cm, var_m, Fg, gg, var_g = _filter_blocks(self.shape)
+        Ac = np.zeros((NZ, NZ))
+        G = np.zeros((NZ, 9))  # unit-variance channels: motor 3, gust 3, tracking 3
+        Cn = np.zeros((3, NZ))  # motor noise outputs
+        for j in range(3):
+            sl = slice(4 + 3 * j, 7 + 3 * j)
+            Ac[sl, sl] = Fm
+            G[sl, j] = gm / math.sqrt(var_m)
+            Cn[j, sl] = cm
+        for i in range(3):
+            sl = slice(13 + 2 * i, 15 + 2 * i)
+            Ac[sl, sl] = Fg
+            G[sl, 3 + i] = gg / math.sqrt(var_g)
+            Ac[i, 13 + 2 * i] = 1.0  # gust acceleration on u', w', q'
+        Ac[_S, 0] = 1.0  # s' = u
+        Ac[_H, 1] = -1.0  # h' = −w (w positive down)
+        tau = self.shape.tau_track_s
+        for i in range(3):
+            k = 21 + i
+            Ac[k, k] = -1.0 / tau
+            G[k, 6 + i] = math.sqrt(2.0 / tau)
+        Ac[_X, _X] = self.A
+        Ac[_X, _MOTOR] = self.B @ Cn[:, _MOTOR]
+        self._Ac0 = Ac
+        self._G = G
+        self._Cn = Cn
+        H0 = np.zeros((6, NZ))
+        H0[0, _S], H0[0, 21] = 1.0, 1.0
+        H0[1, _H], H0[1, 22] = 1.0, 1.0
+        H0[2, 3], H0[2, 23] = 1.0, 1.0
+        H0[3:, :] = Cn
+        self._H0 = H0
+        self._stat = np.array([i for i in range(NZ) if i not in (_S, _H)])
+
+    def continuous(self, K: np.ndarray) -> np.ndarray:
+        """Continuous augmented dynamics for gain ``K``, shape (24, 24)."""
+        Ac = self._Ac0.copy()
+        Ac[_X, _X] = self.A - self.B @ K
+        return Ac
+
+    def basis(self, K: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(F, Qd_i, P0_i, H)`` for gain ``K``: the sampled model per unit noise channel.
+
+        ``Qd`` and the stationary initial covariance ``P0`` are linear in the nine channel
+        variances (motor ×3, gust ×3, tracking s, h, θ), so they are returned per channel
+        (shape (9, 24, 24)) and combined by :meth:`combine`. Computed from one eigen-
+        decomposition of the continuous dynamics (the modal form of Van Loan's integral);
+        Van Loan's block exponential when the eigenvectors are ill-conditioned.
+        """
+        Ac = self.continuous(K)
+        H = self._H0.copy()
+        H[3:, _X] = -K
+        lam, V = np.linalg.eig(Ac)
+        cond = np.linalg.cond(V)
+        G = self._G
+        if cond < 1e8:
+            Vi = np.linalg.inv(V)
+            Wm = Vi @ G  # (24, 9) modal input directions
+            ls = lam[:, None] + lam.conj()[None, :]
+            dt = self.dt
+            small = np.abs(ls * dt) < 1e-12
+            gam = np.where(small, dt, np.expm1(ls * dt) / np.where(small, 1.0, ls))
+            integ = np.abs(lam) < 1e-9  # the s, h integrator modes
+            pair_int = integ[:, None] | integ[None, :]
+            with np.errstate(divide="ignore", invalid="ignore"):
+                st = np.where(pair_int, 0.0, -1.0 / np.where(pair_int, 1.0, ls))
+            outer = Wm.T[:, :, None] * Wm.conj().T[:, None, :]  # (9, 24, 24)
+            Qd = np.real(V @ (outer * gam) @ V.conj().T)
+            P0 = np.real(V @ (outer * st) @ V.conj().T)
+            F = np.real((V * np.exp(lam * dt)) @ Vi)
+        else:  # pragma: no cover - repeated, coupled eigenvalues
+            Qd, P0 = [], []
+            st = self._stat
+            for i in range(G.shape[1]):
+                W = np.outer(G[:, i], G[:, i])
+                F, q = _van_loan(Ac, W, self.dt)
+                Qd.append(q)
+                p0 = np.zeros((NZ, NZ))
+                p0[np.ix_(st, st)] = _stationary_cov(Ac[np.ix_(st, st)], W[np.ix_(st, st)])
+                P0.append(p0)
+            Qd, P0 = np.stack(Qd), np.stack(P0)
+        P0[:, [_S, _H], :] = 0.0
+        P0[:, :, [_S, _H]] = 0.0
+        Qd = 0.5 * (Qd + np.swapaxes(Qd, 1, 2))
+        P0 = 0.5 * (P0 + np.swapaxes(P0, 1, 2))
+        return F, Qd, P0, H
+
+    def combine(self, basis, noise_sd: np.ndarray):
+        """``(F, Qd, H, Rm, P0)`` from :meth:`basis` and the 11 noise SDs."""
+        F, Qd_i, P0_i, H = basis
+        sd = np.asarray(noise_sd, float)
+        ch = np.concatenate([sd[0:3], sd[3:6], [sd[6], sd[6], sd[7]]]) ** 2
+        Qd = np.tensordot(ch, Qd_i, axes=1)
+        P0 = np.tensordot(ch, P0_i, axes=1)
+        floor = self.shape.white_floor
+        pose_white = np.array([floor * sd[6]] * 2 + [floor * sd[7]])
+        Rm = np.diag(np.concatenate([pose_white**2 + _POSE_WHITE_ABS**2, sd[8:11] ** 2]))
+        # Balance the state coordinates (z = d ⊙ z̃): the states span ~15 decades (gust
+        # q'' vs metres), which ruins the covariance recursion in floating point. The
+        # likelihood does not depend on the state coordinates; d depends on K only (the
+        # stationary SDs at reference noise levels), so it varies smoothly with θ.
+        d = self._balance(P0_i)
+        F = F * (d[None, :] / d[:, None])
+        Qd = Qd / np.outer(d, d)
+        P0 = P0 / np.outer(d, d)
+        H = H * d[None, :]
+        return F, Qd, H, Rm, P0
+
+    def _balance(self, P0_i: np.ndarray) -> np.ndarray:
+        ch = np.concatenate([_NOISE_REF[0:6], [_NOISE_REF[6]] * 2, [_NOISE_REF[7]]]) ** 2
+        d = np.sqrt(np.maximum(np.diag(np.tensordot(ch, P0_i, axes=1)), 0.0))
+        d[[_S, _H]] = 10.0 * _NOISE_REF[6]
+        return np.where(d > 1e-300, d, 1.0)
+
+    def discrete(self, K: np.ndarray, noise_sd: np.ndarray):
+        """``(F, Qd, H, Rm, P0)`` of the sampled model for gain ``K`` and noise SDs (11,)."""
+        return self.combine(self.basis(K), noise_sd)
+
+
+#: Reference noise SDs (typical magnitudes, :data:`NOISE_NAMES` order) for balancing only.
+_NOISE_REF = np.array([1e-2] * 3 + [0.2, 1.5, 1e3] + [1e-4, 0.05] + [1e-2] * 3)
+
+#: Absolute white-noise floor on the pose channels (m, m, rad): the tracker's resolution.
+_POSE_WHITE_ABS = np.array([1e-6, 1e-6, 1e-4])
+
+
+def _van_loan(Ac: np.ndarray, W: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """``F = e^{A dt}`` and ``Qd = ∫₀^dt e^{Aτ} W e^{Aᵀτ} dτ`` (Van Loan 1978)."""
+    n = Ac.shape[0]
+    M = np.zeros((2 * n, 2 * n))
+    M[:n, :n] = -Ac
+    M[:n, n:] = W
+    M[n:, n:] = Ac.T
+    E = sla.expm(M * dt)
+    F = E[n:, n:].T
+    Qd = F @ E[:n, n:]
+    return F, 0.5 * (Qd + Qd.T)
+
+
+def _stationary_cov(Ac: np.ndarray, W: np.ndarray) -> np.ndarray:
+    P = sla.solve_continuous_lyapunov(Ac, -W)
+    return 0.5 * (P + P.T)
