@@ -61,7 +61,11 @@ __all__ = [
 ]
 
 PLANT_CHOICES = ("eq26", "quasi_steady")
-ROUTES = ("direct", "closed_loop")
+#: The app's K̂ routes, its default first. The library's and the CLI's default is ``ml_lqr``;
+#: the app starts on ``direct`` because an ML-LQR fit takes seconds per crop on a loaded
+#: 2-core machine (README, benchmarks/bench_insect_routes.py), beyond the drag budget. The
+#: structured estimate is one choice away in the route dropdown.
+ROUTES = ("direct", "ml_lqr", "closed_loop")
 FILTER_KINDS = ("matched", "butterworth", "none")
 
 
@@ -359,7 +363,18 @@ class WarmStartCache:
             return ws
 
     def update(self, key: tuple, result) -> None:
-        """Remember ``result``'s weights when its inverse is approximate (else leave as is)."""
+        """Remember ``result``'s weights when its inverse is approximate, or its structured
+        estimate's parameters (``ml_lqr`` route; else leave as is)."""
+        ml = getattr(result, "ml", None)
+        if ml is not None and ml.theta is not None and ml.status in ("ok", "flagged"):
+            theta = np.array(ml.theta, dtype=float)
+            theta.flags.writeable = False
+            with self._lock:
+                self._d[key] = theta
+                self._d.move_to_end(key)
+                while len(self._d) > self._max:
+                    self._d.popitem(last=False)
+            return
         inv = getattr(result, "inverse", None)
         if inv is None or inv.status != "approximate" or inv.Q is None or result.K_hat is None:
             return
@@ -393,8 +408,8 @@ class WarmStartCache:
         start is cached, or the last inverse of ``key`` was that fast (e.g. it stopped at a
         failed necessary condition). The app then skips its fast-stages preview."""
         with self._lock:
-            if key in self._d:
-                return True
+            if key in self._d and not isinstance(self._d[key], np.ndarray):
+                return True  # a warm approximate inverse (an ML-LQR refinement is slower)
             t = self._inverse_s.get(key)
             return t is not None and t < limit_s
 
@@ -433,7 +448,11 @@ def warm_started(result) -> bool:
 
 
 def warm_start_info(result) -> dict:
-    """``solver_stats["warm_start"]`` of ``result``'s inverse ({} when none was given)."""
+    """``solver_stats["warm_start"]`` of ``result``'s inverse ({} when none was given), or
+    ``{"used": True}`` for a structured (ML-LQR) estimate refined from the previous crop's."""
+    ml = getattr(result, "ml", None)
+    if ml is not None:
+        return {"used": True, "kind": "ml_lqr"} if ml.warm_started else {}
     inv = getattr(result, "inverse", None)
     return dict((inv.solver_stats or {}).get("warm_start", {})) if inv is not None else {}
 
@@ -479,6 +498,9 @@ def result_summary(result) -> dict:
         "QR_diag_rel": None if rw is None else {"Q": rw[0].tolist(), "R": rw[1].tolist()},
         "inverse_status": result.inverse_status,
         "inverse_reason": None if inv is None else inv.reason,
+        "ci": json_safe(dict(getattr(result, "ci", None) or {})),
+        "route_checks": json_safe(dict(getattr(result, "route_checks", None) or {})),
+        "K_rel_sd": None if getattr(result, "ml", None) is None else _num(result.ml.K_rel_sd),
         "inverse_gain_error": None if inv is None else _num(inv.gain_error),
         "gain_relative_residual": _num(result.gain_relative_residual),
         "K_error": _num(result.K_error),

@@ -50,6 +50,8 @@ class MLLQRResult:
     intervals : dict
         90 % intervals (``K_lo/hi``, ``Q_rel_lo/hi``, ``R_rel_lo/hi``).
     n_starts, n_evals : int
+    warm_started : bool
+        Refined from a previous solution alone (the result then depends on it).
     starts : list of dict
         Log-likelihood reached from each start.
     timings : dict
@@ -68,6 +70,7 @@ class MLLQRResult:
     K_rel_sd: float = float("nan")
     intervals: dict = field(default_factory=dict)
     n_starts: int = 0
+    warm_started: bool = False
     n_evals: int = 0
     starts: list = field(default_factory=list)
     timings: dict = field(default_factory=dict)
@@ -446,6 +449,7 @@ def fit_ml_lqr(
         K_rel_sd=K_rel,
         intervals=intervals,
         n_starts=len(cand),
+        warm_started=warm is not None,
         n_evals=obj.n_evals,
         starts=records,
         timings=timings,
