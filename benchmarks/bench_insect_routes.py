@@ -4,7 +4,8 @@ Run:  python benchmarks/bench_insect_routes.py [--trials 8] [--seed 3]
 
 Every trial has a straight segment (``straight_fraction = 1``). Error = ‖K̂ − K_true‖_F /
 ‖K_true‖_F; routes "direct" (regress inputs on states) and "closed_loop" (identify A_cl,
-Eq 7). Default analysis (matched filter, Eq 26 plant, max-diagonal inverse).
+Eq 7). Default analysis (matched filter, Eq 26 plant, max-diagonal inverse) on the direct route
+(the structured ML-LQR route is benchmarked by benchmarks/bench_ml_lqr.py).
 
 1. Against the tracking-noise scale (the generator's one factor on all tracking noise; ×1 =
    Fontaine et al. 2009 RMS errors) on straight windows of 57–70 wingbeats (≈ 0.30–0.37 s,
@@ -54,7 +55,7 @@ def run(seed, n, **cfg_kw):
     for i in range(n):
         trial = generate_trial(seed, i, cfg, straight=True)
         prep = prepare_trial(trial)
-        out.append((trial, prep, analyze(prep)))
+        out.append((trial, prep, analyze(prep, AnalysisSettings(route="direct"))))
     return out
 
 

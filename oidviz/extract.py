@@ -14,8 +14,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from oidviz.control import check_matrix, check_system
+from oidviz.inverse import inverse_lqr
 
-__all__ = ["GainResult", "extract_gain"]
+__all__ = ["GainResult", "extract_gain", "direct_gain", "block_bootstrap"]
 
 
 @dataclass(frozen=True)
@@ -88,3 +89,69 @@ def extract_gain(A, B, A_cl) -> GainResult:
         closed_loop_eigenvalues=eig,
         rank_B=int(rank),
     )
+
+
+def direct_gain(x, u) -> np.ndarray:
+    """Direct route: least squares of the inputs on the states, ``u = −K x + c``.
+
+    Parameters
+    ----------
+    x : ndarray, shape (N, n)
+    u : ndarray, shape (N, p)
+
+    Returns
+    -------
+    K : ndarray, shape (p, n)
+        Column-scaled least squares with an intercept (unbiased only for noise-free states).
+    """
+    Z = np.column_stack([x, np.ones(len(x))])
+    scale = np.linalg.norm(Z, axis=0)
+    scale[scale == 0] = 1.0
+    coef, *_ = np.linalg.lstsq(Z / scale, u, rcond=None)
+    coef = coef / scale[:, None]
+    return -coef[:4].T  # u = −K x + c
+
+
+def block_bootstrap(
+    plant, xs, us, fs: float, fwb: float, n: int, seed: int, objective: str
+) -> dict:
+    """Wingbeat-block bootstrap of the direct route: K̂ entries and relative Q̂/R̂ diagonals.
+
+    Whole wingbeats of the filtered segment are resampled with replacement; each resample
+    gives a direct-route K̂ (always) and, when the exact inverse LQR is feasible for it, the
+    relative weights (the approximate inverse, ~1 s a solve, is not run per resample).
+    Percentile intervals at 95 %. They measure sampling variation within the segment only,
+    not the errors-in-variables bias that tracking noise puts into the regression (README:
+    on the synthetic set K_true often lies outside them).
+    """
+    rng = np.random.default_rng(seed)
+    L = max(2, int(round(fs / fwb)))
+    nb = len(xs) // L
+    if nb < 4:
+        return {"status": "skipped", "reason": f"only {nb} whole wingbeats"}
+    blocks = np.arange(nb * L).reshape(nb, L)
+    qs, rs, ks, fails = [], [], [], 0
+    for _ in range(n):
+        idx = blocks[rng.integers(0, nb, nb)].ravel()
+        K = direct_gain(xs[idx], us[idx])
+        ks.append(K)
+        inv = inverse_lqr(plant.A, plant.B, K, objective=objective, approximate=False)
+        if inv.status != "optimal":
+            fails += 1
+            continue
+        q, r = np.diag(inv.Q), np.diag(inv.R)
+        qs.append(q / q.sum())
+        rs.append(r / r.sum())
+    out = {
+        "n_resamples": n,
+        "n_optimal": len(qs),
+        "n_not_optimal": fails,
+        "route": "direct",
+        "block": "one wingbeat",
+        "level": 0.95,
+    }
+    out["K_lo"], out["K_hi"] = (a.tolist() for a in np.percentile(ks, [2.5, 97.5], axis=0))
+    if qs:
+        out["Q_rel_lo"], out["Q_rel_hi"] = np.percentile(qs, [2.5, 97.5], axis=0).tolist()
+        out["R_rel_lo"], out["R_rel_hi"] = np.percentile(rs, [2.5, 97.5], axis=0).tolist()
+    return out

@@ -46,7 +46,7 @@ from typing import Any
 import numpy as np
 
 from oidviz.control import simulate
-from oidviz.extract import extract_gain
+from oidviz.extract import block_bootstrap, direct_gain, extract_gain
 from oidviz.filters import FilterSpec, apply_filter
 from oidviz.identify import Structure, fit_percent, identify
 from oidviz.inverse import InverseLQRResult, inverse_lqr
@@ -380,7 +380,7 @@ class TrialResult:
                 "K_error_direct": self.K_error_direct,
                 "K_error_closed_loop": self.K_error_closed_loop,
                 "ci": self.ci,
-                "ml_lqr": None if self.ml is None else _ml_dict(self.ml),
+                "ml_lqr": None if self.ml is None else self.ml.to_dict(),
                 "route_checks": self.route_checks,
                 "noise_budget": self.noise_budget,
                 "filter": self.filter,
@@ -430,15 +430,6 @@ def resolve_plant(spec: str, u0: float | None = None) -> LinearPlant:
 
 def _rel_err(K, K_true) -> float:
     return float(np.linalg.norm(K - K_true) / np.linalg.norm(K_true))
-
-
-def _direct_gain(x, u) -> np.ndarray:
-    Z = np.column_stack([x, np.ones(len(x))])
-    scale = np.linalg.norm(Z, axis=0)
-    scale[scale == 0] = 1.0
-    coef, *_ = np.linalg.lstsq(Z / scale, u, rcond=None)
-    coef = coef / scale[:, None]
-    return -coef[:4].T  # u = −K x + c
 
 
 def _closed_loop_structure() -> Structure:
@@ -603,7 +594,7 @@ def _analyze(prep, settings, timings, base, inverse: bool = True, warm_start=Non
     common["noise_budget"] = budget
     # Route 1: direct regression u on x.
     tic = time.perf_counter()
-    K_direct = _direct_gain(xs, us)
+    K_direct = direct_gain(xs, us)
     timings["direct_s"] = time.perf_counter() - tic
     # Route 2: the paper's — identify A_cl, then Eq 7.
     tic = time.perf_counter()
@@ -704,49 +695,43 @@ def _analyze(prep, settings, timings, base, inverse: bool = True, warm_start=Non
     ci = {}
     if settings.bootstrap > 0 and route == "direct":
         tic = time.perf_counter()
-        ci = _bootstrap(plant, xs, us, fs, fwb, settings)
+        ci = block_bootstrap(
+            plant, xs, us, fs, fwb, settings.bootstrap, settings.seed, settings.objective
+        )
         timings["bootstrap_s"] = time.perf_counter() - tic
     return TrialResult(tid, status, reason, Q_hat=inv.Q, R_hat=inv.R, inverse=inv, ci=ci, **fast)
 
 
+def ml_inputs(prep, i0: int, i1: int, xs) -> tuple:
+    """``(measurements, Bryson log-weights, noise start, noise shape)`` for frames
+    ``[i0, i1)`` of a prepared trial, for :func:`oidviz.ml_lqr.fit_ml_lqr`."""
+    track = TrackingNoise()
+    t = prep.trial
+    meas = segment_measurements(
+        prep.fs, t.position, t.q_body, t.valid, prep.body.velocity, prep.u, prep.f_wingbeat,
+        i0, i1,
+    )  # fmt: skip
+    a = -np.log(np.maximum(np.var(xs, axis=0), 1e-30))
+    b = -np.log(np.maximum(np.nanvar(meas.y[:, 3:], axis=0), 1e-30))
+    bryson = np.concatenate([a - b.mean(), (b - b.mean())[:2]])  # Σ log R = 0
+    pos_sd, pitch_sd = track.position_rms_m / math.sqrt(3.0), math.radians(track.body_rpy_deg[1])
+    noise0 = default_noise_theta(meas, pos_sd, pitch_sd)
+    return meas, bryson, noise0, NoiseShape(tau_track_s=track.tau_body_s)
+
+
 def _ml_estimate(prep, plant, i0, i1, xs, K_direct, warm=None) -> MLLQRResult:
     """The ``ml_lqr`` stage on frames ``[i0, i1)`` (:func:`oidviz.ml_lqr.fit_ml_lqr`)."""
-    track = TrackingNoise()
-    meas = segment_measurements(
-        prep.fs,
-        prep.trial.position,
-        prep.trial.q_body,
-        prep.trial.valid,
-        prep.body.velocity,
-        prep.u,
-        prep.f_wingbeat,
-        i0,
-        i1,
-    )
-    x_var = np.var(xs, axis=0)
-    u_var = np.nanvar(meas.y[:, 3:], axis=0)
-    a, b = -np.log(np.maximum(x_var, 1e-30)), -np.log(np.maximum(u_var, 1e-30))
-    bryson = np.concatenate([a - b.mean(), (b - b.mean())[:2]])  # Σ log R = 0
+    meas, bryson, noise0, shape = ml_inputs(prep, i0, i1, xs)
     starts = [bryson]
     if warm is None:
         try:
             starts.insert(0, nearest_lqr_theta(plant.A, plant.B, K_direct, bryson))
         except (ValueError, np.linalg.LinAlgError):
             pass
-    noise0 = default_noise_theta(
-        meas, track.position_rms_m / math.sqrt(3.0), math.radians(track.body_rpy_deg[1])
-    )
     return fit_ml_lqr(
-        plant.A,
-        plant.B,
-        meas,
-        starts=starts,
-        noise_start=noise0,
-        shape=NoiseShape(tau_track_s=track.tau_body_s),
-        warm=warm,
-        K_reference=K_direct,
-        prior_mean=bryson,
-    )
+        plant.A, plant.B, meas, starts=starts, noise_start=noise0, shape=shape, warm=warm,
+        K_reference=K_direct, prior_mean=bryson,
+    )  # fmt: skip
 
 
 def _ml_result(tid, prep, plant, settings, ml, K_direct, K_cl, fast, timings, notes):
@@ -782,22 +767,6 @@ def _ml_result(tid, prep, plant, settings, ml, K_direct, K_cl, fast, timings, no
         route_checks=checks,
         **fast,
     )
-
-
-def _ml_dict(ml: MLLQRResult) -> dict:
-    return {
-        "status": ml.status,
-        "reason": ml.reason,
-        "noise_sd": ml.noise_sd,
-        "loglik": ml.loglik,
-        "K_sd": None if ml.K_sd is None else ml.K_sd.tolist(),
-        "K_rel_sd": ml.K_rel_sd,
-        "theta": None if ml.theta is None else ml.theta.tolist(),
-        "n_starts": ml.n_starts,
-        "n_evals": ml.n_evals,
-        "starts": ml.starts,
-        "timings": ml.timings,
-    }
 
 
 def trial_noise_sd(prep, spec, segment_frames=None, model=None):
@@ -853,49 +822,6 @@ def _odd(n: float) -> int:
     return k if k % 2 else k + 1
 
 
-def _bootstrap(plant, xs, us, fs, fwb, settings) -> dict:
-    """Wingbeat-block bootstrap of the direct route: K̂ entries and relative Q̂/R̂ diagonals.
-
-    Whole wingbeats of the filtered segment are resampled with replacement; each resample
-    gives a direct-route K̂ (always) and, when the exact inverse LQR is feasible for it, the
-    relative weights (the approximate inverse, ~1 s a solve, is not run per resample).
-    Percentile intervals at 95 %. They measure sampling variation within the segment only,
-    not the errors-in-variables bias that tracking noise puts into the regression (README:
-    on the synthetic set K_true often lies outside them).
-    """
-    rng = np.random.default_rng(settings.seed)
-    L = max(2, int(round(fs / fwb)))
-    nb = len(xs) // L
-    if nb < 4:
-        return {"status": "skipped", "reason": f"only {nb} whole wingbeats"}
-    blocks = np.arange(nb * L).reshape(nb, L)
-    qs, rs, ks, fails = [], [], [], 0
-    for _ in range(settings.bootstrap):
-        idx = blocks[rng.integers(0, nb, nb)].ravel()
-        K = _direct_gain(xs[idx], us[idx])
-        ks.append(K)
-        inv = inverse_lqr(plant.A, plant.B, K, objective=settings.objective, approximate=False)
-        if inv.status != "optimal":
-            fails += 1
-            continue
-        q, r = np.diag(inv.Q), np.diag(inv.R)
-        qs.append(q / q.sum())
-        rs.append(r / r.sum())
-    out = {
-        "n_resamples": settings.bootstrap,
-        "n_optimal": len(qs),
-        "n_not_optimal": fails,
-        "route": "direct",
-        "block": "one wingbeat",
-        "level": 0.95,
-    }
-    out["K_lo"], out["K_hi"] = (a.tolist() for a in np.percentile(ks, [2.5, 97.5], axis=0))
-    if qs:
-        out["Q_rel_lo"], out["Q_rel_hi"] = np.percentile(qs, [2.5, 97.5], axis=0).tolist()
-        out["R_rel_lo"], out["R_rel_hi"] = np.percentile(rs, [2.5, 97.5], axis=0).tolist()
-    return out
-
-
 def analyze_trial(trial, settings: AnalysisSettings | None = None) -> TrialResult:
     """:func:`prepare_trial` then :func:`analyze`; a failed preparation is a status."""
     try:
@@ -909,39 +835,8 @@ def analyze_trial(trial, settings: AnalysisSettings | None = None) -> TrialResul
     return analyze(prep, settings)
 
 
-def population_summary(results) -> dict[str, Any]:
-    """Fig 15: relative Q̂ and R̂ diagonal weights per trial against u0, and the tally.
+# Kept importable from here: the population stage and the direct route's helpers.
+from oidviz.population import population_summary  # noqa: E402
 
-    Only trials with weights (status "ok" or "approximate") enter the table; the rest
-    are counted with their statuses.
-    """
-    rows = []
-    counts: dict[str, int] = {}
-    for res in results:
-        counts[res.status] = counts.get(res.status, 0) + 1
-        rw = res.relative_weights()
-        if rw is None:
-            continue
-        rows.append(
-            {
-                "trial": res.trial_id,
-                "u0": res.u0,
-                "status": res.status,
-                "route": res.route,
-                "inverse_status": res.inverse_status,
-                "Q_rel": rw[0].tolist(),
-                "R_rel": rw[1].tolist(),
-                "ci": res.ci,
-                "largest_state": STATE_NAMES[int(np.argmax(rw[0]))],
-            }
-        )
-    rows.sort(key=lambda r: r["u0"])
-    largest = [r["largest_state"] for r in rows]
-    return {
-        "rows": rows,
-        "status_counts": counts,
-        "n_trials": sum(counts.values()),
-        "largest_state_counts": {s: largest.count(s) for s in STATE_NAMES},
-        "states": list(STATE_NAMES),
-        "inputs": list(INPUT_NAMES),
-    }
+_direct_gain = direct_gain
+_bootstrap_direct = block_bootstrap

@@ -108,9 +108,7 @@ def test_route_choice_is_recorded(prepared):
 
 def test_crop_outside_accepted_region_warns(prepared):
     t = prepared.t
-    res = analyze(
-        prepared, AnalysisSettings(crop=(float(t[-800]), float(t[-10])), route="direct")
-    )
+    res = analyze(prepared, AnalysisSettings(crop=(float(t[-800]), float(t[-10])), route="direct"))
     assert "leaves the accepted region" in res.crop_warning or "no segment" in res.crop_warning
     assert res.crop_warning in res.reason
 
@@ -212,7 +210,7 @@ def test_bootstrap_interval_on_simulated_loop():
     # Bootstrap machinery on a simulated loop where the direct route is well posed.
     plant = drosophila_hydei()
     K, _ = lqr(plant.A, plant.B, np.diag([1e4, 1e4, 1.0, 100.0]), np.eye(3) * 100)
-    from oidviz.insect import _bootstrap
+    from oidviz.insect import _bootstrap_direct
 
     rng = np.random.default_rng(1)
     fs, N = 7500.0, 2250
@@ -221,7 +219,7 @@ def test_bootstrap_interval_on_simulated_loop():
     x = simulate(plant.A - plant.B @ K, np.eye(4), t, g)
     u = -x @ K.T
     settings = AnalysisSettings(bootstrap=20)
-    ci = _bootstrap(plant, x - x.mean(0), u - u.mean(0), fs, 188.7, settings)
+    ci = _bootstrap_direct(plant, x - x.mean(0), u - u.mean(0), fs, 188.7, 20, 0, "max_diagonal")
     assert ci["n_optimal"] == 20
     # u = −K x exactly: every resample gives K, so the intervals collapse onto K and onto
     # the design's relative weights (the max-diagonal inverse of an LQR gain of diagonal
@@ -237,6 +235,8 @@ def test_bootstrap_interval_on_simulated_loop():
     widths = []
     for sigma in (0.005, 0.02):
         un = u + sigma * n
-        c = _bootstrap(plant, x - x.mean(0), un - un.mean(0), fs, 188.7, settings)
+        c = _bootstrap_direct(
+            plant, x - x.mean(0), un - un.mean(0), fs, 188.7, 20, 0, "max_diagonal"
+        )
         widths.append(np.median(np.asarray(c["K_hi"]) - np.asarray(c["K_lo"])))
     assert 3.0 < widths[1] / widths[0] < 5.0

@@ -12,10 +12,14 @@ from oidviz.insect import (
     ROUTES,
     STATE_NAMES,
     AnalysisSettings,
+    analyze,
     analyze_trial,
     population_summary,
+    prepare_trial,
 )
 from oidviz.inverse import OBJECTIVES
+from oidviz.jsonsafe import json_safe
+from oidviz.population import pooled_estimate
 from oidviz.segments import SegmentCriteria
 
 
@@ -54,6 +58,12 @@ def register(sub) -> None:
         "Q̂/R̂ weights (default 100; 0 = off)",
     )
     p.add_argument(
+        "--pool",
+        action="store_true",
+        help="also fit one controller to all analysed segments (structured OID, shared "
+        "weights and noise levels); with --json the output is {trials, pooled}",
+    )
+    p.add_argument(
         "--no-noise-budget",
         action="store_true",
         help="skip the tracking-noise share estimate (oidviz.noise_budget)",
@@ -89,10 +99,27 @@ def run(args) -> int:
         bootstrap=args.bootstrap,
         noise_budget=not args.no_noise_budget,
     )
-    results = [analyze_trial(ds.load(i), settings) for i in ids]
+    preps, results = [], []
+    for i in ids:
+        trial = ds.load(i)
+        try:
+            prep = prepare_trial(trial)
+        except Exception:  # a failed preparation is a status (analyze_trial says which)
+            results.append(analyze_trial(trial, settings))
+            continue
+        preps.append(prep)
+        results.append(analyze(prep, settings))
     pop = population_summary(results)
+    pooled = None
+    if args.pool:
+        by_id = {p.trial.trial_id: p for p in preps}
+        pooled = pooled_estimate(
+            [(by_id[r.trial_id], r) for r in results if r.trial_id in by_id], args.plant
+        )
     if args.json:
-        print(json.dumps([r.to_dict() for r in results], indent=1, allow_nan=False))
+        rows = [r.to_dict() for r in results]
+        doc = rows if pooled is None else {"trials": rows, "pooled": json_safe(pooled)}
+        print(json.dumps(doc, indent=1, allow_nan=False))
         return 0
     print(
         f"dataset {path}: {len(results)} trials; route={args.route} plant={args.plant} "
@@ -139,7 +166,10 @@ def run(args) -> int:
         ci = r.ci or {}
         if "K_lo" in ci:
             lo, hi = np.asarray(ci["K_lo"]), np.asarray(ci["K_hi"])
-            print(f"  95% bootstrap interval of the direct K̂ ({ci['n_resamples']} resamples):")
+            if ci.get("level") == 0.90:
+                print("  90% interval of K̂ (Cramér–Rao under the fitted model):")
+            else:
+                print(f"  95% bootstrap interval of the direct K̂ ({ci['n_resamples']} resamples):")
             for a, b in zip(lo, hi, strict=True):
                 print(
                     "    "
@@ -147,7 +177,11 @@ def run(args) -> int:
                 )
         elif ci.get("status") == "skipped":
             print(f"  bootstrap skipped: {ci['reason']}")
-        print(f"  inverse LQR: {r.inverse_status}")
+        if r.ml is not None:
+            checks = ", ".join(f"{k} {v['inverse_status']}" for k, v in r.route_checks.items())
+            print(f"  weights: ML-LQR {r.ml.status}; SDP verdict on the free gains: {checks}")
+        else:
+            print(f"  inverse LQR: {r.inverse_status}")
         if r.Q_hat is not None:
             print(
                 "  diag Q̂: "
@@ -172,7 +206,10 @@ def run(args) -> int:
             + f"  {row['inverse_status']}"
         )
         ci = row.get("ci") or {}
-        label = "  95% interval" + ("" if row.get("route") == "direct" else " (direct route)")
+        if ci.get("level") == 0.90:  # the ml_lqr route's Cramér–Rao intervals
+            label = "  90% interval (CRB)"
+        else:
+            label = "  95% interval" + ("" if row.get("route") == "direct" else " (direct route)")
         if "Q_rel_lo" in ci:
             print(
                 f"{label:<30}"
@@ -185,11 +222,38 @@ def run(args) -> int:
                     f"{f'{a:.2f}-{b:.2f}':>9}"
                     for a, b in zip(ci["R_rel_lo"], ci["R_rel_hi"], strict=True)
                 )
-                + f"  ({ci['n_optimal']} of {ci['n_resamples']} resamples with exact weights)"
+                + (
+                    f"  ({ci['n_optimal']} of {ci['n_resamples']} resamples with exact weights)"
+                    if "n_optimal" in ci
+                    else ""
+                )
             )
         elif ci.get("status") == "skipped":
             print(f"{label:<30}none: bootstrap skipped ({ci['reason']})")
         elif ci:
             print(f"{label:<30}none: {ci.get('n_optimal', 0)} resamples had exact weights")
     print(f"status counts: {pop['status_counts']}; largest Q̂ weight: {pop['largest_state_counts']}")
+    if pooled is not None:
+        _print_pooled(pooled)
     return 0
+
+
+def _print_pooled(pooled: dict) -> None:
+    print(
+        f"\npooled controller ({pooled['n_segments']} segments, {pooled['duration_s']:.2f} s): "
+        f"{pooled['status']} — {pooled.get('reason', '')}"
+    )
+    if "Q_rel" not in pooled:
+        return
+    ci = pooled.get("ci") or {}
+    for label, key, names in (("Q̂ rel", "Q_rel", STATE_NAMES), ("R̂ rel", "R_rel", INPUT_NAMES)):
+        lo, hi = ci.get(f"{key}_lo"), ci.get(f"{key}_hi")
+        cells = [
+            f"{n} {v:.3f}" + ("" if lo is None else f" [{a:.3f}, {b:.3f}]")
+            for n, v, a, b in zip(names, pooled[key], lo or pooled[key], hi or pooled[key],
+                                  strict=True)
+        ]  # fmt: skip
+        print(f"  {label} (90% interval): " + "; ".join(cells))
+    print(f"  K̂ relative SD (Cramér–Rao): {_fmt(pooled.get('K_rel_sd'))}")
+    if "K_error" in pooled:
+        print(f"  ‖K̂−K_true‖/‖K_true‖: {_fmt(pooled['K_error'])}")

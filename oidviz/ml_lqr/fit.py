@@ -75,6 +75,22 @@ class MLLQRResult:
     starts: list = field(default_factory=list)
     timings: dict = field(default_factory=dict)
 
+    def to_dict(self) -> dict:
+        """JSON-able summary (arrays as lists)."""
+        return {
+            "status": self.status,
+            "reason": self.reason,
+            "noise_sd": self.noise_sd,
+            "loglik": self.loglik,
+            "K_sd": None if self.K_sd is None else self.K_sd.tolist(),
+            "K_rel_sd": self.K_rel_sd,
+            "theta": None if self.theta is None else self.theta.tolist(),
+            "n_starts": self.n_starts,
+            "n_evals": self.n_evals,
+            "starts": self.starts,
+            "timings": self.timings,
+        }
+
     def relative_weights(self) -> tuple[np.ndarray, np.ndarray] | None:
         if self.Q is None or self.R is None:
             return None
