@@ -24,6 +24,10 @@ Stroke-plane frame s (per wing)
     ``z_s = (-sin beta, 0, cos beta)``. The default ``beta = -47.5 deg`` (facts.md, "stroke plane
     relative to body axis") makes the stroke plane horizontal when the body is pitched up by the
     free-flight 47.5 deg, so stroke-plane pitch in the lab = body pitch + beta.
+    Optionally the plane is also rolled about ``x_s``: ``R_bs = R_y(-beta) R_x(roll)`` for the
+    left wing (mirrored for the right, so a positive roll raises the lateral direction of
+    either wing's plane dorsally); a fitted plane that does not contain the body's lateral
+    axis has a roll (:func:`stroke_plane_angles`).
 Wing frame w (per wing)
     ``q_left`` / ``q_right`` map wing -> body. At zero wing angles the wing frame coincides with
     the stroke-plane frame for both wings: ``x_w`` points from the trailing to the leading edge
@@ -35,7 +39,8 @@ Wing angles (the (3-1-2) sequence of Sect 5.1.2: stroke phi, deviation theta_w, 
 
         R_bw = R_y(-beta) . R_z(-phi) . R_x(theta) . R_y(-alpha)
 
-    Right wing: the mirror image in the body's x-z plane, ``R_bw,right = M R_bw,left M`` with
+    (``R_y(-beta) . R_x(roll) . R_z(-phi) ...`` in a rolled plane.) Right wing: the mirror
+    image in the body's x-z plane, ``R_bw,right = M R_bw,left M`` with
     ``M = diag(1, -1, 1)``, i.e.::
 
         R_bw = R_y(-beta) . R_z(+phi) . R_x(-theta) . R_y(-alpha)
@@ -73,18 +78,32 @@ Wing kinematics and control inputs (:func:`wing_kinematics`, Sect 4.2, Eq 1-2, E
 3. the stroke plane per frame: a least-squares plane through the hinge fitted to the wing-tip
    path over a centred one-wingbeat window (O(N) via cumulative sums), ``beta`` from its
    normal;
-4. ``(phi, theta_w)`` rotated into in-plane ``gamma`` and out-of-plane ``xi`` (Eq 22);
+4. the wing angles in that fitted plane: in-plane ``gamma`` and out-of-plane ``xi`` (the
+   exact decomposition in the fitted plane, its pitch and roll; Eq 22's rotation of the
+   ``(phi, theta_w)`` pair is the option ``in_plane="eq22"``);
 5. amplitude ``Phi`` and bias ``phi_off`` per half-stroke from the extrema of ``gamma``
    between its (hysteresis) zero crossings, linearly interpolated to every frame;
 6. collective ``Phi``, ``beta_c``, ``phi_off``, differential ``beta_d``, and their
    perturbations from the trial means (the model inputs).
 
-Note: the fitted stroke plane is not the plane of the angle convention. For the measured
-reference wingbeat (:mod:`oidviz.wingbeat`, built with ``beta = beta_ref``) the tip is higher
-at the front reversal than at the back one, so the least-squares plane is tilted by +12.2 deg
-(``beta_c - beta_ref``), and the in-plane amplitude is 65.3 deg (Eq 22) against the stroke
-angle's 64.0 deg. These are constant offsets; the perturbations (the model inputs) are not
-affected.
+These are the paper's definitions of the inputs (Eq 1-2 read in the fitted plane, Sect 4.2):
+``beta`` is the plane that best contains one wingstroke of the tip path, ``Phi`` and
+``phi_off`` the half peak-to-peak and mid-point of the stroke within it. They are not the
+angles of the frame in which a wingbeat's (phi, theta_w, alpha) happen to be given: the
+measured reference wingbeat (:mod:`oidviz.wingbeat`, given in the -47.5 deg frame) has its tip
+higher at the front reversal and lower at mid-stroke, so its least-squares plane is pitched by
++12.2 deg and rolled by -9.4 deg from that frame, and its in-plane amplitude is 65.1 deg against
+the stroke angle's 64.1 deg (:data:`oidviz.wingbeat.STROKE_PLANE_PITCH` and its neighbours).
+A wingbeat modulated per Eq 1-2 in any other frame moves its fitted plane whenever its
+amplitude or offset changes.
+
+Temporal resolution: a wingbeat shows its stroke plane over a whole cycle and its amplitude
+and offset only at the reversals, so the inputs are wingbeat-resolution quantities. For a
+sinusoidal input of frequency ``f`` the peak-based ``Phi`` and ``phi_off`` have the gain of
+the half-stroke pairs and the linear interpolation, ``cos(pi f / 2 f_wb) sinc^2(f / 2 f_wb)``
+(0.994 at 10 Hz, 0.91 at 40 Hz for *D. hydei*), and the plane fit that of its one-wingbeat
+window, ``sinc(f / f_wb)`` (0.995, 0.93); content above ``f_wb / 2`` cannot be recovered from
+the reversals and aliases. Neither mixes the inputs.
 """
 
 from __future__ import annotations
@@ -111,6 +130,7 @@ __all__ = [
     "wing_tip_body",
     "wing_axes_body",
     "stroke_plane_normal",
+    "stroke_plane_angles",
     "fillable_gaps",
     "BodyKinematics",
     "body_kinematics",
@@ -258,7 +278,7 @@ def _axis_quat(axis: int, angle: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 
 
-def wing_angles_to_quat(phi, theta, alpha, side: Side, beta=BETA_DEFAULT) -> np.ndarray:
+def wing_angles_to_quat(phi, theta, alpha, side: Side, beta=BETA_DEFAULT, roll=0.0) -> np.ndarray:
     """Wing -> body quaternions from the (3-1-2) wing angles (module docstring convention).
 
     Parameters
@@ -271,12 +291,17 @@ def wing_angles_to_quat(phi, theta, alpha, side: Side, beta=BETA_DEFAULT) -> np.
     beta : float or array_like, shape (N,)
         Stroke-plane angle relative to the body axis, rad, positive nose-up like body pitch;
         default :data:`BETA_DEFAULT` (-47.5 deg).
+    roll : float or array_like, shape (N,)
+        Stroke-plane roll about the stroke plane's forward axis ``x_s``, rad; positive raises
+        the plane's lateral (``phi = 0``) direction dorsally on either wing (dihedral).
+        Default 0 (the plane contains the body's lateral axis).
 
     Returns
     -------
     q : ndarray, shape (N, 4)
         Scalar-first unit quaternions (``w >= 0``) mapping wing-frame vectors to the body frame:
-        ``R = R_y(-beta) R_z(-phi) R_x(theta) R_y(-alpha)`` (left) and its x-z mirror (right).
+        ``R = R_y(-beta) R_x(roll) R_z(-phi) R_x(theta) R_y(-alpha)`` (left) and its x-z mirror
+        (right).
 
     References
     ----------
@@ -284,11 +309,14 @@ def wing_angles_to_quat(phi, theta, alpha, side: Side, beta=BETA_DEFAULT) -> np.
     R_beta, left and right wings mirrored).
     """
     side = _check_side(side)
-    phi, theta, alpha, beta = np.broadcast_arrays(
-        *(np.asarray(a, dtype=float) for a in (phi, theta, alpha, beta))
+    phi, theta, alpha, beta, roll = np.broadcast_arrays(
+        *(np.asarray(a, dtype=float) for a in (phi, theta, alpha, beta, roll))
     )
+    frame = _axis_quat(1, -beta)
+    if np.any(roll != 0):
+        frame = quat_multiply(frame, _axis_quat(0, roll))
     q = quat_multiply(
-        quat_multiply(_axis_quat(1, -beta), _axis_quat(2, -phi)),
+        quat_multiply(frame, _axis_quat(2, -phi)),
         quat_multiply(_axis_quat(0, theta), _axis_quat(1, -alpha)),
     )
     if side == "right":
@@ -297,7 +325,7 @@ def wing_angles_to_quat(phi, theta, alpha, side: Side, beta=BETA_DEFAULT) -> np.
 
 
 def quat_to_wing_angles(
-    q, side: Side, beta=BETA_DEFAULT
+    q, side: Side, beta=BETA_DEFAULT, roll=0.0
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Decompose wing -> body quaternions into the (3-1-2) wing angles (inverse of
     :func:`wing_angles_to_quat`).
@@ -309,6 +337,8 @@ def quat_to_wing_angles(
     side : {"left", "right"}
     beta : float or array_like, shape (N,)
         Stroke-plane angle of the frame in which the angles are measured, rad (default -47.5 deg).
+    roll : float or array_like, shape (N,)
+        Stroke-plane roll of that frame, rad (default 0; see :func:`wing_angles_to_quat`).
 
     Returns
     -------
@@ -319,15 +349,15 @@ def quat_to_wing_angles(
 
     Notes
     -----
-    With ``R_sw = R_y(beta) R_bw = R_z(a) R_x(b) R_y(c)`` (left wing, ``a = -phi``, ``b = theta``,
-    ``c = -alpha``; the right wing is mirrored first), the matrix entries give
+    With ``R_sw = R_x(-roll) R_y(beta) R_bw = R_z(a) R_x(b) R_y(c)`` (left wing, ``a = -phi``,
+    ``b = theta``, ``c = -alpha``; the right wing is mirrored first), the matrix entries give
     ``b = asin(R21)``, ``a = atan2(-R01, R11)``, ``c = atan2(-R20, R22)``.
     """
     side = _check_side(side)
-    return _wing_angles_unit(quat_normalize(q, "q"), side, beta)
+    return _wing_angles_unit(quat_normalize(q, "q"), side, beta, roll)
 
 
-def _wing_angles_unit(q: np.ndarray, side: str, beta) -> tuple[np.ndarray, ...]:
+def _wing_angles_unit(q: np.ndarray, side: str, beta, roll=0.0) -> tuple[np.ndarray, ...]:
     """:func:`quat_to_wing_angles` for quaternions already known to be unit (no checks)."""
     w, x, y, z = (q[..., i] for i in range(4))
     # entries of R_bw that the decomposition needs
@@ -341,15 +371,28 @@ def _wing_angles_unit(q: np.ndarray, side: str, beta) -> tuple[np.ndarray, ...]:
     if side == "right":  # M R M with M = diag(1, -1, 1) flips the (0,1) and (2,1) entries
         r01 = -r01
         r21 = -r21
-    # R_sw = R_y(beta) R_bw
+    # R_sw = R_y(beta) R_bw (row 1 is unchanged by the pitch)
     beta = np.asarray(beta, dtype=float)
     cb, sb = np.cos(beta), np.sin(beta)
     s01 = cb * r01 + sb * r21
     s21 = cb * r21 - sb * r01
     s20 = cb * r20 - sb * r00
     s22 = cb * r22 - sb * r02
+    s11 = r11
+    roll = np.asarray(roll, dtype=float)
+    if np.any(roll != 0):
+        # then R_x(-roll) mixes rows 1 and 2 (the mirror also flips the (1,0) and (1,2) entries)
+        r10 = 2 * (x * y + w * z)
+        r12 = 2 * (y * z - w * x)
+        if side == "right":
+            r10 = -r10
+            r12 = -r12
+        cr, sr = np.cos(roll), np.sin(roll)
+        s11, s21 = cr * r11 + sr * s21, cr * s21 - sr * r11
+        s20 = cr * s20 - sr * r10
+        s22 = cr * s22 - sr * r12
     theta = np.arcsin(np.clip(s21, -1.0, 1.0))
-    phi = -np.arctan2(-s01, r11)
+    phi = -np.arctan2(-s01, s11)
     alpha = -np.arctan2(-s20, s22)
     # map -pi (from negating atan2's +pi) to +pi so the range is (-pi, pi]
     phi = np.where(phi <= -np.pi, phi + 2 * np.pi, phi)
@@ -390,10 +433,34 @@ def wing_axes_body(q, side: Side) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return SPAN_SIGN[side] * m[..., :, 1], m[..., :, 0], m[..., :, 2]
 
 
-def stroke_plane_normal(beta) -> np.ndarray:
-    """Stroke-plane normal ``z_s = (-sin beta, 0, cos beta)`` in the body frame; shape (..., 3)."""
-    beta = np.asarray(beta, dtype=float)
-    return np.stack([-np.sin(beta), np.zeros_like(beta), np.cos(beta)], axis=-1)
+def stroke_plane_normal(beta, roll=0.0, side: Side = "left") -> np.ndarray:
+    """Stroke-plane normal ``z_s`` in the body frame; shape (..., 3).
+
+    ``R_y(-beta) R_x(roll) e_z = (-sin beta cos roll, -sin roll, cos beta cos roll)`` for the
+    left wing; the right wing's is its x-z mirror image (``y`` component negated). With
+    ``roll = 0`` both are ``(-sin beta, 0, cos beta)``.
+    """
+    side = _check_side(side)
+    beta, roll = np.broadcast_arrays(np.asarray(beta, dtype=float), np.asarray(roll, float))
+    cr = np.cos(roll)
+    ny = -SPAN_SIGN[side] * np.sin(roll)
+    return np.stack([-np.sin(beta) * cr, ny, np.cos(beta) * cr], axis=-1)
+
+
+def stroke_plane_angles(normal, side: Side) -> tuple[np.ndarray, np.ndarray]:
+    """Stroke-plane angle and roll ``(beta, roll)`` of a plane normal (inverse of
+    :func:`stroke_plane_normal`), rad, each of shape ``normal.shape[:-1]``.
+
+    ``beta = atan2(-n_x, n_z)`` (the paper's arctangent of the fitted normal, Sect 4.2) and
+    ``roll = -asin(n_y)`` for the left wing (``+asin(n_y)`` for the right). The normal is
+    normalised here; it should point dorsally (``n_z > 0``).
+    """
+    side = _check_side(side)
+    n = np.asarray(normal, dtype=float)
+    n = n / np.linalg.norm(n, axis=-1, keepdims=True)
+    beta = np.arctan2(-n[..., 0], n[..., 2])
+    roll = -SPAN_SIGN[side] * np.arcsin(np.clip(n[..., 1], -1.0, 1.0))
+    return beta, roll
 
 
 # --------------------------------------------------------------------------------------------
@@ -1367,12 +1434,17 @@ class WingSeries:
         convention).
     beta : ndarray
         Fitted stroke-plane angle relative to the body axis (moving one-wingbeat window).
+    roll : ndarray
+        Roll of the fitted plane about its forward axis (:func:`stroke_plane_angles`; positive
+        dihedral), rad. Not a model input; the "refit" in-plane angles are measured in the
+        plane with this roll.
     normal : ndarray, shape (N, 3)
         Fitted stroke-plane normal, body frame.
     planarity : ndarray
         RMS out-of-plane distance of the tip path in each window (~ rad).
     gamma, xi : ndarray
-        In-plane and out-of-plane stroke angle (Eq 22).
+        In-plane and out-of-plane stroke angle (Eq 22; the exact angles in the fitted plane
+        for ``in_plane="refit"``).
     Phi, phi_off : ndarray
         Stroke amplitude and bias from the half-strokes of ``gamma``, interpolated to every frame.
     half_strokes : HalfStrokes
@@ -1383,6 +1455,7 @@ class WingSeries:
     theta: np.ndarray = field(repr=False)
     alpha: np.ndarray = field(repr=False)
     beta: np.ndarray = field(repr=False)
+    roll: np.ndarray = field(repr=False)
     normal: np.ndarray = field(repr=False)
     planarity: np.ndarray = field(repr=False)
     gamma: np.ndarray = field(repr=False)
@@ -1503,16 +1576,19 @@ def _one_wing(
         through_hinge=through_hinge,
     )
     beta = fit.beta
+    roll = -SPAN_SIGN[side] * np.arcsin(np.clip(fit.normal[:, 1], -1.0, 1.0))
     if in_plane == "eq22":
         delta = beta - beta_ref
         cd, sd = np.cos(delta), np.sin(delta)
         gamma = cd * phi + sd * theta
         xi = -sd * phi + cd * theta
-    else:  # "refit": decompose again in the fitted stroke plane (exact rotation, no Eq 22)
-        b = np.where(np.isfinite(beta), beta, beta_ref)
-        gamma, xi, _ = _wing_angles_unit(q, side, b)
-        gamma = np.where(np.isfinite(beta), gamma, np.nan)
-        xi = np.where(np.isfinite(beta), xi, np.nan)
+    else:  # "refit": decompose again in the fitted stroke plane, its pitch and roll (exact)
+        ok = np.isfinite(beta)
+        gamma, xi, _ = _wing_angles_unit(
+            q, side, np.where(ok, beta, beta_ref), np.where(ok, roll, 0.0)
+        )
+        gamma = np.where(ok, gamma, np.nan)
+        xi = np.where(ok, xi, np.nan)
     if not all_valid:
         nan = ~valid
         for a in (phi, theta, alpha, gamma, xi):
@@ -1528,6 +1604,7 @@ def _one_wing(
         theta,
         alpha,
         beta,
+        np.where(np.isfinite(beta), roll, np.nan),
         fit.normal,
         fit.planarity,
         gamma,
@@ -1548,7 +1625,7 @@ def wing_kinematics(
     f_wingbeat: float | None = None,
     band: tuple[float, float] = (100.0, 400.0),
     beta_ref: float = BETA_DEFAULT,
-    in_plane: Literal["eq22", "refit"] = "eq22",
+    in_plane: Literal["refit", "eq22"] = "refit",
     window_periods: float = 1.0,
     through_hinge: bool = True,
     smooth_periods: float = 0.25,
@@ -1573,12 +1650,19 @@ def wing_kinematics(
     beta_ref : float
         Reference stroke plane (relative to the body) in which phi, theta, alpha are measured,
         rad; default -47.5 deg.
-    in_plane : {"eq22", "refit"}
-        "eq22" (paper): ``gamma = cos(d) phi + sin(d) theta``, ``xi = -sin(d) phi + cos(d)
-        theta`` with ``d = beta - beta_ref``, i.e. the (phi, theta) pair rotated by ``-d`` so a
-        stroke in a plane tilted by ``d`` has ``xi ~ 0`` (the paper's printed matrix is this with
-        its beta sign reversed). Exact for ``d = 0``, second order in ``d`` otherwise.
-        "refit": the angles recomputed in the fitted plane (exact).
+    in_plane : {"refit", "eq22"}
+        "refit" (default): the angles recomputed in the fitted plane, with its pitch ``beta``
+        and roll (exact: the in- and out-of-plane motion that Sect 4.2 asks Eq 22 for).
+        "eq22" (the paper's printed formula): ``gamma = cos(d) phi + sin(d) theta``,
+        ``xi = -sin(d) phi + cos(d) theta`` with ``d = beta - beta_ref``, i.e. the (phi, theta)
+        pair rotated by ``-d`` as if the angles were Cartesian coordinates (the paper's printed
+        matrix is this with its beta sign reversed). That is the small-angle form of the
+        rotation: exact for ``d = 0``, but tilting the plane about the lateral axis moves the
+        stroke angle by about ``d tan(theta) cos(phi)`` and the deviation by ``-d sin(phi)``,
+        not ``d theta`` and ``-d phi``; at the stroke reversals (``|phi|`` 50-80 deg), where the
+        amplitude is read, the difference is first order, so the measured Phi changes with the
+        stroke plane (-0.08 to -0.14 rad of Phi per rad of beta for the *D. hydei* wingbeat),
+        and the fitted plane's roll is ignored.
     window_periods : float
         Stroke-plane fit window in wingbeats (1: "a single wingstroke").
     through_hinge : bool
@@ -1611,8 +1695,8 @@ def wing_kinematics(
         )
     n = ql.shape[0]
     valid = _valid_mask(valid, n)
-    if in_plane not in ("eq22", "refit"):
-        raise ValueError(f"in_plane: expected 'eq22' or 'refit', got {in_plane!r}")
+    if in_plane not in ("refit", "eq22"):
+        raise ValueError(f"in_plane: expected 'refit' or 'eq22', got {in_plane!r}")
     ql = _clean_quats(ql, valid, "q_left")
     qr = _clean_quats(qr, valid, "q_right")
     max_gap = int(np.floor(max_gap_s * fs + 1e-9))
@@ -1753,7 +1837,9 @@ def _failed_wings(n: int, fs: float, freq, reason: str) -> WingKinematics:
     e = np.zeros(0)
     hs = HalfStrokes(e, e, e.astype(int), e, e, e, e.astype(bool), nan, nan)
     ws = {
-        s: WingSeries(s, nan, nan, nan, nan, np.full((n, 3), np.nan), nan, nan, nan, nan, nan, hs)
+        s: WingSeries(
+            s, nan, nan, nan, nan, nan, np.full((n, 3), np.nan), nan, nan, nan, nan, nan, hs
+        )
         for s in ("left", "right")
     }
     return WingKinematics(

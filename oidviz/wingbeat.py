@@ -42,6 +42,7 @@ Conventions
 
 from __future__ import annotations
 
+import functools
 import sys
 from pathlib import Path
 
@@ -55,12 +56,20 @@ __all__ = [
     "STROKE_AMPLITUDE",
     "STROKE_OFFSET",
     "STROKE_PEAK_TO_PEAK",
+    "STROKE_PLANE_PITCH",
+    "STROKE_PLANE_ROLL",
+    "IN_PLANE_AMPLITUDE",
+    "IN_PLANE_OFFSET",
     "fit_fourier",
     "fit_wingbeat",
     "fourier_eval",
     "fourier_derivative",
     "reference_wingbeat",
     "reference_wingbeat_rates",
+    "reference_wingbeat_in_stroke_plane",
+    "sect42_measures",
+    "stroke_modulation",
+    "MODULATION_RANGE",
     "stroke_extremes",
     "load_steady_wingbeat_csv",
 ]
@@ -333,6 +342,198 @@ STROKE_AMPLITUDE: float = 0.5 * (_hi - _lo)  # Eq 1 Phi: half peak-to-peak, rad 
 STROKE_OFFSET: float = 0.5 * (_hi + _lo)  # Eq 1 phi_off: mid-point, rad (~ +14.8 deg)
 STROKE_PEAK_TO_PEAK: float = _hi - _lo  # rad (~ 128.2 deg)
 del _lo, _hi
+
+_N_PLANE = 4096  # phases of the reference's plane fit and in-plane extremes
+
+
+def _extremes_periodic(g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(min, max) along the last axis of uniformly sampled periodic signals, refined by a
+    parabola through each extreme sample and its two neighbours (error ~ (2 pi / n)^3)."""
+
+    def refined(k):
+        y0 = np.take_along_axis(g, (k - 1)[..., None] % g.shape[-1], -1)[..., 0]
+        y1 = np.take_along_axis(g, k[..., None], -1)[..., 0]
+        y2 = np.take_along_axis(g, (k + 1)[..., None] % g.shape[-1], -1)[..., 0]
+        den = y0 - 2 * y1 + y2
+        with np.errstate(invalid="ignore", divide="ignore"):
+            d = np.where(den != 0, 0.5 * (y0 - y2) / den, 0.0)
+        return y1 - 0.25 * (y0 - y2) * np.clip(d, -0.5, 0.5)
+
+    return refined(np.argmin(g, axis=-1)), refined(np.argmax(g, axis=-1))
+
+
+def sect42_measures(
+    gamma: np.ndarray, xi: np.ndarray, alpha: np.ndarray, roll: float = 0.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Stroke plane, amplitude and offset of steady wingbeats as Sect 4.2 defines them.
+
+    Parameters
+    ----------
+    gamma, xi, alpha : array_like, shape (..., n)
+        Wing angles of one whole cycle per row, sampled uniformly in phase, in a frame with
+        stroke-plane angle 0 and roll ``roll`` (left wing; the right wing mirrors it), rad.
+    roll : float
+        Roll of that frame, rad.
+
+    Returns
+    -------
+    pitch, roll_fit, Phi, phi_off : ndarray, shape (...)
+        The least-squares plane through the hinge of each cycle's wing-tip path (Sect 4.2):
+        its angle relative to the frame (nose-up positive) and its roll; then half the
+        peak-to-peak and the mid-point of the stroke angle measured in that plane (Eq 1-2 with
+        the in-plane angle of Eq 22), rad.
+    """
+    from oidviz.kinematics import (
+        quat_to_wing_angles,
+        stroke_plane_angles,
+        wing_angles_to_quat,
+        wing_span_body,
+    )
+
+    g, x, a = np.broadcast_arrays(*(np.asarray(v, dtype=float) for v in (gamma, xi, alpha)))
+    lead, n = g.shape[:-1], g.shape[-1]
+    q = wing_angles_to_quat(g.ravel(), x.ravel(), a.ravel(), "left", beta=0.0, roll=roll)
+    tip = wing_span_body(q, "left").reshape(lead + (n, 3))
+    _, vec = np.linalg.eigh(np.einsum("...ni,...nj->...ij", tip, tip) / n)
+    normal = vec[..., :, 0] * np.sign(vec[..., 2:3, 0])
+    pitch, roll_fit = stroke_plane_angles(normal, "left")
+    rep = lambda v: np.repeat(np.asarray(v)[..., None], n, axis=-1).ravel()  # noqa: E731
+    g_fit, _, _ = quat_to_wing_angles(q, "left", beta=rep(pitch), roll=rep(roll_fit))
+    lo, hi = _extremes_periodic(g_fit.reshape(lead + (n,)))
+    return pitch, roll_fit, 0.5 * (hi - lo), 0.5 * (hi + lo)
+
+
+def _reference_stroke_plane(n: int = _N_PLANE) -> tuple[float, float]:
+    pitch, roll, _, _ = sect42_measures(*reference_wingbeat(np.arange(n) / n))
+    return float(pitch), float(roll)
+
+
+#: Least-squares stroke plane of the reference wingbeat (Sect 4.2: plane through the hinge
+#: fitted to one wingstroke of the tip path), relative to the frame of its angles: pitch in the
+#: kinematics sense (nose-up positive, ~ +12.2 deg) and roll (:func:`oidviz.kinematics.
+#: wing_angles_to_quat`; ~ -9.4 deg, anhedral). In the body frame the reference wingbeat's
+#: stroke plane is therefore at ``beta_frame + STROKE_PLANE_PITCH`` (~ -35.3 deg for the
+#: default -47.5 deg frame).
+STROKE_PLANE_PITCH, STROKE_PLANE_ROLL = _reference_stroke_plane()
+
+
+def reference_wingbeat_in_stroke_plane(
+    phase: np.ndarray, *, Phi=None, phi_off=None
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Reference wing angles measured in the reference wingbeat's own stroke plane, rad.
+
+    The same wing motion as :func:`reference_wingbeat`, expressed in the frame pitched by
+    :data:`STROKE_PLANE_PITCH` and rolled by :data:`STROKE_PLANE_ROLL`: ``gamma`` is the
+    in-plane stroke angle and ``xi`` the out-of-plane deviation of Sect 4.2 (Eq 22), ``alpha``
+    the rotation. Composed with ``oidviz.kinematics.wing_angles_to_quat(gamma, xi, alpha, side,
+    beta=beta_frame + STROKE_PLANE_PITCH, roll=STROKE_PLANE_ROLL)`` they give the same
+    quaternions as the reference angles with ``beta=beta_frame``.
+
+    Parameters
+    ----------
+    phase : array_like
+        Wingbeat phase in cycles; any shape.
+    Phi, phi_off : float or array_like, optional
+        Scale and shift of the in-plane stroke (Eq 1-2), rad: ``gamma = phi_off + (Phi /
+        IN_PLANE_AMPLITUDE) (gamma_ref - IN_PLANE_OFFSET)``, so its extremes are
+        ``phi_off +- Phi``. Defaults: :data:`IN_PLANE_AMPLITUDE`, :data:`IN_PLANE_OFFSET`.
+        Deviation and rotation are not changed. (With a scaled stroke and the deviation held,
+        the least-squares plane moves slightly: :func:`stroke_modulation` gives the
+        parameters for prescribed Sect 4.2 measures.)
+
+    Returns
+    -------
+    gamma, xi, alpha : ndarray
+        Each of the shape of ``phase``.
+    """
+    from oidviz.kinematics import quat_to_wing_angles, wing_angles_to_quat
+
+    phase = np.asarray(phase, dtype=float)
+    q = wing_angles_to_quat(*(a.ravel() for a in reference_wingbeat(phase)), "left", beta=0.0)
+    gamma, xi, alpha = (
+        a.reshape(phase.shape)
+        for a in quat_to_wing_angles(q, "left", beta=STROKE_PLANE_PITCH, roll=STROKE_PLANE_ROLL)
+    )
+    if Phi is not None or phi_off is not None:
+        amp, mid = IN_PLANE_AMPLITUDE, IN_PLANE_OFFSET
+        gain = 1.0 if Phi is None else np.asarray(Phi, dtype=float) / amp
+        off = mid if phi_off is None else np.asarray(phi_off, dtype=float)
+        gamma = off + gain * (gamma - mid)
+    return gamma, xi, alpha
+
+
+def _in_plane_extremes(n: int = _N_PLANE) -> tuple[float, float]:
+    g, _, _ = reference_wingbeat_in_stroke_plane(np.arange(n) / n)
+    lo, hi = _extremes_periodic(g)
+    return 0.5 * float(hi - lo), 0.5 * float(hi + lo)
+
+
+#: Eq 1 ``Phi`` and ``phi_off`` of the reference wingbeat as Sect 4.2 measures them: half
+#: peak-to-peak and mid-point of the in-plane angle ``gamma`` (rad; ~ 65.1 deg and ~ 14.6 deg).
+IN_PLANE_AMPLITUDE, IN_PLANE_OFFSET = _in_plane_extremes()
+
+#: Range of the :func:`stroke_modulation` tables about the reference values, rad (+-50 deg);
+#: values outside are clipped to it.
+MODULATION_RANGE = float(np.deg2rad(50.0))
+_N_GRID, _N_CYCLE = 21, 512
+
+
+@functools.lru_cache(maxsize=1)
+def _modulation_tables():
+    """Splines of the Sect 4.2 measures of the scaled-and-shifted reference wingbeat over a
+    grid of (scale, shift) parameters: (pitch, Phi, phi_off) as functions of (Phi_c, off_c)."""
+    from scipy.interpolate import RectBivariateSpline
+
+    ax_A = IN_PLANE_AMPLITUDE + np.linspace(-MODULATION_RANGE, MODULATION_RANGE, _N_GRID)
+    ax_O = IN_PLANE_OFFSET + np.linspace(-MODULATION_RANGE, MODULATION_RANGE, _N_GRID)
+    g, xi, al = reference_wingbeat_in_stroke_plane(np.arange(_N_CYCLE) / _N_CYCLE)
+    A, O = np.meshgrid(ax_A, ax_O, indexing="ij")
+    gam = O[..., None] + (A[..., None] / IN_PLANE_AMPLITUDE) * (g - IN_PLANE_OFFSET)
+    pitch, _, Phi, off = sect42_measures(gam, xi, al, roll=STROKE_PLANE_ROLL)
+    return tuple(RectBivariateSpline(ax_A, ax_O, v, kx=3, ky=3) for v in (pitch, Phi, off))
+
+
+def stroke_modulation(Phi, phi_off, iterations: int = 4):
+    """Scale and shift of the reference in-plane stroke that give prescribed Sect 4.2 measures.
+
+    Scaling the reference stroke (:func:`reference_wingbeat_in_stroke_plane`) with its
+    deviation held moves the least-squares stroke plane of the path a little (about 1 % of
+    the amplitude change, since the measured tip path is not planar), and with it the
+    in-plane amplitude and offset. This returns the composition parameters for which the
+    steady wingbeat has exactly the stroke amplitude ``Phi`` and offset ``phi_off`` of Eq 1-2
+    as Sect 4.2 measures them, and the pitch of its least-squares plane relative to the
+    composition frame (subtract it from the frame's stroke-plane angle to place the fitted
+    plane at a prescribed angle).
+
+    Parameters
+    ----------
+    Phi, phi_off : float or array_like
+        Prescribed in-plane amplitude and offset, rad (same shape, or broadcastable).
+    iterations : int
+        Fixed-point steps of the inversion (each reduces the error by ~100x).
+
+    Returns
+    -------
+    Phi_c, phi_off_c, pitch : ndarray
+        For ``reference_wingbeat_in_stroke_plane(phase, Phi=Phi_c, phi_off=phi_off_c)``
+        composed with roll :data:`STROKE_PLANE_ROLL`; pitch in rad (nose-up positive).
+        Parameters are clipped to :data:`MODULATION_RANGE` about the reference.
+    """
+    f_pitch, f_Phi, f_off = _modulation_tables()
+    Phi, phi_off = np.broadcast_arrays(np.asarray(Phi, float), np.asarray(phi_off, float))
+    shape = Phi.shape
+    tgt_A, tgt_O = Phi.ravel(), phi_off.ravel()
+
+    def clip(v, ref):
+        return np.clip(v, ref - MODULATION_RANGE, ref + MODULATION_RANGE)
+
+    A, O = clip(tgt_A, IN_PLANE_AMPLITUDE), clip(tgt_O, IN_PLANE_OFFSET)
+    for _ in range(max(int(iterations), 1)):
+        dA = tgt_A - f_Phi(A, O, grid=False)
+        dO = tgt_O - f_off(A, O, grid=False)
+        A, O = clip(A + dA, IN_PLANE_AMPLITUDE), clip(O + dO, IN_PLANE_OFFSET)
+    pitch = f_pitch(A, O, grid=False)
+    return A.reshape(shape), O.reshape(shape), pitch.reshape(shape)
 
 
 def load_steady_wingbeat_csv(path: str | Path) -> dict[str, np.ndarray]:

@@ -66,6 +66,55 @@ def test_quat_angles_quat_round_trip(q, side, beta):
     assert np.all(q2[:, 0] >= 0)
 
 
+roll_s = st.floats(-0.6, 0.6, allow_nan=False)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(st.tuples(angle, deviation, angle), min_size=1, max_size=20),
+    sides,
+    beta_s,
+    roll_s,
+)
+def test_angles_quat_angles_round_trip_rolled_plane(triples, side, beta, roll):
+    # round trip in a rolled stroke plane: angles -> quat -> angles
+    phi, theta, alpha = (np.array(c) for c in zip(*triples, strict=True))
+    q = kin.wing_angles_to_quat(phi, theta, alpha, side, beta=beta, roll=roll)
+    p2, t2, a2 = kin.quat_to_wing_angles(q, side, beta=beta, roll=roll)
+    np.testing.assert_allclose(_wrap(p2 - phi), 0, atol=1e-7)
+    np.testing.assert_allclose(t2, theta, atol=1e-7)
+    np.testing.assert_allclose(_wrap(a2 - alpha), 0, atol=1e-7)
+
+
+@settings(max_examples=100, deadline=None)
+@given(sides, beta_s, roll_s)
+def test_rolled_plane_normal_and_angles(side, beta, roll):
+    # analytic: the plane frame is R_y(-beta) R_x(roll) (left; mirrored right), so its normal
+    # is the wing frame's z axis at zero angles and stroke_plane_angles inverts it
+    q0 = kin.wing_angles_to_quat(0.0, 0.0, 0.0, side, beta=beta, roll=roll)
+    n = kin.stroke_plane_normal(beta, roll, side)
+    np.testing.assert_allclose(kin.quat_to_matrix(q0)[..., :, 2], n, atol=1e-12)
+    b2, r2 = kin.stroke_plane_angles(n, side)
+    np.testing.assert_allclose([b2, r2], [beta, roll], atol=1e-12)
+    # a positive roll raises the plane's lateral direction dorsally on either wing
+    tip = kin.wing_tip_body(q0, side)
+    np.testing.assert_allclose(tip[..., 1], kin.SPAN_SIGN[side] * np.cos(roll), atol=1e-12)
+    rotated = Rotation.from_rotvec([0, beta, 0]).apply(tip)  # undo the pitch (R_y(-beta))
+    np.testing.assert_allclose(rotated[..., 2], np.sin(roll), atol=1e-12)
+
+
+def test_rolled_plane_matches_scipy_intrinsic_euler():
+    # independent construction with scipy: intrinsic Y(-beta) X(roll) Z(-phi) X(theta) Y(-alpha)
+    rng = np.random.default_rng(2)
+    phi, theta, alpha, beta, roll = rng.uniform(-1, 1, (5, 50))
+    ref = (
+        Rotation.from_euler("YX", np.c_[-beta, roll])
+        * Rotation.from_euler("ZXY", np.c_[-phi, theta, -alpha])
+    ).as_quat(scalar_first=True)
+    q = kin.wing_angles_to_quat(phi, theta, alpha, "left", beta=beta, roll=roll)
+    np.testing.assert_allclose(np.abs(np.sum(ref * q, axis=-1)), 1.0, atol=1e-12)
+
+
 def test_zero_angles_and_span_directions():
     # analytic: at zero angles the wing frame is the stroke-plane frame R_y(-beta)
     for side, span_b in (("left", [0, 1, 0]), ("right", [0, -1, 0])):
@@ -284,6 +333,65 @@ def test_wing_sinusoid_exact(in_plane, tol_deg):
     np.testing.assert_allclose(np.rad2deg(wk.beta_d[d]), -4.0, atol=1e-6)
     np.testing.assert_allclose(wk.inputs[d], 0.0, atol=np.deg2rad(tol_deg))
     assert wk.inputs.shape == (t.size, 3)
+
+
+@pytest.mark.parametrize("roll_deg", [-9.4, 6.0])
+def test_wing_rolled_plane_exact(roll_deg):
+    # exact answers: Eq 1-2 strokes in planes pitched by dbeta AND rolled about their forward
+    # axis (a conical, anhedral or dihedral stroke through the hinge): the fitted plane has
+    # that pitch and roll, and "refit" reads the amplitude and offset within it
+    n, f = 4000, 188.7
+    t = np.arange(n) / FS
+    w = 2 * np.pi * f * t
+    q = {}
+    for side, Phi, off, db in (("left", 64.0, 15.0, 5.0), ("right", 58.0, 12.0, -3.0)):
+        phi = np.deg2rad(Phi) * np.cos(w) + np.deg2rad(off)
+        beta = kin.BETA_DEFAULT + np.deg2rad(db)
+        al = np.deg2rad(90 + 45 * np.sin(w))
+        q[side] = kin.wing_angles_to_quat(phi, 0 * t, al, side, beta=beta, roll=roll_deg * DEG)
+    wk = kin.wing_kinematics(FS, None, q["left"], q["right"])
+    d = wk.defined
+    for ws, Phi, off, db in ((wk.left, 64, 15, 5), (wk.right, 58, 12, -3)):
+        np.testing.assert_allclose(np.rad2deg(ws.beta[d] - kin.BETA_DEFAULT), db, atol=1e-6)
+        np.testing.assert_allclose(np.rad2deg(ws.roll[d]), roll_deg, atol=1e-6)
+        np.testing.assert_allclose(np.rad2deg(ws.Phi[d]), Phi, atol=0.01)
+        np.testing.assert_allclose(np.rad2deg(ws.phi_off[d]), off, atol=0.01)
+        assert np.nanmax(np.abs(ws.xi)) < 1e-8
+    # the paper's Eq 22 ignores the roll: in the unpitched plane (d = 0) it reads the stroke
+    # projected on the unrolled plane, tan(gamma) = tan(phi) / cos(roll) (analytic), whose
+    # reversals lie further out
+    phi = np.deg2rad(64.0) * np.cos(w) + np.deg2rad(15.0)
+    al = np.deg2rad(90 + 45 * np.sin(w))
+    ql, qr = (kin.wing_angles_to_quat(phi, 0 * t, al, s, roll=roll_deg * DEG) for s in SIDES)
+    wk22 = kin.wing_kinematics(FS, None, ql, qr, in_plane="eq22")
+    lo, hi = np.deg2rad([15.0 - 64.0, 15.0 + 64.0])
+    c = np.cos(roll_deg * DEG)
+    Phi22 = 0.5 * (np.arctan(np.tan(hi) / c) - np.arctan(np.tan(lo) / c))
+    np.testing.assert_allclose(wk22.Phi[wk22.defined], Phi22, atol=np.deg2rad(0.01))
+    assert abs(np.rad2deg(Phi22) - 64.0) > 0.1
+
+
+def test_eq22_amplitude_depends_on_the_stroke_plane():
+    # Eq 22 rotates the (phi, theta) pair as if it were a vector: for a stroke with deviation
+    # at the reversals, tilting the plane changes the Eq 22 amplitude to first order (the exact
+    # rotation changes the stroke angle by ~ d tan(theta) cos(phi), Eq 22 by d theta), while
+    # "refit" reads the same amplitude in every plane (exact)
+    n, f = 4000, 188.7
+    t = np.arange(n) / FS
+    w = 2 * np.pi * f * t
+    phi = np.deg2rad(64.0) * np.cos(w) + np.deg2rad(15.0)
+    th = np.deg2rad(14.0) * np.cos(w)  # tip high at the front reversal, low at the back
+    al = np.deg2rad(90 + 45 * np.sin(w))
+    amp = {}
+    for ip in ("refit", "eq22"):
+        for db in (-3.0, 3.0):
+            beta = kin.BETA_DEFAULT + np.deg2rad(db)
+            ql, qr = (kin.wing_angles_to_quat(phi, th, al, s, beta=beta) for s in SIDES)
+            wk = kin.wing_kinematics(FS, None, ql, qr, f_wingbeat=f, in_plane=ip)
+            amp[ip, db] = np.mean(wk.Phi[wk.defined])
+    slope = {ip: (amp[ip, 3.0] - amp[ip, -3.0]) / np.deg2rad(6.0) for ip in ("refit", "eq22")}
+    assert abs(slope["refit"]) < 1e-4
+    assert abs(slope["eq22"]) > 0.02
 
 
 def test_wing_figure_of_eight_plane_unbiased():

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -10,8 +11,14 @@ from scipy.spatial.transform import Rotation
 
 from oidviz.cli import main as cli_main
 from oidviz.control import discretize, lqr
+from oidviz.filters import moving_average
 from oidviz.io import load_dataset, read_summary, save_dataset
-from oidviz.kinematics import quat_to_wing_angles
+from oidviz.kinematics import (
+    BETA_DEFAULT,
+    quat_to_wing_angles,
+    wing_angles_to_quat,
+    wing_kinematics,
+)
 from oidviz.plants import drosophila_hydei
 from oidviz.synth import (
     Q_TRUE,
@@ -29,8 +36,17 @@ from oidviz.synth.criteria import (
     segment_deviations,
     straight_windows,
 )
-from oidviz.synth.dhydei import TRACK_BODY_RPY_DEG, true_controller
-from oidviz.wingbeat import STROKE_AMPLITUDE, STROKE_OFFSET, reference_wingbeat
+from oidviz.synth.dhydei import TRACK_BODY_RPY_DEG, _compose_wing, true_controller
+from oidviz.synth.validation import input_regression, steady_input_regression
+from oidviz.wingbeat import (
+    IN_PLANE_AMPLITUDE,
+    IN_PLANE_OFFSET,
+    STROKE_PLANE_PITCH,
+    STROKE_PLANE_ROLL,
+    reference_wingbeat,
+    reference_wingbeat_in_stroke_plane,
+    stroke_modulation,
+)
 
 DEG = math.pi / 180
 
@@ -162,22 +178,149 @@ def test_escape_turn_is_fast(dataset):
 
 
 def test_wing_quaternions_follow_eq1_2_modulation():
-    """Noise-free trial: decomposed wing angles equal the modulated reference wingbeat."""
+    """Noise-free trial: the wing angles in the composition frame are the reference wingbeat
+    (in its own stroke plane) with the in-plane stroke scaled and shifted per Eq 1-2."""
     tr = generate_trial(
         3, 0, SynthConfig(tracking_noise_scale=0.0, dropout_rate_hz=0.0), straight=False
     )
     gt = tr.ground_truth
     Phi, beta_c, phi_off = (gt.u_ref + gt.u_true).T
-    phi_b, th_b, al_b = reference_wingbeat(np.mod(gt.series["wing_phase"], 1.0))
+    g_b, xi_b, al_b = reference_wingbeat_in_stroke_plane(np.mod(gt.series["wing_phase"], 1.0))
     for side, sgn, q in (("left", -1, tr.q_left), ("right", 1, tr.q_right)):
+        Phi_c, off_c, d_pitch = stroke_modulation(Phi + sgn * gt.series["Phi_d"], phi_off)
         beta = -beta_c + sgn * gt.series["beta_d"]  # model beta_c is Eq 26 sense (forward +)
-        phi_exp = phi_off + (Phi + sgn * gt.series["Phi_d"]) / STROKE_AMPLITUDE * (
-            phi_b - STROKE_OFFSET
-        )
-        phi, th, al = quat_to_wing_angles(q, side, beta=beta)
-        assert np.allclose(phi, phi_exp, atol=1e-9)
-        assert np.allclose(th, th_b, atol=1e-9)
+        g, xi, al = quat_to_wing_angles(q, side, beta=beta - d_pitch, roll=STROKE_PLANE_ROLL)
+        g_exp = off_c + Phi_c / IN_PLANE_AMPLITUDE * (g_b - IN_PLANE_OFFSET)
+        assert np.allclose(g, g_exp, atol=1e-9)
+        assert np.allclose(xi, xi_b, atol=1e-9)
         assert np.allclose(np.mod(al - al_b + np.pi, 2 * np.pi) - np.pi, 0, atol=1e-9)
+        # the composition parameters differ from the inputs by the small second-order
+        # correction of a non-planar stroke (wingbeat.stroke_modulation), not by offsets
+        assert np.max(np.abs(d_pitch)) < 2.5 * DEG
+        assert np.max(np.abs(Phi_c - (Phi + sgn * gt.series["Phi_d"]))) < 0.5 * DEG
+
+
+def test_trim_wingbeat_is_the_measured_wingbeat():
+    """At the reference inputs (no individual shift) the stored wing motion is the measured
+    mean wingbeat in the lab's -47.5 deg frame (round trip through the stroke-plane frame)."""
+    p = np.linspace(0.0, 1.0, 101)
+    ref = reference_wingbeat_in_stroke_plane(p)
+    beta_kin = BETA_DEFAULT + STROKE_PLANE_PITCH  # the reference wingbeat's fitted plane
+    for side in ("left", "right"):
+        one = np.ones_like(p)
+        q = _compose_wing(
+            ref, IN_PLANE_AMPLITUDE * one, beta_kin * one, IN_PLANE_OFFSET * one, side
+        )
+        q_meas = wing_angles_to_quat(*reference_wingbeat(p), side, beta=BETA_DEFAULT)
+        np.testing.assert_allclose(np.abs(np.sum(q * q_meas, axis=-1)), 1.0, atol=1e-10)
+
+
+def _steady_inputs(u, f=188.7, fs=7500.0, n_wingbeats=8.0, in_plane="refit"):
+    """Measured [Phi, beta_c (Eq 26 sense), phi_off] of a steady wingbeat composed by the
+    generator with the constant inputs ``u`` (rad)."""
+    n = int(np.ceil(n_wingbeats * fs / f))
+    ref = reference_wingbeat_in_stroke_plane(np.mod(np.arange(n) * f / fs, 1.0))
+    one = np.ones(n)
+    ql, qr = (_compose_wing(ref, u[0] * one, -u[1] * one, u[2] * one, s) for s in ("left", "right"))
+    wk = wing_kinematics(fs, None, ql, qr, f_wingbeat=f, in_plane=in_plane)
+    d = wk.defined
+    return np.array([np.mean(wk.Phi[d]), -np.mean(wk.beta_c[d]), np.mean(wk.phi_off[d])])
+
+
+U_REF = np.array([IN_PLANE_AMPLITUDE, -(BETA_DEFAULT + STROKE_PLANE_PITCH), IN_PLANE_OFFSET])
+
+
+@pytest.mark.parametrize("du_deg", [(0.0, 0.0, 0.0), (10.0, -5.0, 8.0), (-12.0, 6.0, -10.0)])
+def test_steady_inputs_measure_as_themselves(du_deg):
+    """Definition (Sect 4.2, Eq 1-2): the measured stroke plane, in-plane amplitude and offset
+    of a steady generated wingbeat are its true inputs, and each responds only to its own."""
+    u = U_REF + np.deg2rad(du_deg)
+    # peak picking: the order-4 Savitzky-Golay smoothing biases the extremes of this
+    # non-sinusoidal stroke by ~3e-4 of the amplitude (test_wingbeat); the plane is exact
+    np.testing.assert_allclose(_steady_inputs(u), u, atol=5e-4 * IN_PLANE_AMPLITUDE)
+    h = np.deg2rad(3.0)
+    J = np.column_stack(
+        [(_steady_inputs(u + h * e) - _steady_inputs(u - h * e)) / (2 * h) for e in np.eye(3)]
+    )
+    np.testing.assert_allclose(J, np.eye(3), atol=2e-3)
+
+
+def test_eq22_inputs_cross_talk():
+    """The paper's printed Eq 22 (a small-angle rotation of the angle pair) makes the measured
+    amplitude depend on the stroke plane: the option is kept, the default is exact."""
+    h = np.deg2rad(3.0)
+    e = np.array([0.0, 1.0, 0.0])
+    dPhi = {
+        ip: (
+            _steady_inputs(U_REF + h * e, in_plane=ip) - _steady_inputs(U_REF - h * e, in_plane=ip)
+        )[0]
+        / (2 * h)
+        for ip in ("refit", "eq22")
+    }
+    assert abs(dPhi["refit"]) < 2e-3
+    assert dPhi["eq22"] < -0.05
+
+
+def test_sinusoidal_inputs_gain_is_the_sect42_kernel():
+    """Analytic: a sinusoidal input of frequency f is measured with the gain of the method's
+    own sampling, and moves no other input. The plane is fitted over one wingbeat (a boxcar:
+    sinc(f / f_wb)); Phi and phi_off are pairs of reversals half a wingbeat apart, linearly
+    interpolated between half-stroke mid times (cos(pi f / 2 f_wb) sinc^2(f / 2 f_wb))."""
+    fs, f_wb, n = 7500.0, 188.7, 5000
+    t = np.arange(n) / fs
+    ref = reference_wingbeat_in_stroke_plane(np.mod(f_wb * t, 1.0))
+    for f in (10.0, 40.0):
+        kernel = {
+            "plane": np.sinc(f / f_wb),
+            "peaks": np.cos(np.pi * f / (2 * f_wb)) * np.sinc(f / (2 * f_wb)) ** 2,
+        }
+        for j, kind in ((0, "peaks"), (1, "plane"), (2, "peaks")):
+            u = np.tile(U_REF, (n, 1))
+            u[:, j] += 5.0 * DEG * np.sin(2 * np.pi * f * t + 0.3 * j)
+            ql, qr = (_compose_wing(ref, u[:, 0], -u[:, 1], u[:, 2], s) for s in ("left", "right"))
+            wk = wing_kinematics(fs, None, ql, qr, f_wingbeat=f_wb)
+            meas = np.column_stack([wk.Phi, -wk.beta_c, wk.phi_off])
+            m = moving_average(meas, fs, 1 / f_wb)
+            x = moving_average(u[:, j], fs, 1 / f_wb)
+            ok = np.all(np.isfinite(m), axis=1) & np.isfinite(x)
+            X = np.column_stack([x[ok], np.ones(ok.sum())])
+            gain = np.linalg.lstsq(X, m[ok], rcond=None)[0][0]
+            assert gain[j] == pytest.approx(kernel[kind], abs=5e-3), (f, j)
+            assert np.max(np.abs(np.delete(gain, j))) < 0.01, (f, j)
+
+
+def test_input_regression_recovers_a_known_map():
+    """Round trip: measured = M @ true + c exactly, so the regression returns M and c."""
+    tr = generate_trial(
+        5, 1, SynthConfig(tracking_noise_scale=0.0, dropout_rate_hz=0.0), straight=False
+    )
+    gt = tr.ground_truth
+    M = np.array([[0.9, 0.05, 0.0], [0.2, 1.0, 0.1], [0.0, -0.03, 1.1]])
+    c = np.array([0.01, -0.2, 0.03])
+    meas = (gt.u_ref + gt.u_true) @ M.T + c
+    wings = SimpleNamespace(Phi=meas[:, 0], beta_c=-meas[:, 1], phi_off=meas[:, 2])
+    r = input_regression(tr, wings)
+    assert r.status == "ok"
+    np.testing.assert_allclose(r.coef, M, atol=1e-9)
+    np.testing.assert_allclose(r.intercept, c, atol=1e-9)
+    assert r.cross_max == pytest.approx(0.2)
+
+
+@pytest.mark.slow
+def test_shipped_trials_noise_free_inputs_without_cross_talk():
+    """The shipped dataset's trials regenerated without tracking noise: at each trial's own
+    operating points the measured inputs regressed on the true ones have their own coefficient
+    within 1 +- 0.02 and cross terms below 0.02 (issue 10's criterion; the geometry is exact,
+    so the figures are ~1e-3), and the levels agree to the peak-picking bias."""
+    trials = generate_dataset(
+        12, seed=2018, config=SynthConfig(tracking_noise_scale=0.0, straight_fraction=0.5)
+    )
+    for tr in trials:
+        r = steady_input_regression(tr)
+        assert r.status == "ok", r.reason
+        assert np.all(r.own_error < 0.02), (tr.trial_id, r.coef)
+        assert r.cross_max < 0.02, (tr.trial_id, r.coef)
+        assert np.all(np.abs(r.offset) < 5e-4 * IN_PLANE_AMPLITUDE), (tr.trial_id, r.offset)
 
 
 def _body_errors(tr):

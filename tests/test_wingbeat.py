@@ -135,3 +135,83 @@ def test_load_csv_names_missing_column(tmp_path):
     f.write_text("phase,stroke_deg\n0.0,1.0\n0.5,2.0\n")
     with pytest.raises(ValueError, match="deviation_deg"):
         wb.load_steady_wingbeat_csv(f)
+
+
+# --- the reference wingbeat in its own stroke plane (Sect 4.2 measures) ----------------------
+
+
+def test_stroke_plane_of_reference_matches_the_moving_window_fit():
+    # independent implementation: oidviz.kinematics' moving one-wingbeat plane fit of the
+    # reference wingbeat composed in the default frame finds the same plane and amplitude
+    from oidviz import kinematics as kin
+
+    fs, f = 7500.0, 188.7
+    ph = np.arange(3000) * f / fs
+    phi, th, al = wb.reference_wingbeat(np.mod(ph, 1.0))
+    ql, qr = (
+        kin.wing_angles_to_quat(phi, th, al, s, beta=kin.BETA_DEFAULT) for s in ("left", "right")
+    )
+    wk = kin.wing_kinematics(fs, None, ql, qr, f_wingbeat=f)
+    d = wk.defined
+    # the window integrates the path sampled at ~40 frames a wingbeat: a ripple of a few 1e-5
+    # rad about the exact plane, which averages out
+    pitch, roll = wk.left.beta[d] - kin.BETA_DEFAULT, wk.left.roll[d]
+    np.testing.assert_allclose(
+        [pitch.mean(), roll.mean()], [wb.STROKE_PLANE_PITCH, wb.STROKE_PLANE_ROLL], atol=2e-6
+    )
+    np.testing.assert_allclose(pitch, wb.STROKE_PLANE_PITCH, atol=5e-5)
+    np.testing.assert_allclose(roll, wb.STROKE_PLANE_ROLL, atol=5e-5)
+    np.testing.assert_allclose(wk.beta_d[d], 0.0, atol=1e-9)  # the mirror image: same plane
+    # peak picking: the order-4 Savitzky-Golay smoothing over a quarter wingbeat (half_strokes)
+    # biases the extremes of this non-sinusoidal stroke by ~3e-4 of the amplitude (0.02 deg)
+    tol = 5e-4 * wb.IN_PLANE_AMPLITUDE
+    np.testing.assert_allclose(wk.Phi[d], wb.IN_PLANE_AMPLITUDE, atol=tol)
+    np.testing.assert_allclose(wk.phi_off[d], wb.IN_PLANE_OFFSET, atol=tol)
+
+
+def test_reference_in_stroke_plane_is_the_same_motion():
+    # round trip: the re-expressed angles compose to the reference wingbeat's quaternions
+    from oidviz import kinematics as kin
+
+    p = np.linspace(0.0, 1.0, 257)
+    b = kin.BETA_DEFAULT
+    q_ref = kin.wing_angles_to_quat(*wb.reference_wingbeat(p), "left", beta=b)
+    g, xi, al = wb.reference_wingbeat_in_stroke_plane(p)
+    q = kin.wing_angles_to_quat(
+        g, xi, al, "left", beta=b + wb.STROKE_PLANE_PITCH, roll=wb.STROKE_PLANE_ROLL
+    )
+    np.testing.assert_allclose(np.abs(np.sum(q * q_ref, axis=-1)), 1.0, atol=1e-12)
+    # in its own plane the wingbeat has stroke-plane pitch 0 and the plane's roll (definition)
+    pitch, roll, Phi, off = wb.sect42_measures(
+        *wb.reference_wingbeat_in_stroke_plane(np.arange(2048) / 2048), roll=wb.STROKE_PLANE_ROLL
+    )
+    np.testing.assert_allclose([pitch, roll - wb.STROKE_PLANE_ROLL], 0.0, atol=1e-9)
+    np.testing.assert_allclose([Phi, off], [wb.IN_PLANE_AMPLITUDE, wb.IN_PLANE_OFFSET], atol=1e-6)
+
+
+def test_stroke_offset_alone_keeps_the_plane():
+    # analytic: at the reference amplitude a shift of the in-plane stroke is a rotation about
+    # the plane's own normal, which leaves the least-squares plane where it is
+    offs = wb.IN_PLANE_OFFSET + np.deg2rad([-30.0, -5.0, 12.0, 40.0])
+    Phi_c, off_c, pitch = wb.stroke_modulation(np.full(4, wb.IN_PLANE_AMPLITUDE), offs)
+    np.testing.assert_allclose(Phi_c, wb.IN_PLANE_AMPLITUDE, atol=1e-6)
+    np.testing.assert_allclose(off_c, offs, atol=1e-6)
+    np.testing.assert_allclose(pitch, 0.0, atol=1e-6)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    st.floats(-np.deg2rad(40.0), np.deg2rad(40.0)),
+    st.floats(-np.deg2rad(40.0), np.deg2rad(40.0)),
+)
+def test_stroke_modulation_gives_the_prescribed_measures(dPhi, doff):
+    # round trip: the composition parameters it returns give a steady wingbeat whose Sect 4.2
+    # measures (plane pitch, in-plane amplitude and offset) are the prescribed ones
+    Phi, off = wb.IN_PLANE_AMPLITUDE + dPhi, wb.IN_PLANE_OFFSET + doff
+    Phi_c, off_c, pitch = wb.stroke_modulation(Phi, off)
+    g, xi, al = wb.reference_wingbeat_in_stroke_plane(
+        np.arange(2048) / 2048, Phi=Phi_c, phi_off=off_c
+    )
+    p2, _, Phi2, off2 = wb.sect42_measures(g, xi, al, roll=wb.STROKE_PLANE_ROLL)
+    # the tables are cubic splines on a 5-deg grid of 512-phase cycles: a few 1e-5 rad
+    np.testing.assert_allclose([Phi2, off2, p2], [Phi, off, pitch], atol=5e-5)

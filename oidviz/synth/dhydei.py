@@ -7,11 +7,12 @@ Each trial mimics one of the paper's 92 tracked sequences (Sect 4.2; facts.md): 
 
 1. **Trim.** Forward speed ``u0 ~ U(150, 570) mm/s`` (the paper's 152–571 mm/s), reference body
    pitch ``theta_ref ~ N(47.5°, 1.5°)``, wingbeat frequency ``f ~ N(188.7, 5) Hz``, reference
-   inputs ``u_ref = [Phi, beta_c, phi_off]`` = the measured wingbeat's half peak-to-peak stroke,
-   the default stroke plane (+47.5° in Eq 26's beta_c sense, forward tilt positive, i.e. the
-   kinematic -47.5° of :data:`oidviz.kinematics.BETA_DEFAULT`) and the stroke mid-point
-   (:mod:`oidviz.wingbeat`, :mod:`oidviz.kinematics`), each shifted by an individual
-   ``N(0, 2°)``.
+   inputs ``u_ref = [Phi, beta_c, phi_off]`` = those of the measured wingbeat (in its -47.5°
+   frame, :data:`oidviz.kinematics.BETA_DEFAULT`) as Sect 4.2 measures them: the half
+   peak-to-peak (65.1°) and mid-point (14.6°) of the stroke within the least-squares stroke
+   plane, and that plane's angle (+35.3° in Eq 26's beta_c sense, forward tilt positive, i.e.
+   kinematic -47.5° + 12.2°; :data:`oidviz.wingbeat.IN_PLANE_AMPLITUDE` and its neighbours),
+   each shifted by an individual ``N(0, 2°)``.
 2. **Longitudinal closed loop.** The Eq 26 plant ``x' = A x + B u + g`` with
    ``x = [u, w, q, theta]`` and the fly's inputs ``u = -K_true x + n + u_ff``:
 
@@ -71,12 +72,25 @@ Each trial mimics one of the paper's 92 tracked sequences (Sect 4.2; facts.md): 
 5. **Pose.** Lab velocity ``(u0 + u)`` along the heading, sideslip across it and ``-w`` up
    (``w`` is positive down, stability axes), integrated (trapezoid) from a random start;
    ``q_body = Rz(psi) · Ry(-(theta_ref + theta)) · Rx(bank)`` (body -> lab, scalar-first).
-6. **Wings.** Phase ``∫ f dt`` (f wanders 0.5%); angles from the Fourier reference wingbeat
-   (:func:`oidviz.wingbeat.reference_wingbeat`) with the stroke modulated per Eq 1–2:
-   ``phi = phi_off + (Phi_side / STROKE_AMPLITUDE)(phi_ref - STROKE_OFFSET)`` with
-   ``Phi_{R,L} = Phi ± Phi_d``, kinematic stroke plane ``beta_{R,L} = -beta_c ± beta_d``
-   (model beta_c is Eq 26's forward-positive sense); composed into
-   wing -> body quaternions only through :func:`oidviz.kinematics.wing_angles_to_quat`.
+6. **Wings.** Phase ``∫ f dt`` (f wanders 0.5%); each frame's wing motion is the Fourier
+   reference wingbeat expressed in its own least-squares stroke plane
+   (:func:`oidviz.wingbeat.reference_wingbeat_in_stroke_plane`: in-plane stroke ``gamma``,
+   deviation ``xi``, rotation) with the in-plane stroke modulated per Eq 1–2,
+   ``gamma = phi_off' + (Phi' / IN_PLANE_AMPLITUDE)(gamma_ref - IN_PLANE_OFFSET)``, composed in
+   a frame with the plane's roll and the kinematic stroke-plane angle ``beta_{R,L} = -beta_c ±
+   beta_d`` (model beta_c is Eq 26's forward-positive sense), ``Phi_{R,L} = Phi ± Phi_d``
+   (:func:`_compose_wing`; quaternions only through
+   :func:`oidviz.kinematics.wing_angles_to_quat`). ``Phi'``, ``phi_off'`` and a pitch
+   correction of at most 2° come from :func:`oidviz.wingbeat.stroke_modulation`, so that a
+   steady wingbeat with these inputs has exactly the least-squares stroke plane ``beta``, the
+   in-plane amplitude ``Phi`` and the mid-point ``phi_off`` that the Sect 4.2 measurement
+   (:func:`oidviz.kinematics.wing_kinematics`) finds: the true inputs are the paper's
+   quantities of the stored wing motion, not the angles of the frame the reference wingbeat's
+   angles were given in (modulating in that frame would move the fitted plane by 0.17 and 0.16
+   rad per rad of Phi and phi_off). What no wingbeat can show: the true inputs vary within a
+   wingbeat (the closed loop and the manoeuvres give them content up to several hundred Hz),
+   while the wing motion shows the stroke plane over a cycle and Phi, phi_off at the
+   reversals (:mod:`oidviz.synth.validation` measures the difference).
 
 7. **In-stroke loads (option ``instroke_forces``, CLI ``--instroke-forces``).** The linear
    loop carries only stroke-averaged loads; with this option the body is also driven by the
@@ -127,7 +141,7 @@ from scipy.spatial.transform import Rotation
 
 from oidviz import __version__
 from oidviz.control import closed_loop, discretize, lqr, simulate
-from oidviz.kinematics import BETA_DEFAULT, wing_angles_to_quat
+from oidviz.kinematics import BETA_DEFAULT, quat_to_wing_angles, wing_angles_to_quat
 from oidviz.plants import drosophila_hydei
 from oidviz.synth.criteria import (
     first_escape_index,
@@ -137,7 +151,14 @@ from oidviz.synth.criteria import (
 )
 from oidviz.synth.noise import band_limited, correlated_error, raised_cosine_bump
 from oidviz.trials import GroundTruth, Trial
-from oidviz.wingbeat import STROKE_AMPLITUDE, STROKE_OFFSET, reference_wingbeat
+from oidviz.wingbeat import (
+    IN_PLANE_AMPLITUDE,
+    IN_PLANE_OFFSET,
+    STROKE_PLANE_PITCH,
+    STROKE_PLANE_ROLL,
+    reference_wingbeat_in_stroke_plane,
+    stroke_modulation,
+)
 
 __all__ = [
     "Q_TRUE",
@@ -394,9 +415,11 @@ def _simulate_attempt(rng, cfg: SynthConfig, straight: bool, loop: _Loop):
     u0 = rng.uniform(*cfg.u0_range)
     theta_ref = (BODY_PITCH_DEG + 1.5 * rng.standard_normal()) * DEG
     f_wb = WINGBEAT_HZ + 5.0 * rng.standard_normal()
-    # beta_c in Eq 26's sense (forward tilt positive) = -(kinematic stroke-plane angle).
+    # The reference wingbeat's own Phi, beta_c, phi_off as Sect 4.2 measures them (in-plane
+    # amplitude and mid-point, least-squares stroke plane); beta_c in Eq 26's sense (forward
+    # tilt positive) = -(kinematic stroke-plane angle).
     u_ref = np.array(
-        [STROKE_AMPLITUDE, -BETA_DEFAULT, STROKE_OFFSET]
+        [IN_PLANE_AMPLITUDE, -(BETA_DEFAULT + STROKE_PLANE_PITCH), IN_PLANE_OFFSET]
     ) + 2.0 * DEG * rng.standard_normal(3)
     heading0 = rng.uniform(-math.pi, math.pi)
     pos0 = np.array([rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), rng.uniform(-0.02, 0.02)])
@@ -569,7 +592,7 @@ def _pose_and_wings(rng, cfg: SynthConfig, s: dict):
     phase = rng.uniform() + np.cumsum(
         np.full(N, s["f_wb"] * dt) * (1 + 0.005 * band_limited(rng, N, fs, 2.0)[:, 0])
     )
-    phi_b, th_b, al_b = reference_wingbeat(np.mod(phase, 1.0))
+    ref = reference_wingbeat_in_stroke_plane(np.mod(phase, 1.0))
     u_abs = s["u_ref"] + s["u_true"]
     Phi, beta_c, phi_off = u_abs[:, 0], u_abs[:, 1], u_abs[:, 2]
 
@@ -591,12 +614,29 @@ def _pose_and_wings(rng, cfg: SynthConfig, s: dict):
         # kinematics measures stroke-plane angles nose-up positive: beta_kin = -beta_c.
         # (oidviz.insect.model_inputs applies the same mapping.)
         beta_s = -beta_c + sgn * s["beta_d"]
-        phi = phi_off + (Phi_s / STROKE_AMPLITUDE) * (phi_b - STROKE_OFFSET)
         e_w = err(np.asarray(TRACK_WING_DEG) * DEG, TRACK_TAU_WING_S)
-        wings[side] = wing_angles_to_quat(
-            phi + e_w[:, 0], th_b + e_w[:, 1], al_b + e_w[:, 2], side, beta=beta_s
-        )
+        wings[side] = _compose_wing(ref, Phi_s, beta_s, phi_off, side, e_w)
     return pos_obs, q_body, wings, phase
+
+
+def _compose_wing(ref, Phi, beta, phi_off, side, angle_error=None) -> np.ndarray:
+    """Wing -> body quaternions of the wingbeat whose Sect 4.2 measures are the inputs.
+
+    ``ref`` = (gamma, xi, alpha) of :func:`reference_wingbeat_in_stroke_plane` at each
+    frame's phase; ``Phi``, ``phi_off`` the in-plane amplitude and offset and ``beta`` the
+    kinematic stroke-plane angle (nose-up positive) to realise, rad, per frame. The in-plane
+    stroke is scaled and shifted per Eq 1-2 with the parameters of
+    :func:`oidviz.wingbeat.stroke_modulation` and the frame pitched so that the
+    least-squares plane sits at ``beta``. ``angle_error`` (N, 3): tracking error added to
+    the three angles before composing.
+    """
+    g_ref, xi, alpha = ref
+    Phi_c, off_c, d_pitch = stroke_modulation(Phi, phi_off)
+    gamma = off_c + (Phi_c / IN_PLANE_AMPLITUDE) * (g_ref - IN_PLANE_OFFSET)
+    if angle_error is not None:
+        gamma, xi, alpha = (gamma + angle_error[:, 0], xi + angle_error[:, 1],
+                            alpha + angle_error[:, 2])  # fmt: skip
+    return wing_angles_to_quat(gamma, xi, alpha, side, beta=beta - d_pitch, roll=STROKE_PLANE_ROLL)
 
 
 def _add_instroke(s: dict, phase: np.ndarray, loop: _Loop) -> None:
@@ -620,12 +660,17 @@ def _add_instroke(s: dict, phase: np.ndarray, loop: _Loop) -> None:
     model = QSModel()
     t, x, fs = s["t"], s["x_true"], s["fs"]
     u_abs = s["u_ref"] + s["u_true"]
-    phi_b, th_b, al_b = reference_wingbeat(np.mod(phase, 1.0))
+    ref = reference_wingbeat_in_stroke_plane(np.mod(phase, 1.0))
     Phi, beta_c, phi_off = u_abs[:, 0], u_abs[:, 1], u_abs[:, 2]
-    phi = phi_off + (Phi / STROKE_AMPLITUDE) * (phi_b - STROKE_OFFSET)
+    # the aero module's angles have no stroke-plane roll: the same (symmetric) wing motion as
+    # the stored wings, decomposed in the frame of the measured wingbeat's angles
+    q = _compose_wing(ref, Phi, -beta_c, phi_off, "left")
+    beta_frame = -beta_c - STROKE_PLANE_PITCH
+    phi, th, al = quat_to_wing_angles(q, "left", beta=beta_frame)
+    al = np.unwrap(al)
     pitch = s["theta_ref"] + x[:, 3]
     v_b, w_b = longitudinal_body_state(s["u0"] + x[:, 0], x[:, 1], x[:, 2], pitch)
-    loads = instroke_forces(t, (v_b, w_b), np.stack([phi, th_b, al_b]), beta=-beta_c, model=model)
+    loads = instroke_forces(t, (v_b, w_b), np.stack([phi, th, al]), beta=beta_frame, model=model)
     X, Z, M = longitudinal_loads(loads, pitch)
     m, Iyy = model.morphology.mass, model.morphology.I_yy
     acc = np.column_stack([X / m, Z / m, M / Iyy])
