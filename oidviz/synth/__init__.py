@@ -2,7 +2,8 @@
 
 :mod:`oidviz.synth.dhydei` -- synthetic *Drosophila hydei* trials (Eq 26 plant under a known
 LQR controller, wing kinematics, tracking noise); :mod:`oidviz.synth.criteria` -- the paper's
-straight-flight criteria on true series; :mod:`oidviz.synth.noise` -- random signals.
+straight-flight criteria on true series; :mod:`oidviz.synth.noise` -- random signals;
+:mod:`oidviz.synth.validation` -- measured against true wing inputs (the cross-talk regression).
 """
 
 from oidviz.synth.criteria import segment_is_straight, straight_windows
