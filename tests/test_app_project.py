@@ -177,9 +177,11 @@ def test_draft_equal_to_the_curated_settings_is_no_draft(tmp_path):
     assert pr.saved("t") is None and pr.saved_ids() == []
     pr.save_curated("t", curated=True, segment=None, settings=_settings((0.1, 0.2)), last=None)
     assert pr.set_draft("t", settings=_settings((0.1, 0.3)))
-    assert not pr.set_draft("t", settings=_settings((0.1, 0.2)))  # dragged back: nothing unsaved
-    assert pr.draft("t") is None
-    pr.set_draft("t", settings=_settings((0.1, 0.3)))
+    n = pr.n_writes
+    # The curated settings again (a reopen, or a drag back): nothing unsaved, nothing
+    # written, and the draft the reopen offers is kept.
+    assert not pr.set_draft("t", settings=_settings((0.1, 0.2)))
+    assert pr.n_writes == n and pr.draft("t")["settings"]["crop"] == [0.1, 0.3]
     pr.discard_draft("t")
     assert Project(tmp_path / "p.json").draft("t") is None
 
@@ -206,3 +208,17 @@ def test_version_1_file_is_read_as_records_and_drafts(tmp_path):
     pr.set_draft("b", settings=_settings((0.2, 0.35)))  # any write stores version 2
     assert json.loads(path.read_text())["version"] == 2
     assert Project(path).draft("b")["settings"]["crop"] == [0.2, 0.35]
+
+
+def test_same_settings_ignores_round_off_only():
+    import math
+
+    from oidviz.app.project import same_settings
+
+    a = {"criteria": {"pitch_tol": math.radians(12.0)}, "crop": [0.1, 0.4], "bootstrap": 0}
+    b = {"criteria": {"pitch_tol": math.radians(math.degrees(math.radians(12.0)))},
+         "crop": [0.1, 0.4], "bootstrap": 0}  # fmt: skip
+    assert same_settings(a, b)
+    assert not same_settings(a, {**b, "crop": [0.1, 0.401]})
+    assert not same_settings(a, {**b, "crop": None})
+    assert not same_settings({"x": True}, {"x": 1})

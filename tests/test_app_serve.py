@@ -90,7 +90,7 @@ def test_app_population_and_export_in_process(dataset, tmp_path):
         tids = app.store.ids
         for tid in tids:
             data = app.store.get(tid)
-            res = compute.analyze(data, compute.default_settings(data))
+            res = compute.analyze(data, compute.gui_default_settings(data))  # as the app
             app.remember_result(tid, res)
             summ = compute.result_summary(res)
             app.project.update(tid, curated=True, segment=summ["segment"], last=summ)
@@ -129,9 +129,12 @@ def test_app_population_and_export_in_process(dataset, tmp_path):
     finally:
         app.close()
     rrd = read_rrd(app.session.path)
-    assert "/population/v1/report" in rrd
-    text = " ".join(str(v) for col in rrd["/population/v1/report"].values() for v in col)
-    assert "/population/v1/Q_w" in rrd  # the bar charts of the one trial with weights
+    # Fig 15's report and bars, wherever oidviz.app.rr_log puts them under population/
+    reports = [e for e in rrd if e.startswith("/population") and e.endswith("/report")]
+    assert reports, sorted(rrd)
+    text = " ".join(str(v) for e in reports for col in rrd[e].values() for v in col)
+    bars = [e for e in rrd if e.startswith("/population") and "BarChart:values" in rrd[e]]
+    assert bars, sorted(rrd)  # the bar charts of the one trial with weights
     # the report counts every curated trial and names those without weights, with why
     assert f"{len(tids)} curated trial(s), {len(with_weights)} with Q̂/R̂" in text
     for t in set(tids) - set(with_weights):
@@ -224,7 +227,8 @@ def test_export_re_solves_warm_results_cold(tmp_path):
     try:
         tid = "dhydei-s2018-003"
         data = app.store.get(tid)
-        base = compute.default_settings(data)
+        # the direct route's approximate inverse (AnalysisSettings' default route is ml_lqr)
+        base = compute.gui_default_settings(data).replace(route="direct")
         s1, s2 = (base.replace(crop=(a, a + 0.5)) for a in (0.24, 0.241))
         cache = compute.WarmStartCache()
         compute.analyze(data, s1, warm_cache=cache)

@@ -13,7 +13,7 @@ import pytest
 pytest.importorskip("viser")  # the app extra; the worker itself imports neither
 
 from oidviz.app import compute
-from oidviz.app.worker import LatestWorker
+from oidviz.app.worker import LatestWorker, TabScheduler
 
 
 def test_latest_wins_per_channel_and_order_kept():
@@ -189,7 +189,8 @@ def test_warm_started_result_is_replaced_by_the_cold_solve(monkeypatch, tmp_path
     store = compute.TrialStore(default_dataset_path())
     tid = "dhydei-s2018-003"
     data = store.get(tid)
-    base = compute.default_settings(data)
+    # the direct route's approximate inverse (the app's default route is ml_lqr)
+    base = compute.gui_default_settings(data).replace(route="direct")
     s1, s2 = (base.replace(crop=(a, a + 0.5)) for a in (0.24, 0.241))
     cache = compute.WarmStartCache()
     r1 = compute.analyze(data, s1, warm_cache=cache)
@@ -201,22 +202,23 @@ def test_warm_started_result_is_replaced_by_the_cold_solve(monkeypatch, tmp_path
     ui = server.ClientUI.__new__(server.ClientUI)
     ui.data, ui.settings, ui.result, ui.version = data, s2, r2, 1
     ui.warm_cache = cache
-    ui.closed, ui._n_requests = False, 0
+    ui.sched = TabScheduler(lambda *a: None)
     ui._show_result = lambda *a, **k: None
+    ui._draw_saved_state = lambda: None
     ui.refresh_labels_if_changed = lambda: None
     ui.app = types.SimpleNamespace(
         session=types.SimpleNamespace(next_version=lambda t: 2),
         project=Project(tmp_path / "p.json"),
-        remember_result=lambda t, r: None,
-        update_population=lambda: [],
     )
     assert ui._job_finalise(tid, compute.settings_to_dict(s2))
     cold = compute.analyze(data, s2)  # fresh, no cache
     assert not compute.warm_started(ui.result) and ui.version == 2 and logged == ["all"]
     np.testing.assert_array_equal(ui.result.Q_hat, cold.Q_hat)
     np.testing.assert_array_equal(ui.result.R_hat, cold.R_hat)
+    # the tab's working state is a draft: never the curated record
+    assert ui.app.project.saved(tid) is None
     assert (
-        ui.app.project.trial(tid)["last"]["QR_diag_rel"]
+        ui.app.project.draft(tid)["last"]["QR_diag_rel"]
         == compute.result_summary(cold)["QR_diag_rel"]
     )
     # the next warm start is anchored on the reproducible solution
@@ -224,6 +226,103 @@ def test_warm_started_result_is_replaced_by_the_cold_solve(monkeypatch, tmp_path
     np.testing.assert_array_equal(Q, cold.inverse.Q)
     assert not ui._job_finalise(tid)  # nothing warm left to replace
     # A re-solve scheduled before a newer crop request is dropped without solving.
-    ui.result, ui._n_requests = r2, 5
+    ui.result = r2
+    for _ in range(5):
+        ui.sched.request()
     assert not ui._job_finalise(tid, compute.settings_to_dict(s2), requests=4)
     assert ui.result is r2 and logged == ["all"]
+
+
+# --- A tab's request book (TabScheduler), without a browser ---------------------------------
+
+
+class ManualTimer:
+    """A timer that fires only when the test says so."""
+
+    made: list = []
+
+    def __init__(self, seconds, fn):
+        self.seconds, self.fn, self.cancelled, self.started = seconds, fn, False, False
+        ManualTimer.made.append(self)
+
+    def start(self):
+        self.started = True
+
+    def cancel(self):
+        self.cancelled = True
+
+    def fire(self):
+        if not self.cancelled:
+            self.fn()
+
+
+def _scheduler():
+    submitted, states = [], []
+    ManualTimer.made = []
+    sched = TabScheduler(
+        lambda kind, fn, label: submitted.append((kind, fn, label)),
+        on_pending=states.append,
+        rest_s=0.6,
+        timer=ManualTimer,
+    )
+    return sched, submitted, states
+
+
+def test_scheduler_up_to_date_only_when_the_job_answered_the_newest_request():
+    sched, _, states = _scheduler()
+    assert not sched.pending
+    sched.request()  # a drag step
+    n = sched.begin()  # its job starts, reading the GUI now
+    sched.request()  # another step while the job runs
+    assert not sched.finish(n) and sched.pending  # the shown result is for older settings
+    assert states == [True, True, True]
+    m = sched.begin()  # the queued job starts: it reads the newest settings
+    assert sched.finish(m) and not sched.pending and states[-1] is False
+    assert sched.is_current(m) and not sched.is_current(n)
+    # a stale job that finishes late never turns an answered tab back to pending
+    assert sched.finish(n) and not sched.pending
+
+
+def test_scheduler_resolve_fires_after_rest_and_a_request_cancels_it():
+    sched, submitted, _ = _scheduler()
+    ran = []
+    assert sched.schedule_resolve(ran.append, "re-solve t")
+    (t1,) = ManualTimer.made
+    assert t1.seconds == 0.6 and t1.started and sched.resolve_scheduled
+    sched.request()  # a new crop before the rest ends
+    assert t1.cancelled and not sched.resolve_scheduled and sched.cancel_event.is_set()
+    t1.fire()
+    assert submitted == []  # a cancelled timer submits nothing
+    sched.schedule_resolve(ran.append, "re-solve t")
+    t2 = ManualTimer.made[-1]
+    t2.fire()
+    ((kind, fn, label),) = submitted
+    assert (kind, label) == ("final", "re-solve t") and not sched.resolve_scheduled
+    fn()
+    assert ran == [1]  # the request count when it was scheduled
+
+
+def test_scheduler_start_resolve_refuses_moot_or_closed():
+    sched, _, _ = _scheduler()
+    sched.request()
+    ev = sched.start_resolve(1)
+    assert ev is not None and not ev.is_set()
+    sched.request()  # a new request abandons the running re-solve ...
+    assert ev.is_set()
+    assert sched.start_resolve(1) is None  # ... and a re-solve for request 1 is moot
+    sched.close()
+    assert sched.start_resolve(None) is None and sched.closed
+    assert not sched.schedule_resolve(lambda n: None)  # a closed tab schedules nothing
+
+
+def test_scheduler_threads_count_every_request():
+    sched = TabScheduler(lambda *a: None)
+    threads = [
+        threading.Thread(target=lambda: [sched.request() for _ in range(200)]) for _ in range(4)
+    ]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(10)
+    assert sched.requests == 800 and sched.pending
+    assert sched.finish(sched.begin()) and not sched.pending

@@ -11,7 +11,7 @@ trial id, two separate records:
 * the **draft** (``draft``: ``settings``, ``last``, ``modified``), the working state of the
   latest analysis that was not saved (:meth:`Project.set_draft`). A draft never changes the
   curated record; saving replaces the record and drops the draft; a draft whose settings equal
-  the curated ones is no draft (nothing unsaved).
+  the curated ones is not recorded (nothing is unsaved).
 
 So a restart reopens the curated crop, and a draft can be offered, labelled as such.
 
@@ -49,7 +49,9 @@ __all__ = [
     "ProjectError",
     "Project",
     "project_path_for",
+    "is_saved",
     "remove_stale_temporaries",
+    "same_settings",
 ]
 
 PROJECT_SCHEMA = "oidviz-project"
@@ -164,6 +166,22 @@ def remove_stale_temporaries(path: str | os.PathLike, older_than_s: float = STAL
     return removed
 
 
+def same_settings(a: Any, b: Any, rel_tol: float = 1e-9, abs_tol: float = 1e-12) -> bool:
+    """True when two settings dicts are equal up to float round-off (a GUI round trip of
+    degrees ↔ radians changes the last bits); lists and dicts compare element-wise."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(same_settings(a[k], b[k], rel_tol, abs_tol) for k in a)
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return len(a) == len(b) and all(
+            same_settings(x, y, rel_tol, abs_tol) for x, y in zip(a, b, strict=True)
+        )
+    if isinstance(a, bool) or isinstance(b, bool):
+        return a is b
+    if isinstance(a, (int, float)) and isinstance(b, (int, float)):
+        return math.isclose(a, b, rel_tol=rel_tol, abs_tol=abs_tol)
+    return a == b
+
+
 def is_saved(entry: dict) -> bool:
     """True when a trial's entry holds a curated record (it was saved at least once)."""
     return entry.get("saved") is not None or "curated" in entry
@@ -260,14 +278,13 @@ class Project:
 
     def set_draft(self, trial_id: str, *, settings: dict, last: dict | None = None) -> bool:
         """Record the latest unsaved analysis of a trial as its draft; the curated record is
-        left as it is. A draft whose settings equal the curated record's is dropped (there
-        is nothing unsaved). Returns True when a draft remains."""
+        left as it is. Settings equal to the curated record's are no draft (nothing is
+        unsaved): nothing is written, and an earlier draft stays (reopening the curated crop
+        must not erase the draft it offers). Returns True when these settings are a draft."""
         json.dumps({"settings": settings, "last": last}, allow_nan=False)
         with self._lock:
             entry = self._doc["trials"].get(trial_id, {})
-            if is_saved(entry) and entry.get("settings") == settings:
-                if "draft" in entry:
-                    self._edit(trial_id, {}, drop=["draft"])
+            if is_saved(entry) and same_settings(entry.get("settings"), settings):
                 return False
             draft = {"settings": copy.deepcopy(settings), "modified": time.time()}
             if last is not None:

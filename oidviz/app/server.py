@@ -31,9 +31,10 @@ from pathlib import Path
 
 import numpy as np
 import viser
+from viser._messages import GuiSliderMark  # marks set after creation (no public setter)
 
 from oidviz.app import compute
-from oidviz.app.project import Project, project_path_for
+from oidviz.app.project import Project, is_saved, project_path_for, same_settings
 from oidviz.app.rr_log import (
     RerunSession,
     log_microquad,
@@ -43,11 +44,12 @@ from oidviz.app.rr_log import (
     log_trial_result,
 )
 from oidviz.app.scene import FlyScene
-from oidviz.app.worker import Job, LatestWorker
+from oidviz.app.worker import Job, LatestWorker, TabScheduler
 from oidviz.atomic import atomic_write_text
 from oidviz.inverse import OBJECTIVES, Cancelled, cancellable
+from oidviz.io import load_trial
 
-__all__ = ["App", "ClientUI", "trial_label"]
+__all__ = ["App", "ClientUI", "crop_marks", "run_analysis", "status_rows", "trial_label"]
 
 #: seconds a crop must rest before a warm-started result is re-solved cold
 FINALISE_S = 0.6
@@ -59,35 +61,297 @@ PLANT_LABELS = {
 }
 
 
-def trial_label(info: dict, entry: dict) -> str:
-    """One line per trial: id, speed, duration, accepted segments, last status.
+def _join(head, tail) -> str:
+    """``head — tail``, or ``head`` alone when there is no tail (no dangling dash)."""
+    head, tail = str(head or "").strip(), str(tail or "").strip()
+    return f"{head} — {tail}" if head and tail else head or tail
 
-    Measured values only: before the first analysis the speed is the trial's mean tracked
-    speed and the segment count is unknown ("? seg"); afterwards u0 is the analysed
-    segment's mean forward speed and the count is the segmentation's (never the synthetic
-    generator's ground truth).
+
+def _mm_s(v) -> str:
+    return "unknown" if v is None or not math.isfinite(v) else f"{1e3 * v:.0f} mm/s"
+
+
+def trial_label(info: dict, entry: dict, scan: dict | None = None) -> str:
+    """The picker's line for one trial, short enough to show whole when selected
+    (``✔ ● dhydei-s2018-003 · 2 seg · approximate``, 41 characters; the speeds are in the
+    trial panel once picked):
+
+    * ``✔`` curated (saved and in the population); ``●`` an unsaved draft exists;
+    * accepted segments of the latest analysis (the saved one, else the draft) with its
+      criteria; before any analysis, the start-up scan's count with the paper's criteria
+      (``… seg`` until the scan reaches the trial) -- measured, never the synthetic
+      generator's ground truth;
+    * the latest analysis's status, "not run" before one.
+
+    Parameters
+    ----------
+    info : dict
+        The trial's dataset summary (:func:`oidviz.io.read_summary`).
+    entry : dict
+        The trial's project entry (curated record and draft; empty if never edited).
+    scan : dict, optional
+        :attr:`App.scan` entry (``n_accepted``, ``status``).
     """
-    last = entry.get("last", {}) or {}
-    u0 = last.get("u0")
-    if u0 is not None and math.isfinite(u0):
-        u0s = f"u0 {1e3 * u0:.0f} mm/s"
-    else:
-        v = info.get("mean_speed_m_s")
-        u0s = "speed ?" if v is None or not math.isfinite(v) else f"mean {1e3 * v:.0f} mm/s"
+    draft = entry.get("draft") or {}
+    last = (entry.get("last") if is_saved(entry) else None) or draft.get("last") or {}
     n_acc = last.get("n_accepted")
-    status = last.get("status", "not run")
-    mark = "✔ " if entry.get("curated") else ""
-    return (
-        f"{mark}{info['trial_id']} | {u0s} | {info.get('duration_s', 0):.2f} s | "
-        f"{'?' if n_acc is None else n_acc} seg | {status}"
-    )
+    if n_acc is None and scan is not None:
+        n_acc = scan.get("n_accepted")
+    seg = f"{'…' if n_acc is None else n_acc} seg"
+    status = str(last.get("status") or "not run").replace("_", " ")
+    marks = [m for m, on in (("✔", entry.get("curated")), ("●", draft)) if on]
+    return " ".join([*marks, f"{info['trial_id']} · {seg} · {status}"])
+
+
+def describe_record(rec: dict) -> str:
+    """A curated record or a draft in a few words: crop, curated flag, when."""
+    crop = (rec.get("settings") or {}).get("crop")
+    seg = rec.get("segment")
+    if crop:
+        what = f"crop {crop[0]:.3f}–{crop[1]:.3f} s"
+    elif seg:
+        what = f"automatic segment {seg[0]:.3f}–{seg[1]:.3f} s"
+    else:
+        what = "automatic segment"
+    parts = [what]
+    if "curated" in rec:
+        parts.append("curated" if rec["curated"] else "not curated")
+    when = rec.get("saved") or rec.get("modified")
+    if when:
+        parts.append(time.strftime("%Y-%m-%d %H:%M", time.localtime(when)))
+    if rec.get("migrated"):
+        parts.append("from a version 1 file: may include later edits")
+    return ", ".join(parts)
+
+
+def _ms(t: float) -> str:
+    """Seconds rounded to 1 ms, without trailing zeros (``0.745``, ``0``)."""
+    return f"{t:.3f}".rstrip("0").rstrip(".") or "0"
+
+
+def crop_marks(
+    t_first: float, t_last: float, spans: list[tuple[float, float]], min_gap: float = 0.12
+) -> tuple[tuple[float, str | None], ...]:
+    """Marks of the crop slider: each accepted segment's start ``[0.059`` and stop
+    ``0.21]`` and the trial's ends, rounded to 1 ms.
+
+    A label closer than ``min_gap`` (a fraction of the trial) to a label already placed is
+    dropped (the mark stays), accepted segments first, so labels never overlap.
+    """
+    width = max(t_last - t_first, 1e-12)
+    wanted = []
+    for a, b in spans:
+        a, b = min(max(a, t_first), t_last), min(max(b, t_first), t_last)
+        wanted += [(a, f"[{_ms(a)}"), (b, f"{_ms(b)}]")]
+    wanted += [(t_first, _ms(t_first)), (t_last, _ms(t_last))]
+    placed: list[float] = []
+    out = []
+    for v, text in wanted:
+        free = all(abs(v - p) >= min_gap * width for p in placed)
+        out.append((round(float(v), 6), text if free else None))
+        if free:
+            placed.append(v)
+    return tuple(sorted(out, key=lambda m: m[0]))
+
+
+#: GUI number fields: label in the message, and the rule (">0", ">=0", "int>=1")
+GUI_NUMBERS = {
+    "pitch_tol_deg": ("pitch tolerance (deg)", ">0"),
+    "speed_tol_frac": ("speed tolerance (fraction)", ">0"),
+    "yaw_rate_max_deg_s": ("yaw-rate maximum (deg/s)", ">0"),
+    "min_wingbeats": ("minimum wingbeats", ">=0"),
+    "filter_periods": ("filter window (wingbeats)", ">0"),
+    "cutoff_hz": ("cutoff (Hz)", ">=0"),
+    "order": ("filter order", "int>=1"),
+}
+
+
+def gui_numbers(**values) -> dict:
+    """Check the GUI's number fields; raise ``ValueError`` in the words of the GUI
+    ("speed tolerance (fraction) must be > 0, got 0"). Returns the values as floats
+    (``order`` as int)."""
+    out = {}
+    for key, v in values.items():
+        label, rule = GUI_NUMBERS[key]
+        try:
+            x = float(v)
+        except (TypeError, ValueError):
+            raise ValueError(f"{label} must be a number, got {v!r}") from None
+        if not math.isfinite(x):
+            raise ValueError(f"{label} must be a finite number, got {v!r}")
+        if rule == ">0" and not x > 0:
+            raise ValueError(f"{label} must be > 0, got {x:g}")
+        if rule == ">=0" and x < 0:
+            raise ValueError(f"{label} must be ≥ 0, got {x:g}")
+        if rule == "int>=1":
+            if x != int(x) or x < 1:
+                raise ValueError(f"{label} must be a whole number ≥ 1, got {x:g}")
+            x = int(x)
+        out[key] = x
+    return out
+
+
+def settings_line(settings, summary: dict | None = None, f_wingbeat: float | None = None) -> str:
+    """The plant, filter, K̂ route and inverse-LQR objective an analysis used, in words."""
+    labels = {v: k for k, v in PLANT_LABELS.items()}
+    plant = labels.get(settings.plant) or f"file {Path(str(settings.plant)).name}"
+    kind = settings.filter_kind
+    if kind == "matched":
+        filt = f"matched ({settings.filter_periods:g}-wingbeat window)"
+    elif kind == "butterworth":
+        cut = settings.cutoff_hz
+        cut_s = (
+            f"{cut:g} Hz"
+            if cut
+            else ("f_wb/2" if f_wingbeat is None else f"{f_wingbeat / 2:.0f} Hz = f_wb/2")
+        )
+        filt = f"Butterworth (order {settings.filter_order}, cutoff {cut_s})"
+    else:
+        filt = "none"
+    route = settings.route
+    used = (summary or {}).get("route")
+    if used is not None and used != route:
+        route = f"{used} (asked {route}; it gave no K̂)"
+    return f"plant {plant} · filter {filt} · K̂ route {route} · objective {settings.objective}"
+
+
+def model_note(result, settings) -> str:
+    """Why an analysis has no model simulation ("measured vs model" shows only the
+    measurement), or "" when it has one."""
+    if result is None or getattr(result, "x_sim", None) is not None:
+        return ""
+    K = getattr(result, "K_hat", None)
+    if K is None:
+        status = str(getattr(result, "status", "")).replace("_", " ")
+        return f"no model: no K̂ ({status})" if status else "no model: no K̂"
+    try:
+        plant = compute.insect().resolve_plant(str(settings.plant), float(result.u0))
+        lam = np.linalg.eigvals(np.asarray(plant.A) - np.asarray(plant.B) @ np.asarray(K))
+    except Exception as exc:  # noqa: BLE001 - a note, never a failure
+        return f"no model simulation ({type(exc).__name__}: {exc})"
+    top = float(np.max(lam.real))
+    if top >= 0:
+        return (
+            f"no model simulation: A − BK̂ is unstable (largest Re λ = {top:+.3g} 1/s), so a "
+            "simulation would diverge and no fit % is given"
+        )
+    return "no model simulation"
+
+
+def status_rows(s: dict, version: int, t_an: float, t_log: float, settings, data, result):
+    """The Status panel's rows for one analysis summary ``s`` (preview or final)."""
+    status = s.get("status")
+    preview = status == "preview"
+    seg = s.get("segment")
+    crop = None if settings is None else compute.settings_crop(settings)
+    reason = s.get("reason") or ""
+    mark = "⏳" if preview else ("✅" if status == "ok" else "⚠")
+    stage = str(status or "").replace("_", " ")
+    if preview:
+        head = f"{mark} fast stages done (segment, filter, K̂, model); inverse LQR running"
+    else:
+        head = _join(f"{mark} {stage}", reason)
+    fwb = None if data is None else data.f_wingbeat
+    no_seg = f"none ({stage})"
+    note = s.get("model_note") or model_note(result, settings)
+    fit = s.get("fit_pct")
+    inv = s.get("inverse_status")
+    objective = "" if settings is None else f" (objective {settings.objective})"
+    if preview:
+        inverse = f"⏳ running{objective}"
+    elif inv is None:
+        inverse = f"not run: no K̂ ({stage})"
+    else:
+        inverse = _join(f"{inv}{objective}", s.get("inverse_reason"))
+        if s.get("warm_started"):
+            inverse += (
+                " (warm-started from the previous crop: provisional; re-solved cold when the "
+                "crop rests)"
+            )
+    rel = s.get("QR_diag_rel")
+    tid = "?" if data is None else data.trial.trial_id
+    rows = [
+        ("analysis", head),
+        ("settings used", "unknown" if settings is None else settings_line(settings, s, fwb)),
+        ("version", f"v{version} (rerun trial/{tid}/v{version})"),
+        ("segment", no_seg if seg is None else f"{seg[0]:.3f}–{seg[1]:.3f} s"),
+        ("crop", "automatic" if crop is None else f"manual {crop[0]:.3f}–{crop[1]:.3f} s"),
+        ("u0", no_seg if s.get("u0") is None else f"{1e3 * s['u0']:.0f} mm/s"),
+        ("fit % (u w q θ)", _fmt_vec(fit, "{:.1f}") if fit is not None else note or no_seg),
+        ("K̂ route", no_seg if s.get("route") is None else str(s["route"])),
+        (
+            "K̂ relative residual (Eq 8, paper's route; ≈ 0 by construction when B spans "
+            "the identified rows)",
+            _fmt_vec(s.get("gain_relative_residual"))
+            if s.get("gain_relative_residual") is not None
+            else "not computed (closed-loop route gave no K̂)"
+            if s.get("K_hat") is not None
+            else no_seg,
+        ),
+        ("inverse LQR", inverse),
+        (
+            "inverse gain error",
+            "⏳ running"
+            if preview
+            else _fmt_vec(s.get("inverse_gain_error"))
+            if s.get("inverse_gain_error") is not None
+            else "none (no inverse)",
+        ),
+        (
+            "Q̂/R̂ rel diag",
+            "⏳ running"
+            if preview
+            else _fmt_vec(rel["Q"] + rel["R"])
+            if rel
+            else f"none ({str(inv or stage).replace('_', ' ')})",
+        ),
+        ("tracking-noise share (u w q θ | Φ β_c φ_off)", _noise_share(s.get("noise_budget"))),
+        (
+            "K error vs truth",
+            _fmt_vec(s.get("K_error"))
+            if s.get("K_error") is not None
+            else "no ground truth"
+            if s.get("K_hat") is not None
+            else no_seg,
+        ),
+        ("time", f"analyse {1e3 * t_an:.0f} ms, log {1e3 * t_log:.0f} ms"),
+    ]
+    warn = s.get("crop_warning") or ""
+    if warn:
+        rows.insert(1, ("crop warning", f"⚠ {warn}"))
+    return rows
+
+
+def microquad_rows(s: dict) -> list[tuple[str, str]]:
+    """The micro-quadrotor panel's rows for a ``MicroquadCase.to_dict()`` summary."""
+    method = s.get("method") or "?"
+    deriv = s.get("derivative")
+    ident = f"{method}" + (f", {deriv} derivatives" if deriv and method != "output_error" else "")
+    err = s.get("QR_mean_error_pct")
+    return [
+        ("status", _join(s.get("status"), s.get("reason"))),
+        (
+            "settings used",
+            "plant micro-quadrotor position loop (Eq 13/14) · filter none · "
+            f"identification {ident} · K̂ route closed-loop (Eq 7) · objective max_diagonal",
+        ),
+        ("K true", _fmt_vec(s["K_true"], "{:.4f}")),
+        ("K̂", _fmt_vec(s["K_hat"], "{:.4f}")),
+        ("max K deviation", f"{s['K_max_deviation_pct']:.3g} %"),
+        ("Q/R design", _fmt_vec(s["QR_design"], "{:.4g}")),
+        ("Q̂/R̂", _fmt_vec(s["QR_hat"], "{:.4g}") if s.get("QR_hat") is not None else "none"),
+        ("mean Q/R error", "none (no Q̂/R̂)" if err is None else f"{err:.3g} %"),
+        ("inverse", _join(s.get("inverse_status"), s.get("inverse_reason"))),
+    ]
 
 
 def _noise_share(nb) -> str:
     """Share of each filtered state's / input's variance that the assumed tracking-noise
     model explains (oidviz.noise_budget), e.g. ``99% 53% 45% 71% | 5% 21% 39%``."""
-    if not nb or nb.get("status") != "ok":
-        return "—" if not nb else f"— ({nb.get('reason', 'failed')})"
+    if not nb:
+        return "not estimated"
+    if nb.get("status") != "ok":
+        return f"not estimated ({nb.get('reason', 'failed')})"
 
     def pct(v):
         return " ".join("—" if r is None else f"{100 * (1 - r):.0f}%" for r in v)
@@ -142,6 +406,7 @@ def run_analysis(session: RerunSession, data, settings, on_preview=None, warm_ca
     t_fast = float("nan")
     if preview is not None:
         psum = compute.result_summary(preview)
+        psum["model_note"] = model_note(preview, settings)
         log_trial_result(session, data, preview, psum, sdict, version, stage="fast")
         t_fast = time.perf_counter() - t0
         if on_preview is not None:
@@ -150,6 +415,7 @@ def run_analysis(session: RerunSession, data, settings, on_preview=None, warm_ca
     result = compute.analyze(data, settings, warm_cache=warm_cache)
     t2 = time.perf_counter()
     summary = compute.result_summary(result)
+    summary["model_note"] = model_note(result, settings)
     if compute.same_fast_stages(preview, result):
         log_trial_result(session, data, result, summary, sdict, version, stage="inverse")
     else:
@@ -197,7 +463,13 @@ class App:
         self._kin_logged: set[str] = set()
         self._kin_lock = threading.Lock()
         self.clients: dict[int, ClientUI] = {}
-        self.results: dict[str, object] = {}  # latest TrialResult per trial (this session)
+        # the TrialResult of each trial's curated record saved in this session (drafts are
+        # the tabs' own; the population and exports use saved results only)
+        self.results: dict[str, object] = {}
+        # accepted segments per trial with the paper's criteria, measured in the background
+        # at start (the picker shows them before any trial is visited): {id: {n_accepted, ...}}
+        self.scan: dict[str, dict] = {}
+        self.scan_done = threading.Event()
         self._mq_cache: dict[tuple, dict] = {}
         self._results_lock = threading.Lock()
         self._clients_lock = threading.Lock()
@@ -209,6 +481,8 @@ class App:
         self.server.on_client_connect(self._on_connect)
         self.server.on_client_disconnect(self._on_disconnect)
         self.closed = False
+        self._scan_refreshed = 0.0
+        self.start_scan()
 
     # -- clients -------------------------------------------------------------------------------
 
@@ -221,8 +495,7 @@ class App:
         with self._clients_lock:
             ui = self.clients.pop(client.client_id, None)
         if ui is not None:
-            ui.closed = True
-            ui.cancel_finalise()
+            ui.sched.close()
 
     def interrupt_resolves(self, requester=None) -> None:
         """Abandon the at-rest cold re-solves running for other tabs (each reschedules
@@ -230,16 +503,19 @@ class App:
         with self._clients_lock:
             uis = [ui for ui in self.clients.values() if ui is not requester]
         for ui in uis:
-            ui._final_cancel.set()
+            ui.sched.cancel_event.set()
 
     def settle_warm(self, trial_ids) -> int:
         """Re-solve cold every listed trial whose stored result is warm-started (path-
         dependent), from the settings stored with it, so exports and the population hold
-        what `oidviz analyze` reproduces. Returns how many were re-solved."""
+        what `oidviz analyze` reproduces (curated records only: drafts are not exported).
+        Returns how many were re-solved."""
         n = 0
         entries = self.project.trials()
         for tid in trial_ids:
             e = entries.get(tid) or {}
+            if not is_saved(e):
+                continue
             with self._results_lock:
                 res = self.results.get(tid)
             warm = (res is not None and compute.warm_started(res)) or (
@@ -283,18 +559,22 @@ class App:
         log_trial_kinematics(self.session, data)
 
     def remember_result(self, trial_id: str, result) -> None:
+        """Keep the result of a trial's curated record (None: forget it)."""
         with self._results_lock:
-            self.results[trial_id] = result
+            if result is None:
+                self.results.pop(trial_id, None)
+            else:
+                self.results[trial_id] = result
 
     def update_population(self, settle: bool = False) -> list[dict]:
         """Fig 15 over the curated trials, logged as a new ``population/v<k>``.
 
-        Trials analysed in this session use :func:`oidviz.insect.population_summary` on their
-        latest result; curated trials from an earlier session (no result in memory) use the
-        relative weights stored in the project file (the same ``relative_weights`` numbers).
-        With ``settle`` (on save), warm-started results are first re-solved cold
-        (:meth:`settle_warm`); during a drag the view shows the provisional ones and the
-        at-rest re-solve updates it.
+        Only curated records count, never a tab's unsaved draft: trials saved in this
+        session use :func:`oidviz.insect.population_summary` on their saved result; curated
+        trials from an earlier session (no result in memory) use the relative weights stored
+        in the project file (the same ``relative_weights`` numbers). With ``settle`` (on
+        save), warm-started results left in the file are first re-solved cold
+        (:meth:`settle_warm`).
         """
         curated = [tid for tid, e in self.project.trials().items() if e.get("curated")]
         if settle:
@@ -343,10 +623,23 @@ class App:
     def export_results(self) -> tuple[Path, Path, bytes, bytes]:
         """Write ``<dataset>.oidviz-results.{json,csv}`` beside the dataset; return paths+bytes.
 
-        Warm-started (path-dependent) results of any trial are re-solved cold first."""
-        self.settle_warm(list(self.project.trials()))
-        trials = self.project.trials()
-        doc = {"dataset": str(self.dataset), "exported": time.time(), "trials": trials}
+        The curated records (what "save curation" kept, curated or not) are exported;
+        trials with unsaved drafts only are listed under ``unsaved`` in the JSON, not as
+        results. Warm-started (path-dependent) results are re-solved cold first."""
+        self.settle_warm(self.project.saved_ids())
+        entries = self.project.trials()
+        trials = {
+            tid: {k: v for k, v in e.items() if k != "draft"}
+            for tid, e in entries.items()
+            if is_saved(e)
+        }
+        unsaved = sorted(tid for tid, e in entries.items() if e.get("draft"))
+        doc = {
+            "dataset": str(self.dataset),
+            "exported": time.time(),
+            "trials": trials,
+            "unsaved": unsaved,
+        }
         jtext = json.dumps(doc, indent=1, sort_keys=True)
         buf = io.StringIO()
         w = csv.writer(buf)
@@ -389,6 +682,50 @@ class App:
         atomic_write_text(cpath, buf.getvalue())
         return jpath, cpath, jtext.encode(), buf.getvalue().encode()
 
+    # -- the start-up scan of accepted segments (worker thread) --------------------------------
+
+    def start_scan(self) -> None:
+        """Count each trial's accepted segments with the paper's criteria, one trial per
+        worker job, so the picker shows them before any trial is visited. Each job queues the
+        next when it ends: a tab's request submitted meanwhile runs first."""
+        if self.insect_reason or not self.store.ids:
+            self.scan_done.set()
+            return
+        self.worker.submit("app/scan", lambda: self._scan_step(0), label="segment scan")
+
+    def _scan_step(self, i: int) -> None:
+        ids = self.store.ids
+        if self.closed:
+            return
+        if i < len(ids):
+            tid = ids[i]
+            try:
+                self.scan[tid] = self._scan_trial(tid)
+            except Exception as exc:  # noqa: BLE001 - the picker shows why
+                self.scan[tid] = {"n_accepted": None, "status": "failed", "reason": str(exc)}
+        last = i + 1 >= len(ids)
+        now = time.monotonic()
+        if last or now - self._scan_refreshed > 2.0:
+            self._scan_refreshed = now
+            with self._clients_lock:
+                uis = list(self.clients.values())
+            for ui in uis:
+                ui.refresh_trial_labels()
+        if last:
+            self.scan_done.set()
+        else:
+            self.worker.submit("app/scan", lambda: self._scan_step(i + 1), label="segment scan")
+
+    def _scan_trial(self, tid: str) -> dict:
+        if tid in self.store.cached_ids():
+            prep = self.store.get(tid).prepared
+        else:  # not through the store: a scan must not evict the trials the tabs use
+            prep = compute.insect().prepare_trial(load_trial(self.dataset, tid))
+        seg = getattr(prep, "default_segmentation", None)
+        if seg is None:
+            return {"n_accepted": None, "status": "failed", "reason": "no segmentation"}
+        return {"n_accepted": len(seg.accepted), "status": seg.status}
+
     # -- life cycle ----------------------------------------------------------------------------
 
     def close(self) -> None:
@@ -399,8 +736,7 @@ class App:
         with self._clients_lock:
             uis = list(self.clients.values())
         for ui in uis:
-            ui.closed = True
-            ui.cancel_finalise()
+            ui.sched.close()
         self.worker.stop()
         try:
             self.session.close()
@@ -409,7 +745,14 @@ class App:
 
 
 class ClientUI:
-    """The GUI of one browser tab (``gui_*`` handles) and its per-tab state."""
+    """The GUI of one browser tab: builds the ``gui_*`` widgets with their handlers, draws
+    results, and forwards every edit as a job to the app's worker.
+
+    The tab's request bookkeeping -- counters (is what the tab shows up to date?), the timer
+    of the at-rest cold re-solve and its cancellation -- is :attr:`sched`, a
+    :class:`~oidviz.app.worker.TabScheduler` (no viser, tested on its own); this class draws
+    what it reports. Job bodies (``_job_*``) run on the worker thread.
+    """
 
     def __init__(self, app: App, client):
         self.app = app
@@ -418,185 +761,175 @@ class ClientUI:
         self.data = None  # TrialData of the selected trial
         self.settings = None  # AnalysisSettings last applied
         self.result = None
+        self.summary: dict | None = None  # result_summary of self.result
         self.scene: FlyScene | None = None
         self.version = 0
         self._plant_file = ""
         self._crop_by_code: tuple[float, float] | None = None
+        self._crop_marks: tuple | None = None
         self._last_sdict: dict | None = None
         self._label_to_id: dict[str, str] = {}
         # This tab's last approximate inverse-LQR solutions (warm starts for crop drags);
         # per tab so that two tabs never share one, locked inside for the worker's use.
         self.warm_cache = compute.WarmStartCache()
-        self._final_timer: threading.Timer | None = None
-        self._final_cancel = threading.Event()  # set: abandon a running cold re-solve
-        self._n_requests = 0  # analysis requests so far (a re-solve for an older one is moot)
-        self.closed = False  # set when the tab disconnects or the app closes
+        self.sched = TabScheduler(self._submit, on_pending=self._draw_pending, rest_s=FINALISE_S)
         self._build()
 
-    # -- layout --------------------------------------------------------------------------------
+    @property
+    def closed(self) -> bool:
+        """True once the tab has disconnected or the app has closed."""
+        return self.sched.closed
+
+    # -- layout (handlers attached where each widget is made) -----------------------------------
 
     def _build(self) -> None:
         gui = self.client.gui
-        app = self.app
         gui.configure_theme(control_width="large")
         tabs = gui.add_tab_group()
-        trials_tab = tabs.add_tab("Trials")
-        mq_tab = tabs.add_tab("Micro-quadrotor")
-        with trials_tab:
-            links = (
-                f"[rerun viewer]({app.session.web_url})"
-                if app.session.web_url
-                else "rerun: file only"
-            )
-            self.gui_links = gui.add_markdown(
-                f"{links} · session `{app.session.path.name}` · project `{app.project.path.name}`"
-            )
-            if app.insect_reason:
-                gui.add_markdown(f"⚠ {app.insect_reason}")
-            with gui.add_folder("Trial"):
-                labels = self._trial_labels()
-                self.gui_trial = gui.add_dropdown("trial", ["(pick a trial)", *labels])
-                self.gui_trial_info = gui.add_markdown("")
-            with gui.add_folder("Segment criteria"):
-                self.gui_pitch_tol = gui.add_number(
-                    "pitch tol (deg)",
-                    compute.GUI_DEFAULTS["pitch_tol_deg"],
-                    min=0.1,
-                    max=90.0,
-                    step=0.5,
-                )
-                self.gui_speed_tol = gui.add_number(
-                    "speed tol (frac)",
-                    compute.GUI_DEFAULTS["speed_tol_frac"],
-                    min=0.005,
-                    max=1.0,
-                    step=0.005,
-                )
-                self.gui_yaw_max = gui.add_number(
-                    "yaw-rate max (deg/s)",
-                    compute.GUI_DEFAULTS["yaw_rate_max_deg_s"],
-                    min=1.0,
-                    max=20000.0,
-                    step=10.0,
-                )
-                self.gui_min_wb = gui.add_number(
-                    "min wingbeats",
-                    compute.GUI_DEFAULTS["min_wingbeats"],
-                    min=0.0,
-                    max=500.0,
-                    step=1.0,
-                )
-                self.gui_segment = gui.add_markdown("automatic segment: —")
-                with gui.add_folder("candidates", expand_by_default=False):
-                    self.gui_candidates = gui.add_markdown("—")
-            with gui.add_folder("Crop"):
-                self.gui_use_crop = gui.add_checkbox("manual crop", False)
-                self.gui_crop = gui.add_multi_slider(
-                    "crop (s)", min=0.0, max=1.0, step=0.001, initial_value=(0.0, 1.0)
-                )
-                self.gui_crop_warning = gui.add_markdown("")
-            with gui.add_folder("Filter"):
-                self.gui_filter = gui.add_dropdown(
-                    "filter",
-                    list(compute.FILTER_KINDS),
-                    initial_value=compute.GUI_DEFAULTS["filter_kind"],
-                )
-                self.gui_periods = gui.add_number(
-                    "window (wingbeats)",
-                    compute.GUI_DEFAULTS["filter_periods"],
-                    min=0.1,
-                    max=20.0,
-                    step=0.1,
-                )
-                self.gui_cutoff = gui.add_number(
-                    "cutoff (Hz; 0 = f_wb/2)",
-                    compute.GUI_DEFAULTS["cutoff_hz"],
-                    min=0.0,
-                    max=3000.0,
-                    step=1.0,
-                )
-                self.gui_order = gui.add_number(
-                    "order", compute.GUI_DEFAULTS["order"], min=1, max=10, step=1
-                )
-            with gui.add_folder("Plant and inverse LQR"):
-                self.gui_plant = gui.add_dropdown(
-                    "plant", list(PLANT_LABELS), initial_value="Eq 26 (paper)"
-                )
-                self.gui_plant_path = gui.add_text("plant file", "")
-                self.gui_plant_upload = gui.add_upload_button("upload plant file (.json/.toml)")
-                self.gui_objective = gui.add_dropdown(
-                    "objective", list(OBJECTIVES), initial_value=compute.GUI_DEFAULTS["objective"]
-                )
-                self.gui_route = gui.add_dropdown(
-                    "K̂ route", list(compute.ROUTES), initial_value=compute.ROUTES[0]
-                )
-            with gui.add_folder("Status"):
-                self.gui_status = gui.add_markdown("pick a trial")
-            with gui.add_folder("Curation"):
-                self.gui_curated = gui.add_checkbox("curated (use in population)", False)
-                self.gui_save = gui.add_button("save curation")
-                self.gui_export = gui.add_button("export results (CSV + JSON)")
-                self.gui_curation_msg = gui.add_markdown("")
-            with gui.add_folder("3D scene"):
-                self.gui_time = gui.add_slider(
-                    "time (s)", min=0.0, max=1.0, step=1 / 7500, initial_value=0.0
-                )
-                self.gui_play = gui.add_checkbox("play (slow motion)", False)
-        with mq_tab:
-            gui.add_markdown(
-                "Design Q = diag(q1..q5), R, measurement noise → recovered Q̂/R̂ (Fig 14)."
-            )
-            from oidviz.microquad import Q_DESIGN, R_DESIGN
-
-            self.gui_mq_q = [
-                gui.add_number(f"Q[{i},{i}]", float(Q_DESIGN[i, i]), min=0.0, max=1e4, step=0.1)
-                for i in range(5)
-            ]
-            self.gui_mq_r = gui.add_number("R", float(R_DESIGN[0, 0]), min=1e-3, max=1e4, step=0.1)
-            self.gui_mq_noise = gui.add_number(
-                "noise (frac of std)", 0.0, min=0.0, max=0.5, step=0.005
-            )
-            self.gui_mq_seed = gui.add_number("seed", 0, min=0, max=10_000, step=1)
-            self.gui_mq_status = gui.add_markdown("…")
-        self._wire()
+        with tabs.add_tab("Trials"):
+            self._build_trials(gui)
+        with tabs.add_tab("Micro-quadrotor"):
+            self._build_microquad(gui)
         self.submit_microquad()
 
-    def _wire(self) -> None:
-        self.gui_trial.on_update(lambda _: self.submit_pick())
-        for h in (
-            self.gui_pitch_tol,
-            self.gui_speed_tol,
-            self.gui_yaw_max,
-            self.gui_min_wb,
-            self.gui_use_crop,
-            self.gui_filter,
-            self.gui_periods,
-            self.gui_cutoff,
-            self.gui_order,
-            self.gui_plant,
-            self.gui_objective,
-            self.gui_route,
-        ):
-            h.on_update(lambda _: self.submit_analysis())
-        self.gui_plant_path.on_update(lambda _: self._on_plant_path())
-        self.gui_use_crop.on_update(lambda _: self._sync_scrubber())
-        self.gui_plant_upload.on_upload(lambda _: self._on_upload())
-        self.gui_crop.on_update(lambda _: self._on_crop())
-        self.gui_time.on_update(lambda _: self.draw_scene())
-        self.gui_play.on_update(lambda _: self._on_play())
-        self.gui_save.on_click(lambda _: self.submit_save())
-        self.gui_export.on_click(lambda _: self.submit_export())
+    def _number(self, gui, label: str, key: str, **kw):
+        """A number input starting at ``GUI_DEFAULTS[key]`` that re-analyses on change."""
+        h = gui.add_number(label, compute.GUI_DEFAULTS[key], **kw)
+        h.on_update(lambda _: self.submit_analysis())
+        return h
+
+    def _build_trials(self, gui) -> None:
+        app = self.app
+        links = (
+            f"[rerun viewer]({app.session.web_url})" if app.session.web_url else "rerun: file only"
+        )
+        self.gui_links = gui.add_markdown(
+            f"{links} · session `{app.session.path.name}` · project `{app.project.path.name}`"
+        )
+        if app.insect_reason:
+            gui.add_markdown(f"⚠ {app.insect_reason}")
+        with gui.add_folder("Trial"):
+            self.gui_trial = gui.add_dropdown(
+                "trial",
+                ["(pick a trial)", *self._trial_labels()],
+                hint="✔ curated · ● unsaved draft · accepted segments (paper's criteria until "
+                "analysed) · last status",
+            )
+            self.gui_trial.on_update(lambda _: self.submit_pick())
+            self.gui_saved_state = gui.add_markdown("")
+            self.gui_draft = gui.add_button("open the unsaved draft", visible=False)
+            self.gui_draft.on_click(lambda _: self.submit_open_draft())
+            self.gui_trial_info = gui.add_markdown("")
+        with gui.add_folder("Segment criteria"):
+            self.gui_pitch_tol = self._number(
+                gui, "pitch tol (deg)", "pitch_tol_deg", min=0.1, max=90.0, step=0.5
+            )
+            self.gui_speed_tol = self._number(
+                gui, "speed tol (frac)", "speed_tol_frac", min=0.005, max=1.0, step=0.005
+            )
+            self.gui_yaw_max = self._number(
+                gui, "yaw-rate max (deg/s)", "yaw_rate_max_deg_s", min=1.0, max=20000.0, step=10.0
+            )
+            self.gui_min_wb = self._number(
+                gui, "min wingbeats", "min_wingbeats", min=0.0, max=500.0, step=1.0
+            )
+            self.gui_segment = gui.add_markdown("automatic segment: pick a trial")
+            with gui.add_folder("candidates", expand_by_default=False):
+                self.gui_candidates = gui.add_markdown("pick a trial")
+        with gui.add_folder("Crop"):
+            self.gui_use_crop = gui.add_checkbox("manual crop", False)
+            self.gui_use_crop.on_update(lambda _: self._on_use_crop())
+            self.gui_crop = gui.add_multi_slider(
+                "crop (s)",
+                min=0.0,
+                max=1.0,
+                step=0.001,
+                initial_value=(0.0, 1.0),
+                marks=((0.0, "0"), (1.0, "1")),
+                hint="[ and ] below the slider mark the accepted segments of these criteria",
+            )
+            self.gui_crop.on_update(lambda _: self._on_crop())
+            self.gui_crop_legend = gui.add_markdown("")
+            self.gui_crop_warning = gui.add_markdown("")
+        with gui.add_folder("Filter"):
+            self.gui_filter = gui.add_dropdown(
+                "filter",
+                list(compute.FILTER_KINDS),
+                initial_value=compute.GUI_DEFAULTS["filter_kind"],
+            )
+            self.gui_filter.on_update(lambda _: self.submit_analysis())
+            self.gui_periods = self._number(
+                gui, "window (wingbeats)", "filter_periods", min=0.1, max=20.0, step=0.1
+            )
+            self.gui_cutoff = self._number(
+                gui, "cutoff (Hz; 0 = f_wb/2)", "cutoff_hz", min=0.0, max=3000.0, step=1.0
+            )
+            self.gui_order = self._number(gui, "order", "order", min=1, max=10, step=1)
+        with gui.add_folder("Plant and inverse LQR"):
+            self.gui_plant = gui.add_dropdown(
+                "plant", list(PLANT_LABELS), initial_value="Eq 26 (paper)"
+            )
+            self.gui_plant.on_update(lambda _: self.submit_analysis())
+            self.gui_plant_path = gui.add_text("plant file", "")
+            self.gui_plant_path.on_update(lambda _: self._on_plant_path())
+            self.gui_plant_upload = gui.add_upload_button("upload plant file (.json/.toml)")
+            self.gui_plant_upload.on_upload(lambda _: self._on_upload())
+            self.gui_objective = gui.add_dropdown(
+                "objective", list(OBJECTIVES), initial_value=compute.GUI_DEFAULTS["objective"]
+            )
+            self.gui_objective.on_update(lambda _: self.submit_analysis())
+            routes = list(compute.ROUTES)
+            route0 = compute.GUI_DEFAULTS.get("route", routes[0])
+            self.gui_route = gui.add_dropdown(
+                "K̂ route", routes, initial_value=route0 if route0 in routes else routes[0]
+            )
+            self.gui_route.on_update(lambda _: self.submit_analysis())
+        with gui.add_folder("Status"):
+            self.gui_state = gui.add_markdown("")
+            self.gui_status = gui.add_markdown("pick a trial")
+        with gui.add_folder("Curation"):
+            self.gui_curated = gui.add_checkbox("curated (use in population)", False)
+            self.gui_curated.on_update(lambda _: self._draw_saved_state())
+            self.gui_save = gui.add_button("save curation")
+            self.gui_save.on_click(lambda _: self.submit_save())
+            self.gui_export = gui.add_button("export results (CSV + JSON)")
+            self.gui_export.on_click(lambda _: self.submit_export())
+            self.gui_curation_msg = gui.add_markdown("")
+        with gui.add_folder("3D scene"):
+            self.gui_time = gui.add_slider(
+                "time (s)", min=0.0, max=1.0, step=1 / 7500, initial_value=0.0
+            )
+            self.gui_time.on_update(lambda _: self.draw_scene())
+            self.gui_play = gui.add_checkbox("play (slow motion)", False)
+            self.gui_play.on_update(lambda _: self._on_play())
+
+    def _build_microquad(self, gui) -> None:
+        from oidviz.microquad import Q_DESIGN, R_DESIGN
+
+        gui.add_markdown("Design Q = diag(q1..q5), R, measurement noise → recovered Q̂/R̂ (Fig 14).")
+        self.gui_mq_q = [
+            gui.add_number(f"Q[{i},{i}]", float(Q_DESIGN[i, i]), min=0.0, max=1e4, step=0.1)
+            for i in range(5)
+        ]
+        self.gui_mq_r = gui.add_number("R", float(R_DESIGN[0, 0]), min=1e-3, max=1e4, step=0.1)
+        self.gui_mq_noise = gui.add_number("noise (frac of std)", 0.0, min=0.0, max=0.5, step=0.005)
+        self.gui_mq_seed = gui.add_number("seed", 0, min=0, max=10_000, step=1)
         for h in (*self.gui_mq_q, self.gui_mq_r, self.gui_mq_noise, self.gui_mq_seed):
             h.on_update(lambda _: self.submit_microquad())
+        self.gui_mq_status = gui.add_markdown("…")
+
+    # -- the trial picker ------------------------------------------------------------------------
 
     def _trial_labels(self) -> list[str]:
         entries = self.app.project.trials()
         labels = []
-        self._label_to_id = {}
+        mapping = {}
         for info in self.app.store.summary:
-            lab = trial_label(info, entries.get(info["trial_id"], {}))
+            tid = info["trial_id"]
+            lab = trial_label(info, entries.get(tid, {}), self.app.scan.get(tid))
             labels.append(lab)
-            self._label_to_id[lab] = info["trial_id"]
+            mapping[lab] = tid
+        self._label_to_id = mapping
         return labels
 
     def refresh_trial_labels(self) -> None:
@@ -610,19 +943,21 @@ class ClientUI:
 
     def refresh_labels_if_changed(self) -> None:
         """Refresh the picker after an analysis of this tab's trial, only when its summary
-        line changed (u0, accepted segments, status): a crop drag neither resends the
+        line changed (accepted segments, status, draft mark): a crop drag neither resends the
         options nor rebuilds all the lines each step."""
         if self.data is None:
             return
         tid = self.data.trial.trial_id
-        line = trial_label(self.app.store.info(tid), self.app.project.trial(tid))
+        line = trial_label(
+            self.app.store.info(tid), self.app.project.trial(tid), self.app.scan.get(tid)
+        )
         if line not in self.gui_trial.options:
             self.refresh_trial_labels()
 
     def selected_trial_id(self) -> str | None:
         return self._label_to_id.get(self.gui_trial.value)
 
-    # -- messages ------------------------------------------------------------------------------
+    # -- drawing ---------------------------------------------------------------------------------
 
     def show_error(self, msg: str) -> None:
         self.gui_status.content = f"❌ **error**: {msg}"
@@ -631,7 +966,93 @@ class ClientUI:
         except Exception:  # noqa: BLE001 - notifications are a convenience
             pass
 
-    # -- jobs (submitted from viser threads, run on the worker) ---------------------------------
+    def _draw_pending(self, pending: bool) -> None:
+        """Whether the status shown answers the latest request (from :attr:`sched`)."""
+        h = getattr(self, "gui_state", None)
+        if h is None:
+            return
+        if pending:
+            h.content = "⏳ **computing…** (the status below may be for earlier settings)"
+        elif self.data is not None:
+            h.content = "✔ **up to date**: the status below is for the settings shown"
+
+    def _draw_saved_state(self) -> None:
+        """ "saved" or "unsaved changes" for this tab's trial, against its curated record."""
+        if self.data is None:
+            self.gui_saved_state.content = ""
+            return
+        saved = self.app.project.saved(self.data.trial.trial_id)
+        cur = None if self.settings is None else compute.settings_to_dict(self.settings)
+        curated = bool(self.gui_curated.value)
+        if saved is None:
+            text = "● **unsaved**: nothing saved for this trial yet (save curation keeps it)"
+        elif same_settings(saved.get("settings"), cur) and bool(saved.get("curated")) == curated:
+            text = f"✔ **saved**: {describe_record(saved)}"
+        else:
+            text = f"● **unsaved changes** (saved: {describe_record(saved)})"
+        self.gui_saved_state.content = text
+
+    def _draw_draft_offer(self, saved: dict | None, draft: dict | None) -> None:
+        """Offer an unsaved draft that differs from the curated record, labelled as such."""
+        if draft and not same_settings(draft.get("settings"), (saved or {}).get("settings")):
+            crop = (draft.get("settings") or {}).get("crop")
+            what = "automatic segment" if not crop else f"crop {crop[0]:.3f}–{crop[1]:.3f} s"
+            self.gui_draft.label = f"open unsaved draft: {what}"
+            self.gui_draft.visible = True
+        else:
+            self.gui_draft.visible = False
+
+    def _draw_crop_marks(self, segmentation) -> None:
+        """The slider's ends and the accepted segments as marks, rounded to 1 ms."""
+        if self.data is None:
+            return
+        t = self.data.trial.t
+        spans = (
+            []
+            if segmentation is None
+            else [(float(c.t_start), float(c.t_stop)) for c in segmentation.accepted]
+        )
+        marks = crop_marks(float(t[0]), float(t[-1]), spans)
+        if marks != self._crop_marks:
+            self._crop_marks = marks
+            self.gui_crop._marks = tuple(GuiSliderMark(value=v, label=lab) for v, lab in marks)
+        self.gui_crop_legend.content = (
+            "accepted ([ ] on the slider): " + ", ".join(f"{a:.3f}–{b:.3f} s" for a, b in spans)
+            if spans
+            else ("no accepted segment with these criteria" if segmentation is not None else "")
+        )
+
+    def _show_result(self, s: dict, version: int, t_an: float, t_log: float, settings) -> None:
+        self.gui_segment.content, self.gui_candidates.content = self._segmentation_text()
+        self._draw_crop_marks(None if self.result is None else self.result.segmentation)
+        warn = s.get("crop_warning") or ""
+        self.gui_crop_warning.content = f"⚠ **{warn}**" if warn else ""
+        self.gui_status.content = _md_table(
+            status_rows(s, version, t_an, t_log, settings, self.data, self.result)
+        )
+
+    def _segmentation_text(self) -> tuple[str, str]:
+        """The automatically found segment (longest accepted) and every candidate's fate."""
+        segm = None if self.result is None else self.result.segmentation
+        if segm is None:
+            reason = "" if self.result is None else f" ({self.result.reason})"
+            return f"automatic segment: not computed{reason}", "not computed"
+        best = segm.longest
+        head = (
+            "automatic segment: **none**"
+            if best is None
+            else f"automatic segment: **{best.t_start:.3f}–{best.t_stop:.3f} s** "
+            f"({best.n_wingbeats:.0f} wingbeats)"
+        )
+        n_acc = len(segm.accepted)
+        head += f"; {n_acc} of {len(segm.candidates)} candidate(s) accepted"
+        lines = [f"u0 {1e3 * segm.u0:.0f} mm/s; {_join(segm.status, segm.reason)}"]
+        for c in segm.candidates:
+            mark = "✔" if c.accepted else "✘"
+            lines.append(f"{mark} {c.t_start:.3f}–{c.t_stop:.3f} s: {c.reason}")
+        return head, "  \n".join(lines)
+
+    # -- requests (viser threads: count, draw, forward to the worker) ----------------------------
 
     def _submit(self, kind: str, fn, label: str, **meta) -> None:
         self.app.worker.submit(f"c{self.cid}/{kind}", fn, label=label, ui=self, **meta)
@@ -640,44 +1061,23 @@ class ClientUI:
         tid = self.selected_trial_id()
         if tid is None or (self.data is not None and self.data.trial.trial_id == tid):
             return
+        self.sched.request()
         self.gui_status.content = f"⏳ loading {tid} …"
         self._submit("trial", lambda: self._job_pick(tid), f"load {tid}", trial_id=tid)
 
     def submit_analysis(self) -> None:
         if self.data is None:
             return
-        self._n_requests += 1
-        self.cancel_finalise()
+        self.sched.request()
         self.app.interrupt_resolves(self)  # other tabs' at-rest re-solves reschedule themselves
         tid = self.data.trial.trial_id
         self._submit("analysis", lambda: self._job_analyze(tid), f"analyse {tid}", trial_id=tid)
 
-    def cancel_finalise(self) -> None:
-        """Drop a scheduled cold re-solve and abandon a running one (a new crop came)."""
-        self._final_cancel.set()
-        t, self._final_timer = self._final_timer, None
-        if t is not None:
-            t.cancel()
-
     def _schedule_finalise(self, tid: str, sdict: dict) -> None:
         """After a warm-started result: re-solve cold once the crop has rested FINALISE_S."""
-        self.cancel_finalise()
-        if self.closed:
-            return
-        n = self._n_requests
-
-        def fire():
-            self._submit(
-                "final",
-                lambda: self._job_finalise(tid, sdict, requests=n),
-                f"re-solve {tid}",
-                trial_id=tid,
-            )
-
-        t = threading.Timer(FINALISE_S, fire)
-        t.daemon = True
-        self._final_timer = t
-        t.start()
+        self.sched.schedule_resolve(
+            lambda n: self._job_finalise(tid, sdict, requests=n), f"re-solve {tid}"
+        )
 
     def submit_save(self) -> None:
         if self.data is None:
@@ -687,6 +1087,12 @@ class ClientUI:
         curated = bool(self.gui_curated.value)
         self._submit("save", lambda: self._job_save(tid, curated), f"save {tid}", trial_id=tid)
 
+    def submit_open_draft(self) -> None:
+        if self.data is None:
+            return
+        tid = self.data.trial.trial_id
+        self._submit("draft", lambda: self._job_open_draft(tid), f"open draft {tid}", trial_id=tid)
+
     def submit_export(self) -> None:
         self._submit("export", self._job_export, "export")
 
@@ -694,44 +1100,70 @@ class ClientUI:
         self.gui_mq_status.content = "⏳ running …"
         self._submit("microquad", self._job_microquad, "micro-quadrotor")
 
-    # -- job bodies ----------------------------------------------------------------------------
+    def _on_use_crop(self) -> None:
+        self._sync_scrubber()
+        self.submit_analysis()
+
+    def _on_crop(self) -> None:
+        # A programmatic set also fires on_update; only a user's drag switches manual crop on.
+        value = tuple(float(v) for v in self.gui_crop.value)
+        by_code = self._crop_by_code
+        moved = by_code is None or not np.allclose(value, by_code, rtol=0.0, atol=1e-9)
+        if moved and not self.gui_use_crop.value:
+            self.gui_use_crop.value = True  # fires _on_use_crop itself
+            return
+        self._sync_scrubber()
+        self.submit_analysis()
+
+    # -- job bodies (worker thread) ------------------------------------------------------------
 
     def _job_pick(self, tid: str) -> None:
+        n = self.sched.begin()
+        try:
+            self._pick(tid)
+        except BaseException:
+            self.sched.finish(n)  # the error shown is the answer
+            raise
+        self._job_analyze(tid)
+
+    def _pick(self, tid: str) -> None:
         t0 = time.perf_counter()
         data = self.app.store.get(tid)
         self.app.ensure_kinematics_logged(data)
         self.data = data
+        self.result = self.summary = None
         tr = data.trial
         t_first, t_last = float(tr.t[0]), float(tr.t[-1])
-        entry = self.app.project.trial(tid)
+        saved = self.app.project.saved(tid) or {}
+        draft = self.app.project.draft(tid)
         info = self.app.store.info(tid)
         self.gui_trial_info.content = _md_table(
             [
-                ("frames", f"{tr.n_frames} at {tr.frame_rate:.0f} Hz"),
+                ("frames", f"{tr.n_frames} at {tr.frame_rate:.0f} Hz ({t_last - t_first:.3f} s)"),
                 ("wingbeat", f"{data.f_wingbeat:.1f} Hz"),
-                ("notes", info.get("notes", "")),
+                ("mean tracked speed", _mm_s(info.get("mean_speed_m_s"))),
+                ("notes", info.get("notes") or "none"),
                 ("load", f"{time.perf_counter() - t0:.2f} s"),
             ]
         )
-        # Restore this trial's saved settings (or defaults) into this tab's GUI.
-        sdict = entry.get("settings")
+        # Reopen the trial's curated record (or the tab's current settings with an automatic
+        # segment): never an unsaved draft, which is only offered.
         crop = None
         self.settings = None
-        if sdict is not None and not self.app.insect_reason:
+        if saved.get("settings") is not None and not self.app.insect_reason:
             try:
-                s = compute.settings_from_dict(sdict)
+                s = compute.settings_from_dict(saved["settings"])
                 self._settings_to_gui(s)
                 self.settings = s
                 crop = compute.settings_crop(s)
             except Exception as exc:  # noqa: BLE001 - a bad stored entry must not stop the app
-                self.show_error(f"stored settings of {tid} ignored: {exc}")
-        seg = entry.get("segment")
-        lo, hi = crop or seg or (t_first, t_last)
-        self.gui_crop.min, self.gui_crop.max = t_first, t_last
-        self._crop_by_code = (round(max(lo, t_first), 3), round(min(hi, t_last), 3))
-        self.gui_crop.value = self._crop_by_code
-        self.gui_use_crop.value = crop is not None
-        self.gui_curated.value = bool(entry.get("curated", False))
+                self.show_error(f"saved settings of {tid} ignored: {exc}")
+        self._set_crop(crop or saved.get("segment"), manual=crop is not None)
+        self.gui_curated.value = bool(saved.get("curated", False))
+        self._crop_marks = None
+        self._draw_crop_marks(None)
+        self._draw_draft_offer(saved, draft)
+        self._draw_saved_state()
         self.gui_time.min, self.gui_time.max = t_first, t_last
         self.gui_time.step = 1.0 / tr.frame_rate
         if self.scene is not None:
@@ -747,7 +1179,17 @@ class ClientUI:
         self.draw_scene()
         self.version = 0
         self._last_sdict = None
-        self._job_analyze(tid)
+
+    def _set_crop(self, crop, manual: bool) -> None:
+        """Put ``crop`` (or the whole trial) on the slider as a code set, exactly (no
+        rounding: a reopened crop is the saved one), and set the manual-crop box."""
+        t = self.data.trial.t
+        t_first, t_last = float(t[0]), float(t[-1])
+        lo, hi = crop or (t_first, t_last)
+        self.gui_crop.min, self.gui_crop.max = t_first, t_last
+        self._crop_by_code = (max(float(lo), t_first), min(float(hi), t_last))
+        self.gui_crop.value = self._crop_by_code
+        self.gui_use_crop.value = manual
 
     def _settings_to_gui(self, s) -> None:
         g = compute.gui_values(s)
@@ -771,7 +1213,8 @@ class ClientUI:
             self.gui_route.value = g["route"]
 
     def _gui_settings(self, data):
-        """The settings the GUI shows now (raises ValueError naming the field)."""
+        """The settings the GUI shows now (raises ValueError naming the field as the GUI
+        labels it, e.g. "speed tolerance must be > 0")."""
         base = self.settings if self.settings is not None else compute.default_settings(data)
         plant = PLANT_LABELS[self.gui_plant.value]
         if plant == "file":
@@ -779,65 +1222,82 @@ class ClientUI:
             if not plant:
                 raise ValueError("plant: choose a plant file (path or upload)")
         crop = tuple(self.gui_crop.value) if self.gui_use_crop.value else None
+        values = gui_numbers(
+            pitch_tol_deg=self.gui_pitch_tol.value,
+            speed_tol_frac=self.gui_speed_tol.value,
+            yaw_rate_max_deg_s=self.gui_yaw_max.value,
+            min_wingbeats=self.gui_min_wb.value,
+            filter_periods=self.gui_periods.value,
+            cutoff_hz=self.gui_cutoff.value,
+            order=self.gui_order.value,
+        )
+        nyquist = float(data.trial.frame_rate) / 2
+        if self.gui_filter.value == "butterworth" and values["cutoff_hz"] >= nyquist:
+            raise ValueError(
+                f"cutoff must be below the Nyquist frequency ({nyquist:.0f} Hz), "
+                f"got {values['cutoff_hz']:g} Hz"
+            )
         return compute.make_settings(
             base,
             data,
-            pitch_tol_deg=float(self.gui_pitch_tol.value),
-            speed_tol_frac=float(self.gui_speed_tol.value),
-            yaw_rate_max_deg_s=float(self.gui_yaw_max.value),
-            min_wingbeats=float(self.gui_min_wb.value),
             crop=crop,
             filter_kind=self.gui_filter.value,
-            filter_periods=float(self.gui_periods.value),
-            cutoff_hz=float(self.gui_cutoff.value),
-            order=int(self.gui_order.value),
             plant=plant,
             objective=self.gui_objective.value,
             route=self.gui_route.value,
+            **values,
         )
 
     def _job_analyze(self, tid: str) -> None:
+        n = self.sched.begin()
+        answered = True  # an exception is answered by the error it shows
+        try:
+            answered = self._analyze(tid)
+        finally:
+            if answered:
+                self.sched.finish(n)
+
+    def _analyze(self, tid: str) -> bool:
+        """Analyse the GUI's settings; False when a newer pick replaced the trial."""
         data = self.data
         if data is None or data.trial.trial_id != tid:
-            return  # a newer pick replaced this trial
+            return False
         if self.app.insect_reason:
             self.gui_status.content = f"⚠ {self.app.insect_reason}; kinematics are logged to rerun"
-            return
+            return True
         try:
             settings = self._gui_settings(data)
         except ValueError as exc:
             self.show_error(str(exc))
-            return
+            return True
         sdict = compute.settings_to_dict(settings)
         if sdict == self._last_sdict:
             # nothing changed (e.g. a programmatic GUI update echoed back); the request did
             # cancel a pending re-solve, so schedule it again if it is still needed
             if self.result is not None and compute.warm_started(self.result):
                 self._schedule_finalise(tid, sdict)
-            return
+            return True
         self._last_sdict = sdict
-        crop = compute.settings_crop(settings)
 
         def on_preview(preview, psum, version, t_fast):
-            self.result = preview
-            self._show_result(psum, version, t_fast, 0.0, crop)
+            self.result, self.summary = preview, psum
+            self._show_result(psum, version, t_fast, 0.0, settings)
 
         version, result, summary, times = run_analysis(
             self.app.session, data, settings, on_preview=on_preview, warm_cache=self.warm_cache
         )
-        self.settings, self.result, self.version = settings, result, version
+        self.settings, self.result, self.summary, self.version = settings, result, summary, version
         if settings.crop is None and result.segment is not None:
             # Show the automatic segment on the crop slider (a code set: not a manual crop).
-            self._crop_by_code = tuple(round(float(v), 3) for v in result.segment)
+            self._crop_by_code = tuple(float(v) for v in result.segment)
             self.gui_crop.value = self._crop_by_code
-        self._show_result(summary, version, times["analyze_s"], times["log_s"], crop)
-        self.app.remember_result(tid, result)
-        self.app.project.update(tid, settings=sdict, last=summary)
-        if self.app.project.trial(tid).get("curated"):
-            self.app.update_population()
+        self._show_result(summary, version, times["analyze_s"], times["log_s"], settings)
+        self.app.project.set_draft(tid, settings=sdict, last=summary)
+        self._draw_saved_state()
         self.refresh_labels_if_changed()
         if compute.warm_started(result):
             self._schedule_finalise(tid, sdict)
+        return True
 
     def _job_finalise(
         self, tid: str, sdict: dict | None = None, interruptible=True, requests: int | None = None
@@ -848,24 +1308,24 @@ class ClientUI:
         the cold solve is what ``oidviz analyze`` computes for these settings, so it is what
         is shown at rest, saved, exported and used as the next warm start. Returns whether it
         re-solved. Skipped when the trial or the settings have changed meanwhile; when
-        ``interruptible`` (the at-rest re-solve), a new crop abandons it within one residual
-        evaluation (:func:`oidviz.inverse.cancellable`), so it never delays a drag; save and
-        export run it to the end.
+        ``interruptible`` (the at-rest re-solve), a new request abandons it within one
+        residual evaluation (:func:`oidviz.inverse.cancellable`), so it never delays a drag,
+        and it is dropped when a request came after ``requests``; save and export run it to
+        the end.
         """
         data, res, settings = self.data, self.result, self.settings
-        if self.closed and interruptible:
-            return False
         if data is None or res is None or settings is None or data.trial.trial_id != tid:
             return False
         sd = compute.settings_to_dict(settings)
         if (sdict is not None and sd != sdict) or not compute.warm_started(res):
             return False
         t0 = time.perf_counter()
-        ev = threading.Event()
         if interruptible:
-            self._final_cancel = ev
-            if requests is not None and requests != self._n_requests:
-                return False  # a newer crop is queued: its analysis comes first
+            ev = self.sched.start_resolve(requests)
+            if ev is None:
+                return False  # closed, or a newer request is queued: its analysis comes first
+        else:
+            ev = threading.Event()
         try:
             with cancellable(ev):
                 result = compute.analyze(data, settings)  # cold: no warm start
@@ -876,116 +1336,78 @@ class ClientUI:
             return False
         t1 = time.perf_counter()
         summary = compute.result_summary(result)
+        summary["model_note"] = model_note(result, settings)
         version = self.app.session.next_version(tid)
         log_trial_result(self.app.session, data, result, summary, sd, version, stage="all")
         t2 = time.perf_counter()
         if self.data is not data or self.settings is not settings:
             return False  # superseded while solving: the newer analysis has been shown
-        self.result, self.version = result, version
+        self.result, self.summary, self.version = result, summary, version
         self.warm_cache.update(compute.WarmStartCache.key(tid, settings), result)
-        self._show_result(summary, version, t1 - t0, t2 - t1, compute.settings_crop(settings))
-        self.app.remember_result(tid, result)
-        self.app.project.update(tid, settings=sd, last=summary)
-        if self.app.project.trial(tid).get("curated"):
-            self.app.update_population()
+        self._show_result(summary, version, t1 - t0, t2 - t1, settings)
+        self.app.project.set_draft(tid, settings=sd, last=summary)
+        self._draw_saved_state()
         self.refresh_labels_if_changed()
         return True
 
-    def _show_result(self, s: dict, version: int, t_an: float, t_log: float, crop=None) -> None:
-        seg = s.get("segment")
-        self.gui_segment.content, self.gui_candidates.content = self._segmentation_text()
-        warn = s.get("crop_warning") or ""
-        self.gui_crop_warning.content = f"⚠ **{warn}**" if warn else ""
-        ok = "✅" if s.get("status") == "ok" else "⚠"
-        rows = [
-            ("analysis", f"{ok} {s.get('status')} — {s.get('reason') or ''}"),
-            ("version", f"v{version} (rerun trial/{self.data.trial.trial_id}/v{version})"),
-            ("segment", "—" if seg is None else f"{seg[0]:.3f}–{seg[1]:.3f} s"),
-            ("crop", "automatic" if crop is None else f"manual {crop[0]:.3f}–{crop[1]:.3f} s"),
-            ("u0", "—" if s.get("u0") is None else f"{1e3 * s['u0']:.0f} mm/s"),
-            ("fit % (u w q θ)", _fmt_vec(s.get("fit_pct"), "{:.1f}")),
-            ("K̂ route", "—" if s.get("route") is None else str(s["route"])),
-            (
-                "K̂ relative residual (Eq 8, paper's route; ≈ 0 by construction when B spans "
-                "the identified rows)",
-                _fmt_vec(s.get("gain_relative_residual")),
-            ),
-            (
-                "inverse LQR",
-                f"{s.get('inverse_status')} — {s.get('inverse_reason') or ''}"
-                + (
-                    " (warm-started from the previous crop: provisional; re-solved cold when "
-                    "the crop rests)"
-                    if s.get("warm_started")
-                    else ""
-                ),
-            ),
-            ("inverse gain error", _fmt_vec(s.get("inverse_gain_error"))),
-            (
-                "Q̂/R̂ rel diag",
-                "—"
-                if not s.get("QR_diag_rel")
-                else _fmt_vec(s["QR_diag_rel"]["Q"] + s["QR_diag_rel"]["R"]),
-            ),
-            ("tracking-noise share (u w q θ | Φ β_c φ_off)", _noise_share(s.get("noise_budget"))),
-            ("K error vs truth", _fmt_vec(s.get("K_error"))),
-            ("time", f"analyse {1e3 * t_an:.0f} ms, log {1e3 * t_log:.0f} ms"),
-        ]
-        if warn:
-            rows.insert(1, ("crop warning", f"⚠ {warn}"))
-        self.gui_status.content = _md_table(rows)
-
-    def _segmentation_text(self) -> tuple[str, str]:
-        """The automatically found segment (longest accepted) and every candidate's fate."""
-        segm = None if self.result is None else self.result.segmentation
-        if segm is None:
-            return "automatic segment: —", "—"
-        best = segm.longest
-        head = (
-            "automatic segment: **none**"
-            if best is None
-            else f"automatic segment: **{best.t_start:.3f}–{best.t_stop:.3f} s** "
-            f"({best.n_wingbeats:.0f} wingbeats)"
-        )
-        n_acc = len(segm.accepted)
-        head += f"; {n_acc} of {len(segm.candidates)} candidate(s) accepted"
-        lines = [f"u0 {1e3 * segm.u0:.0f} mm/s; {segm.status}: {segm.reason}"]
-        for c in segm.candidates:
-            mark = "✔" if c.accepted else "✘"
-            lines.append(f"{mark} {c.t_start:.3f}–{c.t_stop:.3f} s: {c.reason}")
-        return head, "  \n".join(lines)
-
     def _job_save(self, tid: str, curated: bool) -> None:
-        self.cancel_finalise()
+        if self.data is None or self.data.trial.trial_id != tid:
+            self.gui_curation_msg.content = f"not saved: the tab left {tid} before saving"
+            return
+        self.sched.cancel_resolve()
         # save what `oidviz analyze` reproduces, never a warm start
         self._job_finalise(tid, interruptible=False)
-        seg = None
-        if (
-            self.result is not None
-            and self.result.trial_id == tid
-            and self.result.segment is not None
-        ):
-            seg = [float(v) for v in self.result.segment]
+        res = self.result if self.result is not None and self.result.trial_id == tid else None
+        seg = None if res is None or res.segment is None else [float(v) for v in res.segment]
         sdict = None if self.settings is None else compute.settings_to_dict(self.settings)
-        fields = {"curated": curated, "segment": seg}
-        if sdict is not None:
-            fields["settings"] = sdict
-        self.app.project.update(tid, **fields)
+        summary = None if res is None else (self.summary or compute.result_summary(res))
+        self.app.project.save_curated(
+            tid, curated=curated, segment=seg, settings=sdict, last=summary
+        )
+        self.app.remember_result(tid, res)
         rows = self.app.update_population(settle=True)
         self.gui_curation_msg.content = (
             f"saved {tid} ({'curated' if curated else 'not curated'}) "
             f"to `{self.app.project.path.name}`; "
             f"population: {len(rows)} trial(s)"
         )
-        for ui in list(self.app.clients.values()):
+        self.gui_draft.visible = False
+        with self.app._clients_lock:
+            uis = list(self.app.clients.values())
+        for ui in uis:
             ui.refresh_trial_labels()
+            ui._draw_saved_state()
+
+    def _job_open_draft(self, tid: str) -> None:
+        draft = self.app.project.draft(tid)
+        if draft is None or self.data is None or self.data.trial.trial_id != tid:
+            self.gui_curation_msg.content = f"no unsaved draft of {tid} to open"
+            self.gui_draft.visible = False
+            return
+        try:
+            s = compute.settings_from_dict(draft["settings"])
+        except Exception as exc:  # noqa: BLE001 - a bad stored draft must not stop the app
+            self.show_error(f"unsaved draft of {tid} ignored: {exc}")
+            return
+        self._settings_to_gui(s)
+        self._set_crop(compute.settings_crop(s), manual=compute.settings_crop(s) is not None)
+        self.gui_draft.visible = False
+        self.gui_curation_msg.content = (
+            f"opened the unsaved draft of {tid}; save curation to keep it"
+        )
+        self.submit_analysis()
 
     def _job_export(self) -> None:
         if self.data is not None:
-            self.cancel_finalise()
+            self.sched.cancel_resolve()
             self._job_finalise(self.data.trial.trial_id, interruptible=False)
         jpath, cpath, jbytes, cbytes = self.app.export_results()
-        self.gui_curation_msg.content = f"exported `{jpath.name}` and `{cpath.name}`"
+        unsaved = json.loads(jbytes).get("unsaved") or []
+        self.gui_curation_msg.content = f"exported `{jpath.name}` and `{cpath.name}`" + (
+            f" (saved curation only; not exported, unsaved: {', '.join(unsaved)})"
+            if unsaved
+            else ""
+        )
         self.client.send_file_download(cpath.name, cbytes)
         self.client.send_file_download(jpath.name, jbytes)
 
@@ -997,31 +1419,9 @@ class ClientUI:
             float(self.gui_mq_noise.value),
             int(self.gui_mq_seed.value),
         )
-        rows = [
-            ("status", f"{s['status']} — {s.get('reason') or ''}"),
-            ("K true", _fmt_vec(s["K_true"], "{:.4f}")),
-            ("K̂", _fmt_vec(s["K_hat"], "{:.4f}")),
-            ("max K deviation", f"{s['K_max_deviation_pct']:.3g} %"),
-            ("Q/R design", _fmt_vec(s["QR_design"], "{:.4g}")),
-            ("Q̂/R̂", _fmt_vec(s["QR_hat"], "{:.4g}")),
-            (
-                "mean Q/R error",
-                "—" if s["QR_mean_error_pct"] is None else f"{s['QR_mean_error_pct']:.3g} %",
-            ),
-            ("inverse", f"{s['inverse_status']} — {s.get('inverse_reason') or ''}"),
-        ]
-        self.gui_mq_status.content = _md_table(rows)
+        self.gui_mq_status.content = _md_table(microquad_rows(s))
 
     # -- plant file ------------------------------------------------------------------------------
-
-    def _on_crop(self) -> None:
-        # A programmatic set also fires on_update; only a user's drag switches manual crop on.
-        value = tuple(round(float(v), 3) for v in self.gui_crop.value)
-        if value != self._crop_by_code and not self.gui_use_crop.value:
-            self.gui_use_crop.value = True  # fires submit_analysis itself
-            return
-        self._sync_scrubber()
-        self.submit_analysis()
 
     def _sync_scrubber(self) -> None:
         """The 3D time scrubber spans the manual crop (or the whole trial)."""

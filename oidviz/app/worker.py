@@ -1,10 +1,14 @@
-"""One compute thread, latest request wins.
+"""One compute thread, latest request wins; one request book per browser tab.
 
 viser runs GUI callbacks on a thread pool, and one slider drag fires many of them (facts.md).
 Callbacks therefore never compute: they call :meth:`LatestWorker.submit` with a *channel* (for
 example ``"client-3/trial"``) and a job. The worker keeps only the newest pending job of each
 channel, runs the jobs one at a time in submission order, and hands each job's exception to
 ``on_error`` instead of dying, so a failed stage never stops the server.
+
+:class:`TabScheduler` is one tab's state machine around it: request counters (is what the tab
+shows up to date, or is a newer request waiting?), the timer of the at-rest cold re-solve and
+the event that cancels a running one. The tab's viser code only draws what it reports.
 
 No viser or rerun import here.
 """
@@ -16,7 +20,7 @@ import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
-__all__ = ["Job", "LatestWorker"]
+__all__ = ["Job", "LatestWorker", "TabScheduler"]
 
 
 @dataclass
@@ -105,3 +109,139 @@ class LatestWorker:
             self._pending.clear()
             self._cond.notify_all()
         self._thread.join(timeout)
+
+
+class TabScheduler:
+    """One browser tab's request book: counters, the at-rest re-solve timer, its cancellation.
+
+    An analysis job reads the tab's settings when it *starts*, so it answers every request made
+    before that (:meth:`begin` returns their count); when it has shown its result it calls
+    :meth:`finish`, and the tab is up to date unless a request came meanwhile. A request also
+    cancels the scheduled re-solve and abandons a running one (:attr:`cancel_event`).
+
+    Parameters
+    ----------
+    submit : callable(kind, fn, label)
+        Queues ``fn`` on this tab's worker channel ``kind`` (the app's :class:`LatestWorker`).
+    on_pending : callable(pending: bool), optional
+        Called, under the scheduler's lock, whenever the tab turns pending (a request waits)
+        or up to date; the tab draws it. Runs on the caller's thread.
+    rest_s : float
+        Seconds without a new request before a scheduled re-solve is submitted.
+    timer : callable(seconds, fn) -> object with ``start()`` and ``cancel()``
+        ``threading.Timer`` by default (tests pass a manual one).
+    """
+
+    def __init__(
+        self,
+        submit: Callable[..., object],
+        on_pending: Callable[[bool], None] | None = None,
+        rest_s: float = 0.6,
+        timer: Callable[[float, Callable[[], None]], object] | None = None,
+    ):
+        self._submit = submit
+        self._on_pending = on_pending
+        self.rest_s = float(rest_s)
+        self._make_timer = timer or _daemon_timer
+        self._lock = threading.RLock()
+        self._timer = None
+        #: analysis requests so far (a re-solve scheduled for an older one is moot)
+        self.requests = 0
+        #: the newest request whose analysis has been shown
+        self.answered = 0
+        #: set to abandon the running at-rest re-solve
+        self.cancel_event = threading.Event()
+        self.closed = False
+
+    @property
+    def pending(self) -> bool:
+        """True while a request waits for its analysis."""
+        return self.answered < self.requests
+
+    def request(self) -> int:
+        """Count a new analysis request and cancel any re-solve; returns its number."""
+        with self._lock:
+            self.requests += 1
+            self.cancel_resolve()
+            self._notify()
+            return self.requests
+
+    def begin(self) -> int:
+        """An analysis job starts: the number of the newest request it answers."""
+        with self._lock:
+            return self.requests
+
+    def finish(self, n: int) -> bool:
+        """The job that began at ``n`` has shown its result (or found nothing to do); True
+        when no newer request waits."""
+        with self._lock:
+            self.answered = max(self.answered, n)
+            self._notify()
+            return not self.pending
+
+    def is_current(self, n: int) -> bool:
+        """True when no request came after request ``n``."""
+        with self._lock:
+            return n == self.requests
+
+    def _notify(self) -> None:
+        if self._on_pending is not None:
+            self._on_pending(self.pending)
+
+    # -- the at-rest re-solve -------------------------------------------------------------------
+
+    def schedule_resolve(self, fn: Callable[[int], object], label: str = "") -> bool:
+        """Submit ``fn(requests)`` on channel ``"final"`` once no request has come for
+        :attr:`rest_s` (``requests`` = the count when scheduled; ``fn`` drops itself if it is no
+        longer current). Replaces any earlier schedule; nothing once closed. True if scheduled.
+        """
+        with self._lock:
+            self.cancel_resolve()
+            if self.closed:
+                return False
+            n = self.requests
+
+            def fire():
+                with self._lock:
+                    if self._timer is not t:
+                        return  # cancelled or replaced meanwhile
+                    self._timer = None
+                self._submit("final", lambda: fn(n), label)
+
+            t = self._make_timer(self.rest_s, fire)
+            self._timer = t
+            t.start()
+            return True
+
+    def start_resolve(self, requests: int | None = None) -> threading.Event | None:
+        """A re-solve starts: a fresh cancel event for it, or None when a request came after
+        ``requests`` (its analysis comes first) or the tab is closed."""
+        with self._lock:
+            if self.closed or (requests is not None and requests != self.requests):
+                return None
+            self.cancel_event = threading.Event()
+            return self.cancel_event
+
+    def cancel_resolve(self) -> None:
+        """Drop the scheduled re-solve and abandon a running one."""
+        with self._lock:
+            self.cancel_event.set()
+            t, self._timer = self._timer, None
+        if t is not None:
+            t.cancel()
+
+    @property
+    def resolve_scheduled(self) -> bool:
+        return self._timer is not None
+
+    def close(self) -> None:
+        """The tab is gone: nothing is scheduled any more, a running re-solve is abandoned."""
+        with self._lock:
+            self.closed = True
+            self.cancel_resolve()
+
+
+def _daemon_timer(seconds: float, fn: Callable[[], None]) -> threading.Timer:
+    t = threading.Timer(seconds, fn)
+    t.daemon = True
+    return t

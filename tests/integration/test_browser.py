@@ -51,7 +51,10 @@ def drag_thumb(page, index: int, frac: float) -> None:
 
 
 def shown_crop(page, trial_id: str, after_version: int = 0) -> tuple[int, tuple[float, float]]:
-    """Wait for a *manual* crop result newer than ``after_version``; return (version, crop)."""
+    """Wait for a *manual* crop result newer than ``after_version`` that answers the tab's
+    latest request (the status panel says "up to date": no newer crop is queued behind the
+    other tab's work, and it is not the fast-stages preview) with a cold-solved Q̂/R̂;
+    return (version, crop)."""
     pat = re.compile(r"version: v(\d+) \(rerun trial/" + re.escape(trial_id))
     crop_pat = re.compile(r"crop: manual ([0-9.]+)–([0-9.]+) s")
 
@@ -64,8 +67,9 @@ def shown_crop(page, trial_id: str, after_version: int = 0) -> tuple[int, tuple[
         """([vpat, cpat, after]) => {
             const t = document.body.innerText;
             const v = t.match(new RegExp(vpat)); const c = t.match(new RegExp(cpat));
-            // the final result, not the fast-stages preview shown while the inverse runs
-            return v && c && parseInt(v[1]) > after && !t.includes("preview —");
+            // and not a warm-started (provisional) Q̂/R̂: its cold re-solve follows at rest
+            return v && c && parseInt(v[1]) > after && t.includes("up to date")
+                && !t.includes("provisional");
         }""",
         arg=[pat.pattern, crop_pat.pattern, after_version],
     )
@@ -78,7 +82,9 @@ def settled_crop(page, trial_id: str, after_version: int = 0) -> tuple[int, tupl
     """Like :func:`shown_crop`, but wait until no newer result arrives for 2 s.
 
     A drag sends many intermediate crops; the worker computes whichever is latest when it
-    is free, so the first final result shown can be an intermediate one.
+    is free. "up to date" already excludes a shown intermediate crop whose successor is
+    queued; the wait covers a last crop still in flight from the browser (its messages are
+    throttled) when the previous one was answered.
     """
     got = shown_crop(page, trial_id, after_version)
     for _ in range(30):
@@ -244,9 +250,60 @@ def test_bad_input_shows_message_and_server_survives(browser, small_dataset, tmp
         right = page.locator(".multi-slider-thumb").nth(1).bounding_box()
         track = page.locator(".multi-slider-track").first.bounding_box()
         drag_thumb(page, 0, (right["x"] + right["width"] / 2 - track["x"]) / track["width"])
-        page.get_by_text(re.compile(r"zero-length|too_short")).first.wait_for()
+        page.get_by_text(re.compile(r"zero-length|too short")).first.wait_for()
         # The server keeps running: another trial still analyses.
         pick_trial(page, t1)
         ctx.close()
     finally:
         assert srv.stop() == 0, "".join(srv.lines)
+
+
+def test_saved_crop_survives_unsaved_drags_and_a_restart(browser, small_dataset, tmp_path):
+    """Save a crop, drag on without saving, restart the server: the trial reopens on the
+    curated crop ("saved"), the later crop is offered as an unsaved draft, and opening the
+    draft shows it as "unsaved changes" without touching the curated record."""
+    dataset = copy_dataset(small_dataset, tmp_path)
+    from oidviz.app.project import Project, project_path_for
+    from oidviz.io import read_summary
+
+    tid = read_summary(dataset)[1]["trial_id"]
+    srv = ServeProcess(dataset, tmp_path / "sessions", viewer=False)
+    try:
+        ctx, page = open_app(browser, srv.url)
+        pick_trial(page, tid)
+        drag_thumb(page, 1, 0.6)
+        v1, crop1 = settled_crop(page, tid)
+        page.get_by_text("curated (use in population)").click()
+        page.get_by_role("button", name="save curation").click()
+        page.get_by_text(re.compile(rf"saved {re.escape(tid)}")).wait_for()
+        page.get_by_text(re.compile(r"✔ saved: crop")).wait_for()
+        drag_thumb(page, 1, 0.85)  # not saved
+        v2, crop2 = settled_crop(page, tid, v1)
+        page.get_by_text(re.compile(r"● unsaved changes \(saved: crop")).wait_for()
+        ctx.close()
+    finally:
+        assert srv.stop() == 0, "".join(srv.lines)
+    assert crop2[1] > crop1[1] + 0.01, (crop1, crop2)
+    pr = Project(project_path_for(dataset))
+    assert pr.saved(tid)["settings"]["crop"] == pytest.approx(list(crop1), abs=6e-4)
+    assert pr.saved(tid)["curated"] is True
+    assert pr.draft(tid)["settings"]["crop"] == pytest.approx(list(crop2), abs=6e-4)
+
+    srv = ServeProcess(dataset, tmp_path / "sessions-2", viewer=False)
+    try:
+        ctx, page = open_app(browser, srv.url)
+        pick_trial(page, tid)
+        _, reopened = settled_crop(page, tid)
+        assert reopened == pytest.approx(crop1, abs=6e-4)  # the curated crop, not the draft
+        page.get_by_text(re.compile(r"✔ saved: crop")).wait_for()
+        draft = page.get_by_role("button", name=re.compile(r"open unsaved draft: crop"))
+        draft.click()
+        _, opened = settled_crop(page, tid)
+        assert opened == pytest.approx(crop2, abs=6e-4)
+        page.get_by_text(re.compile(r"● unsaved changes \(saved: crop")).wait_for()
+        ctx.close()
+    finally:
+        assert srv.stop() == 0, "".join(srv.lines)
+    # Reopening and opening the draft left the curated record as saved.
+    again = Project(project_path_for(dataset)).saved(tid)
+    assert again["settings"]["crop"] == pytest.approx(list(crop1), abs=6e-4)
