@@ -247,3 +247,115 @@ def test_export_re_solves_warm_results_cold(tmp_path):
         assert not compute.warm_started(app.results[tid])
     finally:
         app.close()
+
+
+# --- Ports: a taken default moves to a free one, a taken asked port is an error -------------
+
+
+@pytest.fixture
+def held_ports():
+    """Three loopback ports held (listening) by this test."""
+    import socket
+
+    socks = []
+    for _ in range(3):
+        s = socket.socket()
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        socks.append(s)
+    yield [s.getsockname()[1] for s in socks]
+    for s in socks:
+        s.close()
+
+
+def test_choose_port_moves_a_taken_default_and_refuses_a_taken_asked_port(held_ports):
+    from oidviz.app.launch import PortTaken, choose_port, port_free
+
+    held = held_ports[0]
+    assert not port_free("127.0.0.1", held)
+    moved = choose_port("127.0.0.1", held, "--port", explicit=False)
+    assert moved != held and port_free("127.0.0.1", moved)
+    # ports chosen for the other servers of the same start-up are skipped too
+    other = choose_port("127.0.0.1", held, "--rerun-port", explicit=False, taken={moved})
+    assert other not in (held, moved)
+    with pytest.raises(PortTaken, match=rf"--port: cannot listen on 127.0.0.1:{held}"):
+        choose_port("127.0.0.1", held, "--port", explicit=True)
+    assert choose_port("127.0.0.1", moved, "--port", explicit=True) == moved
+
+
+def test_resolve_ports_prints_the_ports_used(held_ports, monkeypatch, capsys):
+    from oidviz.cli import build_parser
+    from oidviz.commands import serve
+
+    monkeypatch.setattr(
+        serve, "DEFAULT_PORTS", dict(zip(serve.DEFAULT_PORTS, held_ports, strict=True))
+    )
+    args = build_parser().parse_args(["serve", "d.h5"])
+    ports = serve.resolve_ports(args)
+    out = capsys.readouterr().out
+    assert len(set(ports.values())) == 3 and not set(ports.values()) & set(held_ports)
+    for name, held in zip(("port", "grpc-port", "rerun-port"), held_ports, strict=True):
+        assert f"oidviz serve: {name:<9} {held} is taken; using " in out, out
+    assert "(--rerun-web-port to choose)" in out
+    with pytest.raises(ValueError, match="--port: expected a port 1-65535, got 0"):
+        serve.resolve_ports(build_parser().parse_args(["serve", "d.h5", "--port", "0"]))
+
+
+def test_taken_asked_app_port_is_a_clear_error(dataset, tmp_path, held_ports, capsys):
+    from oidviz.cli import main
+
+    held = held_ports[0]
+    code = main(["serve", str(dataset), "--port", str(held), "--sessions", str(tmp_path / "s")])
+    assert code == 2
+    assert f"--port: cannot listen on 127.0.0.1:{held}" in capsys.readouterr().err
+    assert not (tmp_path / "s").exists()  # refused before anything started
+
+
+SERVE_WITH_DEFAULTS = r"""
+import json, sys
+from oidviz.commands import serve
+serve.DEFAULT_PORTS.update(json.loads(sys.argv[1]))
+from oidviz.cli import main
+sys.exit(main(["serve", *sys.argv[2:]]))
+"""
+
+
+@pytest.mark.slow
+def test_serve_starts_when_its_default_ports_are_taken(dataset, tmp_path, held_ports):
+    """With every default port taken, `oidviz serve` (no port options) starts on free ones,
+    prints them, and serves the app there."""
+    import json
+    import os
+    import subprocess
+    import sys
+    import time
+
+    defaults = dict(zip(("port", "rerun_port", "rerun_web_port"), held_ports, strict=True))
+    cmd = [sys.executable, "-c", SERVE_WITH_DEFAULTS, json.dumps(defaults), str(dataset),
+           "--sessions", str(tmp_path / "s")]  # fmt: skip
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env=env)  # fmt: skip
+    lines = []
+    try:
+        deadline = time.time() + 90
+        while time.time() < deadline:
+            line = proc.stdout.readline()
+            if not line:
+                break
+            lines.append(line)
+            if "ready" in line:
+                break
+        out = "".join(lines)
+        assert "ready" in out, out
+        app_url = next(ln.split()[-1] for ln in lines if ln.startswith("oidviz serve: app "))
+        port = int(app_url.rsplit(":", 1)[1])
+        assert port not in held_ports
+        assert f"{held_ports[0]} is taken; using {port} (--port to choose)" in out, out
+        with urllib.request.urlopen(app_url, timeout=10) as r:
+            assert r.status == 200
+        listening = {p for _, p, _ in _listening(proc.pid)}
+        assert port in listening and not listening & set(held_ports)
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(60) == 0, "".join(lines) + proc.stdout.read()

@@ -16,7 +16,7 @@ import threading
 import time
 from pathlib import Path
 
-__all__ = ["ServeProcess", "free_port", "serve_command"]
+__all__ = ["PortTaken", "ServeProcess", "choose_port", "free_port", "port_free", "serve_command"]
 
 
 def free_port() -> int:
@@ -24,6 +24,62 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+class PortTaken(OSError):
+    """An explicitly asked port cannot be listened on; the message names the option."""
+
+
+def port_free(host: str, port: int, reuse: bool = True) -> bool:
+    """True when a server could listen on ``host:port`` now. With ``reuse`` the test binds
+    with ``SO_REUSEADDR`` as viser's server does (a port in TIME_WAIT after a restart is
+    free, a listening one is not); without, as the rerun session checks its ports."""
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family) as s:
+        if reuse:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, int(port)))
+        except OSError:
+            return False
+    return True
+
+
+def choose_port(
+    host: str,
+    port: int,
+    option: str,
+    *,
+    explicit: bool,
+    taken: frozenset[int] | set[int] = frozenset(),
+    reuse: bool = True,
+    tries: int = 50,
+) -> int:
+    """The port to listen on for ``option``.
+
+    An ``explicit`` port (the user asked for it) is used as is, or :class:`PortTaken` is
+    raised naming the option; a default port that is taken is replaced by the next free
+    one above it (``tries`` of them), else by one the system picks. ``taken`` holds ports
+    already chosen for the other servers of the same start-up; ``reuse`` as in
+    :func:`port_free`.
+    """
+    if explicit:
+        if port in taken or not port_free(host, port, reuse):
+            raise PortTaken(
+                f"{option}: cannot listen on {host}:{port} (address already in use); "
+                f"choose another {option} or leave it out to use a free one"
+            )
+        return port
+    for p in range(port, min(port + tries, 65536)):
+        if p not in taken and port_free(host, p, reuse):
+            return p
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    while True:
+        with socket.socket(family) as s:
+            s.bind((host, 0))
+            p = s.getsockname()[1]
+        if p not in taken:
+            return p
 
 
 def serve_command(dataset, sessions, *, viewer: bool = True) -> list[str]:

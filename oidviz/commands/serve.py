@@ -2,8 +2,12 @@
 
 Starts the viser server, a rerun gRPC server and the rerun web viewer bundled in the
 ``rerun-sdk`` wheel (works offline), all on ``--host`` (default 127.0.0.1: several viser and
-rerun entry points bind 0.0.0.0 unless told otherwise, facts.md). Prints the URLs (viser's real
-port is read back: it moves to the next free port if the asked one is taken). With no DATASET
+rerun entry points bind 0.0.0.0 unless told otherwise, facts.md). Prints the URLs.
+
+Ports: a default port (8080, 9876, 9090) that is taken is replaced by the next free one, and
+the one used is printed, so a second app (or any other server) never stops this one from
+starting; a port asked for with ``--port``, ``--rerun-port`` or ``--rerun-web-port`` is used
+as is, and if it is taken that is an error naming the option. With no DATASET
 it opens the shipped ``datasets/dhydei-synthetic.h5``. The session is recorded to
 ``<sessions>/oidviz-<UTC>-<pid>.rrd`` (default ``./sessions`` in the current directory);
 Ctrl-C or SIGTERM stops everything and finalises the ``.rrd`` (footer written).
@@ -17,6 +21,9 @@ import sys
 import threading
 from pathlib import Path
 
+#: default ports: replaced by a free one when taken (module doc)
+DEFAULT_PORTS = {"port": 8080, "rerun_port": 9876, "rerun_web_port": 9090}
+
 
 def register(sub) -> None:
     p = sub.add_parser(
@@ -26,10 +33,23 @@ def register(sub) -> None:
     )
     p.add_argument("dataset", nargs="?", help="HDF5 dataset (default: the shipped one)")
     p.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1)")
-    p.add_argument("--port", type=int, default=8080, help="viser port (default 8080)")
-    p.add_argument("--rerun-port", type=int, default=9876, help="rerun gRPC port (default 9876)")
     p.add_argument(
-        "--rerun-web-port", type=int, default=9090, help="rerun web viewer port (default 9090)"
+        "--port",
+        type=int,
+        default=None,
+        help="app (viser) port (default 8080, or the next free one if taken)",
+    )
+    p.add_argument(
+        "--rerun-port",
+        type=int,
+        default=None,
+        help="rerun gRPC port (default 9876, or the next free one if taken)",
+    )
+    p.add_argument(
+        "--rerun-web-port",
+        type=int,
+        default=None,
+        help="rerun web viewer port (default 9090, or the next free one if taken)",
     )
     p.add_argument(
         "--no-rerun-viewer", action="store_true", help="do not start the rerun web viewer"
@@ -51,10 +71,7 @@ def run(args) -> int:
     path = Path(args.dataset) if args.dataset else default_dataset_path()
     if not path.is_file():
         raise ValueError(f"DATASET: {path} does not exist")
-    for name in ("port", "rerun_port", "rerun_web_port"):
-        v = getattr(args, name)
-        if not 0 < v < 65536:
-            raise ValueError(f"--{name.replace('_', '-')}: expected a port 1-65535, got {v}")
+    ports = resolve_ports(args)
 
     stop = threading.Event()
 
@@ -72,14 +89,20 @@ def run(args) -> int:
         app = App(
             path,
             host=args.host,
-            port=args.port,
-            rerun_grpc_port=args.rerun_port,
-            rerun_web_port=None if args.no_rerun_viewer else args.rerun_web_port,
+            port=ports["port"],
+            rerun_grpc_port=ports["rerun_port"],
+            rerun_web_port=None if args.no_rerun_viewer else ports["rerun_web_port"],
             sessions_dir=args.sessions,
             cache_size=args.cache,
         )
         print(f"oidviz serve: dataset   {path} ({len(app.store.ids)} trials)", flush=True)
         print(f"oidviz serve: project   {app.project.path}", flush=True)
+        if app.port != ports["port"]:  # taken between the check and viser's bind
+            if args.port is not None:
+                raise OSError(
+                    f"--port: cannot listen on {args.host}:{args.port} (address already in use)"
+                )
+            _note_moved("port", ports["port"], app.port)
         print(f"oidviz serve: app       {app.url}", flush=True)
         if app.session.web_url:
             print(f"oidviz serve: rerun     {app.session.web_url}", flush=True)
@@ -100,3 +123,44 @@ def run(args) -> int:
             print(f"oidviz serve: stopped; session recorded to {app.session.path}", flush=True)
         sys.stdout.flush()
     return 0
+
+
+def resolve_ports(args) -> dict[str, int]:
+    """The ports to listen on (module doc): asked ones checked, taken defaults replaced.
+
+    Prints ``oidviz serve: port      8080 is taken; using 8081 (--port to choose)`` for each
+    replaced default. Raises ``ValueError`` for a port outside 1-65535 and ``OSError``
+    naming the option for an asked port that is taken.
+    """
+    from oidviz.app.launch import choose_port
+
+    out: dict[str, int] = {}
+    for name, default in DEFAULT_PORTS.items():
+        option = "--" + name.replace("_", "-")
+        asked = getattr(args, name)
+        if asked is not None and not 0 < asked < 65536:
+            raise ValueError(f"{option}: expected a port 1-65535, got {asked}")
+        if name == "rerun_web_port" and args.no_rerun_viewer:
+            continue
+        port = choose_port(
+            args.host,
+            default if asked is None else asked,
+            option,
+            explicit=asked is not None,
+            taken=set(out.values()),
+            reuse=name == "port",  # viser binds with SO_REUSEADDR, the rerun check without
+        )
+        if port != (default if asked is None else asked):
+            _note_moved(name, default, port)
+        out[name] = port
+    out.setdefault("rerun_web_port", DEFAULT_PORTS["rerun_web_port"])
+    return out
+
+
+def _note_moved(name: str, default: int, port: int) -> None:
+    option = "--" + name.replace("_", "-")
+    key = {"port": "port", "rerun_port": "grpc-port", "rerun_web_port": "rerun-port"}[name]
+    print(
+        f"oidviz serve: {key:<9} {default} is taken; using {port} ({option} to choose)",
+        flush=True,
+    )
