@@ -359,3 +359,119 @@ def test_serve_starts_when_its_default_ports_are_taken(dataset, tmp_path, held_p
     finally:
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(60) == 0, "".join(lines) + proc.stdout.read()
+
+
+# --- What the Status panel and the picker say (no browser) ----------------------------------
+
+
+@pytest.fixture(scope="module")
+def shipped_003():
+    """Shipped trial 003 and its analysis with the app's settings and a manual crop."""
+    from oidviz.app import compute
+    from oidviz.io import default_dataset_path
+
+    data = compute.TrialStore(default_dataset_path()).get("dhydei-s2018-003")
+    settings = compute.gui_default_settings(data, crop=(0.02, 0.2))
+    return data, settings, compute.analyze(data, settings)
+
+
+def _rows(s, settings, data, result):
+    from oidviz.app.server import status_rows
+
+    return dict(status_rows(s, 3, 0.01, 0.002, settings, data, result))
+
+
+def test_status_names_plant_filter_route_objective(shipped_003):
+    from oidviz.app import compute
+
+    data, settings, result = shipped_003
+    s = compute.result_summary(result)
+    rows = _rows(s, settings, data, result)
+    assert rows["settings used"] == (
+        "plant Eq 26 (paper) · filter matched (1-wingbeat window) · K̂ route direct · "
+        "objective max_diagonal"
+    )
+    assert rows["crop"] == "manual 0.020–0.200 s"
+    assert rows["inverse LQR"].startswith(f"{s['inverse_status']} (objective max_diagonal)")
+    # Another plant, filter, route and objective are named as they are set.
+    other = settings.replace(
+        plant="quasi_steady", filter_kind="butterworth", cutoff_hz=None, filter_order=2,
+        route="closed_loop", objective="condition",
+    )  # fmt: skip
+    line = _rows({**s, "route": "direct"}, other, data, result)["settings used"]
+    assert line == (
+        "plant quasi-steady (Eq 23–25) · filter Butterworth (order 2, cutoff "
+        f"{data.f_wingbeat / 2:.0f} Hz = f_wb/2) · K̂ route direct (asked closed_loop; it "
+        "gave no K̂) · objective condition"
+    )
+    for text in rows.values():  # no dangling dashes, no bare placeholders
+        assert not text.rstrip().endswith("—") and text.strip() not in ("", "—", "None")
+
+
+def test_status_while_the_inverse_runs_and_when_a_stage_gives_nothing(shipped_003):
+    import dataclasses
+
+    from oidviz.app import compute
+    from oidviz.plants import drosophila_hydei
+
+    data, settings, result = shipped_003
+    preview = compute.analyze_fast(data, settings)
+    rows = _rows(compute.result_summary(preview), settings, data, preview)
+    assert rows["inverse LQR"] == "⏳ running (objective max_diagonal)"
+    assert "None" not in rows["inverse LQR"] and rows["analysis"].endswith("inverse LQR running")
+    # No model: with K̂ = 0 the closed loop is the open-loop plant, unstable (Eq 26).
+    no_model = dataclasses.replace(result, K_hat=np.zeros((3, 4)), x_sim=None, fit_pct=None)
+    s = compute.result_summary(no_model)
+    top = float(np.max(drosophila_hydei().eigenvalues().real))  # Eq 26: open loop unstable
+    assert top > 0
+    fit = _rows(s, settings, data, no_model)["fit % (u w q θ)"]
+    assert fit.startswith("no model simulation: A − BK̂ is unstable") and f"{top:+.3g}" in fit
+    # No segment: every row says so, in words.
+    none = dataclasses.replace(
+        result, status="no_segment", reason="no straight-flight segment: too fast",
+        segment=None, K_hat=None, x_sim=None, fit_pct=None, inverse=None, Q_hat=None,
+        R_hat=None, u0=float("nan"),
+    )  # fmt: skip
+    rows = _rows(compute.result_summary(none), settings, data, none)
+    assert rows["analysis"] == "⚠ no segment — no straight-flight segment: too fast"
+    assert rows["segment"] == rows["u0"] == "none (no segment)"
+    assert rows["inverse LQR"] == "not run: no K̂ (no segment)"
+    assert rows["fit % (u w q θ)"] == "no model: no K̂ (no segment)"
+
+
+def test_gui_numbers_named_in_the_gui_words():
+    from oidviz.app.server import gui_numbers
+
+    ok = gui_numbers(speed_tol_frac=0.1, order=4.0, min_wingbeats=0)
+    assert ok == {"speed_tol_frac": 0.1, "order": 4, "min_wingbeats": 0.0}
+    for kw, msg in [
+        ({"speed_tol_frac": 0}, "speed tolerance (fraction) must be > 0, got 0"),
+        ({"pitch_tol_deg": -1}, "pitch tolerance (deg) must be > 0, got -1"),
+        ({"min_wingbeats": -2}, "minimum wingbeats must be ≥ 0, got -2"),
+        ({"order": 2.5}, "filter order must be a whole number ≥ 1, got 2.5"),
+        ({"filter_periods": float("nan")}, "filter window (wingbeats) must be a finite number"),
+        ({"cutoff_hz": None}, "cutoff (Hz) must be a number, got None"),
+    ]:
+        with pytest.raises(ValueError) as exc:
+            gui_numbers(**kw)
+        assert str(exc.value).startswith(msg), exc.value
+
+
+def test_trial_label_and_crop_marks():
+    from oidviz.app.server import crop_marks, trial_label
+
+    info = {"trial_id": "dhydei-s2018-003", "mean_speed_m_s": 0.55}
+    assert trial_label(info, {}) == "dhydei-s2018-003 · … seg · not run"  # scan not there yet
+    assert trial_label(info, {}, {"n_accepted": 1}) == "dhydei-s2018-003 · 1 seg · not run"
+    saved = {"curated": True, "saved": 1.0, "last": {"n_accepted": 2, "status": "ok"}}
+    draft = {"settings": {}, "last": {"n_accepted": 0, "status": "no_segment"}}
+    assert trial_label(info, saved, {"n_accepted": 1}) == "✔ dhydei-s2018-003 · 2 seg · ok"
+    # the curated record's figures, and a mark that a draft exists
+    line = trial_label(info, {**saved, "draft": draft})
+    assert line == "✔ ● dhydei-s2018-003 · 2 seg · ok"
+    assert trial_label(info, {"draft": draft}) == "● dhydei-s2018-003 · 0 seg · no segment"
+    assert len("✔ ● dhydei-s2018-003 · 12 seg · approximate") <= 45  # fits the picker
+    # Marks: accepted [start and stop], ends rounded to 1 ms; labels never crowd.
+    marks = crop_marks(0.0, 0.7449333, [(0.0589, 0.2104)])
+    assert marks == ((0.0, None), (0.0589, "[0.059"), (0.2104, "0.21]"), (0.744933, "0.745"))
+    assert crop_marks(0.0, 1.0, []) == ((0.0, "0"), (1.0, "1"))
