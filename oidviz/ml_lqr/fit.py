@@ -319,10 +319,13 @@ def fit_ml_lqr(
     shape: NoiseShape | None = None,
     maxiter: int = 60,
     warm: np.ndarray | None = None,
-    gain_ratio_flag: float = 5.0,
+    gain_ratio_flag: float = 20.0,
+    sd_flag: float = 0.5,
     weight_box: float = 10.0,
     prior_mean: np.ndarray | None = None,
     prior_sd: float | None = 3.0,
+    tol: float = 0.1,
+    rival_gap: float = 10.0,
     K_reference: np.ndarray | None = None,
     uncertainty: bool = True,
 ) -> MLLQRResult:
@@ -347,8 +350,16 @@ def fit_ml_lqr(
         removes the high-gain optima a short segment can prefer. The estimate is then the
         posterior mode; weights whose posterior SD exceeds 0.7 × ``prior_sd`` are named in
         ``reason`` as set by the prior. None = pure maximum likelihood.
+    tol : float
+        Convergence: the Newton decrement (log-likelihood still to gain) below this.
+    rival_gap : float
+        Refine the second-best start too when, after its noise stage, its log-likelihood
+        is within this of the best's.
     weight_box : float
         How far (natural-log units) each log-weight may move from its start.
+    sd_flag : float
+        Flag an estimate whose Cramér–Rao relative SD of K exceeds this (the segment does
+        not determine the controller).
     gain_ratio_flag : float
         Flag an estimate whose ‖K‖ exceeds ``gain_ratio_flag`` × ‖K_reference‖.
     uncertainty : bool
@@ -378,30 +389,41 @@ def fit_ml_lqr(
         cand = [np.concatenate([np.asarray(s, float), noise_start]) for s in starts]
     lo = np.concatenate([np.full(N_WEIGHTS, -40.0), np.log(_NOISE_LO)])
     hi = np.concatenate([np.full(N_WEIGHTS, 40.0), np.log(_NOISE_HI)])
-    # Rank the starts by their likelihood, then refine the best two.
+    # Noise levels first at each start's weights (cheap: one modal basis per start), then
+    # the joint refinement from the best start, and from the runner-up only when its
+    # likelihood is within `rival_gap` of the best (a second optimum worth checking).
     cand = [np.clip(c, lo + 1e-6, hi - 1e-6) for c in cand]
-    f0 = obj.value(cand)
-    order = np.argsort(f0)[: min(2, len(cand))]
-    best, records = None, []
-    for j in order:
-        if not np.isfinite(f0[j]):
-            continue
-        # weights may move ±weight_box (log units) from their start; hitting it is flagged
+    staged, records = [], []
+    for j, th0 in enumerate(cand):
         lo_j, hi_j = lo.copy(), hi.copy()
-        lo_j[:N_WEIGHTS] = cand[j][:N_WEIGHTS] - weight_box
-        hi_j[:N_WEIGHTS] = cand[j][:N_WEIGHTS] + weight_box
+        # weights may move ±weight_box (log units) from their start; hitting it is flagged
+        lo_j[:N_WEIGHTS] = th0[:N_WEIGHTS] - weight_box
+        hi_j[:N_WEIGHTS] = th0[:N_WEIGHTS] + weight_box
         try:
-            th1 = cand[j]
-            if warm is None:  # noise levels first, at the start's weights
-                noise_only = np.arange(th1.size) >= N_WEIGHTS
-                th1 = _scoring(obj, th1, lo_j, hi_j, 6, tol=1.0, free=noise_only)[0]
-            th, f, g, info, nit, msg = _scoring(obj, th1, lo_j, hi_j, maxiter)
-            box_hit = np.any(np.abs(th[:N_WEIGHTS] - cand[j][:N_WEIGHTS]) > weight_box - 1e-3)
+            if warm is None:
+                noise_only = np.arange(th0.size) >= N_WEIGHTS
+                th1, f1 = _scoring(obj, th0, lo_j, hi_j, 6, tol=1.0, free=noise_only)[:2]
+            else:
+                th1, f1 = th0, obj.value([th0])[0]
         except np.linalg.LinAlgError as exc:
-            records.append({"start": int(j), "message": f"failed: {exc}"})
+            records.append({"start": j, "message": f"failed: {exc}"})
             continue
+        if np.isfinite(f1):
+            staged.append((f1, j, th1, lo_j, hi_j))
+    staged.sort(key=lambda r: r[0])
+    best = None
+    for rank, (f1, j, th1, lo_j, hi_j) in enumerate(staged[:2]):
+        if rank == 1 and f1 > staged[0][0] + rival_gap:
+            records.append({"start": j, "loglik": -f1, "message": "not refined (far behind)"})
+            continue
+        try:
+            th, f, g, info, nit, msg = _scoring(obj, th1, lo_j, hi_j, maxiter, tol=tol)
+        except np.linalg.LinAlgError as exc:
+            records.append({"start": j, "message": f"failed: {exc}"})
+            continue
+        box_hit = np.any(np.abs(th[:N_WEIGHTS] - cand[j][:N_WEIGHTS]) > weight_box - 1e-3)
         records.append(
-            {"start": int(j), "loglik": -f, "nit": nit, "message": msg, "box_hit": bool(box_hit)}
+            {"start": j, "loglik": -f, "nit": nit, "message": msg, "box_hit": bool(box_hit)}
         )
         if best is None or f < best[1]:
             best = (th, f, g, info, box_hit)
@@ -446,6 +468,10 @@ def fit_ml_lqr(
         weak = [n for n, v in zip(names, post_sd, strict=True) if v > 0.7 * prior[1]]
         if weak:
             notes.append("set by the prior, not the data: " + ", ".join(weak))
+    if np.isfinite(K_rel) and K_rel > sd_flag:
+        flags.append(
+            f"the segment does not determine K (Cramér–Rao relative SD {K_rel:.2f} > {sd_flag:g})"
+        )
     status = "flagged" if flags else "ok"
     what = "posterior-mode" if prior is not None else "maximum-likelihood"
     reason = "; ".join([f"{what} LQR weights"] + flags + notes)
@@ -503,13 +529,13 @@ def _uncertainty(info: np.ndarray, model: StructuredModel, th: np.ndarray, K: np
     # intervals on the log scale of the relative weights (they are positive)
     intervals = {
         "level": 0.90,
-        "method": "Wald, inverse observed information (Cramér–Rao under the fitted model), "
-        "delta method; relative weights on the log scale",
+        "method": "Wald: inverse Fisher information (Gupta–Mehra form; Cramér–Rao under the "
+        "fitted model), delta method; relative weights on the log scale, capped at 1",
         "K_lo": (K - _Z90 * K_sd).tolist(),
         "K_hi": (K + _Z90 * K_sd).tolist(),
         "Q_rel_lo": (qrel * np.exp(-_Z90 * sq / qrel)).tolist(),
-        "Q_rel_hi": (qrel * np.exp(_Z90 * sq / qrel)).tolist(),
+        "Q_rel_hi": np.minimum(qrel * np.exp(_Z90 * sq / qrel), 1.0).tolist(),
         "R_rel_lo": (rrel * np.exp(-_Z90 * sr / rrel)).tolist(),
-        "R_rel_hi": (rrel * np.exp(_Z90 * sr / rrel)).tolist(),
+        "R_rel_hi": np.minimum(rrel * np.exp(_Z90 * sr / rrel), 1.0).tolist(),
     }
     return cov, K_sd, K_rel, intervals
