@@ -475,3 +475,29 @@ def test_trial_label_and_crop_marks():
     marks = crop_marks(0.0, 0.7449333, [(0.0589, 0.2104)])
     assert marks == ((0.0, None), (0.0589, "[0.059"), (0.2104, "0.21]"), (0.744933, "0.745"))
     assert crop_marks(0.0, 1.0, []) == ((0.0, "0"), (1.0, "1"))
+
+
+@pytest.mark.slow
+def test_scan_counts_accepted_segments_before_any_trial_is_visited(dataset, tmp_path):
+    """At start the app counts each trial's accepted segments with the paper's criteria in
+    the background (the picker shows them before a visit): the same count a fresh
+    preparation of the trial gives, measured, not the generator's ground truth."""
+    from oidviz import insect
+    from oidviz.app.server import App, trial_label
+    from oidviz.io import load_trial
+
+    from .app_rrd import free_port
+
+    app = App(dataset, port=free_port(), rerun_grpc_port=free_port(), rerun_web_port=None,
+              sessions_dir=tmp_path / "s", cache_size=1)  # fmt: skip
+    try:
+        assert app.scan_done.wait(120)
+        assert sorted(app.scan) == sorted(app.store.ids)
+        for info in app.store.summary:
+            tid = info["trial_id"]
+            seg = insect.prepare_trial(load_trial(dataset, tid)).default_segmentation
+            assert app.scan[tid]["n_accepted"] == len(seg.accepted)
+            assert f" · {len(seg.accepted)} seg · not run" in trial_label(info, {}, app.scan[tid])
+        assert len(app.store.cached_ids()) <= 1  # the scan never grows the trial cache
+    finally:
+        app.close()

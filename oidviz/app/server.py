@@ -457,6 +457,7 @@ class App:
     ):
         self.dataset = Path(dataset)
         self.store = compute.TrialStore(self.dataset, cache_size=cache_size)
+        self.cache_size = max(1, int(cache_size))
         self.project = Project(project_path_for(self.dataset), self.dataset)
         self.session = RerunSession(sessions_dir, rerun_grpc_port, rerun_web_port or None, host)
         self.worker = LatestWorker(on_error=self._on_job_error)
@@ -717,8 +718,9 @@ class App:
             self.worker.submit("app/scan", lambda: self._scan_step(i + 1), label="segment scan")
 
     def _scan_trial(self, tid: str) -> dict:
-        if tid in self.store.cached_ids():
-            prep = self.store.get(tid).prepared
+        cached = self.store.cached_ids()
+        if tid in cached or len(cached) < self.cache_size:
+            prep = self.store.get(tid).prepared  # kept: a later pick need not prepare again
         else:  # not through the store: a scan must not evict the trials the tabs use
             prep = compute.insect().prepare_trial(load_trial(self.dataset, tid))
         seg = getattr(prep, "default_segmentation", None)

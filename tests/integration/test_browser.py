@@ -245,6 +245,14 @@ def test_bad_input_shows_message_and_server_survives(browser, small_dataset, tmp
         page.get_by_text(re.compile(r"'bad.json' rejected: .*not valid JSON")).first.wait_for()
         upload.set_input_files(str(wrong))
         page.get_by_text(re.compile(r"'mq_plant.json' rejected: .*\(5, 5\)")).first.wait_for()
+        # A criterion out of range: named in the GUI's words, rejected, then corrected.
+        speed = page.get_by_label("speed tol (frac)")
+        speed.fill("0")
+        speed.press("Enter")
+        page.get_by_text("❌ error: speed tolerance (fraction) must be > 0, got 0").wait_for()
+        speed.fill("0.1")
+        speed.press("Enter")
+        page.get_by_text(re.compile(r"version: v\d+ \(rerun trial/")).wait_for()
         # Collapse the crop to (near) zero length: the left thumb onto the right one.
         page.locator(".multi-slider-thumb").nth(1).scroll_into_view_if_needed()
         right = page.locator(".multi-slider-thumb").nth(1).bounding_box()
