@@ -3,22 +3,43 @@
 from __future__ import annotations
 
 import math
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
 pytest.importorskip("rerun")
 
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
 from oidviz.app import compute  # noqa: E402
 from oidviz.app.rr_log import (  # noqa: E402
+    INPUT_LABELS,
+    STATE_LABELS,
     RerunSession,
+    criteria_signals,
     log_microquad,
     log_population,
+    log_trial_failure,
     log_trial_kinematics,
     log_trial_result,
+    values_markdown,
+    weight_bars,
 )
 
-from .app_rrd import generate, read_rrd, settings_versions  # noqa: E402
+from .app_rrd import (  # noqa: E402
+    active_tab,
+    blueprint_tabs,
+    generate,
+    read_blueprint,
+    read_chunks,
+    read_rrd,
+    rows,
+    settings_versions,
+    tab_views,
+    view_entities,
+)
 
 
 @pytest.fixture(scope="module")
@@ -28,6 +49,221 @@ def dataset(tmp_path_factory):
 
 def _settings(data, crop):
     return compute.gui_default_settings(data, crop)
+
+
+# ---------------------------------------------------------------------------------------------
+# A trial and results built by hand (no dataset): what the logging does with each field
+
+
+def _fake_data(trial_id="T", n=200, fs=1000.0):
+    t = np.arange(n) / fs
+    body = SimpleNamespace(
+        t=t, u=0.3 + 0.01 * np.sin(40 * t), w=0.01 * np.cos(40 * t), q=0.1 * np.sin(20 * t),
+        theta=0.8 + 0.01 * np.sin(10 * t), r=0.05 * np.sin(5 * t), defined=np.ones(n, bool),
+    )  # fmt: skip
+    return SimpleNamespace(trial=SimpleNamespace(trial_id=trial_id), body=body)
+
+
+def _fake_result(data, k=1.0, qr=True, crop=(0.05, 0.15)):
+    t = data.body.t
+    inside = (t >= crop[0]) & (t <= crop[1])
+    ts = t[inside]
+    x = np.column_stack([k * np.sin(ts * (i + 1)) for i in range(4)])
+    K = k * np.arange(12.0).reshape(3, 4)
+    return SimpleNamespace(
+        segmentation=None, segment=crop, t_seg=ts, x_seg=x, x_sim=0.9 * x,
+        u_seg=x[:, :3], K_hat=K, Q_hat=np.diag([1.0, 2.0, 3.0, 4.0]) if qr else None,
+        R_hat=np.diag([0.5, 1.0, 1.5]) if qr else None, ci={},
+    )  # fmt: skip
+
+
+REL = {"Q": [0.1, 0.2, 0.3, 0.4], "R": [0.2, 0.3, 0.5]}
+CI = {  # bootstrap-style intervals (insect._bootstrap keys)
+    "level": 0.95, "route": "direct", "n_resamples": 50,
+    "Q_rel_lo": [0.05, 0.15, 0.25, 0.35], "Q_rel_hi": [0.15, 0.25, 0.35, 0.45],
+    "R_rel_lo": [0.1, 0.2, 0.4], "R_rel_hi": [0.3, 0.4, 0.6],
+    "K_lo": (np.arange(12.0).reshape(3, 4) - 0.5).tolist(),
+    "K_hi": (np.arange(12.0).reshape(3, 4) + 0.5).tolist(),
+}  # fmt: skip
+
+
+def _summary(result, rel=REL, ci=None, status="ok"):
+    s = {
+        "status": status, "QR_diag_rel": rel, "K_hat": result.K_hat.tolist(),
+        "Q_hat": None if result.Q_hat is None else result.Q_hat.tolist(),
+        "R_hat": None if result.R_hat is None else result.R_hat.tolist(),
+        "inverse_status": "optimal" if rel else "infeasible", "segment": list(result.segment),
+    }  # fmt: skip
+    if ci is not None:
+        s["ci"] = ci
+    return s
+
+
+def _bars(chunks, parent, which=-1):
+    """A bar chart row (default the latest) of each entity under ``parent``:
+    ``{name: (values, abscissa)}``, None where it is empty."""
+    out = {}
+    for ent in {c["entity"] for c in chunks if "BarChart:values" in c["columns"]}:
+        if ent.startswith(parent + "/"):
+            vals = rows(chunks, ent, "BarChart:values")[which][0]
+            absc = rows(chunks, ent, "BarChart:abscissa")[which][0]
+            out[ent[len(parent) + 1 :]] = (
+                (vals["buffer"], absc["buffer"]) if int(np.prod(vals["shape"])) > 0 else None
+            )
+    return out
+
+
+def test_weight_bars_one_entity_per_name_and_interval_either_side():
+    bars = weight_bars(REL["Q"], CI["Q_rel_lo"], CI["Q_rel_hi"])
+    assert list(bars) == list(STATE_LABELS) + ["ci_lo", "ci_hi"]
+    for i, name in enumerate(STATE_LABELS):
+        assert bars[name].values.as_arrow_array().to_pylist()[0]["buffer"] == [REL["Q"][i]]
+    lo = bars["ci_lo"].abscissa.as_arrow_array().to_pylist()[0]["buffer"]
+    np.testing.assert_allclose(lo, np.arange(4) - 0.33)  # left of each bar
+    assert list(weight_bars(REL["R"], labels=INPUT_LABELS, colors=[[0, 0, 0]] * 3)) == list(
+        INPUT_LABELS
+    )  # no interval: no interval series
+    with pytest.raises(ValueError, match="expected 4 values"):
+        weight_bars([0.5, 0.5])
+
+
+def test_bars_named_by_state_and_input_with_interval_then_cleared(tmp_path):
+    session = RerunSession(tmp_path, grpc_port=0, web_port=None)
+    data = _fake_data()
+    r1 = _fake_result(data)
+    log_trial_result(session, data, r1, _summary(r1, ci=CI), {"crop": [0.05, 0.15]}, 1)
+    r2 = _fake_result(data, k=2.0)
+    log_trial_result(session, data, r2, _summary(r2), {"crop": [0.05, 0.15]}, 2)
+    session.close()
+    chunks = read_chunks(session.path)
+    # The last analysis has no interval: the bars are its own, the interval series are empty.
+    q = _bars(chunks, "/trial/T/oid/Q_diag")
+    assert {n: v[0] for n, v in q.items() if v} == {
+        name: [REL["Q"][i]] for i, name in enumerate(STATE_LABELS)
+    }
+    assert q["ci_lo"] is None and q["ci_hi"] is None
+    r = _bars(chunks, "/trial/T/oid/R_diag")
+    assert sorted(n for n, v in r.items() if v) == sorted(INPUT_LABELS)
+    # The first analysis carried them: thin bars at i - 0.33 and i + 0.33.
+    q1 = _bars(chunks, "/trial/T/oid/Q_diag", which=0)
+    np.testing.assert_allclose(q1["ci_hi"][0], CI["Q_rel_hi"])
+    np.testing.assert_allclose(q1["ci_lo"][1], np.arange(4) - 0.33)
+    texts = [v[0] for v in rows(chunks, "/trial/T/oid/values", "TextDocument:text")]
+    assert "95 % interval low" in texts[0] and "0.35" in texts[0]  # Q_rel_lo[3]
+    assert all(n in texts[0] for n in ("θ", "β_c", "φ_off", "Φ"))
+    assert "interval" not in texts[-1] and "analysis v2" in texts[-1]
+
+
+def test_values_markdown_reads_intervals_defensively():
+    result = _fake_result(_fake_data())
+    s = _summary(result)
+    # an ML route's intervals: other level, no route or resample count, no K interval
+    ci = {"level": 0.9, "Q_rel_lo": [0.0] * 4, "Q_rel_hi": [1.0] * 4}
+    text = values_markdown("T", 3, s, ci, running=False)
+    assert "90 % interval low" in text and "diag R̂" in text
+    assert text.count("interval low") == 1  # Q only: R has no interval keys
+    assert "[" not in text.split("**K̂**")[1].split("**Q̂**")[0]  # K̂ without brackets
+    assert "Q̂ and R̂ follow" in values_markdown("T", 3, s, {}, running=True)
+    none = values_markdown("T", 3, _summary(result, rel=None), {}, running=False)
+    assert "no Q̂/R̂: infeasible" in none
+
+
+def test_recompute_keeps_blueprint_and_shows_only_the_latest(tmp_path):
+    session = RerunSession(tmp_path, grpc_port=0, web_port=None)
+    data = _fake_data()
+    assert session.blueprints_sent == 1  # the layout before any trial
+    for v in (1, 2, 3):
+        res = _fake_result(data, k=float(v), crop=(0.01 * v, 0.1 + 0.01 * v))
+        log_trial_result(session, data, res, _summary(res), {"crop": list(res.segment)}, v)
+    assert session.blueprints_sent == 2  # one for the trial, none per recompute
+    log_trial_failure(session, "T", 4, "kaboom")
+    other = _fake_data("U")
+    res = _fake_result(other)
+    log_trial_result(session, other, res, _summary(res), {"crop": None}, 1)
+    assert session.blueprints_sent == 3 and session.focused == "U"
+    session.close()
+    chunks = read_chunks(session.path)
+    bp = read_blueprint(session.path)  # the last one sent: trial U
+    assert [n for n, _ in blueprint_tabs(bp)][:4] == [
+        "body states + criteria", "wing kinematics", "identified model", "K̂ Q̂ R̂"
+    ]  # fmt: skip
+    assert active_tab(bp) == "body states + criteria" and bp["timeline"] == "time"
+    # Trial T after the failure: no analysis series left, K̂/Q̂/R̂ cleared, the report says why.
+    for ent, what in view_entities(
+        chunks, {"cls": "TimeSeries", "query": ["/trial/T/model/**"], "origin": "/"}, "time"
+    ).items():
+        assert what == "retired", ent
+    tensors = view_entities(
+        chunks, {"cls": "Tensor", "query": ["/trial/T/oid/**"], "origin": "/"}, "time"
+    )
+    assert {e: s for e, s in tensors.items() if not e.endswith("colour_scale")} == {
+        "/trial/T/oid/K_hat": "retired", "/trial/T/oid/Q_hat": "retired",
+        "/trial/T/oid/R_hat": "retired",
+    }  # fmt: skip
+    assert "FAILED" in rows(chunks, "/trial/T/report", "TextDocument:text")[-1][0]
+    # Trial U: every view of its tabs shows data on `time`; time series only of v1.
+    for name, tab in blueprint_tabs(bp)[:4]:
+        for view in tab_views(bp, tab):
+            ents = view_entities(chunks, view, bp["timeline"])
+            if name in ("body states + criteria", "wing kinematics"):
+                continue  # no kinematics logged for the hand-made trial
+            assert "data" in ents.values(), (name, view["name"], ents)
+    # Non-temporal results carry no timeline at all (static): shown on whichever is active.
+    for ch in chunks:
+        if ch["entity"].startswith(
+            ("/trial/U/oid", "/trial/U/report", "/microquad", "/population")
+        ):
+            assert ch["static"], ch["entity"]
+
+
+def test_population_bars_at_u0_with_interval_when_rows_have_one(tmp_path):
+    session = RerunSession(tmp_path, grpc_port=0, web_port=None)
+    rows = [
+        {"trial_id": "b", "u0": 0.5, "Q": [0.4, 0.3, 0.2, 0.1], "R": [0.6, 0.3, 0.1]},
+        {"trial_id": "a", "u0": 0.3, "Q": [0.1, 0.2, 0.3, 0.4], "R": [0.2, 0.3, 0.5],
+         "ci": {"Q_rel_lo": [0.0] * 4, "Q_rel_hi": [0.9] * 4}},
+    ]  # fmt: skip
+    log_population(session, rows, 1)
+    log_population(session, rows[:1], 2)  # a trial un-curated: its bar disappears
+    session.close()
+    chunks = read_chunks(session.path)
+    first = _bars(chunks, "/population", which=1)  # row 0 is the empty start of the session
+    assert first["Q_u"] == ([0.1, 0.4], [300.0, 500.0])  # sorted by u0, mm/s
+    assert first["Q_u/ci_lo"][0] == [0.0]  # only trial a has an interval
+    last = _bars(chunks, "/population")
+    assert last["Q_u"] == ([0.4], [500.0]) and last["Q_u/ci_lo"] is None
+    assert last["R_phi_off"] == ([0.1], [500.0])
+
+
+@pytest.mark.slow
+@settings(max_examples=12, deadline=None)
+@given(
+    pitch=st.floats(3.0, 20.0),
+    speed=st.floats(0.03, 0.2),
+    smooth=st.sampled_from([0.0, 1.0, 2.5]),
+    reference=st.sampled_from(["trial", "segment"]),
+)
+def test_accepted_segments_stay_inside_their_bands(dataset, pitch, speed, smooth, reference):
+    """What the criteria test is what is plotted: on the signals :func:`criteria_signals`
+    returns, every accepted segment lies inside its own bands (Sect 4.2 criteria)."""
+    from oidviz.segments import SegmentCriteria, straight_segments_from_body
+
+    data = compute.TrialStore(dataset).get(compute.TrialStore(dataset).ids[0])
+    crit = SegmentCriteria.from_degrees(
+        pitch, speed, reference=reference, min_wingbeats=5.0, smooth_wingbeats=smooth
+    )
+    seg = straight_segments_from_body(data.body, data.f_wingbeat, crit)
+    sig = criteria_signals(data.body, seg.f_wingbeat, crit)
+    assert seg.accepted  # the synthetic trial is straight flight: never vacuous
+    for c in seg.accepted:
+        u = sig["u"][c.start : c.stop]
+        th = sig["theta"][c.start : c.stop]
+        assert np.all(np.abs(u - c.u0) <= speed * c.u0 + 1e-12), (c, np.abs(u - c.u0).max())
+        assert np.all(np.abs(th - c.theta_mean) < math.radians(pitch)), c
+        r = sig["r"][c.start : c.stop]
+        assert np.all(~(np.abs(r) > crit.yaw_rate_max)), c
+        if reference == "trial":
+            assert c.u0 == seg.u0 and c.theta_mean == seg.theta_mean
 
 
 @pytest.mark.slow
@@ -46,7 +282,7 @@ def test_versions_kinematics_and_values_round_trip(dataset, tmp_path):
         v = session.next_version(tid)
         log_trial_result(session, data, r, summ, compute.settings_to_dict(s), v)
         expected[v] = (crop, summ)
-    mq_case, mq = compute.run_microquad_case([10, 10, 5, 1, 1], 20.0, 0.0)
+    _, mq = compute.run_microquad_case([10, 10, 5, 1, 1], 20.0, 0.0)
     log_microquad(session, mq, session.next_version("microquad"))
     log_population(
         session,
@@ -54,6 +290,7 @@ def test_versions_kinematics_and_values_round_trip(dataset, tmp_path):
         session.next_version("population"),
     )
     session.close()
+    assert session.blueprints_sent == 2  # before any trial, then the trial: not per recompute
 
     rrd = read_rrd(session.path)
     # Kinematics: one value per defined frame, in degrees (round trip of send_columns).
@@ -62,7 +299,7 @@ def test_versions_kinematics_and_values_round_trip(dataset, tmp_path):
     ref = ref[np.isfinite(ref)]
     assert len(phi) == ref.size
     np.testing.assert_allclose([p[0] for p in phi], ref)
-    # One settings entity per version, each with its own crop and its own K̂ (no overwrite).
+    # One settings record per version, each with its own crop and its own K̂ (no overwrite).
     got = settings_versions(rrd, tid)
     assert sorted(got) == [1, 2, 3]
     for v, (crop, summ) in expected.items():
@@ -75,17 +312,27 @@ def test_versions_kinematics_and_values_round_trip(dataset, tmp_path):
         assert got[v]["QR"] == summ["QR_diag_rel"]
         assert got[v]["segment"] == pytest.approx(summ["segment"])
     assert not np.allclose(got[2]["K_hat"], got[3]["K_hat"])  # other crop, other K̂
-    # Fig 14 bars: the design Q/R of Eq 19 (analytic: diag(10,10,5,1,1)/20) and Q̂/R̂.
-    design = rrd["/microquad/v1/QR_design"]["BarChart:values"]
-    assert design, "design bar chart logged"
-    assert "/microquad/v1/QR_hat" in rrd
-    assert "/population/v1/Q_u" in rrd and "/population/v1/report" in rrd
-    # Versioned paths only: every settings-dependent entity lives under v<k>.
-    assert not [e for e in rrd if e.startswith(f"/trial/{tid}/oid")]
-    # A blueprint store was written too.
-    from rerun.chunk import RrdReader
-
-    assert RrdReader(str(session.path)).blueprints()
+    # The model fit of v3 is what the views show; v1 and v2 are retired (static shadow).
+    chunks = read_chunks(session.path)
+    fit = view_entities(
+        chunks, {"cls": "TimeSeries", "query": [f"/trial/{tid}/model/**"], "origin": "/"}, "time"
+    )
+    assert {e.rsplit("/", 1)[1] for e, s in fit.items() if s == "data"} == {"v3"}
+    assert {e.rsplit("/", 1)[1] for e, s in fit.items() if s == "retired"} == {"v1", "v2"}
+    # The criteria did not change: their series were drawn once (v1) and stay.
+    crit = view_entities(
+        chunks, {"cls": "TimeSeries", "query": [f"/trial/{tid}/criteria/**"], "origin": "/"},
+        "time",
+    )  # fmt: skip
+    assert crit and set(crit.values()) == {"data"}
+    assert {e.rsplit("/", 1)[1] for e in crit} == {"v1"}
+    # Fig 14 bars: the design Q/R of Eq 19 (analytic: diag(10,10,5,1,1)/20) and Q̂/R̂ per state.
+    design = _bars(chunks, "/microquad/QR")["design"][0]
+    np.testing.assert_allclose(design, np.array([10, 10, 5, 1, 1]) / 20.0)
+    hats = _bars(chunks, "/microquad/QR/hat")
+    assert sorted(hats) == sorted(["x_i", "x", "u", "q", "theta"])
+    assert "/population/Q_u" in rrd and "/population/report" in rrd
+    assert "/microquad/v1/QR_design" in rrd  # the record of the run
 
 
 @pytest.mark.slow

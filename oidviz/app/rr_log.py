@@ -5,30 +5,64 @@ Session
     an ``.rrd`` file in the sessions folder (``<sessions>/oidviz-<UTC time>.rrd``) and a gRPC
     server bound to loopback (``rr.GrpcServerSink(bind_ip="127.0.0.1", port=...)``). The web
     viewer is the one bundled in the rerun wheel, started as ``rerun --web-viewer --bind
-    127.0.0.1`` (``rr.serve_web_viewer`` binds 0.0.0.0, facts.md), so it works offline.
+    127.0.0.1`` (``rr.serve_web_viewer`` binds 0.0.0.0), so it works offline.
     :meth:`RerunSession.close` flushes and disconnects, which writes the ``.rrd`` footer.
+
+The viewer stays where the user put it
+    The active tab, the timeline, the zoom of a plot and the selection are all state of the
+    viewer's *active blueprint*. Sending a blueprint (``make_active=True``) replaces it, and a
+    blueprint sent with ``make_active=False`` never reaches a viewer whose user has touched the
+    layout (rerun makes it the default for a reset only). So the blueprint names entity paths
+    that never change, and is sent once per focused trial (:meth:`RerunSession.focus`: the
+    first trial, and whenever the analysed trial changes), never per recompute. Only the latest
+    analysis is shown on those stable paths:
+
+    * results that have no time axis (K̂, Q̂, R̂, their bars and intervals, the reports, Fig 14,
+      Fig 15) are logged ``static=True``: a static row replaces the previous one and has no
+      timeline, so these views show data whichever timeline the viewer is on;
+    * series over the trial's time (criteria signals and bands, segment overlays, filtered
+      signals, the model fit) cannot be static -- a time series needs its time axis -- and a
+      new row never removes an old one (``rr.Clear`` does not act on range queries). Each
+      analysis therefore logs them to new leaves ``.../<series>/v<k>`` under a parent that
+      the blueprint queries with ``/**``, and the previous analysis' leaves are *retired*:
+      an empty ``Scalars`` logged ``static=True`` on each, which shadows its temporal data
+      (rerun: static data unconditionally shadows temporal data of the same component), so
+      the plot draws nothing for it and its legend entry disappears. The viewer notes each
+      retired leaf in the view's problem list ("logged statically in a time series").
 
 Entity paths (hierarchical, rerun style)
     ``trial/<id>/wing/{left,right}/{phi,theta,alpha,gamma,xi,beta}``, ``trial/<id>/inputs/
     {Phi,beta_c,phi_off}``, ``trial/<id>/body/{u,w,q,theta,r}``: the kinematics, logged once
     per trial (they do not depend on the settings), timeline ``time`` (s), with
     ``send_columns`` (7500 Hz series). Angles are logged in degrees, speeds in mm/s (edge
-    units for reading the plots), as the entity names say in their series names.
+    units for reading the plots), as the series names say.
 
-    ``trial/<id>/v<k>/...``: everything that depends on the settings, for analysis version
-    ``k``: ``bands/*`` (criteria bands), ``segment/{accepted,crop}`` (0/1 masks),
-    ``filtered/*``, ``model/<state>/{measured,simulated}``, ``oid/{K_hat,Q_hat,R_hat}``
-    (tensors), ``oid/{Q_hat_diag,R_hat_diag}`` (bar charts), ``oid/settings`` (AnyValues:
-    version, crop, status), ``report`` (text). rerun's ``Clear`` does not clear plots
-    (facts.md), so a recompute logs to a new ``v<k+1>`` and sends a blueprint pointing at it:
-    no stale plot is ever shown.
+    Temporal leaves of analysis ``k`` (retired by the next): ``trial/<id>/criteria/{u,theta,
+    r}/{smoothed,hi,lo}/v<k>`` (the signals the straight-flight criteria test, smoothed as
+    :func:`oidviz.segments.straight_segments` smooths them, and their bands; kept as long as
+    the criteria are unchanged), ``trial/<id>/segments/<state>/{accepted_<j>,analysed}/v<k>``,
+    ``trial/<id>/model/<state>/{measured,simulated}/v<k>``, ``trial/<id>/filtered/inputs/
+    <input>/v<k>``.
 
-    ``microquad/v<k>/...`` (Fig 14: ``QR_design``, ``QR_hat`` bar charts, ``report``) and
-    ``population/v<k>/...`` (Fig 15: one bar chart per relative weight, bars at each curated
-    trial's ``u0``) follow the same rule.
+    Static, replaced by each analysis: ``trial/<id>/oid/{K_hat,Q_hat,R_hat}`` (tensors, a
+    signed colour map over ±max|entry|), ``trial/<id>/oid/colour_scale``, ``trial/<id>/oid/
+    Q_diag/{u,w,q,θ}`` and ``trial/<id>/oid/R_diag/{Φ,β_c,φ_off}`` (one bar chart per named
+    weight, so the legend names each bar), ``.../{Q,R}_diag/{ci_lo,ci_hi}`` (interval ends as
+    thin bars either side), ``trial/<id>/oid/values`` (the numbers as markdown tables),
+    ``trial/<id>/report``; ``microquad/QR/{design,hat/<state>}`` and ``microquad/report``
+    (Fig 14); ``population/<weight>`` and ``population/report`` (Fig 15).
 
-All calls are made from the app's single worker thread (and the main thread before the
-worker starts); rerun's RecordingStream is thread-safe anyway.
+    ``trial/<id>/v<k>/settings``: what analysis ``k`` was computed from (crop, status, K̂,
+    Q̂/R̂ as JSON), and ``microquad/v<k>/QR_design`` (run ``k``'s design and recovered
+    weights), static, one entity per version: the session file records every analysis. No
+    view shows them.
+
+All calls are made from the app's worker thread (and the main thread before the worker
+starts); the session's own bookkeeping is locked anyway.
+
+References
+----------
+Faruque et al. 2018, Sect 4.2 (criteria), Eq 7 (K̂), Eq 9-12 (Q̂, R̂), Fig 14, Fig 15.
 """
 
 from __future__ import annotations
@@ -38,6 +72,7 @@ import math
 import os
 import subprocess
 import sys
+import threading
 import time
 import urllib.parse
 from pathlib import Path
@@ -50,7 +85,11 @@ __all__ = [
     "RerunSession",
     "STATE_NAMES",
     "INPUT_NAMES",
-    "trial_blueprint",
+    "STATE_LABELS",
+    "INPUT_LABELS",
+    "session_blueprint",
+    "criteria_signals",
+    "weight_bars",
     "log_trial_kinematics",
     "log_trial_result",
     "log_trial_failure",
@@ -61,8 +100,22 @@ __all__ = [
 
 STATE_NAMES = ("u", "w", "q", "theta")
 INPUT_NAMES = ("Phi", "beta_c", "phi_off")
+#: The paper's symbols (Eq 26), used as the bar charts' entity names so the legend reads them.
+STATE_LABELS = ("u", "w", "q", "θ")
+INPUT_LABELS = ("Φ", "β_c", "φ_off")
 TIME = "time"
 DEG = 180.0 / math.pi
+
+_STATE_COLORS = ([31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40])
+_INPUT_COLORS = ([148, 103, 189], [140, 86, 75], [227, 119, 194])
+_CI_LO_COLOR = [170, 170, 170]
+_CI_HI_COLOR = [90, 90, 90]
+_GREY = [128, 128, 128]
+_SMOOTH_COLOR = [20, 20, 20]
+_ACCEPTED_COLOR = [255, 140, 0]
+_ANALYSED_COLOR = [30, 160, 60]
+#: Colour map of the K̂, Q̂, R̂ tensor views (rerun's map for signed values).
+TENSOR_COLORMAP = "CyanToYellow"
 
 
 def rerun_cli_binary() -> str:
@@ -114,8 +167,17 @@ class RerunSession:
         Port of the web viewer (None = do not start one).
     host : str
         Bind address of the gRPC server and the web viewer (loopback by default).
+    application_id : str
+        rerun application id (the viewer keeps one active blueprint per application id).
     grpc_memory_limit : str
         Buffer of the gRPC server for late-joining viewers (rerun's default is 1 GiB).
+
+    Attributes
+    ----------
+    focused : str or None
+        The trial the blueprint shows.
+    blueprints_sent : int
+        How many blueprints this session has sent (one at start, one per change of focus).
     """
 
     def __init__(
@@ -173,27 +235,89 @@ class RerunSession:
                 f"http://{host}:{int(web_port)}/?url={urllib.parse.quote(self.grpc_uri, safe='')}"
             )
         self.versions: dict[str, int] = {}
-        self.focus_trial: tuple[str | None, int] = (None, 0)
+        self.focused: str | None = None
+        self.blueprints_sent = 0
         self.closed = False
-        self.rec.send_blueprint(welcome_blueprint())
-
-    def refresh_blueprint(self, active: str | None = None) -> None:
-        """Send the blueprint of the focused trial version + latest micro-quadrotor/population."""
-        tid, version = self.focus_trial
-        self.rec.send_blueprint(
-            trial_blueprint(
-                tid,
-                version,
-                self.versions.get("microquad", 0),
-                self.versions.get("population", 0),
-                active=active,
-            )
+        self._lock = threading.RLock()
+        # (trial id, group) -> (token of what was drawn, the live temporal leaves)
+        self._leaves: dict[tuple[str, str], tuple[str, list[str]]] = {}
+        # (trial id, criteria token) -> criteria_signals(...), the few most recent
+        self._signals: dict[tuple[str, str], dict[str, np.ndarray]] = {}
+        self.rec.log(
+            "welcome",
+            rr.TextDocument(
+                "# oidviz\n\nPick a trial in the oidviz app: its kinematics, criteria, model "
+                "fit and K̂ Q̂ R̂ open here.",
+                media_type=rr.MediaType.MARKDOWN,
+            ),
+            static=True,
         )
+        log_population(self, [], 0)
+        self._send_blueprint()
+
+    # -- blueprint -------------------------------------------------------------------------
+
+    def _send_blueprint(self) -> None:
+        self.rec.send_blueprint(session_blueprint(self.focused))
+        self.blueprints_sent += 1
+
+    def focus(self, trial_id: str) -> bool:
+        """Show ``trial_id`` in the viewer; sends a blueprint only when the trial changes.
+
+        Returns True when a blueprint was sent.
+        """
+        with self._lock:
+            if trial_id == self.focused:
+                return False
+            self.focused = trial_id
+            self._send_blueprint()
+            return True
 
     def next_version(self, key: str) -> int:
         """1, 2, ... per key (a trial id, "microquad", "population")."""
-        self.versions[key] = self.versions.get(key, 0) + 1
-        return self.versions[key]
+        with self._lock:
+            self.versions[key] = self.versions.get(key, 0) + 1
+            return self.versions[key]
+
+    # -- temporal leaves -------------------------------------------------------------------
+
+    def live_token(self, trial_id: str, group: str) -> str | None:
+        """Token of what the live leaves of ``group`` show (None: nothing drawn yet)."""
+        with self._lock:
+            hit = self._leaves.get((trial_id, group))
+            return None if hit is None else hit[0]
+
+    def live_leaves(self, trial_id: str, group: str) -> list[str]:
+        """Entity paths of the live temporal leaves of ``group`` for a trial."""
+        with self._lock:
+            hit = self._leaves.get((trial_id, group))
+            return [] if hit is None else list(hit[1])
+
+    def replace_leaves(self, trial_id: str, group: str, token: str, paths: list[str]) -> None:
+        """Make ``paths`` the live leaves of ``group`` and retire the previous ones.
+
+        Retiring logs an empty ``Scalars`` static on the leaf: static data shadows the leaf's
+        temporal data, so its plot line and legend entry are gone (see the module docstring).
+        """
+        with self._lock:
+            old = self._leaves.get((trial_id, group), ("", []))[1]
+            keep = set(paths)
+            for path in old:
+                if path not in keep:
+                    self.rec.log(path, rr.Scalars.cleared(), static=True)
+            self._leaves[(trial_id, group)] = (token, list(paths))
+
+    def signals(self, data, seg, token: str) -> dict[str, np.ndarray]:
+        """:func:`criteria_signals` of a trial for a segmentation, cached per criteria."""
+        key = (data.trial.trial_id, token)
+        with self._lock:
+            hit = self._signals.get(key)
+            if hit is None:
+                hit = criteria_signals(data.body, seg.f_wingbeat, seg.criteria)
+                self._signals[key] = hit
+                while len(self._signals) > 8:
+                    self._signals.pop(next(iter(self._signals)))
+            return hit
 
     def close(self) -> None:
         """Flush, write the ``.rrd`` footer, stop the gRPC server and the web viewer."""
@@ -214,54 +338,40 @@ class RerunSession:
 
 
 # ---------------------------------------------------------------------------------------------
-# Blueprints
+# Blueprint
 
 
 def _time_panel() -> rrb.TimePanel:
-    # Open on the data's own timeline (s); without this the viewer shows ``log_time`` first,
-    # on which the time-series views are empty.
-    return rrb.TimePanel(timeline="time", state="collapsed")
+    # Open on the data's own timeline (s); without this the viewer shows ``log_time`` first.
+    return rrb.TimePanel(timeline=TIME, state="collapsed")
 
 
-def welcome_blueprint() -> rrb.Blueprint:
-    return rrb.Blueprint(
-        rrb.Tabs(
-            rrb.TimeSeriesView(origin="/trial", name="trials"),
-            rrb.BarChartView(origin="/microquad", name="micro-quadrotor"),
-            rrb.BarChartView(origin="/population", name="population"),
-        ),
-        _time_panel(),
-        collapse_panels=True,
-    )
+def session_blueprint(trial_id: str | None) -> rrb.Blueprint:
+    """The whole layout: the trial's four tabs (or a welcome tab), micro-quadrotor, population.
 
-
-def trial_blueprint(
-    trial_id: str | None,
-    version: int,
-    mq_version: int = 0,
-    pop_version: int = 0,
-    active: str | None = None,
-) -> rrb.Blueprint:
-    """Views of one trial's analysis version and the latest micro-quadrotor / population.
-
-    ``active`` names the tab shown first ("micro-quadrotor", "population (Fig 15)", ...).
+    Every path it names is stable (see the module docstring), so the same blueprint serves
+    every recompute of the trial; the first tab is active when it is sent.
     """
-    tabs = [] if trial_id is None else _trial_tabs(trial_id, version)
-    if mq_version:
-        tabs.append(microquad_container(mq_version))
-    if pop_version:
-        tabs.append(population_container(pop_version))
-    if not tabs:
-        return welcome_blueprint()
-    # rerun resolves a tab *name* only for views; containers are selected by index.
-    names = [str(t.name) if t.name is not None else "" for t in tabs]
-    index = names.index(active) if active in names else None
-    return rrb.Blueprint(rrb.Tabs(*tabs, active_tab=index), _time_panel(), collapse_panels=True)
+    tabs = (
+        [rrb.TextDocumentView(origin="/welcome", name="trial")]
+        if trial_id is None
+        else _trial_tabs(trial_id)
+    )
+    tabs += [microquad_container(), population_container()]
+    return rrb.Blueprint(rrb.Tabs(*tabs), _time_panel(), collapse_panels=True)
 
 
-def _trial_tabs(trial_id: str, version: int) -> list:
+_BODY_VIEW_NAMES = {
+    "u": "u (mm/s): raw, criteria signal, u0 ± tol",
+    "w": "w (mm/s, down)",
+    "q": "q (deg/s)",
+    "theta": "θ (deg): raw, criteria signal, θ̄ ± tol",
+    "r": "r (deg/s): raw, criteria signal, yaw cut-off",
+}
+
+
+def _trial_tabs(trial_id: str) -> list:
     base = f"/trial/{trial_id}"
-    v = f"{base}/v{version}"
     kin = rrb.Vertical(
         rrb.TimeSeriesView(
             origin=f"{base}/wing",
@@ -274,58 +384,70 @@ def _trial_tabs(trial_id: str, version: int) -> list:
     body = rrb.Grid(
         *[
             rrb.TimeSeriesView(
-                contents=[f"{base}/body/{s}", f"{v}/bands/{s}/**", f"{v}/segment/{s}/**"],
-                name=f"{s}",
+                contents=[f"{base}/body/{s}", f"{base}/criteria/{s}/**", f"{base}/segments/{s}/**"],
+                name=name,
             )
-            for s in ("u", "w", "q", "theta", "r")
+            for s, name in _BODY_VIEW_NAMES.items()
         ],
         name="body states + criteria",
     )
     model = rrb.Grid(
         *[
-            rrb.TimeSeriesView(origin=f"{v}/model/{s}", name=f"{s}: measured vs model")
+            rrb.TimeSeriesView(origin=f"{base}/model/{s}", name=f"{s}: measured vs model")
             for s in STATE_NAMES
         ],
-        rrb.TimeSeriesView(origin=f"{v}/filtered/inputs", name="filtered inputs"),
+        rrb.TimeSeriesView(origin=f"{base}/filtered/inputs", name="filtered inputs"),
         name="identified model",
     )
-    oid = rrb.Vertical(
+    mapping = rrb.TensorScalarMapping(colormap=TENSOR_COLORMAP, mag_filter="nearest")
+    oid = f"{base}/oid"
+    tensors = [
+        rrb.TensorView(origin=f"{oid}/{key}", name=title, scalar_mapping=mapping, view_fit="fill")
+        for key, title in (
+            ("K_hat", "K̂ (rows Φ β_c φ_off, cols u w q θ)"),
+            ("Q_hat", "Q̂ (u w q θ)"),
+            ("R_hat", "R̂ (Φ β_c φ_off)"),
+            ("colour_scale", "colour scale: −max|·| … 0 … +max|·|"),
+        )
+    ]
+    kqr = rrb.Vertical(
         rrb.Horizontal(
-            rrb.BarChartView(origin=f"{v}/oid/Q_hat_diag", name="diag Q̂ (relative)"),
-            rrb.BarChartView(origin=f"{v}/oid/R_hat_diag", name="diag R̂ (relative)"),
+            rrb.BarChartView(origin=f"{oid}/Q_diag", name="diag Q̂ / Σ, with interval"),
+            rrb.BarChartView(origin=f"{oid}/R_diag", name="diag R̂ / Σ, with interval"),
         ),
+        rrb.Horizontal(*tensors, column_shares=[3, 3, 3, 1]),
         rrb.Horizontal(
-            rrb.TensorView(origin=f"{v}/oid/K_hat", name="K̂"),
-            rrb.TensorView(origin=f"{v}/oid/Q_hat", name="Q̂"),
-            rrb.TensorView(origin=f"{v}/oid/R_hat", name="R̂"),
+            rrb.TextDocumentView(origin=f"{oid}/values", name="values"),
+            rrb.TextDocumentView(origin=f"{base}/report", name="report"),
         ),
-        rrb.TextDocumentView(origin=f"{v}/report", name="report"),
+        row_shares=[3, 2, 3],
         name="K̂ Q̂ R̂",
     )
-    return [body, kin, model, oid]
+    return [body, kin, model, kqr]
 
 
-def microquad_container(version: int) -> rrb.Container:
-    m = f"/microquad/v{version}"
+def microquad_container() -> rrb.Container:
+    """Fig 14: design Q/R against the recovered Q̂/R̂, and the report."""
     return rrb.Vertical(
-        rrb.BarChartView(
-            contents=[f"{m}/QR_design", f"{m}/QR_hat"], name="Fig 14: Q/R design vs Q̂/R̂"
-        ),
-        rrb.TextDocumentView(origin=f"{m}/report", name="micro-quadrotor report"),
+        rrb.BarChartView(origin="/microquad/QR", name="Fig 14: Q/R design (grey) vs Q̂/R̂"),
+        rrb.TextDocumentView(origin="/microquad/report", name="micro-quadrotor report"),
         name="micro-quadrotor",
     )
 
 
-def population_container(version: int) -> rrb.Container:
-    p = f"/population/v{version}"
+POPULATION_WEIGHTS = tuple(f"Q_{s}" for s in STATE_NAMES) + tuple(f"R_{s}" for s in INPUT_NAMES)
+
+
+def population_container() -> rrb.Container:
+    """Fig 15: one bar chart per relative weight, bars at each curated trial's u0."""
     return rrb.Vertical(
         rrb.Grid(
             *[
-                rrb.BarChartView(origin=f"{p}/{name}", name=f"{name} vs u0 (mm/s)")
-                for name in ("Q_u", "Q_w", "Q_q", "Q_theta", "R_Phi", "R_beta_c", "R_phi_off")
+                rrb.BarChartView(origin=f"/population/{name}", name=f"{name} vs u0 (mm/s)")
+                for name in POPULATION_WEIGHTS
             ]
         ),
-        rrb.TextDocumentView(origin=f"{p}/report", name="population"),
+        rrb.TextDocumentView(origin="/population/report", name="population"),
         name="population (Fig 15)",
     )
 
@@ -335,9 +457,10 @@ def population_container(version: int) -> rrb.Container:
 
 
 VERSIONED_MAX_POINTS = 1500
-"""Per-version series (segment overlays, filtered signals, model fit) are decimated to at most
-this many points (every k-th sample): a plot is ~1000 px wide, and each recompute adds a new
-version to the session file. The raw kinematics are logged once per trial at the full rate."""
+"""Per-analysis series (criteria signals, segment overlays, filtered signals, model fit) are
+decimated to at most this many points (every k-th sample): a plot is ~1000 px wide, and each
+recompute adds its series to the session file. The raw kinematics are logged once per trial at
+the full rate."""
 
 
 def _columns(
@@ -349,7 +472,8 @@ def _columns(
     color=None,
     width=None,
     max_points: int | None = None,
-) -> None:
+) -> bool:
+    """One series on the ``time`` timeline with ``send_columns``; False if all NaN."""
     y = np.asarray(y, float)
     t = np.asarray(t, float)
     if max_points is not None and y.size > max_points:
@@ -357,7 +481,7 @@ def _columns(
         y, t = y[::step], t[::step]
     ok = np.isfinite(y)
     if not ok.any():
-        return
+        return False
     if name is not None or color is not None:
         rec.log(path, rr.SeriesLines(names=name, colors=color, widths=width), static=True)
     rec.send_columns(
@@ -365,15 +489,32 @@ def _columns(
         indexes=[rr.TimeColumn(TIME, duration=t[ok])],
         columns=rr.Scalars.columns(scalars=y[ok]),
     )
+    return True
 
 
-def _vcolumns(*args, **kw) -> None:
-    """:func:`_columns` for per-version series, decimated to :data:`VERSIONED_MAX_POINTS`."""
-    _columns(*args, max_points=VERSIONED_MAX_POINTS, **kw)
+class _Leaves:
+    """Collects the temporal leaves ``<parent>/v<k>`` one analysis logs."""
+
+    def __init__(self, rec, version: int):
+        self.rec = rec
+        self.suffix = f"v{version}"
+        self.paths: list[str] = []
+
+    def series(self, parent: str, t, y, name: str, color=None, width=None) -> None:
+        path = f"{parent}/{self.suffix}"
+        if _columns(self.rec, path, t, y, name, color, width, max_points=VERSIONED_MAX_POINTS):
+            self.paths.append(path)
+
+    def band(self, parent: str, t0: float, t1: float, value: float, name: str) -> None:
+        if math.isfinite(value) and t1 > t0:
+            self.series(parent, [t0, t1], [value, value], name, color=_GREY)
 
 
 def log_trial_kinematics(session: RerunSession, data) -> None:
-    """Wing kinematics, inputs and body states of a trial (once per trial), ``send_columns``."""
+    """Wing kinematics, inputs and body states of a trial (once per trial), ``send_columns``.
+
+    Focuses the viewer on the trial.
+    """
     rec = session.rec
     tid = data.trial.trial_id
     base = f"trial/{tid}"
@@ -394,20 +535,315 @@ def log_trial_kinematics(session: RerunSession, data) -> None:
     _columns(rec, f"{base}/body/q", tb, DEG * b.q, "q (deg/s)")
     _columns(rec, f"{base}/body/theta", tb, DEG * b.theta, "theta (deg)")
     _columns(rec, f"{base}/body/r", tb, DEG * b.r, "r (deg/s)")
+    session.focus(tid)
 
 
-_STATE_SCALE = {"u": 1e3, "w": 1e3, "q": DEG, "theta": DEG}
-_STATE_UNIT = {"u": "mm/s", "w": "mm/s", "q": "deg/s", "theta": "deg"}
+_STATE_SCALE = {"u": 1e3, "w": 1e3, "q": DEG, "theta": DEG, "r": DEG}
+_STATE_UNIT = {"u": "mm/s", "w": "mm/s", "q": "deg/s", "theta": "deg", "r": "deg/s"}
 
 
-def _band(rec, path: str, t0: float, t1: float, value: float, name: str) -> None:
-    if math.isfinite(value):
-        rec.log(path, rr.SeriesLines(names=name, colors=[128, 128, 128]), static=True)
-        rec.send_columns(
-            path,
-            indexes=[rr.TimeColumn(TIME, duration=[t0, t1])],
-            columns=rr.Scalars.columns(scalars=[value, value]),
+def criteria_signals(body, f_wingbeat: float, criteria) -> dict[str, np.ndarray]:
+    """The signals the straight-flight criteria are applied to, SI units, shape (N,).
+
+    ``u`` and ``theta`` averaged over ``criteria.smooth_wingbeats`` wingbeats and ``r`` over
+    ``criteria.yaw_rate_smooth_wingbeats`` (NaN where the window is incomplete), within each
+    run of defined frames, exactly as :func:`oidviz.segments.straight_segments` smooths them
+    before its tests; NaN outside the runs.
+
+    Parameters
+    ----------
+    body : BodyKinematics
+        ``t, u, theta, r, defined``.
+    f_wingbeat : float
+        Wingbeat frequency used by the segmentation, Hz (``Segmentation.f_wingbeat``).
+    criteria : SegmentCriteria
+
+    Returns
+    -------
+    dict
+        ``{"u": m/s, "theta": rad, "r": rad/s}``.
+
+    References
+    ----------
+    Faruque et al. 2018, Sect 4.2.
+    """
+    # the segmentation's own smoothing helper, so the plot is what the tests see
+    from oidviz.segments import _smooth
+
+    t = np.asarray(body.t, float)
+    u = np.asarray(body.u, float)
+    th = np.asarray(body.theta, float)
+    r = np.asarray(body.r, float)
+    defined = getattr(body, "defined", None)
+    ok = np.ones(t.size, bool) if defined is None else np.asarray(defined, bool)
+    ok = ok & np.isfinite(u) & np.isfinite(th) & np.isfinite(r)
+    out = {"u": np.where(ok, u, np.nan), "theta": np.where(ok, th, np.nan)}
+    out["r"] = np.where(ok, r, np.nan)
+    if t.size < 2 or not (f_wingbeat > 0):
+        return out
+    dt = float(np.median(np.diff(t)))
+    if not dt > 0:
+        return out
+    fs = 1.0 / dt
+    win = criteria.smooth_wingbeats / f_wingbeat
+    out["u"] = _smooth(u, ok, fs, win)
+    out["theta"] = _smooth(th, ok, fs, win)
+    out["r"] = _smooth(r, ok, fs, criteria.yaw_rate_smooth_wingbeats / f_wingbeat, edges="nan")
+    return out
+
+
+def _log_criteria(leaves: _Leaves, base: str, data, seg, sig: dict) -> None:
+    """Criteria signals, their bands and the accepted segments, drawn on the signals tested."""
+    t = np.asarray(data.body.t, float)
+    crit = seg.criteria
+    scaled = {s: _STATE_SCALE[s] * sig[s] for s in ("u", "theta", "r")}
+    for s in ("u", "theta", "r"):
+        what = "average over %g wingbeats" % (
+            crit.yaw_rate_smooth_wingbeats if s == "r" else crit.smooth_wingbeats
         )
+        leaves.series(
+            f"{base}/criteria/{s}/smoothed",
+            t,
+            scaled[s],
+            f"{s} tested ({what}, {_STATE_UNIT[s]})",
+            color=_SMOOTH_COLOR,
+            width=1.5,
+        )
+    t0, t1 = float(t[0]), float(t[-1])
+    t_end = t1 if seg.t_cutoff is None else float(seg.t_cutoff)
+    if crit.reference == "trial":
+        refs = [("", t0, t_end, seg.u0, seg.theta_mean)]
+    else:  # each segment is tested against its own means
+        refs = [
+            (f"_{j}", c.t_start, c.t_stop, c.u0, c.theta_mean) for j, c in enumerate(seg.accepted)
+        ]
+    tol = crit.speed_tol_frac
+    ptol = DEG * crit.pitch_tol
+    for tag, a, b, u0, th0 in refs:
+        leaves.band(f"{base}/criteria/u/hi{tag}", a, b, 1e3 * u0 * (1 + tol), f"u0 + {tol:.0%}")
+        leaves.band(f"{base}/criteria/u/lo{tag}", a, b, 1e3 * u0 * (1 - tol), f"u0 − {tol:.0%}")
+        leaves.band(f"{base}/criteria/theta/hi{tag}", a, b, DEG * th0 + ptol, f"θ̄ + {ptol:.3g}°")
+        leaves.band(f"{base}/criteria/theta/lo{tag}", a, b, DEG * th0 - ptol, f"θ̄ − {ptol:.3g}°")
+    ymax = DEG * crit.yaw_rate_max
+    leaves.band(f"{base}/criteria/r/hi", t0, t1, ymax, f"+{ymax:.0f} deg/s cut-off")
+    leaves.band(f"{base}/criteria/r/lo", t0, t1, -ymax, f"−{ymax:.0f} deg/s cut-off")
+    raw = _raw_series(data.body)
+    for name in raw:
+        y = scaled.get(name, raw[name])
+        for j, c in enumerate(seg.accepted):
+            leaves.series(
+                f"{base}/segments/{name}/accepted_{j}",
+                t[c.start : c.stop],
+                y[c.start : c.stop],
+                "accepted segment",
+                color=_ACCEPTED_COLOR,
+                width=3.0,
+            )
+
+
+def _raw_series(body) -> dict[str, np.ndarray]:
+    return {s: _STATE_SCALE[s] * np.asarray(getattr(body, s), float) for s in _STATE_SCALE}
+
+
+def _log_analysis(leaves: _Leaves, base: str, data, result, sig: dict | None) -> None:
+    """The analysed span over each state, the filtered signals and the model fit."""
+    t = np.asarray(data.body.t, float)
+    raw = _raw_series(data.body)
+    if sig is not None:
+        for s in ("u", "theta", "r"):
+            raw[s] = _STATE_SCALE[s] * sig[s]  # drawn on what the criteria test
+    if result.segment is not None:
+        inside = (t >= result.segment[0]) & (t <= result.segment[1])
+        for name, y in raw.items():
+            leaves.series(
+                f"{base}/segments/{name}/analysed",
+                t[inside],
+                y[inside],
+                "analysed",
+                color=_ANALYSED_COLOR,
+                width=1.5,
+            )
+    if result.t_seg is not None and result.x_seg is not None:
+        ts = np.asarray(result.t_seg, float)
+        for i, s in enumerate(STATE_NAMES):
+            k = _STATE_SCALE[s]
+            unit = _STATE_UNIT[s]
+            leaves.series(
+                f"{base}/model/{s}/measured", ts, k * result.x_seg[:, i], f"{s} filtered ({unit})"
+            )
+            if result.x_sim is not None:
+                leaves.series(
+                    f"{base}/model/{s}/simulated", ts, k * result.x_sim[:, i], f"{s} model ({unit})"
+                )
+        if result.u_seg is not None:
+            for i, s in enumerate(INPUT_NAMES):
+                leaves.series(
+                    f"{base}/filtered/inputs/{s}",
+                    ts,
+                    DEG * result.u_seg[:, i],
+                    f"{s} filtered (deg)",
+                )
+
+
+def _criteria_token(seg) -> str:
+    if seg is None or seg.status == "failed":
+        return "none"
+    return json.dumps(seg.criteria.to_dict(), sort_keys=True)
+
+
+def _intervals(summary: dict, result=None) -> dict:
+    """The result's interval dict (``ci``), read defensively: {} when there is none."""
+    ci = summary.get("ci")
+    if not ci and result is not None:
+        ci = getattr(result, "ci", None)
+    return dict(ci) if isinstance(ci, dict) else {}
+
+
+def weight_bars(values, lo=None, hi=None, labels=STATE_LABELS, colors=_STATE_COLORS) -> dict:
+    """Bar charts of named weights: one entity per name, interval ends as two thin series.
+
+    Parameters
+    ----------
+    values : sequence of float, shape (n,)
+        Relative weights (diag Q̂ / Σ or diag R̂ / Σ).
+    lo, hi : sequence of float, shape (n,), optional
+        Interval ends; both or neither.
+    labels : sequence of str
+        Entity names (the legend shows them).
+
+    Returns
+    -------
+    dict
+        ``{name: rr.BarChart}`` with keys ``labels`` (bar ``i`` at abscissa ``i``), and
+        ``"ci_lo"``/``"ci_hi"`` (thin bars at ``i ∓ 0.33``) when an interval is given.
+    """
+    v = np.asarray(values, float)
+    if v.shape != (len(labels),):
+        raise ValueError(f"weights: expected {len(labels)} values, got shape {v.shape}")
+    out = {
+        name: rr.BarChart([float(v[i])], abscissa=[float(i)], widths=[0.5], color=colors[i])
+        for i, name in enumerate(labels)
+    }
+    if lo is not None and hi is not None:
+        lo_a, hi_a = np.asarray(lo, float), np.asarray(hi, float)
+        if lo_a.shape == v.shape and hi_a.shape == v.shape:
+            x = np.arange(v.size, dtype=float)
+            out["ci_lo"] = rr.BarChart(
+                lo_a, abscissa=x - 0.33, widths=[0.12] * v.size, color=_CI_LO_COLOR
+            )
+            out["ci_hi"] = rr.BarChart(
+                hi_a, abscissa=x + 0.33, widths=[0.12] * v.size, color=_CI_HI_COLOR
+            )
+    return out
+
+
+def _log_bars(rec, parent: str, bars: dict | None, names) -> None:
+    """Log ``bars`` static under ``parent``; clear every name in ``names`` it does not have."""
+    bars = bars or {}
+    for name in list(names) + ["ci_lo", "ci_hi"]:
+        if name in bars:
+            rec.log(f"{parent}/{name}", bars[name], static=True)
+        else:
+            rec.log(f"{parent}/{name}", rr.BarChart.cleared(), static=True)
+
+
+def _symmetric_range(a) -> tuple[float, float]:
+    m = float(np.nanmax(np.abs(a))) if np.size(a) and np.isfinite(a).any() else 1.0
+    m = m if m > 0 else 1.0
+    return (-m, m)
+
+
+def _log_tensor(rec, path: str, a, dim_names) -> None:
+    if a is None:
+        rec.log(path, rr.Tensor.cleared(), static=True)
+        return
+    a = np.asarray(a, float)
+    rec.log(path, rr.Tensor(a, dim_names=dim_names, value_range=_symmetric_range(a)), static=True)
+
+
+def _md_row(cells) -> str:
+    return "| " + " | ".join(cells) + " |"
+
+
+def _md_table(head, rows) -> str:
+    lines = [_md_row(head), _md_row(["---"] * len(head))]
+    lines += [_md_row(r) for r in rows]
+    return "\n".join(lines)
+
+
+def _g(x) -> str:
+    return "—" if x is None or not np.isfinite(x) else f"{x:.4g}"
+
+
+def values_markdown(trial_id: str, version: int, summary: dict, ci: dict, running: bool) -> str:
+    """The K̂ Q̂ R̂ tab's numbers: labelled weights with their intervals, the matrices."""
+    lines = [f"## {trial_id} — analysis v{version}", ""]
+    level = ci.get("level")
+    what = "interval" if level is None else f"{100 * float(level):.0f} % interval"
+    src = ", ".join(
+        str(x)
+        for x in (
+            f"{ci['route']} route" if ci.get("route") else None,
+            f"{ci['n_resamples']} resamples" if ci.get("n_resamples") else None,
+        )
+        if x
+    )
+    rel = summary.get("QR_diag_rel")
+    if running:
+        lines.append("*inverse LQR running: Q̂ and R̂ follow*")
+    elif rel is None:
+        lines.append(f"*no Q̂/R̂: {summary.get('inverse_status') or summary.get('status')}*")
+    for key, labels in (("Q", STATE_LABELS), ("R", INPUT_LABELS)):
+        if running or rel is None:
+            break
+        lo, hi = ci.get(f"{key}_rel_lo"), ci.get(f"{key}_rel_hi")
+        rows = [["estimate", *(_g(v) for v in rel[key])]]
+        if lo is not None and hi is not None:
+            rows += [[f"{what} low", *(_g(v) for v in lo)], [f"{what} high", *(_g(v) for v in hi)]]
+        lines += ["", f"**diag {key}̂ / Σ**" + (f" ({what}: {src})" if lo and src else ""), ""]
+        lines.append(_md_table(["", *labels], rows))
+    K = summary.get("K_hat")
+    if K is not None:
+        Klo, Khi = ci.get("K_lo"), ci.get("K_hi")
+        rows = []
+        for i, name in enumerate(INPUT_LABELS):
+            cells = [name]
+            for j in range(len(STATE_LABELS)):
+                c = _g(K[i][j])
+                if Klo is not None and Khi is not None:
+                    c += f" [{_g(Klo[i][j])}, {_g(Khi[i][j])}]"
+                cells.append(c)
+            rows.append(cells)
+        unit = "input rad per state unit (m/s, rad/s, rad)"
+        lines += ["", f"**K̂** ({unit}" + (f"; {what}" if Klo is not None else "") + ")", ""]
+        lines.append(_md_table(["", *STATE_LABELS], rows))
+    for key, labels in (("Q_hat", STATE_LABELS), ("R_hat", INPUT_LABELS)):
+        M = None if running else summary.get(key)
+        if M is None:
+            continue
+        lines += ["", f"**{key[0]}̂** (tr R̂ = 3)", ""]
+        lines.append(
+            _md_table(["", *labels], [[n, *(_g(x) for x in M[i])] for i, n in enumerate(labels)])
+        )
+    scale = []
+    for key in ("K_hat", "Q_hat", "R_hat"):
+        M = summary.get(key)
+        if M is not None and not (running and key != "K_hat"):
+            scale.append(f"{key[0]}̂ ±{_symmetric_range(np.asarray(M, float))[1]:.3g}")
+    if scale:
+        lines += [
+            "",
+            f"Colour scale ({TENSOR_COLORMAP}): cyan = −max|entry|, dark = 0, yellow = +max|entry|,"
+            f" per matrix: {', '.join(scale)}.",
+        ]
+    return "\n".join(lines)
+
+
+def _log_inverse_cleared(rec, oid: str) -> None:
+    for key in ("Q_hat", "R_hat"):
+        rec.log(f"{oid}/{key}", rr.Tensor.cleared(), static=True)
+    _log_bars(rec, f"{oid}/Q_diag", None, STATE_LABELS)
+    _log_bars(rec, f"{oid}/R_diag", None, INPUT_LABELS)
 
 
 def log_trial_result(
@@ -420,145 +856,112 @@ def log_trial_result(
     *,
     stage: str = "all",
 ) -> None:
-    """Log one analysis version ``trial/<id>/v<version>/...`` (see the module docstring).
+    """Log analysis ``version`` of a trial (paths in the module docstring); focus the viewer.
 
-    ``stage="fast"`` logs segment, bands, filtered signals, model fit and K̂; ``"inverse"``
-    adds Q̂/R̂ and the report; ``"all"`` both (the app uses "all": the insect inverse is fast
-    enough; see benchmarks/bench_app_recompute.py).
+    ``stage="fast"`` logs segment, criteria, filtered signals, model fit and K̂, and clears
+    Q̂/R̂ until the inverse arrives; ``"inverse"`` adds Q̂/R̂, their bars and intervals, the
+    values, the report and the settings record; ``"all"`` both.
     """
     rec = session.rec
     tid = data.trial.trial_id
-    v = f"trial/{tid}/v{version}"
-    t = np.asarray(data.body.t, float)
-    t0, t1 = float(t[0]), float(t[-1])
-    seg = result.segmentation
+    base = f"trial/{tid}"
+    oid = f"{base}/oid"
     crop = settings_dict.get("crop")
-    if stage in ("fast", "all"):
-        u0 = getattr(seg, "u0", float("nan"))
-        th = getattr(seg, "theta_mean", float("nan"))
-        crit = getattr(seg, "criteria", None)
-        if crit is not None:
-            _band(rec, f"{v}/bands/u/hi", t0, t1, 1e3 * u0 * (1 + crit.speed_tol_frac), "u0 + 10%")
-            _band(rec, f"{v}/bands/u/lo", t0, t1, 1e3 * u0 * (1 - crit.speed_tol_frac), "u0 − 10%")
-            _band(rec, f"{v}/bands/theta/hi", t0, t1, DEG * (th + crit.pitch_tol), "θ̄ + tol")
-            _band(rec, f"{v}/bands/theta/lo", t0, t1, DEG * (th - crit.pitch_tol), "θ̄ − tol")
-            _band(rec, f"{v}/bands/r/hi", t0, t1, DEG * crit.yaw_rate_max, "+yaw cut-off")
-            _band(rec, f"{v}/bands/r/lo", t0, t1, -DEG * crit.yaw_rate_max, "−yaw cut-off")
-        # The accepted segments and the analysed one, drawn over each body state: the state
-        # itself, restricted to the segment (one entity per segment, so lines never bridge).
-        body = data.body
-        series = {
-            "u": 1e3 * body.u,
-            "w": 1e3 * body.w,
-            "q": DEG * body.q,
-            "theta": DEG * body.theta,
-            "r": DEG * body.r,
-        }
-        spans = [] if seg is None else [(c.start, c.stop) for c in seg.accepted]
-        for name, y in series.items():
-            for j, (a, b) in enumerate(spans):
-                _vcolumns(
-                    rec,
-                    f"{v}/segment/{name}/accepted_{j}",
-                    t[a:b],
-                    y[a:b],
-                    "accepted segment",
-                    color=[255, 140, 0],
-                    width=3.0,
-                )
-            if result.segment is not None:
-                inside = (t >= result.segment[0]) & (t <= result.segment[1])
-                _vcolumns(
-                    rec,
-                    f"{v}/segment/{name}/analysed",
-                    t[inside],
-                    y[inside],
-                    "analysed",
-                    color=[30, 160, 60],
-                    width=1.5,
-                )
-        if result.t_seg is not None and result.x_seg is not None:
-            ts = np.asarray(result.t_seg, float)
-            for i, s in enumerate(STATE_NAMES):
-                k = _STATE_SCALE[s]
-                _vcolumns(
-                    rec,
-                    f"{v}/model/{s}/measured",
-                    ts,
-                    k * result.x_seg[:, i],
-                    f"{s} filtered ({_STATE_UNIT[s]})",
-                )
-                if result.x_sim is not None:
-                    _vcolumns(
-                        rec,
-                        f"{v}/model/{s}/simulated",
-                        ts,
-                        k * result.x_sim[:, i],
-                        f"{s} model ({_STATE_UNIT[s]})",
-                    )
-            if result.u_seg is not None:
-                for i, s in enumerate(INPUT_NAMES):
-                    _vcolumns(
-                        rec,
-                        f"{v}/filtered/inputs/{s}",
-                        ts,
-                        DEG * result.u_seg[:, i],
-                        f"{s} filtered (deg)",
-                    )
-        if result.K_hat is not None:
+    ci = _intervals(summary, result)
+    with session._lock:
+        if stage in ("fast", "all"):
+            seg = result.segmentation
+            token = _criteria_token(seg)
+            sig = None if token == "none" else session.signals(data, seg, token)
+            if session.live_token(tid, "criteria") != token:
+                leaves = _Leaves(rec, version)
+                if sig is not None:
+                    _log_criteria(leaves, base, data, seg, sig)
+                session.replace_leaves(tid, "criteria", token, leaves.paths)
+            leaves = _Leaves(rec, version)
+            _log_analysis(leaves, base, data, result, sig)
+            session.replace_leaves(tid, "analysis", f"v{version}", leaves.paths)
+            _log_tensor(rec, f"{oid}/K_hat", result.K_hat, ["input Φ β_c φ_off", "state u w q θ"])
+            scale = np.linspace(-1.0, 1.0, 64)[None, :]
             rec.log(
-                f"{v}/oid/K_hat",
-                rr.Tensor(np.asarray(result.K_hat, float), dim_names=["input", "state"]),
+                f"{oid}/colour_scale",
+                rr.Tensor(scale, dim_names=["", "−max … +max"], value_range=(-1.0, 1.0)),
+                static=True,
             )
-    if stage in ("inverse", "all"):
-        rel = summary.get("QR_diag_rel")
-        if result.Q_hat is not None:
+            if stage == "fast":
+                _log_inverse_cleared(rec, oid)
+                _log_values(rec, oid, tid, version, summary, ci, running=True)
+                rec.log(
+                    f"{base}/report",
+                    rr.TextDocument(
+                        trial_report(tid, version, summary, settings_dict, ci),
+                        media_type=rr.MediaType.MARKDOWN,
+                    ),
+                    static=True,
+                )
+        if stage in ("inverse", "all"):
+            rel = summary.get("QR_diag_rel")
+            _log_tensor(rec, f"{oid}/Q_hat", result.Q_hat, ["state u w q θ", "state u w q θ"])
+            _log_tensor(rec, f"{oid}/R_hat", result.R_hat, ["input Φ β_c φ_off"] * 2)
+            for key, labels, colors in (
+                ("Q", STATE_LABELS, _STATE_COLORS),
+                ("R", INPUT_LABELS, _INPUT_COLORS),
+            ):
+                bars = None
+                if rel is not None:
+                    lo, hi = ci.get(f"{key}_rel_lo"), ci.get(f"{key}_rel_hi")
+                    bars = weight_bars(rel[key], lo, hi, labels, colors)
+                _log_bars(rec, f"{oid}/{key}_diag", bars, labels)
+            _log_values(rec, oid, tid, version, summary, ci, running=False)
             rec.log(
-                f"{v}/oid/Q_hat",
-                rr.Tensor(np.asarray(result.Q_hat, float), dim_names=["state", "state"]),
+                f"{base}/v{version}/settings",
+                rr.AnyValues(
+                    version=version,
+                    crop_start=float("nan") if crop is None else float(crop[0]),
+                    crop_stop=float("nan") if crop is None else float(crop[1]),
+                    status=str(summary.get("status")),
+                    inverse_status=str(summary.get("inverse_status")),
+                    QR_json=json.dumps(rel),
+                    K_hat_json=json.dumps(summary.get("K_hat")),
+                    segment_json=json.dumps(summary.get("segment")),
+                    ci_json=json.dumps(ci or None),
+                ),
+                static=True,
             )
-        if result.R_hat is not None:
             rec.log(
-                f"{v}/oid/R_hat",
-                rr.Tensor(np.asarray(result.R_hat, float), dim_names=["input", "input"]),
+                f"{base}/report",
+                rr.TextDocument(
+                    trial_report(tid, version, summary, settings_dict, ci),
+                    media_type=rr.MediaType.MARKDOWN,
+                ),
+                static=True,
             )
-        if rel is not None:
-            rec.log(f"{v}/oid/Q_hat_diag", rr.BarChart(rel["Q"], color=[70, 130, 180]))
-            rec.log(f"{v}/oid/R_hat_diag", rr.BarChart(rel["R"], color=[220, 120, 60]))
-        rec.log(
-            f"{v}/oid/settings",
-            rr.AnyValues(
-                version=version,
-                crop_start=float("nan") if crop is None else float(crop[0]),
-                crop_stop=float("nan") if crop is None else float(crop[1]),
-                status=str(summary.get("status")),
-                inverse_status=str(summary.get("inverse_status")),
-                QR_json=json.dumps(rel),
-                K_hat_json=json.dumps(summary.get("K_hat")),
-                segment_json=json.dumps(summary.get("segment")),
-            ),
-        )
-        rec.log(
-            f"{v}/report",
-            rr.TextDocument(
-                trial_report(tid, version, summary, settings_dict), media_type=rr.MediaType.MARKDOWN
-            ),
-        )
-    session.focus_trial = (tid, version)
-    session.refresh_blueprint(active="body states + criteria")
+    session.focus(tid)
+
+
+def _log_values(rec, oid, tid, version, summary, ci, running: bool) -> None:
+    rec.log(
+        f"{oid}/values",
+        rr.TextDocument(
+            values_markdown(tid, version, summary, ci, running), media_type=rr.MediaType.MARKDOWN
+        ),
+        static=True,
+    )
 
 
 def log_trial_failure(session: RerunSession, trial_id: str, version: int, message: str) -> None:
-    """A failed recompute: a report saying why, and the blueprint pointing at it."""
-    v = f"trial/{trial_id}/v{version}"
-    session.rec.log(
-        f"{v}/report",
-        rr.TextDocument(
-            f"# {trial_id} v{version}: FAILED\n\n{message}", media_type=rr.MediaType.MARKDOWN
-        ),
-    )
-    session.focus_trial = (trial_id, version)
-    session.refresh_blueprint(active="K̂ Q̂ R̂")
+    """A failed recompute: its report says why; nothing of the previous analysis stays."""
+    rec = session.rec
+    base = f"trial/{trial_id}"
+    with session._lock:
+        for group in ("criteria", "analysis"):
+            session.replace_leaves(trial_id, group, f"failed v{version}", [])
+        rec.log(f"{base}/oid/K_hat", rr.Tensor.cleared(), static=True)
+        _log_inverse_cleared(rec, f"{base}/oid")
+        text = f"# {trial_id} v{version}: FAILED\n\n{message}"
+        for path in (f"{base}/report", f"{base}/oid/values"):
+            rec.log(path, rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
+    session.focus(trial_id)
 
 
 def _fmt(v) -> str:
@@ -571,7 +974,10 @@ def _fmt(v) -> str:
     return str(v)
 
 
-def trial_report(trial_id: str, version: int, summary: dict, settings_dict: dict) -> str:
+def trial_report(
+    trial_id: str, version: int, summary: dict, settings_dict: dict, ci: dict | None = None
+) -> str:
+    """Markdown report of one analysis: status, segment, K̂, Q̂/R̂, intervals, settings."""
     lines = [f"# {trial_id} — analysis v{version}", ""]
     for key in (
         "status",
@@ -592,6 +998,9 @@ def trial_report(trial_id: str, version: int, summary: dict, settings_dict: dict
         "timings",
     ):
         lines.append(f"* **{key}**: {_fmt(summary.get(key))}")
+    if ci:
+        shown = {k: v for k, v in ci.items() if not k.endswith(("_lo", "_hi"))}
+        lines.append(f"* **intervals**: {_fmt(json.dumps(shown, sort_keys=True))}")
     nb = summary.get("noise_budget") or {}
     if nb.get("status") == "ok":
         names = nb["states"] + nb["inputs"]
@@ -605,45 +1014,72 @@ def trial_report(trial_id: str, version: int, summary: dict, settings_dict: dict
     return "\n".join(lines)
 
 
+def _microquad_labels() -> tuple[str, ...]:
+    from oidviz.plants import microquad_position
+
+    return tuple(microquad_position().state_names)
+
+
 def log_microquad(session: RerunSession, summary: dict, version: int) -> None:
-    """Fig 14: design Q/R vs recovered Q̂/R̂ (bar charts) and a text report."""
+    """Fig 14: design Q/R (grey) vs recovered Q̂/R̂ per state (static), and a text report."""
     rec = session.rec
-    m = f"microquad/v{version}"
     design = np.asarray(summary["QR_design"], float)
     n = len(design)
-    rec.log(
-        f"{m}/QR_design",
-        rr.BarChart(design, color=[150, 150, 150], abscissa=np.arange(n) - 0.2, widths=[0.38] * n),
-    )
-    if summary.get("QR_hat") is not None:
+    labels = _microquad_labels()
+    if len(labels) != n:
+        labels = tuple(f"x{i}" for i in range(n))
+    x = np.arange(n, dtype=float)
+    with session._lock:
         rec.log(
-            f"{m}/QR_hat",
-            rr.BarChart(
-                np.asarray(summary["QR_hat"], float),
-                color=[70, 130, 180],
-                abscissa=np.arange(n) + 0.2,
-                widths=[0.38] * n,
-            ),
+            "microquad/QR/design",
+            rr.BarChart(design, color=[150, 150, 150], abscissa=x - 0.2, widths=[0.38] * n),
+            static=True,
         )
-    keys = (
-        "noise",
-        "seed",
-        "K_true",
-        "K_hat",
-        "K_max_deviation_pct",
-        "QR_design",
-        "QR_hat",
-        "QR_mean_error_pct",
-        "inverse_status",
-        "inverse_reason",
-        "status",
-        "reason",
-    )
-    text = f"# micro-quadrotor v{version}\n\n" + "\n".join(
-        f"* **{k}**: {_fmt(summary.get(k))}" for k in keys
-    )
-    rec.log(f"{m}/report", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN))
-    session.refresh_blueprint(active="micro-quadrotor")
+        hat = summary.get("QR_hat")
+        for i, name in enumerate(labels):
+            path = f"microquad/QR/hat/{name}"
+            if hat is None:
+                rec.log(path, rr.BarChart.cleared(), static=True)
+            else:
+                color = _STATE_COLORS[i % len(_STATE_COLORS)]
+                rec.log(
+                    path,
+                    rr.BarChart([float(hat[i])], color=color, abscissa=[i + 0.2], widths=[0.38]),
+                    static=True,
+                )
+        keys = (
+            "noise",
+            "seed",
+            "K_true",
+            "K_hat",
+            "K_max_deviation_pct",
+            "QR_design",
+            "QR_hat",
+            "QR_mean_error_pct",
+            "inverse_status",
+            "inverse_reason",
+            "status",
+            "reason",
+        )
+        rows = [
+            [name, _g(design[i]), "—" if hat is None else _g(hat[i])]
+            for i, name in enumerate(labels)
+        ]
+        text = (
+            f"# micro-quadrotor v{version}\n\n"
+            + _md_table(["state", "Q/R design", "Q̂/R̂"], rows)
+            + "\n\n"
+            + "\n".join(f"* **{k}**: {_fmt(summary.get(k))}" for k in keys)
+        )
+        rec.log(
+            "microquad/report", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True
+        )
+        # what run k was, as the trial records: the session file keeps every run
+        rec.log(
+            f"microquad/v{version}/QR_design",
+            rr.AnyValues(QR_design_json=json.dumps(design.tolist()), QR_hat_json=json.dumps(hat)),
+            static=True,
+        )
 
 
 def log_population(
@@ -651,36 +1087,69 @@ def log_population(
 ) -> None:
     """Fig 15: relative Q̂ and R̂ diagonal weights of each curated trial, bars at its u0.
 
-    ``rows``: ``{"trial_id", "u0" (m/s), "Q" (4,), "R" (3,)}`` (relative weights);
+    ``rows``: ``{"trial_id", "u0" (m/s), "Q" (4,), "R" (3,)}`` (relative weights), optionally
+    ``"ci"`` with ``Q_rel_lo/hi`` and ``R_rel_lo/hi`` (drawn as thin bars either side);
     ``without``: ``(trial_id, why)`` of curated trials that have no weights (listed in the
-    report so the count is not misread).
+    report so the count is not misread). Static: the charts show only this call's rows.
     """
     rec = session.rec
-    p = f"population/v{version}"
     rows = [r for r in rows if r.get("Q") is not None and r.get("u0") is not None]
     without = list(without)
     rows.sort(key=lambda r: r["u0"])
     u0 = np.array([1e3 * r["u0"] for r in rows])
-    names = [f"Q_{s}" for s in STATE_NAMES] + [f"R_{s}" for s in INPUT_NAMES]
-    if rows:
-        vals = np.array([list(r["Q"]) + list(r["R"]) for r in rows], float)
+    names = list(POPULATION_WEIGHTS)
+    width = 8.0
+    with session._lock:
+        vals = np.array([list(r["Q"]) + list(r["R"]) for r in rows], float).reshape(-1, len(names))
         for j, name in enumerate(names):
-            rec.log(f"{p}/{name}", rr.BarChart(vals[:, j], abscissa=u0, widths=[8.0] * len(rows)))
-    text = (
-        f"# population v{version}: {len(rows) + len(without)} curated trial(s), "
-        f"{len(rows)} with Q̂/R̂"
-        + "".join(f"\n\n* {tid}: no weights ({why})" for tid, why in without)
-        + "\n\n| trial | u0 (mm/s) | "
-        + " | ".join(names)
-        + " |\n|---|---|"
-        + "---|" * len(names)
-        + "\n"
-    )
-    for r in rows:
-        text += (
-            f"| {r['trial_id']} | {1e3 * r['u0']:.0f} | "
-            + " | ".join(f"{x:.3g}" for x in list(r["Q"]) + list(r["R"]))
-            + " |\n"
+            p = f"population/{name}"
+            if rows:
+                rec.log(
+                    p, rr.BarChart(vals[:, j], abscissa=u0, widths=[width] * len(rows)), static=True
+                )
+            else:
+                rec.log(p, rr.BarChart.cleared(), static=True)
+            lo, hi = [], []
+            for r in rows:
+                ci = r.get("ci") if isinstance(r.get("ci"), dict) else {}
+                key, k = ("Q", j) if j < len(STATE_NAMES) else ("R", j - len(STATE_NAMES))
+                a, b = ci.get(f"{key}_rel_lo"), ci.get(f"{key}_rel_hi")
+                lo.append(np.nan if a is None else a[k])
+                hi.append(np.nan if b is None else b[k])
+            has = np.isfinite(lo) & np.isfinite(hi)
+            for end, v, dx, color in (
+                ("ci_lo", lo, -0.4, _CI_LO_COLOR),
+                ("ci_hi", hi, 0.4, _CI_HI_COLOR),
+            ):
+                if has.any():
+                    v = np.asarray(v, float)[has]
+                    bar = rr.BarChart(
+                        v,
+                        abscissa=u0[has] + dx * width,
+                        widths=[0.15 * width] * v.size,
+                        color=color,
+                    )
+                    rec.log(f"{p}/{end}", bar, static=True)
+                else:
+                    rec.log(f"{p}/{end}", rr.BarChart.cleared(), static=True)
+        text = (
+            f"# population v{version}: {len(rows) + len(without)} curated trial(s), "
+            f"{len(rows)} with Q̂/R̂"
+            + "".join(f"\n\n* {tid}: no weights ({why})" for tid, why in without)
+            + "\n\n| trial | u0 (mm/s) | "
+            + " | ".join(names)
+            + " |\n|---|---|"
+            + "---|" * len(names)
+            + "\n"
         )
-    rec.log(f"{p}/report", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN))
-    session.refresh_blueprint()
+        for r in rows:
+            text += (
+                f"| {r['trial_id']} | {1e3 * r['u0']:.0f} | "
+                + " | ".join(f"{x:.3g}" for x in list(r["Q"]) + list(r["R"]))
+                + " |\n"
+            )
+        rec.log(
+            "population/report",
+            rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN),
+            static=True,
+        )
