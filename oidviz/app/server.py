@@ -9,12 +9,20 @@ Threads and state
   :class:`ClientUI` per browser tab, built in ``server.on_client_connect`` on that client's own
   ``client.gui`` / ``client.scene``. Shared state -- the project file (its own lock), the trial
   cache (its own lock) and the rerun session (written only from the worker) -- is shared.
+* Each tab's request book -- counters, the at-rest re-solve timer, cancellation -- is a
+  :class:`~oidviz.app.worker.TabScheduler` (plain Python, tested without a browser); the
+  Status panel says "computing…" until the newest request is answered, "up to date" after.
 * A job that raises is caught by the worker: the message is shown in that tab's status panel
   and logged to rerun; the server keeps running.
+* At start one worker job per trial counts its accepted segments with the paper's criteria
+  (:attr:`App.scan`), so the trial picker shows them before any trial is visited; a tab's
+  request submitted meanwhile runs before the next trial's count.
 
 Files
 -----
-* Project file ``<dataset>.oidviz.json`` beside the dataset (:mod:`oidviz.app.project`).
+* Project file ``<dataset>.oidviz.json`` beside the dataset (:mod:`oidviz.app.project`): per
+  trial the curated record, written only by "save curation", and the unsaved draft of the
+  latest analysis, kept apart; a trial reopens on its curated record and offers the draft.
 * Exports ``<dataset>.oidviz-results.json`` / ``.csv`` beside it (and offered as a download).
 * Session recordings ``<sessions>/oidviz-<UTC>-<pid>.rrd`` (:mod:`oidviz.app.rr_log`).
 """
