@@ -12,6 +12,8 @@ from oidviz.control import LQRError, lqr
 from oidviz.inverse import Cancelled, _cancel
 from oidviz.ml_lqr.likelihood import Measurements, loglik_batch
 from oidviz.ml_lqr.model import (
+    CORNER_NAMES,
+    N_NOISE,
     N_WEIGHTS,
     NOISE_NAMES,
     NoiseShape,
@@ -35,10 +37,13 @@ class MLLQRResult:
         ``lqr(A, B, Q, R)``, rad per (m/s, m/s, rad/s, rad).
     Q, R : ndarray or None
         Diagonal weights normalised to tr R = 3 (SI units).
-    theta : ndarray, shape (17,) or None
-        Log-weights (6) then log noise SDs (11, :data:`NOISE_NAMES`).
+    theta : ndarray, shape (17,) or (20,), or None
+        Log-weights (6), log noise SDs (11, :data:`NOISE_NAMES`), then the log corners
+        (3, Hz) when fitted.
     noise_sd : dict
         The fitted noise SDs by name (rad, m/s², rad/s², m).
+    spectrum_hz : dict
+        The motor-noise and gust corners used (fitted when ``fit_spectrum``), Hz.
     loglik : float
         Restricted log-likelihood at the estimate.
     theta_cov : ndarray, shape (17, 17) or None
@@ -64,6 +69,7 @@ class MLLQRResult:
     R: np.ndarray | None = None
     theta: np.ndarray | None = None
     noise_sd: dict = field(default_factory=dict)
+    spectrum_hz: dict = field(default_factory=dict)
     loglik: float = float("nan")
     theta_cov: np.ndarray | None = None
     K_sd: np.ndarray | None = None
@@ -81,6 +87,7 @@ class MLLQRResult:
             "status": self.status,
             "reason": self.reason,
             "noise_sd": self.noise_sd,
+            "spectrum_hz": self.spectrum_hz,
             "loglik": self.loglik,
             "K_sd": None if self.K_sd is None else self.K_sd.tolist(),
             "K_rel_sd": self.K_rel_sd,
@@ -130,11 +137,16 @@ class _Objective:
         mu, sd = self.prior
         return 0.5 * float(np.sum(((th[:N_WEIGHTS] - mu) / sd) ** 2))
 
+    def _model(self, th: np.ndarray) -> StructuredModel:
+        if th.size == N_WEIGHTS + N_NOISE:
+            return self.model
+        return self.model.with_corners(np.exp(th[N_WEIGHTS + N_NOISE :]))
+
     def _batch(self, th: np.ndarray, free: np.ndarray):
-        th_w, th_n = th[:N_WEIGHTS], th[N_WEIGHTS:]
+        th_w, th_n = th[:N_WEIGHTS], th[N_WEIGHTS : N_WEIGHTS + N_NOISE]
         K, dK = lqr_gain_gradient(self.model.A, self.model.B, th_w)
         sd = np.exp(th_n)
-        model = self.model
+        model = self._model(th)
         base = model.basis(K)
         mods = [model.combine(base, sd)]
         steps = []
@@ -142,11 +154,16 @@ class _Objective:
             if i < N_WEIGHTS:
                 mods.append(model.combine(model.basis(K + self.h_w * dK[i]), sd))
                 steps.append(self.h_w)
-            else:
+            elif i < N_WEIGHTS + N_NOISE:
                 sd_i = sd.copy()
                 sd_i[i - N_WEIGHTS] = sd[i - N_WEIGHTS] * math.exp(self.h_n)
                 mods.append(model.combine(base, sd_i))
                 steps.append(self.h_n)
+            else:  # a spectral corner: another model's basis
+                th_c = th.copy()
+                th_c[i] += self.h_w
+                mods.append(self._model(th_c).combine(self._model(th_c).basis(K), sd))
+                steps.append(self.h_w)
         return mods, np.array(steps)
 
     def score(self, th: np.ndarray, free=None) -> tuple[float, np.ndarray, np.ndarray]:
@@ -198,7 +215,8 @@ class _Objective:
         for th in th_list:
             try:
                 K = lqr(self.model.A, self.model.B, *weights_from_theta(th[:N_WEIGHTS]))[0]
-                mods.append(self.model.discrete(K, np.exp(th[N_WEIGHTS:])))
+                sd = np.exp(th[N_WEIGHTS : N_WEIGHTS + N_NOISE])
+                mods.append(self._model(th).discrete(K, sd))
                 okmask.append(True)
             except (LQRError, np.linalg.LinAlgError, ValueError):
                 okmask.append(False)
@@ -326,6 +344,7 @@ def fit_ml_lqr(
     prior_sd: float | None = 3.0,
     tol: float = 0.1,
     rival_gap: float = 10.0,
+    fit_spectrum: bool = True,
     K_reference: np.ndarray | None = None,
     uncertainty: bool = True,
 ) -> MLLQRResult:
@@ -350,6 +369,9 @@ def fit_ml_lqr(
         removes the high-gain optima a short segment can prefer. The estimate is then the
         posterior mode; weights whose posterior SD exceeds 0.7 × ``prior_sd`` are named in
         ``reason`` as set by the prior. None = pure maximum likelihood.
+    fit_spectrum : bool
+        Also estimate the motor-noise and gust corners (log Hz, started from ``shape``):
+        on noise-free synthetic trials fixed corners alone tripled the K̂ error on some.
     tol : float
         Convergence: the Newton decrement (log-likelihood still to gain) below this.
     rival_gap : float
@@ -387,8 +409,15 @@ def fit_ml_lqr(
         if not starts or noise_start is None:
             raise ValueError("starts and noise_start are needed without a warm start")
         cand = [np.concatenate([np.asarray(s, float), noise_start]) for s in starts]
+    c0 = np.log(model.corners_hz)
+    if fit_spectrum:
+        cand = [c if c.size > N_WEIGHTS + N_NOISE else np.concatenate([c, c0]) for c in cand]
+    else:
+        cand = [c[: N_WEIGHTS + N_NOISE] for c in cand]
     lo = np.concatenate([np.full(N_WEIGHTS, -40.0), np.log(_NOISE_LO)])
     hi = np.concatenate([np.full(N_WEIGHTS, 40.0), np.log(_NOISE_HI)])
+    if fit_spectrum:
+        lo, hi = np.concatenate([lo, np.log(_CORNER_LO)]), np.concatenate([hi, np.log(_CORNER_HI)])
     # Noise levels first at each start's weights (cheap: one modal basis per start), then
     # the joint refinement from the best start, and from the runner-up only when its
     # likelihood is within `rival_gap` of the best (a second optimum worth checking).
@@ -439,7 +468,8 @@ def fit_ml_lqr(
     Q, R = Q * scale, R * scale
     timings = {"fit_s": time.perf_counter() - tic}
     flags, notes = [], []
-    th_n, lo_n, hi_n = th[N_WEIGHTS:], lo[N_WEIGHTS:], hi[N_WEIGHTS:]
+    nn = slice(N_WEIGHTS, N_WEIGHTS + N_NOISE)
+    th_n, lo_n, hi_n = th[nn], lo[nn], hi[nn]
     at_bound = [
         name
         for name, v, a, b in zip(NOISE_NAMES, th_n, lo_n, hi_n, strict=True)
@@ -484,7 +514,10 @@ def fit_ml_lqr(
         Q=Q,
         R=R,
         theta=th,
-        noise_sd=dict(zip(NOISE_NAMES, np.exp(th[N_WEIGHTS:]).tolist(), strict=True)),
+        noise_sd=dict(zip(NOISE_NAMES, np.exp(th[nn]).tolist(), strict=True)),
+        spectrum_hz=dict(zip(CORNER_NAMES, np.exp(th[N_WEIGHTS + N_NOISE :]).tolist(), strict=True))
+        if fit_spectrum
+        else dict(zip(CORNER_NAMES, model.corners_hz.tolist(), strict=True)),
         loglik=-float(best[1]) + obj._penalty(th),
         theta_cov=cov,
         K_sd=K_sd,
@@ -500,6 +533,8 @@ def fit_ml_lqr(
 
 _NOISE_LO = np.array([1e-5] * 3 + [1e-4, 1e-4, 1e-2] + [1e-7, 1e-5] + [1e-5] * 3)
 _NOISE_HI = np.array([0.5] * 3 + [1e2, 1e3, 1e6] + [1e-2, 0.5] + [0.5] * 3)
+_CORNER_LO = np.array([20.0, 1.0, 0.5])  # Hz
+_CORNER_HI = np.array([150.0, 30.0, 30.0])
 
 
 def _uncertainty(info: np.ndarray, model: StructuredModel, th: np.ndarray, K: np.ndarray):

@@ -10,7 +10,7 @@ Van Loan C. F. (1978), "Computing integrals involving the matrix exponential", I
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.linalg as sla
@@ -33,6 +33,10 @@ NOISE_NAMES = (
     "input_phi_off",
 )
 N_WEIGHTS = 6  # log Q (4) + log R (2 free; Σ log R = 0)
+N_NOISE = len(NOISE_NAMES)
+
+#: Spectral corners estimated with the noise levels (log Hz), in parameter order.
+CORNER_NAMES = ("motor_lowpass_hz", "motor_highpass_hz", "gust_lowpass_hz")
 
 
 @dataclass(frozen=True)
@@ -266,6 +270,27 @@ class StructuredModel:
         H0[3:, :] = Cn
         self._H0 = H0
         self._stat = np.array([i for i in range(NZ) if i not in (_S, _H)])
+
+    def with_corners(self, corners_hz) -> StructuredModel:
+        """The same plant and sample interval with other spectral corners (cached).
+
+        ``corners_hz``: motor low-pass, motor high-pass and gust low-pass corners, Hz.
+        """
+        c = tuple(float(v) for v in corners_hz)
+        cache = self.__dict__.setdefault("_siblings", {})
+        if c not in cache:
+            if len(cache) > 64:
+                cache.clear()
+            shape = replace(
+                self.shape, motor_lowpass_hz=c[0], motor_highpass_hz=c[1], gust_lowpass_hz=c[2]
+            )
+            cache[c] = StructuredModel(self.A, self.B, self.dt, shape)
+        return cache[c]
+
+    @property
+    def corners_hz(self) -> np.ndarray:
+        sh = self.shape
+        return np.array([sh.motor_lowpass_hz, sh.motor_highpass_hz, sh.gust_lowpass_hz])
 
     def continuous(self, K: np.ndarray) -> np.ndarray:
         """Continuous augmented dynamics for gain ``K``, shape (24, 24)."""
