@@ -7,6 +7,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from oidviz.control import LQRError, lqr
 from oidviz.inverse import Cancelled, _cancel
@@ -391,6 +392,16 @@ def fit_ml_lqr(
     -------
     MLLQRResult
     """
+    # The filter runs many tiny matrix products: BLAS threads only contend (on a loaded
+    # 2-core machine they made a fit ~30 % slower), so the fit runs single-threaded.
+    with threadpool_limits(1, user_api="blas"):
+        return _fit(**locals())
+
+
+def _fit(
+    A, B, meas, starts, noise_start, shape, maxiter, warm, gain_ratio_flag, sd_flag,
+    weight_box, prior_mean, prior_sd, tol, rival_gap, fit_spectrum, K_reference, uncertainty,
+) -> MLLQRResult:  # fmt: skip
     tic = time.perf_counter()
     meas_list = [meas] if isinstance(meas, Measurements) else list(meas)
     if not meas_list:
