@@ -171,6 +171,21 @@ def test_no_segment_trial_and_rest_of_dataset(tmp_path, clean_trial, capsys):
     assert ok["route"] == "ml_lqr" and set(ok["methods"]) == {"ml_lqr", "direct", "closed_loop"}
     assert ok["Q_rel"] is not None and ok["ci"]["Q_rel_lo"] is not None
 
+    # --pool: {trials, pooled}; one segment here, so the pooled controller is fitted to the
+    # same data and likelihood as the trial's (started from the trial's estimate).
+    assert main(["analyze", str(path), "--json", "--pool"]) == 0
+    doc = json.loads(capsys.readouterr().out, parse_constant=no_constants)
+    assert [r["trial"] for r in doc["trials"]] == [r["trial"] for r in rows]
+    pooled = doc["pooled"]
+    assert pooled["n_segments"] == 1 and pooled["trials"] == [clean_trial.trial_id]
+    seg = ok["segment"]
+    assert pooled["duration_s"] == pytest.approx(seg[1] - seg[0], rel=0.02)
+    for key in ("K_hat", "Q_rel", "R_rel", "K_true", "K_error"):
+        assert pooled[key] is not None
+    assert np.all(np.asarray(pooled["ci"]["Q_rel_lo"]) <= np.asarray(pooled["Q_rel"]))
+    assert np.asarray(pooled["K_true"]) == pytest.approx(np.asarray(ok["K_true"]))
+    assert np.isfinite(pooled["K_error"]) and pooled["status"] in ("ok", "flagged")
+
 
 def test_population_summary_counts_statuses(prepared):
     res = analyze(prepared, AnalysisSettings(route="direct"))

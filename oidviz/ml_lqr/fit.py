@@ -427,6 +427,12 @@ def _fit(
         cand = [c[: N_WEIGHTS + N_NOISE] for c in cand]
     lo = np.concatenate([np.full(N_WEIGHTS, -40.0), np.log(_NOISE_LO)])
     hi = np.concatenate([np.full(N_WEIGHTS, 40.0), np.log(_NOISE_HI)])
+    # Motor noise and input error cannot exceed (twice) what the inputs vary by: larger ones
+    # are optima of a misfit in which high-gain feedback hides them (found on a noise-free
+    # trial: 0.32 rad of motor noise on an input of 0.054 rad SD).
+    u_sd = np.max([np.nanstd(m.y[:, 3:], axis=0) for m in meas_list], axis=0)
+    hi[N_WEIGHTS : N_WEIGHTS + 3] = np.log(np.clip(2.0 * u_sd, 2e-5, _NOISE_HI[:3]))
+    hi[N_WEIGHTS + 8 : N_WEIGHTS + 11] = np.log(np.clip(u_sd, 2e-5, _NOISE_HI[8:]))
     if fit_spectrum:
         lo, hi = np.concatenate([lo, np.log(_CORNER_LO)]), np.concatenate([hi, np.log(_CORNER_HI)])
     # Noise levels first at each start's weights (cheap: one modal basis per start), then
@@ -544,8 +550,8 @@ def _fit(
 
 _NOISE_LO = np.array([1e-5] * 3 + [1e-4, 1e-4, 1e-2] + [1e-7, 1e-5] + [1e-5] * 3)
 _NOISE_HI = np.array([0.5] * 3 + [1e2, 1e3, 1e6] + [1e-2, 0.5] + [0.5] * 3)
-_CORNER_LO = np.array([20.0, 1.0, 0.5])  # Hz
-_CORNER_HI = np.array([150.0, 30.0, 30.0])
+_CORNER_LO = np.array([25.0, 2.0, 1.0])  # Hz: motor low-pass, motor high-pass, gust low-pass
+_CORNER_HI = np.array([120.0, 25.0, 20.0])
 
 
 def _uncertainty(info: np.ndarray, model: StructuredModel, th: np.ndarray, K: np.ndarray):
