@@ -43,7 +43,8 @@ def segment_measurements(
     i0, i1 : int
         Frame range.
     samples_per_wingbeat : int
-        Samples are taken every ``round(fs / (samples_per_wingbeat · f_wingbeat))`` frames.
+        Samples are taken every ``round(fs / (samples_per_wingbeat · f_wingbeat))`` frames of
+        the trial (counted from its frame 0, so nearby crops share samples).
         With one a wingbeat (default) they fall at nearly the same wingbeat phase, so the
         within-wingbeat body oscillation aliases to near-constant offsets, which the
         restricted likelihood removes.
@@ -96,7 +97,9 @@ def segment_measurements(
         pose = moving_average(pose, fs, T, edges="shrink")
     u = np.asarray(inputs, float)[i0:i1]
     dec = max(1, int(round(fs / (samples_per_wingbeat * float(f_wingbeat)))))
-    idx = np.arange(0, i1 - i0, dec)
+    # samples on the trial's own frame grid (every dec-th frame from frame 0), so that a
+    # crop moved by a few frames shares all its other samples with the previous crop
+    idx = np.arange(-(-i0 // dec) * dec, i1, dec) - i0
     y = np.column_stack([pose, u])[idx]
     return Measurements(
         t=idx / fs,
