@@ -8,7 +8,8 @@ Every trial has a straight window of 57–70 wingbeats (≈ 0.30–0.37 s); the 
 correlation time): median and worst ‖K̂ − K_true‖_F / ‖K_true‖_F of each route; the ML-LQR
 median error over its own Cramér–Rao floor (the fitted model's relative SD of K̂); the error
 of the weight shares — the u/w split ``Q_u / (Q_u + Q_w)`` and the largest |R̂_rel − R_rel|;
-how many fits were flagged; the coverage of the 90 % intervals (relative Q̂, R̂ diagonals
+how many fits were flagged and how many unflagged ones lie beyond twice their floor
+("bad ok"); the coverage of the 90 % intervals (relative Q̂, R̂ diagonals
 and K̂ entries, all pooled); the median fit time. Then one pooled fit over the first
 ``--pool`` segments of the ×0.5 and ×1 cells.
 """
@@ -90,7 +91,7 @@ def main(argv=None) -> int:
     print(
         f"{'noise':<6}{'tau ms':>7}{'n':>3}{'ML med':>8}{'worst':>8}{'÷floor':>7}"
         f"{'direct':>8}{'worst':>7}{'paper':>7}{'u/w split':>10}{'R̂ rel':>7}"
-        f"{'flag':>6}{'cover90':>8}{'fit s':>7}"
+        f"{'flag':>6}{'bad ok':>7}{'cover90':>8}{'fit s':>7}"
     )
     keep = {}
     for scale, tau in ((0.0, 0.025), (0.5, 0.025), (1.0, 0.025), (2.0, 0.025), (1.0, 0.002),
@@ -109,6 +110,7 @@ def main(argv=None) -> int:
             f"{med([r.K_error_closed_loop for r in res]):>7.2f}"
             f"{med([s[0] for s in sh]):>10.3f}{med([s[1] for s in sh]):>7.3f}"
             f"{sum(r.status == 'flagged' for r in res):>4}/{len(res):<2}"
+            f"{sum(r.status == 'ok' and r.K_error > 2 * r.ml.K_rel_sd for r in res):>5}  "
             f"{(np.mean(cov) if cov else float('nan')):>7.2f}"
             f"{med([dt for *_, dt in rows]):>7.1f}",
             flush=True,
