@@ -17,11 +17,11 @@ and K̂ entries, all pooled); the median fit time. Then one pooled fit over the 
 from __future__ import annotations
 
 import argparse
-import statistics
 import sys
 import time
 
 import numpy as np
+from bench_insect_routes import med, worst  # same folder: run as a script
 
 from oidviz.insect import AnalysisSettings, analyze, prepare_trial
 from oidviz.population import pooled_estimate
@@ -30,16 +30,6 @@ from oidviz.synth.dhydei import Q_TRUE, R_TRUE
 
 LONG = (57, 70)
 QT, RT = np.diag(Q_TRUE), np.diag(R_TRUE)
-
-
-def med(v):
-    v = [x for x in v if x is not None and np.isfinite(x)]
-    return statistics.median(v) if v else float("nan")
-
-
-def worst(v):
-    v = [x for x in v if x is not None and np.isfinite(x)]
-    return max(v) if v else float("nan")
 
 
 def cell(seed, n, scale, tau):
