@@ -75,6 +75,11 @@ def main(argv=None) -> int:
     ap.add_argument("--trials", type=int, default=12)
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--pool", type=int, default=8)
+    ap.add_argument(
+        "--cells",
+        default="0:25,0.5:25,1:25,2:25,1:2,1:100",
+        help="noise scale:tau ms pairs (default: the full table)",
+    )
     args = ap.parse_args(argv)
     print(f"command: python benchmarks/bench_ml_lqr.py {' '.join(sys.argv[1:])}")
     t0 = time.perf_counter()
@@ -84,8 +89,8 @@ def main(argv=None) -> int:
         f"{'flag':>6}{'bad ok':>7}{'cover90':>8}{'fit s':>7}"
     )
     keep = {}
-    for scale, tau in ((0.0, 0.025), (0.5, 0.025), (1.0, 0.025), (2.0, 0.025), (1.0, 0.002),
-                       (1.0, 0.1)):  # fmt: skip
+    cells = [tuple(float(v) for v in c.split(":")) for c in args.cells.split(",")]
+    for scale, tau in ((a, b / 1e3) for a, b in cells):
         rows = cell(args.seed, args.trials, scale, tau)
         keep[(scale, tau)] = rows
         res = [r for _, r, _ in rows if r.K_hat is not None and r.route == "ml_lqr"]
@@ -108,6 +113,8 @@ def main(argv=None) -> int:
     if args.pool > 0:
         print(f"\npooled over the first {args.pool} segments (one controller, shared noise)")
         for scale in (0.5, 1.0):
+            if (scale, 0.025) not in keep:
+                continue
             rows = keep[(scale, 0.025)][: args.pool]
             tic = time.perf_counter()
             pooled = pooled_estimate([(p, r) for p, r, _ in rows])

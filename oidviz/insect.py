@@ -702,14 +702,17 @@ def _analyze(prep, settings, timings, base, inverse: bool = True, warm_start=Non
     return TrialResult(tid, status, reason, Q_hat=inv.Q, R_hat=inv.R, inverse=inv, ci=ci, **fast)
 
 
-def ml_inputs(prep, i0: int, i1: int, xs) -> tuple:
+def ml_inputs(prep, i0: int, i1: int, xs, sample_hz: float | None = None) -> tuple:
     """``(measurements, Bryson log-weights, noise start, noise shape)`` for frames
-    ``[i0, i1)`` of a prepared trial, for :func:`oidviz.ml_lqr.fit_ml_lqr`."""
+    ``[i0, i1)`` of a prepared trial, for :func:`oidviz.ml_lqr.fit_ml_lqr`.
+
+    Sampled once a wingbeat of this trial, or at ``sample_hz`` (pooled segments share
+    one sample interval)."""
     track = TrackingNoise()
     t = prep.trial
     meas = segment_measurements(
-        prep.fs, t.position, t.q_body, t.valid, prep.body.velocity, prep.u, prep.f_wingbeat,
-        i0, i1,
+        prep.fs, t.position, t.q_body, t.valid, prep.body.velocity, prep.u,
+        sample_hz or prep.f_wingbeat, i0, i1,
     )  # fmt: skip
     a = -np.log(np.maximum(np.var(xs, axis=0), 1e-30))
     b = -np.log(np.maximum(np.nanvar(meas.y[:, 3:], axis=0), 1e-30))

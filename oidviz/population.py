@@ -84,12 +84,15 @@ def pooled_estimate(pairs, plant_spec: str = "eq26") -> dict[str, Any]:
     from oidviz.insect import ml_inputs, resolve_plant
     from oidviz.ml_lqr import fit_ml_lqr
 
+    pairs = [
+        (p, r) for p, r in pairs if r.t_seg is not None and r.x_seg is not None and len(r.t_seg) > 1
+    ]
+    # one sample interval for all: once per wingbeat at the segments' mean frequency
+    f_sample = float(np.mean([p.f_wingbeat for p, _ in pairs])) if pairs else 0.0
     segs, thetas, u0s, trials, dur, K_trues = [], [], [], [], 0.0, []
     for prep, res in pairs:
-        if res.t_seg is None or res.x_seg is None or len(res.t_seg) < 2:
-            continue
         i0 = int(np.searchsorted(prep.t, res.t_seg[0]))
-        segs.append(ml_inputs(prep, i0, i0 + len(res.t_seg), res.x_seg))
+        segs.append(ml_inputs(prep, i0, i0 + len(res.t_seg), res.x_seg, sample_hz=f_sample))
         if res.ml is not None and res.ml.theta is not None:
             thetas.append(res.ml.theta)
         u0s.append(res.u0)
@@ -103,9 +106,13 @@ def pooled_estimate(pairs, plant_spec: str = "eq26") -> dict[str, Any]:
     bryson = np.mean([s[1] for s in segs], axis=0)
     noise0 = np.median([s[2] for s in segs], axis=0)
     start = np.median(thetas, axis=0) if thetas else np.concatenate([bryson, noise0])
-    ml = fit_ml_lqr(
-        plant.A, plant.B, [s[0] for s in segs], warm=start, shape=segs[0][3], prior_mean=bryson
-    )
+    try:
+        ml = fit_ml_lqr(
+            plant.A, plant.B, [s[0] for s in segs], warm=start, shape=segs[0][3],
+            prior_mean=bryson,
+        )  # fmt: skip
+    except ValueError as exc:  # e.g. segments recorded at different frame rates
+        return {**out, "status": "failed", "reason": f"pooled fit: {exc}"}
     out.update(status=ml.status, reason=ml.reason, ml=ml.to_dict())
     if ml.K is None:
         return out
