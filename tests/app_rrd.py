@@ -268,15 +268,40 @@ def _non_empty(v) -> bool:
     return True
 
 
+def _clears(chunks: list[dict]) -> dict[str, bytes]:
+    """Row id of the newest static ``rr.Clear`` of each entity."""
+    out: dict[str, bytes] = {}
+    for ch in chunks:
+        if ch["static"] and "Clear:is_recursive" in ch["columns"]:
+            out[ch["entity"]] = max([out.get(ch["entity"], b""), *ch["row_ids"]])
+    return out
+
+
+def latest_static(chunks: list[dict], entity: str, component: str):
+    """The value a latest-at view shows of a static component: None when there is none or a
+    newer static ``rr.Clear`` hides it."""
+    best, row = None, b""
+    for ch in chunks:
+        if ch["static"] and ch["entity"] == entity and component in ch["columns"]:
+            for r, v in zip(ch["row_ids"], ch["columns"][component], strict=True):
+                if r >= row:
+                    best, row = v, r
+    if best is None or _clears(chunks).get(entity, b"") > row:
+        return None
+    return best
+
+
 def view_entities(chunks: list[dict], view: dict, timeline: str) -> dict[str, str]:
     """What ``view`` shows of each entity its query matches, on ``timeline``.
 
     ``"data"``: the entity has its view's component there (static, or temporal rows on the
-    timeline); ``"retired"``: an empty static row shadows it (a recomputed series, or a result
-    cleared until its stage runs); ``"no data on timeline"``: temporal rows only on other
-    timelines. Entities without the view's component are left out.
+    timeline); ``"retired"``: an empty static row shadows it, or a newer static ``Clear`` hides
+    it (a recomputed series, or a result cleared until its stage runs); ``"no data on
+    timeline"``: temporal rows only on other timelines; ``"static in a time series"``: rerun
+    cannot plot it. Entities without the view's component are left out.
     """
     comp = VIEW_COMPONENT[view["cls"]]
+    clears = _clears(chunks)
     per: dict[str, dict] = {}
     for ch in chunks:
         if comp not in ch["columns"] or not query_matches(
@@ -293,7 +318,8 @@ def view_entities(chunks: list[dict], view: dict, timeline: str) -> dict[str, st
             e["temporal"] += sum(_non_empty(v) for v in values)
     out = {}
     for ent, e in per.items():
-        if e["static"] is not None and not _non_empty(e["static"]):
+        cleared = clears.get(ent, b"") > e["row"] and view["cls"] != "TimeSeries"
+        if cleared or (e["static"] is not None and not _non_empty(e["static"])):
             out[ent] = "retired"
         elif e["static"] is not None:
             # a time series needs the time axis: rerun reports static scalars as an error

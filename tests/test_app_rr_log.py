@@ -32,6 +32,7 @@ from .app_rrd import (  # noqa: E402
     active_tab,
     blueprint_tabs,
     generate,
+    latest_static,
     read_blueprint,
     read_chunks,
     read_rrd,
@@ -99,17 +100,22 @@ def _summary(result, rel=REL, ci=None, status="ok"):
     return s
 
 
-def _bars(chunks, parent, which=-1):
-    """A bar chart row (default the latest) of each entity under ``parent``:
-    ``{name: (values, abscissa)}``, None where it is empty."""
+def _bars(chunks, parent, which=None):
+    """The bar chart of each entity under ``parent`` as a latest-at view shows it (or its
+    row ``which``, in logging order): ``{name: (values, abscissa)}``, None when hidden."""
     out = {}
     for ent in {c["entity"] for c in chunks if "BarChart:values" in c["columns"]}:
-        if ent.startswith(parent + "/"):
-            vals = rows(chunks, ent, "BarChart:values")[which][0]
-            absc = rows(chunks, ent, "BarChart:abscissa")[which][0]
-            out[ent[len(parent) + 1 :]] = (
-                (vals["buffer"], absc["buffer"]) if int(np.prod(vals["shape"])) > 0 else None
-            )
+        if not ent.startswith(parent + "/"):
+            continue
+        if which is None:
+            vals = latest_static(chunks, ent, "BarChart:values")
+            absc = latest_static(chunks, ent, "BarChart:abscissa")
+        else:
+            vals = rows(chunks, ent, "BarChart:values")[which]
+            absc = rows(chunks, ent, "BarChart:abscissa")[which]
+        out[ent[len(parent) + 1 :]] = (
+            None if vals is None else (vals[0]["buffer"], absc[0]["buffer"])
+        )
     return out
 
 
@@ -227,7 +233,7 @@ def test_population_bars_at_u0_with_interval_when_rows_have_one(tmp_path):
     log_population(session, rows[:1], 2)  # a trial un-curated: its bar disappears
     session.close()
     chunks = read_chunks(session.path)
-    first = _bars(chunks, "/population", which=1)  # row 0 is the empty start of the session
+    first = _bars(chunks, "/population", which=0)
     assert first["Q_u"] == ([0.1, 0.4], [300.0, 500.0])  # sorted by u0, mm/s
     assert first["Q_u/ci_lo"][0] == [0.0]  # only trial a has an interval
     last = _bars(chunks, "/population")

@@ -41,8 +41,8 @@ Entity paths (hierarchical, rerun style)
     r}/{smoothed,hi,lo}/v<k>`` (the signals the straight-flight criteria test, smoothed as
     :func:`oidviz.segments.straight_segments` smooths them, and their bands; kept as long as
     the criteria are unchanged), ``trial/<id>/segments/<state>/{accepted_<j>,analysed}/v<k>``,
-    ``trial/<id>/model/<state>/{measured,simulated}/v<k>``, ``trial/<id>/filtered/inputs/
-    <input>/v<k>``.
+    ``trial/<id>/model/<state>/v<k>`` (two series: filtered measurement, model simulation),
+    ``trial/<id>/filtered/inputs/v<k>`` (three series).
 
     Static, replaced by each analysis: ``trial/<id>/oid/{K_hat,Q_hat,R_hat}`` (tensors, a
     signed colour map over ±max|entry|), ``trial/<id>/oid/colour_scale``, ``trial/<id>/oid/
@@ -105,8 +105,12 @@ STATE_LABELS = ("u", "w", "q", "θ")
 INPUT_LABELS = ("Φ", "β_c", "φ_off")
 TIME = "time"
 DEG = 180.0 / math.pi
+#: Logged static on a bar chart, tensor or text entity: it shows nothing (and leaves the
+#: legend) until its next static row. An empty archetype instead keeps a legend entry, and
+#: an empty tensor is an error in the viewer.
+_CLEAR = rr.Clear(recursive=False)
 
-_STATE_COLORS = ([31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40])
+_STATE_COLORS = ([31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40], [23, 190, 207])
 _INPUT_COLORS = ([148, 103, 189], [140, 86, 75], [227, 119, 194])
 _CI_LO_COLOR = [170, 170, 170]
 _CI_HI_COLOR = [90, 90, 90]
@@ -114,6 +118,8 @@ _GREY = [128, 128, 128]
 _SMOOTH_COLOR = [20, 20, 20]
 _ACCEPTED_COLOR = [255, 140, 0]
 _ANALYSED_COLOR = [30, 160, 60]
+_MEASURED_COLOR = [31, 119, 180]
+_MODEL_COLOR = [214, 39, 40]
 #: Colour map of the K̂, Q̂, R̂ tensor views (rerun's map for signed values).
 TENSOR_COLORMAP = "CyanToYellow"
 
@@ -241,6 +247,7 @@ class RerunSession:
         self._lock = threading.RLock()
         # (trial id, group) -> (token of what was drawn, the live temporal leaves)
         self._leaves: dict[tuple[str, str], tuple[str, list[str]]] = {}
+        self._shown: set[str] = set()  # static entities that show data (see hide)
         # (trial id, criteria token) -> criteria_signals(...), the few most recent
         self._signals: dict[tuple[str, str], dict[str, np.ndarray]] = {}
         self.rec.log(
@@ -272,6 +279,17 @@ class RerunSession:
             self.focused = trial_id
             self._send_blueprint()
             return True
+
+    def show(self, path: str, archetype) -> None:
+        """Log ``archetype`` static on ``path``: it replaces what the entity showed."""
+        self.rec.log(path, archetype, static=True)
+        self._shown.add(path)
+
+    def hide(self, path: str) -> None:
+        """Clear a static entity (a static ``rr.Clear``); nothing is sent if it shows nothing."""
+        if path in self._shown:
+            self.rec.log(path, _CLEAR, static=True)
+            self._shown.discard(path)
 
     def next_version(self, key: str) -> int:
         """1, 2, ... per key (a trial id, "microquad", "population")."""
@@ -407,7 +425,7 @@ def _trial_tabs(trial_id: str) -> list:
             ("K_hat", "K̂ (rows Φ β_c φ_off, cols u w q θ)"),
             ("Q_hat", "Q̂ (u w q θ)"),
             ("R_hat", "R̂ (Φ β_c φ_off)"),
-            ("colour_scale", "colour scale: −max|·| … 0 … +max|·|"),
+            ("colour_scale", "colour scale of K̂ Q̂ R̂: cyan −max|entry|, dark 0, yellow +max|entry|"),
         )
     ]
     kqr = rrb.Vertical(
@@ -415,12 +433,12 @@ def _trial_tabs(trial_id: str) -> list:
             rrb.BarChartView(origin=f"{oid}/Q_diag", name="diag Q̂ / Σ, with interval"),
             rrb.BarChartView(origin=f"{oid}/R_diag", name="diag R̂ / Σ, with interval"),
         ),
-        rrb.Horizontal(*tensors, column_shares=[3, 3, 3, 1]),
+        rrb.Vertical(rrb.Horizontal(*tensors[:3]), tensors[3], row_shares=[4, 1]),
         rrb.Horizontal(
             rrb.TextDocumentView(origin=f"{oid}/values", name="values"),
             rrb.TextDocumentView(origin=f"{base}/report", name="report"),
         ),
-        row_shares=[3, 2, 3],
+        row_shares=[3, 3, 2],
         name="K̂ Q̂ R̂",
     )
     return [body, kin, model, kqr]
@@ -504,6 +522,25 @@ class _Leaves:
         path = f"{parent}/{self.suffix}"
         if _columns(self.rec, path, t, y, name, color, width, max_points=VERSIONED_MAX_POINTS):
             self.paths.append(path)
+
+    def multi(self, parent: str, t, Y, names, colors) -> None:
+        """Several series in one leaf (one scalar column each): fewer messages per analysis."""
+        Y = np.asarray(Y, float)
+        t = np.asarray(t, float)
+        if Y.shape[0] > VERSIONED_MAX_POINTS:
+            step = -(-Y.shape[0] // VERSIONED_MAX_POINTS)
+            Y, t = Y[::step], t[::step]
+        ok = np.isfinite(Y).all(axis=1)
+        if not ok.any():
+            return
+        path = f"{parent}/{self.suffix}"
+        self.rec.log(path, rr.SeriesLines(names=names, colors=colors), static=True)
+        self.rec.send_columns(
+            path,
+            indexes=[rr.TimeColumn(TIME, duration=t[ok])],
+            columns=rr.Scalars.columns(scalars=Y[ok]),
+        )
+        self.paths.append(path)
 
     def band(self, parent: str, t0: float, t1: float, value: float, name: str) -> None:
         if math.isfinite(value) and t1 > t0:
@@ -666,23 +703,25 @@ def _log_analysis(leaves: _Leaves, base: str, data, result, sig: dict | None) ->
     if result.t_seg is not None and result.x_seg is not None:
         ts = np.asarray(result.t_seg, float)
         for i, s in enumerate(STATE_NAMES):
-            k = _STATE_SCALE[s]
-            unit = _STATE_UNIT[s]
-            leaves.series(
-                f"{base}/model/{s}/measured", ts, k * result.x_seg[:, i], f"{s} filtered ({unit})"
+            k, unit = _STATE_SCALE[s], _STATE_UNIT[s]
+            cols, names, colors = (
+                [k * result.x_seg[:, i]],
+                [f"{s} filtered ({unit})"],
+                [_MEASURED_COLOR],
             )
             if result.x_sim is not None:
-                leaves.series(
-                    f"{base}/model/{s}/simulated", ts, k * result.x_sim[:, i], f"{s} model ({unit})"
-                )
+                cols.append(k * result.x_sim[:, i])
+                names.append(f"{s} model ({unit})")
+                colors.append(_MODEL_COLOR)
+            leaves.multi(f"{base}/model/{s}", ts, np.column_stack(cols), names, colors)
         if result.u_seg is not None:
-            for i, s in enumerate(INPUT_NAMES):
-                leaves.series(
-                    f"{base}/filtered/inputs/{s}",
-                    ts,
-                    DEG * result.u_seg[:, i],
-                    f"{s} filtered (deg)",
-                )
+            leaves.multi(
+                f"{base}/filtered/inputs",
+                ts,
+                DEG * np.asarray(result.u_seg, float),
+                [f"{s} filtered (deg)" for s in INPUT_NAMES],
+                list(_INPUT_COLORS),
+            )
 
 
 def _criteria_token(seg) -> str:
@@ -737,14 +776,14 @@ def weight_bars(values, lo=None, hi=None, labels=STATE_LABELS, colors=_STATE_COL
     return out
 
 
-def _log_bars(rec, parent: str, bars: dict | None, names) -> None:
-    """Log ``bars`` static under ``parent``; clear every name in ``names`` it does not have."""
+def _log_bars(session, parent: str, bars: dict | None, names) -> None:
+    """Log ``bars`` static under ``parent``; hide every name in ``names`` it does not have."""
     bars = bars or {}
     for name in list(names) + ["ci_lo", "ci_hi"]:
         if name in bars:
-            rec.log(f"{parent}/{name}", bars[name], static=True)
+            session.show(f"{parent}/{name}", bars[name])
         else:
-            rec.log(f"{parent}/{name}", rr.BarChart.cleared(), static=True)
+            session.hide(f"{parent}/{name}")
 
 
 def _symmetric_range(a) -> tuple[float, float]:
@@ -753,12 +792,12 @@ def _symmetric_range(a) -> tuple[float, float]:
     return (-m, m)
 
 
-def _log_tensor(rec, path: str, a, dim_names) -> None:
+def _log_tensor(session, path: str, a, dim_names) -> None:
     if a is None:
-        rec.log(path, rr.Tensor.cleared(), static=True)
+        session.hide(path)
         return
     a = np.asarray(a, float)
-    rec.log(path, rr.Tensor(a, dim_names=dim_names, value_range=_symmetric_range(a)), static=True)
+    session.show(path, rr.Tensor(a, dim_names=dim_names, value_range=_symmetric_range(a)))
 
 
 def _md_row(cells) -> str:
@@ -839,11 +878,11 @@ def values_markdown(trial_id: str, version: int, summary: dict, ci: dict, runnin
     return "\n".join(lines)
 
 
-def _log_inverse_cleared(rec, oid: str) -> None:
+def _log_inverse_cleared(session, oid: str) -> None:
     for key in ("Q_hat", "R_hat"):
-        rec.log(f"{oid}/{key}", rr.Tensor.cleared(), static=True)
-    _log_bars(rec, f"{oid}/Q_diag", None, STATE_LABELS)
-    _log_bars(rec, f"{oid}/R_diag", None, INPUT_LABELS)
+        session.hide(f"{oid}/{key}")
+    _log_bars(session, f"{oid}/Q_diag", None, STATE_LABELS)
+    _log_bars(session, f"{oid}/R_diag", None, INPUT_LABELS)
 
 
 def log_trial_result(
@@ -881,15 +920,17 @@ def log_trial_result(
             leaves = _Leaves(rec, version)
             _log_analysis(leaves, base, data, result, sig)
             session.replace_leaves(tid, "analysis", f"v{version}", leaves.paths)
-            _log_tensor(rec, f"{oid}/K_hat", result.K_hat, ["input Φ β_c φ_off", "state u w q θ"])
-            scale = np.linspace(-1.0, 1.0, 64)[None, :]
-            rec.log(
-                f"{oid}/colour_scale",
-                rr.Tensor(scale, dim_names=["", "−max … +max"], value_range=(-1.0, 1.0)),
-                static=True,
+            _log_tensor(
+                session, f"{oid}/K_hat", result.K_hat, ["input Φ β_c φ_off", "state u w q θ"]
             )
+            if f"{oid}/colour_scale" not in session._shown:
+                scale = np.linspace(-1.0, 1.0, 64)[None, :]
+                session.show(
+                    f"{oid}/colour_scale",
+                    rr.Tensor(scale, dim_names=["", "−max … +max"], value_range=(-1.0, 1.0)),
+                )
             if stage == "fast":
-                _log_inverse_cleared(rec, oid)
+                _log_inverse_cleared(session, oid)
                 _log_values(rec, oid, tid, version, summary, ci, running=True)
                 rec.log(
                     f"{base}/report",
@@ -901,8 +942,8 @@ def log_trial_result(
                 )
         if stage in ("inverse", "all"):
             rel = summary.get("QR_diag_rel")
-            _log_tensor(rec, f"{oid}/Q_hat", result.Q_hat, ["state u w q θ", "state u w q θ"])
-            _log_tensor(rec, f"{oid}/R_hat", result.R_hat, ["input Φ β_c φ_off"] * 2)
+            _log_tensor(session, f"{oid}/Q_hat", result.Q_hat, ["state u w q θ", "state u w q θ"])
+            _log_tensor(session, f"{oid}/R_hat", result.R_hat, ["input Φ β_c φ_off"] * 2)
             for key, labels, colors in (
                 ("Q", STATE_LABELS, _STATE_COLORS),
                 ("R", INPUT_LABELS, _INPUT_COLORS),
@@ -911,7 +952,7 @@ def log_trial_result(
                 if rel is not None:
                     lo, hi = ci.get(f"{key}_rel_lo"), ci.get(f"{key}_rel_hi")
                     bars = weight_bars(rel[key], lo, hi, labels, colors)
-                _log_bars(rec, f"{oid}/{key}_diag", bars, labels)
+                _log_bars(session, f"{oid}/{key}_diag", bars, labels)
             _log_values(rec, oid, tid, version, summary, ci, running=False)
             rec.log(
                 f"{base}/v{version}/settings",
@@ -956,8 +997,8 @@ def log_trial_failure(session: RerunSession, trial_id: str, version: int, messag
     with session._lock:
         for group in ("criteria", "analysis"):
             session.replace_leaves(trial_id, group, f"failed v{version}", [])
-        rec.log(f"{base}/oid/K_hat", rr.Tensor.cleared(), static=True)
-        _log_inverse_cleared(rec, f"{base}/oid")
+        session.hide(f"{base}/oid/K_hat")
+        _log_inverse_cleared(session, f"{base}/oid")
         text = f"# {trial_id} v{version}: FAILED\n\n{message}"
         for path in (f"{base}/report", f"{base}/oid/values"):
             rec.log(path, rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
@@ -1039,13 +1080,12 @@ def log_microquad(session: RerunSession, summary: dict, version: int) -> None:
         for i, name in enumerate(labels):
             path = f"microquad/QR/hat/{name}"
             if hat is None:
-                rec.log(path, rr.BarChart.cleared(), static=True)
+                session.hide(path)
             else:
                 color = _STATE_COLORS[i % len(_STATE_COLORS)]
-                rec.log(
+                session.show(
                     path,
                     rr.BarChart([float(hat[i])], color=color, abscissa=[i + 0.2], widths=[0.38]),
-                    static=True,
                 )
         keys = (
             "noise",
@@ -1104,11 +1144,9 @@ def log_population(
         for j, name in enumerate(names):
             p = f"population/{name}"
             if rows:
-                rec.log(
-                    p, rr.BarChart(vals[:, j], abscissa=u0, widths=[width] * len(rows)), static=True
-                )
+                session.show(p, rr.BarChart(vals[:, j], abscissa=u0, widths=[width] * len(rows)))
             else:
-                rec.log(p, rr.BarChart.cleared(), static=True)
+                session.hide(p)
             lo, hi = [], []
             for r in rows:
                 ci = r.get("ci") if isinstance(r.get("ci"), dict) else {}
@@ -1129,9 +1167,9 @@ def log_population(
                         widths=[0.15 * width] * v.size,
                         color=color,
                     )
-                    rec.log(f"{p}/{end}", bar, static=True)
+                    session.show(f"{p}/{end}", bar)
                 else:
-                    rec.log(f"{p}/{end}", rr.BarChart.cleared(), static=True)
+                    session.hide(f"{p}/{end}")
         text = (
             f"# population v{version}: {len(rows) + len(without)} curated trial(s), "
             f"{len(rows)} with Q̂/R̂"

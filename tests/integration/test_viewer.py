@@ -21,6 +21,7 @@ from ..app_rrd import (
     ServeProcess,
     active_tab,
     blueprint_tabs,
+    latest_static,
     read_blueprint,
     read_chunks,
     settings_versions,
@@ -39,6 +40,9 @@ from .test_browser import (
 )
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
+
+# Longer than test_browser's: the viewer's software rendering shares the 2 cores with the app.
+TIMEOUT_VIEWER = 3 * TIMEOUT
 
 TRIAL_TABS = ["body states + criteria", "wing kinematics", "identified model", "K̂ Q̂ R̂"]
 ALL_TABS = TRIAL_TABS + ["micro-quadrotor", "population (Fig 15)"]
@@ -81,9 +85,9 @@ def viewer_store(viewer, tmp_path):
 def open_viewer(ctx, url: str, tmp_path):
     """Open the web viewer and wait until its active blueprint has the trial's tabs."""
     viewer = ctx.new_page()  # the context has the app's 1400 x 1000 viewport
-    viewer.set_default_timeout(TIMEOUT)
+    viewer.set_default_timeout(TIMEOUT_VIEWER)
     viewer.goto(url)
-    viewer.wait_for_function("() => window._handle !== undefined", timeout=TIMEOUT)
+    viewer.wait_for_function("() => window._handle !== undefined")
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
         try:
@@ -145,7 +149,7 @@ def slug(name: str) -> str:
 
 def bar_pixels(img: np.ndarray) -> tuple[float, float]:
     """Share of bar pixels in the two bar views of the K̂ Q̂ R̂ tab (Q̂ left, R̂ right): the top
-    3/8 of the viewport (row shares 3:2:3) below the view titles, legend corner left out.
+    3/8 of the viewport (row shares 3:3:2) below the view titles, legend corner left out.
 
     The empty chart is its background colour (the most common one in the region) with grey
     grid lines and text; a pixel counts as bar when it is coloured (channels differ by > 60)
@@ -165,6 +169,22 @@ def bar_pixels(img: np.ndarray) -> tuple[float, float]:
         far = np.abs(region - bg).max(axis=2) > 60
         shares.append(float((coloured & far).mean()))
     return shares[0], shares[1]
+
+
+def wait_for_analysis(viewer, trial_id: str, version: int, tmp_path, timeout: float = 600.0):
+    """Wait until the viewer holds analysis ``version`` (it ingests the stream at its own
+    pace: under software rendering on a loaded machine it can lag by minutes); return the
+    path of what it holds then."""
+    deadline = time.monotonic() + timeout
+    while True:
+        held = viewer_store(viewer, tmp_path)
+        text = latest_static(
+            read_chunks(held), f"/trial/{trial_id}/oid/values", "TextDocument:text"
+        )
+        if text is not None and f"analysis v{version}" in text[0]:
+            return held
+        assert time.monotonic() < deadline, f"viewer still at {text and text[0][:40]!r}"
+        viewer.wait_for_timeout(10_000)
 
 
 def curate_and_save(page, trial_id: str) -> None:
@@ -187,11 +207,14 @@ def test_every_tab_shows_data_after_crop_change(browser, small_dataset, tmp_path
     srv = ServeProcess(dataset, tmp_path / "sessions")
     try:
         ctx, page = open_app(browser, srv.url)
+        page.set_default_timeout(TIMEOUT_VIEWER)
         pick_trial(page, tid)
         drag_thumb(page, 1, f_end)
         version, crop = settled_crop(page, tid)
         curate_and_save(page, tid)  # Fig 15 then has this trial
+        version, crop = settled_crop(page, tid, after_version=version - 1)  # a cold re-solve?
         viewer = open_viewer(ctx, srv.info["rerun"], tmp_path)
+        wait_for_analysis(viewer, tid, version, tmp_path)
         tabs = find_tabs(viewer)
         shots = {}
         for name in ALL_TABS:
@@ -212,7 +235,7 @@ def test_every_tab_shows_data_after_crop_change(browser, small_dataset, tmp_path
     # session file and in what the viewer holds; what does not show is an older analysis.
     assert bp["timeline"] == "time"
     latest = max(settings_versions(_rrd_dict(srv.session_path), tid))
-    assert latest >= version
+    assert latest == version
     for source in (srv.session_path, held):
         chunks = read_chunks(source)
         for name, tab_id in blueprint_tabs(bp):
@@ -246,6 +269,7 @@ def test_viewer_stays_on_its_tab_through_three_crop_drags(
     srv = ServeProcess(dataset, tmp_path / "sessions")
     try:
         ctx, page = open_app(browser, srv.url)
+        page.set_default_timeout(TIMEOUT_VIEWER)
         pick_trial(page, tid)
         version = 0
         viewer = open_viewer(ctx, srv.info["rerun"], tmp_path)
@@ -257,11 +281,10 @@ def test_viewer_stays_on_its_tab_through_three_crop_drags(
             drag_thumb(page, index, frac)
             version, crop = shown_crop(page, tid, after_version=version)
         version, crop = settled_crop(page, tid, after_version=version - 1)
-        viewer.wait_for_timeout(3000)  # the viewer receives the last analysis
+        held = wait_for_analysis(viewer, tid, version, tmp_path)
         after = active_blueprint(viewer, tmp_path)
         viewer.screenshot(path=str(artifacts / "viewer-kqr-after-three-drags.png"))
         img = _png(viewer)
-        held = viewer_store(viewer, tmp_path)
         ctx.close()
     finally:
         code = srv.stop()
@@ -275,10 +298,10 @@ def test_viewer_stays_on_its_tab_through_three_crop_drags(
     latest = max(logged)
     assert latest == version, (latest, version)
     chunks = read_chunks(held)
-    values = [c for c in chunks if c["entity"] == f"/trial/{tid}/oid/values"]
-    assert f"analysis v{latest}" in values[-1]["columns"]["TextDocument:text"][-1][0]
-    K = [c for c in chunks if c["entity"] == f"/trial/{tid}/oid/K_hat"][-1]
-    K_shown = np.asarray(K["columns"]["Tensor:data"][-1][0]["buffer"], float).reshape(3, 4)
+    values = latest_static(chunks, f"/trial/{tid}/oid/values", "TextDocument:text")
+    assert f"analysis v{latest}" in values[0]
+    K = latest_static(chunks, f"/trial/{tid}/oid/K_hat", "Tensor:data")
+    K_shown = np.asarray(K[0]["buffer"], float).reshape(3, 4)
     np.testing.assert_allclose(K_shown, logged[latest]["K_hat"], rtol=1e-12)
     bp = read_blueprint(srv.session_path)
     for _name, tab_id in blueprint_tabs(bp):
