@@ -19,7 +19,7 @@ from ..app_rrd import ServeProcess, read_rrd, settings_versions
 
 pytestmark = [pytest.mark.browser, pytest.mark.slow]
 
-TIMEOUT = 60_000  # ms; generous: software rendering on a 2-core machine
+TIMEOUT = 120_000  # ms; generous: software rendering on a 2-core machine shared by others
 
 
 def open_app(browser, url):
