@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from threadpoolctl import threadpool_limits
 
-from oidviz.control import LQRError, lqr
+from oidviz.control import LQRError
 from oidviz.inverse import Cancelled, _cancel
 from oidviz.ml_lqr.likelihood import Measurements, loglik_batch
 from oidviz.ml_lqr.model import (
@@ -19,6 +19,7 @@ from oidviz.ml_lqr.model import (
     NOISE_NAMES,
     NoiseShape,
     StructuredModel,
+    lqr_gain,
     lqr_gain_gradient,
     weights_from_theta,
 )
@@ -215,7 +216,7 @@ class _Objective:
         mods, okmask = [], []
         for th in th_list:
             try:
-                K = lqr(self.model.A, self.model.B, *weights_from_theta(th[:N_WEIGHTS]))[0]
+                K = lqr_gain(self.model.A, self.model.B, *weights_from_theta(th[:N_WEIGHTS]))
                 sd = np.exp(th[N_WEIGHTS : N_WEIGHTS + N_NOISE])
                 mods.append(self._model(th).discrete(K, sd))
                 okmask.append(True)

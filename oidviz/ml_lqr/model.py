@@ -117,12 +117,12 @@ def lqr_gain_gradient(A, B, theta_w) -> tuple[np.ndarray, np.ndarray]:
     ``AᵀP + PA − PBR⁻¹BᵀP + Q = 0`` gives the Lyapunov equation
     ``A_clᵀ dP + dP A_cl = −(dQ + Kᵀ dR K)`` and ``dK = R⁻¹(Bᵀ dP − dR K)``
     (Kleinman 1968, IEEE TAC 13:114). One Lyapunov solve per parameter, all from one Schur
-    form of ``A_cl``.
+    eigendecomposition of ``A_cl``.
     """
     A = np.asarray(A, float)
     B = np.asarray(B, float)
     Q, R = weights_from_theta(theta_w)
-    K, _ = lqr(A, B, Q, R)
+    K = lqr_gain(A, B, Q, R)
     n, p = B.shape
     A_cl = A - B @ K
     q = np.diag(Q)
@@ -140,12 +140,46 @@ def lqr_gain_gradient(A, B, theta_w) -> tuple[np.ndarray, np.ndarray]:
         rhs.append(K.T @ dR @ K)
     dK = np.empty((N_WEIGHTS, p, n))
     Rinv = 1.0 / r
-    for i, C in enumerate(rhs):
-        dP = sla.solve_continuous_lyapunov(A_cl.T, -C)
-        dP = 0.5 * (dP + dP.T)
+    # All six Lyapunov equations in the eigenbasis of A_cl (stable, so λ_i + λ_j ≠ 0):
+    # with A_cl = V Λ V⁻¹, A_clᵀ X + X A_cl = −C becomes X̃_ij (λ_i + λ_j) = −C̃_ij.
+    lam, V = np.linalg.eig(A_cl)
+    if np.linalg.cond(V) < 1e10:
+        Vi = np.linalg.inv(V)
+        den = lam[:, None] + lam[None, :]
+        Cs = np.stack(rhs)
+        X = -(V.T @ Cs @ V) / den
+        dPs = np.real(Vi.T @ X @ Vi)
+    else:  # pragma: no cover - defective closed loop
+        dPs = np.stack([sla.solve_continuous_lyapunov(A_cl.T, -C) for C in rhs])
+    for i in range(N_WEIGHTS):
+        dP = 0.5 * (dPs[i] + dPs[i].T)
         dR = np.zeros((p, p)) if i < n else dRs[i - n]
         dK[i] = Rinv[:, None] * (B.T @ dP - dR @ K)
     return K, dK
+
+
+def lqr_gain(A, B, Q, R) -> np.ndarray:
+    """LQR gain from the stable invariant subspace of the Hamiltonian (Laub 1979).
+
+    An eigendecomposition instead of scipy's QZ-based Riccati solver: the same gain for
+    these small systems at a fraction of the cost (the estimator solves thousands). Falls
+    back to :func:`oidviz.control.lqr` (with its checks) when the subspace is ill-posed.
+    """
+    n = A.shape[0]
+    H = np.empty((2 * n, 2 * n))
+    H[:n, :n] = A
+    H[:n, n:] = -(B @ np.linalg.solve(R, B.T))
+    H[n:, :n] = -Q
+    H[n:, n:] = -A.T
+    w, V = np.linalg.eig(H)
+    stable = w.real < 0
+    if stable.sum() == n:
+        U = V[:, stable]
+        P = np.linalg.solve(U[:n].T, U[n:].T).T.real
+        K = np.linalg.solve(R, B.T @ (0.5 * (P + P.T)))
+        if np.all(np.isfinite(K)) and np.all(np.linalg.eigvals(A - B @ K).real < 0):
+            return K
+    return lqr(A, B, Q, R)[0]
 
 
 def nearest_lqr_theta(A, B, K_target, theta0, max_nfev: int = 60) -> np.ndarray:
@@ -196,6 +230,16 @@ def _lp2(omega: float) -> np.ndarray:
     return np.array([[0.0, 1.0], [-(omega**2), -math.sqrt(2.0) * omega]])
 
 
+def _lyap(F: np.ndarray, W: np.ndarray) -> np.ndarray:
+    """Stationary covariance ``P`` of ``z' = F z + noise(W)``: ``F P + P Fᵀ + W = 0``, by
+    the eigendecomposition of a small, stable, diagonalisable ``F``."""
+    lam, V = np.linalg.eig(F)
+    Vi = np.linalg.inv(V)
+    Wt = Vi @ W @ Vi.conj().T
+    P = V @ (-Wt / (lam[:, None] + lam.conj()[None, :])) @ V.conj().T
+    return np.real(0.5 * (P + P.conj().T))
+
+
 def _filter_blocks(shape: NoiseShape):
     """Fixed (θ-independent) parts of the augmented model and the unit-RMS intensities."""
     wm = 2 * math.pi * shape.motor_lowpass_hz
@@ -207,11 +251,11 @@ def _filter_blocks(shape: NoiseShape):
     Fm[2, 0], Fm[2, 2] = wl, -wl
     gm = np.array([0.0, wm**2, 0.0])
     cm = np.array([1.0, 0.0, -1.0])
-    Pm = sla.solve_continuous_lyapunov(Fm, -np.outer(gm, gm))
+    Pm = _lyap(Fm, np.outer(gm, gm))
     var_m = float(cm @ Pm @ cm)
     Fg = _lp2(wg)
     gg = np.array([0.0, wg**2])
-    Pg = sla.solve_continuous_lyapunov(Fg, -np.outer(gg, gg))
+    Pg = _lyap(Fg, np.outer(gg, gg))
     var_g = float(Pg[0, 0])
     return Fm, gm, cm, var_m, Fg, gg, var_g
 
