@@ -404,6 +404,17 @@ def test_status_names_plant_filter_route_objective(shipped_003):
         f"{data.f_wingbeat / 2:.0f} Hz = f_wb/2) · K̂ route direct (asked closed_loop; it "
         "gave no K̂) · objective condition"
     )
+    # The ml_lqr route estimates the weights itself (no inverse LQR) and gives intervals.
+    ml = {**s, "route": "ml_lqr", "inverse_status": None, "inverse_reason": None,
+          "ci": {"level": 0.9, "Q_rel_lo": [0.1, 0.2, 0.0, 0.0], "Q_rel_hi": [0.3, 0.5, 0.1, 0.2],
+                 "R_rel_lo": [0.2, 0.1, 0.3], "R_rel_hi": [0.4, 0.3, 0.6]}}  # fmt: skip
+    ml_rows = _rows(ml, settings.replace(route="ml_lqr"), data, result)
+    assert ml_rows["inverse LQR"] == "not used: the ml_lqr route estimates Q̂ and R̂ directly"
+    assert ml_rows["Q̂/R̂ rel diag interval"] == (
+        "90% [0.1–0.3, 0.2–0.5, 0–0.1, 0–0.2, 0.2–0.4, 0.1–0.3, 0.3–0.6]"
+    )
+    assert "K̂ route ml_lqr" in ml_rows["settings used"]
+    assert "Q̂/R̂ rel diag interval" not in rows  # none without intervals
     for text in rows.values():  # no dangling dashes, no bare placeholders
         assert not text.rstrip().endswith("—") and text.strip() not in ("", "—", "None")
 

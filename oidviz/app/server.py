@@ -265,10 +265,15 @@ def status_rows(s: dict, version: int, t_an: float, t_log: float, settings, data
     fit = s.get("fit_pct")
     inv = s.get("inverse_status")
     objective = "" if settings is None else f" (objective {settings.objective})"
+    route = s.get("route") or (None if settings is None else settings.route)
     if preview:
         inverse = f"⏳ running{objective}"
-    elif inv is None:
+    elif inv is None and s.get("K_hat") is None:
         inverse = f"not run: no K̂ ({stage})"
+    elif inv is None and route == "ml_lqr":
+        inverse = "not used: the ml_lqr route estimates Q̂ and R̂ directly"
+    elif inv is None:
+        inverse = f"not run ({stage})"
     else:
         inverse = _join(f"{inv}{objective}", s.get("inverse_reason"))
         if s.get("warm_started"):
@@ -277,6 +282,8 @@ def status_rows(s: dict, version: int, t_an: float, t_log: float, settings, data
                 "crop rests)"
             )
     rel = s.get("QR_diag_rel")
+    ci = s.get("ci") if isinstance(s.get("ci"), dict) else {}
+    interval = _interval(ci)
     tid = "?" if data is None else data.trial.trial_id
     rows = [
         ("analysis", head),
@@ -313,6 +320,7 @@ def status_rows(s: dict, version: int, t_an: float, t_log: float, settings, data
             if rel
             else f"none ({str(inv or stage).replace('_', ' ')})",
         ),
+        *([("Q̂/R̂ rel diag interval", interval)] if interval else []),
         ("tracking-noise share (u w q θ | Φ β_c φ_off)", _noise_share(s.get("noise_budget"))),
         (
             "K error vs truth",
@@ -328,6 +336,22 @@ def status_rows(s: dict, version: int, t_an: float, t_log: float, settings, data
     if warn:
         rows.insert(1, ("crop warning", f"⚠ {warn}"))
     return rows
+
+
+def _interval(ci: dict) -> str:
+    """``[lo–hi, ...]`` of the relative Q̂ and R̂ diagonal weights from a summary's ``ci``
+    (``Q_rel_lo``/``_hi``, ``R_rel_lo``/``_hi``), or "" when it has none."""
+    try:
+        lo = list(ci["Q_rel_lo"]) + list(ci["R_rel_lo"])
+        hi = list(ci["Q_rel_hi"]) + list(ci["R_rel_hi"])
+    except (KeyError, TypeError):
+        return ""
+    parts = [
+        "—" if a is None or b is None else f"{a:.3g}–{b:.3g}" for a, b in zip(lo, hi, strict=False)
+    ]
+    level = ci.get("level")
+    head = f"{100 * level:.0f}% " if isinstance(level, (int, float)) and 0 < level < 1 else ""
+    return f"{head}[{', '.join(parts)}]"
 
 
 def microquad_rows(s: dict) -> list[tuple[str, str]]:
