@@ -347,6 +347,7 @@ def fit_ml_lqr(
     tol: float = 0.1,
     rival_gap: float = 10.0,
     fit_spectrum: bool = True,
+    noise_iter: int = 3,
     K_reference: np.ndarray | None = None,
     uncertainty: bool = True,
 ) -> MLLQRResult:
@@ -371,6 +372,8 @@ def fit_ml_lqr(
         removes the high-gain optima a short segment can prefer. The estimate is then the
         posterior mode; weights whose posterior SD exceeds 0.7 × ``prior_sd`` are named in
         ``reason`` as set by the prior. None = pure maximum likelihood.
+    noise_iter : int
+        Scoring iterations of the noise levels alone at each start, before the joint fit.
     fit_spectrum : bool
         Also estimate the motor-noise and gust corners (log Hz, started from ``shape``):
         on noise-free synthetic trials fixed corners alone tripled the K̂ error on some.
@@ -401,7 +404,8 @@ def fit_ml_lqr(
 
 def _fit(
     A, B, meas, starts, noise_start, shape, maxiter, warm, gain_ratio_flag, sd_flag,
-    weight_box, prior_mean, prior_sd, tol, rival_gap, fit_spectrum, K_reference, uncertainty,
+    weight_box, prior_mean, prior_sd, tol, rival_gap, fit_spectrum, noise_iter, K_reference,
+    uncertainty,
 ) -> MLLQRResult:  # fmt: skip
     tic = time.perf_counter()
     meas_list = [meas] if isinstance(meas, Measurements) else list(meas)
@@ -449,7 +453,7 @@ def _fit(
         try:
             if warm is None:
                 noise_only = np.arange(th0.size) >= N_WEIGHTS
-                th1, f1 = _scoring(obj, th0, lo_j, hi_j, 6, tol=1.0, free=noise_only)[:2]
+                th1, f1 = _scoring(obj, th0, lo_j, hi_j, noise_iter, tol=1.0, free=noise_only)[:2]
             else:
                 th1, f1 = th0, obj.value([th0])[0]
         except np.linalg.LinAlgError as exc:
