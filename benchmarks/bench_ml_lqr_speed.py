@@ -1,0 +1,87 @@
+"""How long the structured (ML-LQR) estimate takes: cold, warm-started from the previous
+crop, pooled; beside today's other routes in the same run.
+
+Run:  python benchmarks/bench_ml_lqr_speed.py [--trials 4] [--seed 3] [--steps 5]
+
+Synthetic trials at the default tracking noise (×1), a 0.3 s crop of each straight window.
+Per trial: the cold fit (trial switch: both starts, noise stage, refinement), then
+``--steps`` crops each moved by 1 ms and warm-started from the previous crop's parameters
+(a crop drag), and, as the baseline in the same run, the direct route with its inverse-LQR
+SDP (the fast stages plus the approximate inverse when K̂ has no exact weights). Then one
+pooled fit over all crops. Medians; the machine's load is printed because these 2-core
+machines are shared.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+
+import numpy as np
+
+from oidviz.insect import AnalysisSettings, analyze, prepare_trial
+from oidviz.population import pooled_estimate
+from oidviz.synth import SynthConfig, generate_trial
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--trials", type=int, default=4)
+    ap.add_argument("--seed", type=int, default=3)
+    ap.add_argument("--steps", type=int, default=5)
+    args = ap.parse_args(argv)
+    print(f"command: python benchmarks/bench_ml_lqr_speed.py {' '.join(sys.argv[1:])}")
+    print(f"load average at start: {os.getloadavg()[0]:.2f} (2 cores)")
+    cfg = SynthConfig(straight_fraction=1.0, straight_wingbeats=(57, 70))
+    base = AnalysisSettings(noise_budget=False)
+    cold, warm, direct, pairs = [], [], [], []
+    for i in range(args.trials):
+        prep = prepare_trial(generate_trial(args.seed, i, cfg, straight=True))
+        seg = analyze(prep, base.replace(route="direct"), inverse=False).segment
+        a = seg[0]
+        s = base.replace(crop=(a, a + 0.3))
+        tic = time.perf_counter()
+        res = analyze(prep, s)
+        cold.append(time.perf_counter() - tic)
+        pairs.append((prep, res))
+        theta = res.ml.theta
+        for k in range(1, args.steps + 1):
+            sk = base.replace(crop=(a + 1e-3 * k, a + 0.3 + 1e-3 * k))
+            tic = time.perf_counter()
+            rk = analyze(prep, sk, warm_start=theta)
+            warm.append(time.perf_counter() - tic)
+            theta = rk.ml.theta if rk.ml is not None else theta
+        tic = time.perf_counter()
+        analyze(prep, s.replace(route="direct"))
+        direct.append(time.perf_counter() - tic)
+        print(
+            f"  trial {i}: cold {cold[-1]:.2f} s (K̂ error {res.K_error:.3f}), warm median "
+            f"{statistics.median(warm[-args.steps :]) * 1e3:.0f} ms, direct route + SDP "
+            f"{direct[-1] * 1e3:.0f} ms",
+            flush=True,
+        )
+    tic = time.perf_counter()
+    pooled = pooled_estimate(pairs)
+    t_pool = time.perf_counter() - tic
+    med = statistics.median
+    print(
+        f"\nML-LQR cold fit of a 0.3 s crop: median {med(cold):.2f} s (max {max(cold):.2f} s; "
+        f"the issue's prototype: 38 s)"
+    )
+    print(f"ML-LQR warm-started, 1 ms crop steps: median {med(warm) * 1e3:.0f} ms "
+          f"(p95 {np.percentile(warm, 95) * 1e3:.0f} ms)")  # fmt: skip
+    print(f"direct route + inverse-LQR SDP, same crops: median {med(direct) * 1e3:.0f} ms")
+    print(f"ratio cold ML-LQR / direct route: {med(cold) / med(direct):.1f}")
+    print(
+        f"pooled fit over {pooled['n_segments']} crops ({pooled['duration_s']:.2f} s of flight): "
+        f"{t_pool:.1f} s, K̂ error {pooled.get('K_error', float('nan')):.3f}"
+    )
+    print(f"load average at end: {os.getloadavg()[0]:.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
