@@ -124,8 +124,8 @@ class TabScheduler:
     submit : callable(kind, fn, label)
         Queues ``fn`` on this tab's worker channel ``kind`` (the app's :class:`LatestWorker`).
     on_pending : callable(pending: bool), optional
-        Called, under the scheduler's lock, whenever the tab turns pending (a request waits)
-        or up to date; the tab draws it. Runs on the caller's thread.
+        Called, under the scheduler's lock, after every request and every finished job with
+        whether a request still waits; the tab draws it. Runs on the caller's thread.
     rest_s : float
         Seconds without a new request before a scheduled re-solve is submitted.
     timer : callable(seconds, fn) -> object with ``start()`` and ``cancel()``
