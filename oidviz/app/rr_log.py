@@ -314,15 +314,20 @@ class RerunSession:
     def replace_leaves(self, trial_id: str, group: str, token: str, paths: list[str]) -> None:
         """Make ``paths`` the live leaves of ``group`` and retire the previous ones.
 
-        Retiring logs an empty ``Scalars`` static on the leaf: static data shadows the leaf's
+        Retiring sends an empty ``Scalars`` static on the leaf: static data shadows the leaf's
         temporal data, so its plot line and legend entry are gone (see the module docstring).
+        It goes out with ``send_columns``, as the new leaves do, so the viewer gets the two in
+        the order they are sent (rows of ``log`` wait in the SDK's batcher, whose flush does
+        not keep the order across entities).
         """
         with self._lock:
             old = self._leaves.get((trial_id, group), ("", []))[1]
             keep = set(paths)
             for path in old:
                 if path not in keep:
-                    self.rec.log(path, rr.Scalars.cleared(), static=True)
+                    self.rec.send_columns(
+                        path, indexes=[], columns=rr.Scalars.columns(scalars=np.zeros((1, 0)))
+                    )
             self._leaves[(trial_id, group)] = (token, list(paths))
 
     def signals(self, data, seg, token: str) -> dict[str, np.ndarray]:
@@ -481,6 +486,18 @@ recompute adds its series to the session file. The raw kinematics are logged onc
 the full rate."""
 
 
+def _style(rec, path: str, names, colors=None, width=None) -> None:
+    """Static ``SeriesLines`` of a leaf (one name and colour per series), sent at once like
+    its data (``send_columns``), so a new line never shows without its name."""
+    fields = {"names": list(names)}
+    if colors is not None:
+        fields["colors"] = [list(c) for c in colors]
+    if width is not None:
+        fields["widths"] = [float(width)] * len(fields["names"])
+    cols = rr.SeriesLines.columns(**fields).partition([len(fields["names"])])
+    rec.send_columns(path, indexes=[], columns=cols)
+
+
 def _columns(
     rec,
     path: str,
@@ -501,7 +518,7 @@ def _columns(
     if not ok.any():
         return False
     if name is not None or color is not None:
-        rec.log(path, rr.SeriesLines(names=name, colors=color, widths=width), static=True)
+        _style(rec, path, [name], None if color is None else [color], width)
     rec.send_columns(
         path,
         indexes=[rr.TimeColumn(TIME, duration=t[ok])],
@@ -534,7 +551,7 @@ class _Leaves:
         if not ok.any():
             return
         path = f"{parent}/{self.suffix}"
-        self.rec.log(path, rr.SeriesLines(names=names, colors=colors), static=True)
+        _style(self.rec, path, names, colors)
         self.rec.send_columns(
             path,
             indexes=[rr.TimeColumn(TIME, duration=t[ok])],
