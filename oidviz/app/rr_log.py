@@ -9,13 +9,14 @@ Session
     :meth:`RerunSession.close` flushes and disconnects, which writes the ``.rrd`` footer.
 
 The viewer stays where the user put it
-    The active tab, the timeline, the zoom of a plot and the selection are all state of the
-    viewer's *active blueprint*. Sending a blueprint (``make_active=True``) replaces it, and a
-    blueprint sent with ``make_active=False`` never reaches a viewer whose user has touched the
-    layout (rerun makes it the default for a reset only). So the blueprint names entity paths
-    that never change, and is sent once per focused trial (:meth:`RerunSession.focus`: the
-    first trial, and whenever the analysed trial changes), never per recompute. Only the latest
-    analysis is shown on those stable paths:
+    The active tab, the timeline and the zoom of a plot are state of the viewer's *active
+    blueprint*, and a selection names views and entity paths. Sending a blueprint
+    (``make_active=True``) replaces the active one, and a blueprint sent with
+    ``make_active=False`` never reaches a viewer whose user has touched the layout (rerun
+    makes it the default for a reset only). So the blueprint names entity paths that never
+    change, and is sent once per focused trial (:meth:`RerunSession.focus`: the first trial,
+    and whenever the analysed trial changes), never per recompute. Only the latest analysis
+    is shown on those stable paths:
 
     * results that have no time axis (K̂, Q̂, R̂, their bars and intervals, the reports, Fig 14,
       Fig 15) are logged ``static=True``: a static row replaces the previous one and has no
@@ -27,8 +28,10 @@ The viewer stays where the user put it
       the blueprint queries with ``/**``, and the previous analysis' leaves are *retired*:
       an empty ``Scalars`` logged ``static=True`` on each, which shadows its temporal data
       (rerun: static data unconditionally shadows temporal data of the same component), so
-      the plot draws nothing for it and its legend entry disappears. The viewer notes each
-      retired leaf in the view's problem list ("logged statically in a time series").
+      the plot draws nothing for it and its legend entry disappears. (rerun may list such a
+      leaf among a view's problems as "logged statically in a time series"; the retired
+      leaves stay in the entity tree and in the viewer's memory, as every analysis did when
+      each went to its own versioned subtree.)
 
 Entity paths (hierarchical, rerun style)
     ``trial/<id>/wing/{left,right}/{phi,theta,alpha,gamma,xi,beta}``, ``trial/<id>/inputs/
