@@ -87,8 +87,11 @@ def settled_crop(page, trial_id: str, after_version: int = 0) -> tuple[int, tupl
     throttled) when the previous one was answered.
     """
     got = shown_crop(page, trial_id, after_version)
+    # 6 s: the tab's cold re-solve at rest (0.6 s after the last crop) replaces a
+    # warm-started Q̂/R̂; under load it takes several seconds, and a 2 s window took the
+    # provisional result for the settled one (Q̂/R̂ up to 97 % off a fresh cold solve).
     for _ in range(30):
-        page.wait_for_timeout(2000)
+        page.wait_for_timeout(6000)
         again = shown_crop(page, trial_id, got[0] - 1)
         if again == got:
             return got
