@@ -233,7 +233,6 @@ def test_bootstrap_interval_on_simulated_loop():
     g = rng.standard_normal((N, 4)) * [1.0, 1.0, 500.0, 0.0]
     x = simulate(plant.A - plant.B @ K, np.eye(4), t, g)
     u = -x @ K.T
-    settings = AnalysisSettings(bootstrap=20)
     ci = _bootstrap_direct(plant, x - x.mean(0), u - u.mean(0), fs, 188.7, 20, 0, "max_diagonal")
     assert ci["n_optimal"] == 20
     # u = −K x exactly: every resample gives K, so the intervals collapse onto K and onto
