@@ -802,6 +802,7 @@ class ClientUI:
         self._crop_by_code: tuple[float, float] | None = None
         self._crop_marks: tuple | None = None
         self._last_sdict: dict | None = None
+        self._error_shown = False
         self._label_to_id: dict[str, str] = {}
         # This tab's last approximate inverse-LQR solutions (warm starts for crop drags);
         # per tab so that two tabs never share one, locked inside for the worker's use.
@@ -994,6 +995,7 @@ class ClientUI:
     # -- drawing ---------------------------------------------------------------------------------
 
     def show_error(self, msg: str) -> None:
+        self._error_shown = True  # the next unchanged request redraws the result
         self.gui_status.content = f"❌ **error**: {msg}"
         try:
             self.client.add_notification("oidviz", msg, color="red", auto_close_seconds=8.0)
@@ -1057,6 +1059,7 @@ class ClientUI:
         )
 
     def _show_result(self, s: dict, version: int, t_an: float, t_log: float, settings) -> None:
+        self._error_shown = False
         self.gui_segment.content, self.gui_candidates.content = self._segmentation_text()
         self._draw_crop_marks(None if self.result is None else self.result.segmentation)
         warn = s.get("crop_warning") or ""
@@ -1306,8 +1309,11 @@ class ClientUI:
             return True
         sdict = compute.settings_to_dict(settings)
         if sdict == self._last_sdict:
-            # nothing changed (e.g. a programmatic GUI update echoed back); the request did
-            # cancel a pending re-solve, so schedule it again if it is still needed
+            # nothing changed (e.g. a programmatic GUI update echoed back, or a bad value
+            # corrected back to the last good one: then redraw the result over the error);
+            # the request did cancel a pending re-solve, so schedule it again if needed
+            if self._error_shown and self.summary is not None:
+                self._show_result(self.summary, self.version, 0.0, 0.0, self.settings)
             if self.result is not None and compute.warm_started(self.result):
                 self._schedule_finalise(tid, sdict)
             return True
