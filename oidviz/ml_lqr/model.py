@@ -17,6 +17,7 @@ import scipy.linalg as sla
 from scipy import optimize
 
 from oidviz.control import LQRError, lqr
+from oidviz.inverse import _lqr_fast
 
 #: Names of the noise parameters (log standard deviations), in parameter order.
 NOISE_NAMES = (
@@ -165,20 +166,12 @@ def lqr_gain(A, B, Q, R) -> np.ndarray:
     these small systems at a fraction of the cost (the estimator solves thousands). Falls
     back to :func:`oidviz.control.lqr` (with its checks) when the subspace is ill-posed.
     """
-    n = A.shape[0]
-    H = np.empty((2 * n, 2 * n))
-    H[:n, :n] = A
-    H[:n, n:] = -(B @ np.linalg.solve(R, B.T))
-    H[n:, :n] = -Q
-    H[n:, n:] = -A.T
-    w, V = np.linalg.eig(H)
-    stable = w.real < 0
-    if stable.sum() == n:
-        U = V[:, stable]
-        P = np.linalg.solve(U[:n].T, U[n:].T).T.real
-        K = np.linalg.solve(R, B.T @ (0.5 * (P + P.T)))
+    try:
+        K = _lqr_fast(A, B, Q, R)
         if np.all(np.isfinite(K)) and np.all(np.linalg.eigvals(A - B @ K).real < 0):
             return K
+    except np.linalg.LinAlgError:
+        pass
     return lqr(A, B, Q, R)[0]
 
 
