@@ -270,7 +270,12 @@ def _solve_dpp(prob, A, B, K, outputs) -> tuple[str, dict, tuple | None]:
                 # "Solution may be inaccurate": the status says so and every
                 # candidate is verified by a forward LQR solve.
                 warnings.simplefilter("ignore", UserWarning)
-                prob.problem.solve(solver=cp.CLARABEL)
+                # warm_start=False: otherwise cvxpy (≥ 1.6) updates the Clarabel solver it
+                # built on the first solve in place with the new data, and the answer then
+                # depends on which (A, B, K) the problem was first solved for (weights
+                # moved by up to 0.3 of 1 on an insect crop, tests/test_inverse.py); an
+                # analysis must not depend on history.
+                prob.problem.solve(solver=cp.CLARABEL, warm_start=False)
             status = prob.problem.status
         except cp.error.SolverError as exc:
             status = f"solver_error: {exc}"

@@ -323,3 +323,28 @@ def test_cancellable_abandons_the_approximate_inverse(eq27_cold):
     Kq, _ = lqr(mq.A, mq.B, np.diag([10, 10, 5, 1, 1.0]), 20.0)
     with cancellable(ev):
         assert inverse_lqr(mq.A, mq.B, Kq).status == "optimal"
+
+
+def test_cold_solve_does_not_depend_on_earlier_solves():
+    # An analysis must not depend on the crops visited before it. The built SDPs are cached
+    # and re-solved with new parameters; with cvxpy's default warm start the Clarabel solver
+    # built on the first solve was updated in place with the new data, and the approximate
+    # weights of the same K̂ moved by up to 0.3 (of weights summing to 1) with the crop the
+    # problem was first solved for.
+    # tests/data/inverse_crop_sequence.npz: (A, B, K̂) of six successive crops of a
+    # noise-free synthetic trial (``oidviz generate --trials 2 --seed 3`` without tracking
+    # noise or dropouts, trial 2, crops as the app's browser test drags them).
+    from pathlib import Path
+
+    from oidviz import inverse
+
+    seq = np.load(Path(__file__).parent / "data" / "inverse_crop_sequence.npz")
+    A, B, K = seq["A"], seq["B"], seq["K"]
+    inverse._PROBLEMS.clear()
+    first = inverse_lqr(A[-1], B[-1], K[-1])
+    assert first.status == "approximate", first.reason
+    inverse._PROBLEMS.clear()
+    for i in range(len(K)):
+        last = inverse_lqr(A[i], B[i], K[i])
+    np.testing.assert_allclose(last.Q, first.Q, rtol=1e-9, atol=1e-12 * np.abs(first.Q).max())
+    np.testing.assert_allclose(last.R, first.R, rtol=1e-9, atol=1e-12 * np.abs(first.R).max())

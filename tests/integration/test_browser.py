@@ -183,6 +183,7 @@ def test_pick_drag_crop_logs_new_qr(browser, small_dataset, tmp_path, artifacts)
             got["QR"]["Q"] + got["QR"]["R"],
             want["QR_diag_rel"]["Q"] + want["QR_diag_rel"]["R"],
             rtol=1e-6,
+            err_msg=f"version {v}, crop {got['crop']}",
         )
     assert not np.allclose(logged[version]["K_hat"], logged[version2]["K_hat"])
     rrd = read_rrd(srv.session_path)
