@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import math
+import sys
+import time
 
 import numpy as np
 
@@ -12,10 +14,8 @@ from oidviz.insect import (
     ROUTES,
     STATE_NAMES,
     AnalysisSettings,
-    analyze,
-    analyze_trial,
+    TrialResult,
     population_summary,
-    prepare_trial,
 )
 from oidviz.inverse import OBJECTIVES
 from oidviz.jsonsafe import json_safe
@@ -27,13 +27,51 @@ def register(sub) -> None:
     p = sub.add_parser(
         "analyze",
         help="straight-flight segments, K̂ and Q̂/R̂ for every insect trial",
-        description="For each trial of DATASET (default: the shipped synthetic D. hydei set): "
-        "body and wing kinematics from the raw poses, straight-flight segment (paper Sect 4.2 "
-        "criteria), matched filter, K̂ by the chosen route, inverse LQR; then the population "
-        "table of relative Q̂ and R̂ diagonal weights against u0 (Fig 15).",
+        description="For each trial of the datasets (default: the shipped synthetic D. hydei "
+        "set): body and wing kinematics from the raw poses, straight-flight segment (paper "
+        "Sect 4.2 criteria), matched filter, K̂ by the chosen route, inverse LQR; then the "
+        "population table of relative Q̂ and R̂ diagonal weights against u0 (Fig 15). "
+        "Several datasets, directories or globs make a batch: one summary row per trial "
+        "(oidviz.summary), written with --out as Parquet, CSV or JSON, in parallel with "
+        "--workers or --scheduler, restartable with --resume.",
     )
-    p.add_argument("dataset", nargs="?", help="HDF5 dataset (default: the shipped one)")
+    p.add_argument(
+        "paths",
+        nargs="*",
+        metavar="PATH",
+        help="HDF5 dataset files, directories (searched for *.h5, *.hdf5) or glob patterns "
+        "(default: the shipped dataset); a trial is identified by file and trial id",
+    )
     p.add_argument("--trial", action="append", help="analyse only this trial id (repeatable)")
+    p.add_argument(
+        "--trials",
+        action="append",
+        metavar="PATTERNS",
+        help="comma-separated trial ids or fnmatch patterns, on the id or on "
+        "'<file name>:<id>' (repeatable); each must match a trial",
+    )
+    p.add_argument(
+        "--crop",
+        type=float,
+        nargs=2,
+        metavar=("T0", "T1"),
+        help="analyse [T0, T1] s of the one selected trial (overrides a project's crop)",
+    )
+    p.add_argument(
+        "--project",
+        metavar="FILE",
+        help="curation project file (oidviz serve's save curation) whose saved trials are "
+        "analysed with their saved settings; default: the dataset's own "
+        "<dataset>.oidviz.json when it exists",
+    )
+    p.add_argument("--no-project", action="store_true", help="ignore every project file")
+    p.add_argument(
+        "--project-settings",
+        choices=("all", "crop"),
+        default="all",
+        help="all (default): a saved trial's settings whole, which reproduces the app's "
+        "curated result; crop: the command-line settings with the saved crop",
+    )
     p.add_argument("--json", action="store_true", help="print a JSON list of per-trial objects")
     p.add_argument(
         "--route",
@@ -68,6 +106,39 @@ def register(sub) -> None:
         action="store_true",
         help="skip the tracking-noise share estimate (oidviz.noise_budget)",
     )
+    p.add_argument(
+        "--out",
+        metavar="FILE",
+        help="write one row per trial x settings to FILE (.parquet, .csv or .json; keys of "
+        "oidviz.summary.FIELDS), atomically",
+    )
+    p.add_argument(
+        "--resume",
+        action="store_true",
+        help="with --out: keep the rows already in FILE and the parts of an interrupted run, "
+        "and skip their (file hash, trial id, settings hash, version)",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        metavar="N",
+        help="run trials on a local Dask cluster of N processes, one thread each "
+        '(pip install "oidviz[cluster]")',
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="run trials on an existing Dask cluster (e.g. tcp://host:8786; the workers "
+        "must see the dataset files at the same paths)",
+    )
+    p.add_argument(
+        "--scheduler-timeout",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="give up connecting to --scheduler after S seconds (default 10)",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run)
 
 
@@ -77,18 +148,8 @@ def _fmt(v, spec="{:.3g}"):
     return spec.format(v)
 
 
-def run(args) -> int:
-    from oidviz.io import DatasetFile, default_dataset_path
-
-    path = args.dataset or default_dataset_path()
-    ds = DatasetFile(path)
-    ids = [s["trial_id"] for s in ds.summary()]
-    if args.trial:
-        missing = sorted(set(args.trial) - set(ids))
-        if missing:
-            raise ValueError(f"--trial: {missing} not in {path} (has {len(ids)} trials)")
-        ids = [i for i in ids if i in set(args.trial)]
-    settings = AnalysisSettings(
+def _settings(args) -> AnalysisSettings:
+    return AnalysisSettings(
         criteria=SegmentCriteria.from_degrees(
             args.pitch_tol_deg, args.speed_tol, args.yaw_rate_max_deg_s, args.min_wingbeats
         ),
@@ -99,16 +160,132 @@ def run(args) -> int:
         bootstrap=args.bootstrap,
         noise_budget=not args.no_noise_budget,
     )
-    preps, results = [], []
-    for i in ids:
-        trial = ds.load(i)
-        try:
-            prep = prepare_trial(trial)
-        except Exception:  # a failed preparation is a status (analyze_trial says which)
-            results.append(analyze_trial(trial, settings))
-            continue
-        preps.append(prep)
-        results.append(analyze(prep, settings))
+
+
+def _check_args(args) -> None:
+    if args.workers is not None and args.scheduler:
+        raise ValueError("--workers and --scheduler: give one (a local cluster or an existing one)")
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers: expected a positive integer, got {args.workers}")
+    if not (math.isfinite(args.scheduler_timeout) and args.scheduler_timeout > 0):
+        raise ValueError(f"--scheduler-timeout: expected seconds > 0, got {args.scheduler_timeout}")
+    if args.resume and not args.out:
+        raise ValueError("--resume: needs --out FILE (the table to resume)")
+    if args.project and args.no_project:
+        raise ValueError("--project and --no-project: give one")
+    if args.crop is not None:
+        a, b = args.crop
+        if not (math.isfinite(a) and math.isfinite(b) and b > a):
+            raise ValueError(f"--crop: expected T0 < T1 (s), got {a} {b}")
+
+
+def run(args) -> int:
+    from oidviz.batch.plan import make_plan
+    from oidviz.batch.table import PartStore, check_out_path, read_rows
+    from oidviz.io import default_dataset_path
+    from oidviz.summary import row_key
+
+    _check_args(args)
+    paths = list(args.paths) or [str(default_dataset_path())]
+    patterns = [p.strip() for arg in (args.trials or []) for p in arg.split(",") if p.strip()]
+    out = check_out_path(args.out) if args.out else None
+    parts = PartStore(out) if out is not None else None
+    prior: list[dict] = []
+    done: set = set()
+    if out is not None and args.resume:
+        if out.exists():
+            prior = read_rows(out)
+        done = {row_key(r) for r in prior} | {row_key(r) for r in parts.read()}
+    elif parts is not None:
+        n_old = parts.clear()
+        if n_old:
+            print(
+                f"oidviz analyze: removed {n_old} part(s) of an interrupted run of {out} "
+                "(use --resume to keep them)",
+                file=sys.stderr,
+            )
+    plan = make_plan(
+        paths,
+        _settings(args).to_dict(),
+        trial_patterns=patterns or None,
+        exact_trials=args.trial,
+        crop=None if args.crop is None else tuple(args.crop),
+        project=args.project,
+        use_projects=not args.no_project,
+        project_settings=args.project_settings,
+        done=done,
+    )
+    for msg in plan.problems:
+        print(f"oidviz analyze: {msg}", file=sys.stderr)
+    distributed = args.workers is not None or bool(args.scheduler)
+    legacy = not distributed and out is None and len(plan.files) == 1
+    if args.pool and not legacy:
+        raise ValueError(
+            "--pool: needs one dataset file analysed in-process without --out (the pooled "
+            "fit uses every segment's arrays in one process)"
+        )
+    if legacy:
+        return _run_legacy(args, plan) or (1 if plan.problems else 0)
+    return _run_batch(args, plan, out, parts, prior)
+
+
+def _progress(args, total: int):
+    from tqdm import tqdm
+
+    return tqdm(
+        total=total, unit="trial", disable=args.quiet, file=sys.stderr, mininterval=0.5,
+        dynamic_ncols=True, desc="analyze",
+    )  # fmt: skip
+
+
+def _stream(args, plan, keep: bool):
+    """``(task, rows or TaskOutput)`` as tasks finish, with the progress bar."""
+    from oidviz.batch.execute import dask_client, iter_dask, iter_in_process
+
+    bar = _progress(args, plan.n_rows)
+    failed = 0
+    try:
+        if args.workers is None and not args.scheduler:
+            stream = iter_in_process(plan.tasks, keep=keep)
+            for task, got in stream:
+                rows = got.rows if keep else got
+                failed += sum(r["status"] == "error" for r in rows)
+                bar.update(len(rows))
+                bar.set_postfix(failed=failed, refresh=False)
+                yield task, got
+            return
+        with dask_client(args.workers, args.scheduler, args.scheduler_timeout) as client:
+            for task, rows in iter_dask(client, plan.tasks):
+                failed += sum(r["status"] == "error" for r in rows)
+                bar.update(len(rows))
+                bar.set_postfix(failed=failed, refresh=False)
+                yield task, rows
+    finally:
+        bar.close()
+
+
+def _run_legacy(args, plan) -> int:
+    """One dataset in-process without --out: the detailed text, or the full JSON records."""
+    path = plan.files[0]
+    preps, results, sources = [], [], {}
+    for task, got in _stream(args, plan, keep=True):
+        if got.prepared is not None:
+            preps.append(got.prepared)
+        for run_, row, res in zip(task["runs"], got.rows, got.results, strict=True):
+            sources[task["trial_id"]] = run_["settings_source"]
+            if res is None:  # the task raised: its summary row says why
+                res = TrialResult(task["trial_id"], "error", row["reason"])
+            results.append(res)
+    if plan.projects:
+        n = sum(v == "project" for v in sources.values())
+        print(
+            f"oidviz analyze: {n} trial(s) with the saved settings of {plan.projects[path]}",
+            file=sys.stderr,
+        )
+    return _report(args, path, preps, results)
+
+
+def _report(args, path, preps, results) -> int:
     pop = population_summary(results)
     pooled = None
     if args.pool:
@@ -236,6 +413,78 @@ def run(args) -> int:
     if pooled is not None:
         _print_pooled(pooled)
     return 0
+
+
+def _run_batch(args, plan, out, parts, prior) -> int:
+    """Summary rows of every task (oidviz.summary), to --out or printed."""
+    from oidviz.batch.table import merge_rows
+
+    t0 = time.perf_counter()
+    kept: list[dict] = []
+    counts: dict[str, int] = {}
+    n_new = 0
+    try:
+        for _, rows in _stream(args, plan, keep=False):
+            n_new += len(rows)
+            for r in rows:
+                counts[r["status"]] = counts.get(r["status"], 0) + 1
+            if parts is not None:
+                parts.add(rows)
+            else:
+                kept.extend(rows)
+    finally:
+        if parts is not None:
+            parts.flush()  # an interrupted run keeps what it finished (--resume)
+    wall = time.perf_counter() - t0
+    where = (
+        "in-process"
+        if args.workers is None and not args.scheduler
+        else (f"{args.workers} local workers" if args.workers else f"scheduler {args.scheduler}")
+    )
+    rate = f"{n_new / wall:.2f} trials/s" if wall > 0 and n_new else "—"
+    tally = (
+        f"{n_new} trial(s) analysed {where} in {wall:.1f} s ({rate}); "
+        f"{plan.n_skipped} already in the output; statuses {dict(sorted(counts.items()))}"
+    )
+    if parts is not None:
+        table = parts.compact(prior)
+        size = out.stat().st_size
+        print(f"wrote {out}: {len(table)} rows, {size / 1e3:.1f} kB; {tally}")
+        return 1 if plan.problems or counts.get("error") else 0
+    table = merge_rows(kept)
+    if args.json:
+        print(json.dumps(table, indent=1, allow_nan=False))
+        print(tally, file=sys.stderr)
+    else:
+        _print_rows(table)
+        print(tally)
+    return 1 if plan.problems or counts.get("error") else 0
+
+
+def _cells(v, spec="{:.3f}") -> str:
+    return "—" if v is None else " ".join(spec.format(x) for x in v)
+
+
+def _print_rows(rows: list[dict]) -> None:
+    """One line per summary row, headed by the summary's keys."""
+    from pathlib import Path
+
+    q_head, r_head = (f"{k} ({','.join(n)})" for k, n in (("Q_rel", STATE_NAMES),
+                                                           ("R_rel", INPUT_NAMES)))  # fmt: skip
+    print(
+        f"{'file:trial_id':<40} {'status':<12} {'segment':<13} {'u0':>5} {'route':<11} "
+        f"{q_head:<27} {r_head:<22} inverse_status"
+    )
+    for r in rows:
+        seg = "—" if r["segment"] is None else "{:.3f}-{:.3f}".format(*r["segment"])
+        u0 = "—" if r["u0"] is None else f"{r['u0'] * 1e3:.0f}"
+        name = f"{Path(r['file']).name}:{r['trial_id']}"
+        print(
+            f"{name:<40} {r['status']:<12} {seg:<13} {u0:>5} {r['route'] or '—':<11} "
+            f"{_cells(r['Q_rel']):<27} {_cells(r['R_rel']):<22} {r['inverse_status'] or '—'}"
+        )
+        if r["status"] == "error":
+            print(f"  reason: {r['reason']}")
 
 
 def _print_pooled(pooled: dict) -> None:
