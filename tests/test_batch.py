@@ -5,6 +5,7 @@ import json
 import os
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -264,3 +265,65 @@ def test_legacy_single_file_output_is_unchanged_with_project(tmp_path, dataset, 
     t = load_trial(dataset, "dhydei-s4-000")
     ref = analyze(prepare_trial(t), AnalysisSettings(route="direct"))
     np.testing.assert_array_equal(np.array(rows[0]["K_hat"]), ref.K_hat)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_unreachable_scheduler_is_a_clear_error_in_time(dataset, capsys):
+    addr = f"tcp://127.0.0.1:{_free_port()}"  # nothing listens there
+    t0 = time.monotonic()
+    argv = ["analyze", str(dataset), *DIRECT, "--scheduler", addr, "--scheduler-timeout", "2"]
+    assert main(argv) == 2
+    assert time.monotonic() - t0 < 10
+    assert f"--scheduler: cannot reach {addr} within 2 s" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_dask_scheduler_and_workers_give_the_in_process_rows(tmp_path, dataset):
+    """`dask scheduler` + `dask worker` (two processes, one thread each) on loopback as
+    subprocesses; `oidviz analyze --scheduler` gives the in-process rows to 1e-9."""
+    from distributed import Client
+
+    dask = str(Path(sys.executable).parent / "dask")
+    port = _free_port()
+    addr = f"tcp://127.0.0.1:{port}"
+    quiet = dict(stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    procs = [
+        subprocess.Popen(
+            [dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+            **quiet,
+        )
+    ]
+    try:
+        procs.append(
+            subprocess.Popen(
+                [dask, "worker", addr, "--nworkers", "2", "--nthreads", "1", "--no-dashboard",
+                 "--host", "127.0.0.1"],
+                **quiet,
+            )
+        )  # fmt: skip
+        with Client(addr, timeout="60s") as c:
+            c.wait_for_workers(2, timeout=180)
+            assert sorted(c.nthreads().values()) == [1, 1]
+        out_c, out_i = tmp_path / "cluster.parquet", tmp_path / "here.parquet"
+        argv = ["analyze", str(dataset), *DIRECT, "--out"]
+        assert main([*argv, str(out_c), "--scheduler", addr]) == 0
+        assert main([*argv, str(out_i)]) == 0
+        _same_rows(read_rows(out_i), read_rows(out_c), tol=1e-9)
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+            p.wait(60)
+
+
+@pytest.mark.slow
+def test_local_cluster_workers_give_the_in_process_rows(tmp_path, dataset, capsys):
+    out_w, out_i = tmp_path / "w.json", tmp_path / "i.json"
+    assert main(["analyze", str(dataset), *DIRECT, "--out", str(out_w), "--workers", "2"]) == 0
+    assert "on 2 local workers (2 threads" in capsys.readouterr().out
+    assert main(["analyze", str(dataset), *DIRECT, "--out", str(out_i)]) == 0
+    _same_rows(read_rows(out_i), read_rows(out_w), tol=1e-9)

@@ -25,7 +25,7 @@ from collections.abc import Iterable, Iterator
 from oidviz.batch.tasks import run_task
 from oidviz.summary import error_summary
 
-__all__ = ["dask_client", "iter_dask", "iter_in_process", "CLUSTER_EXTRA"]
+__all__ = ["dask_client", "iter_dask", "iter_in_process", "warm_up", "CLUSTER_EXTRA"]
 
 CLUSTER_EXTRA = 'pip install "oidviz[cluster]"'
 
@@ -83,6 +83,15 @@ def dask_client(workers: int | None = None, scheduler: str | None = None, timeou
             client.close()
     finally:
         cluster.close()
+
+
+def warm_up(client) -> None:
+    """Import the analysis on every worker now (cvxpy, scipy, oidviz: seconds per process),
+    so that the first task's time is the analysis, not imports."""
+    import importlib
+
+    client.run(importlib.import_module, "oidviz.insect")
+    client.run(importlib.import_module, "oidviz.batch.tasks")
 
 
 def _failed_rows(task: dict, exc: BaseException) -> list[dict]:

@@ -238,30 +238,43 @@ def _progress(args, total: int):
     )  # fmt: skip
 
 
-def _stream(args, plan, keep: bool):
-    """``(task, rows or TaskOutput)`` as tasks finish, with the progress bar."""
-    from oidviz.batch.execute import dask_client, iter_dask, iter_in_process
+def _stream(args, plan, keep: bool, clock: dict | None = None):
+    """``(task, rows or TaskOutput)`` as tasks finish, with the progress bar.
 
-    bar = _progress(args, plan.n_rows)
+    ``clock["start"]`` is set when the first task is submitted (after a cluster's start-up
+    and the workers' imports, which ``clock["startup_s"]`` measures)."""
+    from oidviz.batch.execute import dask_client, iter_dask, iter_in_process, warm_up
+
+    clock = {} if clock is None else clock
+    t0 = time.perf_counter()
     failed = 0
-    try:
-        if args.workers is None and not args.scheduler:
-            stream = iter_in_process(plan.tasks, keep=keep)
-            for task, got in stream:
+    if args.workers is None and not args.scheduler:
+        clock["startup_s"], clock["start"] = 0.0, time.perf_counter()
+        bar = _progress(args, plan.n_rows)
+        try:
+            for task, got in iter_in_process(plan.tasks, keep=keep):
                 rows = got.rows if keep else got
                 failed += sum(r["status"] == "error" for r in rows)
                 bar.update(len(rows))
                 bar.set_postfix(failed=failed, refresh=False)
                 yield task, got
-            return
-        with dask_client(args.workers, args.scheduler, args.scheduler_timeout) as client:
+        finally:
+            bar.close()
+        return
+    with dask_client(args.workers, args.scheduler, args.scheduler_timeout) as client:
+        warm_up(client)
+        clock["start"] = time.perf_counter()
+        clock["startup_s"] = clock["start"] - t0
+        clock["nthreads"] = sum(client.nthreads().values())
+        bar = _progress(args, plan.n_rows)
+        try:
             for task, rows in iter_dask(client, plan.tasks):
                 failed += sum(r["status"] == "error" for r in rows)
                 bar.update(len(rows))
                 bar.set_postfix(failed=failed, refresh=False)
                 yield task, rows
-    finally:
-        bar.close()
+        finally:
+            bar.close()
 
 
 def _run_legacy(args, plan) -> int:
@@ -419,12 +432,12 @@ def _run_batch(args, plan, out, parts, prior) -> int:
     """Summary rows of every task (oidviz.summary), to --out or printed."""
     from oidviz.batch.table import merge_rows
 
-    t0 = time.perf_counter()
+    clock: dict = {}
     kept: list[dict] = []
     counts: dict[str, int] = {}
     n_new = 0
     try:
-        for _, rows in _stream(args, plan, keep=False):
+        for _, rows in _stream(args, plan, keep=False, clock=clock):
             n_new += len(rows)
             for r in rows:
                 counts[r["status"]] = counts.get(r["status"], 0) + 1
@@ -435,12 +448,13 @@ def _run_batch(args, plan, out, parts, prior) -> int:
     finally:
         if parts is not None:
             parts.flush()  # an interrupted run keeps what it finished (--resume)
-    wall = time.perf_counter() - t0
-    where = (
-        "in-process"
-        if args.workers is None and not args.scheduler
-        else (f"{args.workers} local workers" if args.workers else f"scheduler {args.scheduler}")
-    )
+    wall = time.perf_counter() - clock.get("start", time.perf_counter())
+    if args.workers is None and not args.scheduler:
+        where = "in-process"
+    else:
+        where = (
+            f"on {args.workers} local workers" if args.workers else f"on {args.scheduler}"
+        ) + f" ({clock.get('nthreads', '?')} threads; start-up {clock.get('startup_s', 0):.1f} s)"
     rate = f"{n_new / wall:.2f} trials/s" if wall > 0 and n_new else "—"
     tally = (
         f"{n_new} trial(s) analysed {where} in {wall:.1f} s ({rate}); "
