@@ -91,6 +91,7 @@ __all__ = [
     "STATE_LABELS",
     "INPUT_LABELS",
     "session_blueprint",
+    "send_blueprint",
     "criteria_signals",
     "weight_bars",
     "log_trial_kinematics",
@@ -161,6 +162,41 @@ def _die_with_parent() -> None:  # pragma: no cover - runs in the child before e
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
     except Exception:  # noqa: BLE001 - best effort on other platforms
         pass
+
+
+def send_blueprint(rec: rr.RecordingStream, blueprint: rrb.Blueprint) -> None:
+    """Send ``blueprint`` on ``rec`` (active and default) and release what sending allocated.
+
+    ``RecordingStream.send_blueprint`` (rerun-sdk 0.46) logs the blueprint into a new
+    blueprint stream with a memory sink, and that sink's storage holds the stream itself
+    (``MemorySinkStorage { rec: RecordingStream, .. }`` in ``re_sdk/src/log_sink.rs``): the
+    cycle is never dropped, so each call left the stream's two batcher threads and its
+    buffers behind for the life of the process (measured: 200 calls, 8 -> 408 threads).
+    This is the same sequence (``rerun.blueprint.api.create_in_memory_blueprint`` and
+    ``rerun.sinks.send_blueprint``), then the blueprint stream is disconnected (its memory
+    sink is swapped out, which breaks the cycle) and rerun's sweep of orphaned recordings
+    (``flush_and_cleanup_orphaned_recordings``, what ``rr.init`` runs) frees it.
+    """
+    from rerun_bindings import rerun_bindings as bindings
+
+    stream = rr.RecordingStream._from_native(
+        bindings.new_blueprint(
+            application_id=rec.get_application_id(),
+            make_default=False,
+            make_thread_default=False,
+            default_enabled=True,
+        )
+    )
+    try:
+        stream.set_time("blueprint", sequence=0)
+        blueprint.to_blueprint()._log_to_stream(stream)
+        storage = stream.memory_recording().storage
+        bindings.send_blueprint(storage, True, True, recording=rec.to_native())
+        del storage
+    finally:
+        stream.disconnect()
+        del stream
+        bindings.flush_and_cleanup_orphaned_recordings()
 
 
 class RerunSession:
@@ -268,7 +304,7 @@ class RerunSession:
     # -- blueprint -------------------------------------------------------------------------
 
     def _send_blueprint(self) -> None:
-        self.rec.send_blueprint(session_blueprint(self.focused))
+        send_blueprint(self.rec, session_blueprint(self.focused))
         self.blueprints_sent += 1
 
     def focus(self, trial_id: str) -> bool:
