@@ -1,0 +1,655 @@
+"""Synthetic backlit high-speed video of a trial's true body and wing poses.
+
+The fly is drawn as the silhouette a backlit rig records (Muijres et al. 2014: three
+orthogonal cameras, infrared back-lighting, 7500 frames/s): a dark body ellipsoid and two
+semi-transparent wing planforms on a bright, slightly vignetted background. Each frame
+integrates ``n_sub`` poses over the exposure (motion blur), is blurred by the optics (a
+Gaussian point-spread function) and gets Gaussian sensor noise, then is quantised to 8 bits.
+
+Geometry (:class:`FlyModel`)
+----------------------------
+* Body: an ellipsoid of revolution centred on the centre of mass, semi-axes
+  ``(L/2, w/2, w/2)`` along ``(x_b, y_b, z_b)`` with ``L`` the body length and
+  ``w = body_width_ratio * L``. Its silhouette is drawn exactly (under the pinhole model):
+  the contour generator of an ellipsoid seen from a point is the ellipse where the tangent
+  cone touches it, computed in the frame where the ellipsoid is the unit sphere.
+* Wings: flat planforms in the wing frame of :mod:`oidviz.kinematics` (span ``SPAN_SIGN *
+  y_w`` from the hinge, chord along ``x_w``), with Ellington's (1984) beta-distributed chord
+  ``c(r)`` of :mod:`oidviz.aero.morphology` and a straight span axis a fraction
+  ``chord_axis_fraction`` of the local chord behind the leading edge.
+* Semi-transparency composes by multiplying transmissions, so where the two wings overlap
+  the image is darker than one wing, and the body is darkest.
+
+Output folder (:func:`write_render`, read by :mod:`oidviz.video.track`)
+------------------------------------------------------------------------
+``rig.yaml`` (OpenCV YAML, :func:`oidviz.video.camera.write_opencv_yaml`), one
+``<camera>.mkv`` per camera (FFV1, 8-bit grey, lossless), ``background_<camera>.png`` (the mean
+of 16 rendered empty-arena frames, as a lab records frames before the fly enters),
+``render.json`` (frame indices, times, settings, source) and, when the trial has ground truth,
+``truth.h5`` (the true trial on the rendered frames, with the true poses).
+
+FFV1 in Matroska was chosen after measuring, on 60 noisy 1024 × 1024 frames on this machine
+(2 shared cores): FFV1/MKV 446 kB a frame, decoded bit-exact; PNG (compression 1) 538 kB a
+frame, exact; MJPG lossy (max error 178 grey levels, and only 12 of 60 frames read back from
+AVI at this frame rate). FFV1 decoding ran at 5-8 frames/s wall-clock under that load
+(24 frames/s of CPU) and is the tracker's largest cost at full resolution.
+
+References
+----------
+Muijres, F. T., Elzinga, M. J., Melis, J. M. and Dickinson, M. H. (2014) Science 344:172-177.
+Ellington, C. P. (1984) Phil Trans R Soc Lond B 305:17-40 (chord distribution).
+Hartley, R. and Zisserman, A. (2003) Multiple View Geometry, 2nd ed., Sect 8.3 (the contour
+generator of a quadric).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+from scipy import stats
+
+from oidviz.aero.morphology import Morphology
+from oidviz.kinematics import SPAN_SIGN, quat_to_matrix
+from oidviz.trials import GroundTruth, Trial
+from oidviz.video.camera import Camera, default_rig, write_opencv_yaml
+
+__all__ = [
+    "FlyModel",
+    "fly_model",
+    "Poses",
+    "RenderConfig",
+    "true_poses",
+    "slice_trial",
+    "body_outline",
+    "wing_outlines",
+    "render_frame",
+    "backlight",
+    "poses_of",
+    "model_from_info",
+    "write_render",
+    "VIDEO_FOURCC",
+    "VIDEO_SUFFIX",
+]
+
+VIDEO_FOURCC = "FFV1"
+VIDEO_SUFFIX = ".mkv"
+_SHIFT = 4  # cv2.fillPoly sub-pixel bits: vertices at 1/16 of a supersampled pixel
+_SS = 4  # supersampling per axis: coverage is the mean of 4 x 4 binary samples per pixel
+
+
+@dataclass(frozen=True)
+class FlyModel:
+    """The drawn fly (SI units, body frame; see the module docstring).
+
+    Attributes
+    ----------
+    body_axes : ndarray, shape (3,)
+        Ellipsoid semi-axes along ``x_b, y_b, z_b``, m.
+    hinge : ndarray, shape (2, 3)
+        Left and right hinge positions in the body frame, m.
+    wing_outline : ndarray, shape (P, 3)
+        Left-wing planform outline in the wing frame, m (closed polygon, leading edge from
+        root to tip then trailing edge back); the right wing uses ``y -> -y``.
+    wing_grid : ndarray, shape (Q, 3)
+        Points filling the left-wing planform (wing frame, m), for the tracker's fit.
+    """
+
+    body_axes: np.ndarray
+    hinge: np.ndarray
+    wing_outline: np.ndarray
+    wing_grid: np.ndarray
+
+    def outline(self, side: str) -> np.ndarray:
+        return self.wing_outline * np.array([1.0, SPAN_SIGN[side], 1.0])
+
+    def grid(self, side: str) -> np.ndarray:
+        return self.wing_grid * np.array([1.0, SPAN_SIGN[side], 1.0])
+
+
+def fly_model(
+    morphology: Morphology | None = None,
+    *,
+    body_width_ratio: float = 0.33,
+    chord_axis_fraction: float = 0.25,
+    n_stations: int = 16,
+) -> FlyModel:
+    """Build the drawn fly from a morphology.
+
+    Parameters
+    ----------
+    morphology : Morphology, optional
+        Default *D. hydei* (:class:`oidviz.aero.Morphology`).
+    body_width_ratio : float
+        Body width over body length (ASSUMPTION, 0.33: no measured value for *D. hydei* here).
+    chord_axis_fraction : float
+        Fraction of the local chord ahead of the span (rotation) axis (ASSUMPTION, 0.25).
+    n_stations : int
+        Spanwise stations of the outline.
+    """
+    m = Morphology() if morphology is None else morphology
+    if not 0.05 <= body_width_ratio <= 1.0:
+        raise ValueError(f"body_width_ratio: must lie in [0.05, 1], got {body_width_ratio}")
+    if not 0.0 <= chord_axis_fraction <= 1.0:
+        raise ValueError(f"chord_axis_fraction: must lie in [0, 1], got {chord_axis_fraction}")
+    if n_stations < 3:
+        raise ValueError(f"n_stations: must be >= 3, got {n_stations}")
+    R, S = m.wing_length, m.wing_area
+    r1, r2 = m.r1_hat_value, m.r2_hat
+    nu = r1 * (1 - r1) / (r2**2 - r1**2) - 1.0  # Ellington 1984 beta parameters
+    p, q = r1 * nu, (1 - r1) * nu
+    r_hat = np.linspace(0.0, 1.0, n_stations)
+    chord = S / R * stats.beta.pdf(r_hat, p, q)
+    r = r_hat * R
+    lead = np.column_stack([chord_axis_fraction * chord, r, np.zeros_like(r)])
+    trail = np.column_stack([-(1 - chord_axis_fraction) * chord, r, np.zeros_like(r)])
+    outline = np.concatenate([lead, trail[::-1]])
+    # interior grid for fitting: 5 chordwise points at each interior station
+    f = np.array([0.1, 0.3, 0.5, 0.7, 0.9])
+    ri, ci = r[1:-1], chord[1:-1]
+    xg = (chord_axis_fraction * ci)[:, None] - f[None, :] * ci[:, None]
+    grid = np.column_stack([xg.ravel(), np.repeat(ri, f.size), np.zeros(xg.size)])
+    L = m.body_length
+    axes = np.array([L / 2, body_width_ratio * L / 2, body_width_ratio * L / 2])
+    hinge = np.stack([m.hinge_position(+1), m.hinge_position(-1)])
+    return FlyModel(body_axes=axes, hinge=hinge, wing_outline=outline, wing_grid=grid)
+
+
+@dataclass(frozen=True)
+class Poses:
+    """True poses to render, one row per frame.
+
+    Attributes
+    ----------
+    t : ndarray, shape (N,)
+        Frame times, s.
+    frame_rate : float
+        Hz.
+    position : ndarray, shape (N, 3)
+        Centre of mass, lab frame, m.
+    q_body, q_left, q_right : ndarray, shape (N, 4)
+        Body -> lab and wing -> body quaternions (scalar first), :mod:`oidviz.trials`.
+    """
+
+    t: np.ndarray
+    frame_rate: float
+    position: np.ndarray
+    q_body: np.ndarray
+    q_left: np.ndarray
+    q_right: np.ndarray
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.t.shape[0])
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    """Image formation settings (8-bit grey levels unless stated).
+
+    Attributes
+    ----------
+    background : float
+        Backlight level at the image centre.
+    vignette : float
+        Fractional drop of the backlight at the image corners (quadratic profile).
+    body_transmission, wing_transmission : float
+        Fraction of the backlight passing the body and one wing.
+    blur_sigma_px : float
+        Standard deviation of the Gaussian point-spread function, pixels.
+    noise_sd : float
+        Standard deviation of the Gaussian sensor noise, grey levels.
+    exposure_s : float
+        Exposure time, s (ASSUMPTION 50 us; the frame interval at 7500 frames/s is 133 us).
+    n_sub : int
+        Poses integrated over the exposure (1 = no motion blur).
+    """
+
+    background: float = 210.0
+    vignette: float = 0.15
+    body_transmission: float = 0.08
+    wing_transmission: float = 0.55
+    blur_sigma_px: float = 0.8
+    noise_sd: float = 2.0
+    exposure_s: float = 50e-6
+    n_sub: int = 3
+
+    def __post_init__(self) -> None:
+        if not 0 < self.background <= 255:
+            raise ValueError(f"background: must lie in (0, 255], got {self.background}")
+        for name in ("body_transmission", "wing_transmission", "vignette"):
+            v = getattr(self, name)
+            if not 0.0 <= v <= 1.0:
+                raise ValueError(f"{name}: must lie in [0, 1], got {v}")
+        for name in ("blur_sigma_px", "noise_sd", "exposure_s"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v >= 0):
+                raise ValueError(f"{name}: must be finite and >= 0, got {v}")
+        if int(self.n_sub) != self.n_sub or self.n_sub < 1:
+            raise ValueError(f"n_sub: must be an integer >= 1, got {self.n_sub}")
+
+
+# ---------------------------------------------------------------------------------- truth
+def slice_trial(trial: Trial, start: int, stop: int) -> Trial:
+    """Frames ``start:stop`` of a trial, ground truth included (segments clipped to the range)."""
+    sl = slice(int(start), int(stop))
+    gt = trial.ground_truth
+    new_gt = None
+    if gt is not None:
+        t = trial.t[sl]
+        segs = gt.straight_segments
+        if segs.shape[0]:
+            segs = np.column_stack([np.maximum(segs[:, 0], t[0]), np.minimum(segs[:, 1], t[-1])])
+            segs = segs[segs[:, 1] > segs[:, 0]]
+        new_gt = replace(
+            gt,
+            x_true=gt.x_true[sl],
+            u_true=gt.u_true[sl],
+            straight_segments=segs,
+            series={k: v[sl] for k, v in gt.series.items()},
+            params=dict(gt.params),
+        )
+    return replace(
+        trial,
+        t=trial.t[sl],
+        position=trial.position[sl],
+        q_body=trial.q_body[sl],
+        q_left=trial.q_left[sl],
+        q_right=trial.q_right[sl],
+        valid=trial.valid[sl],
+        ground_truth=new_gt,
+        provenance=dict(trial.provenance, frames=[int(start), int(stop)]),
+    )
+
+
+def _synth_config(cfg: dict):
+    from oidviz.synth import SynthConfig
+
+    cfg = dict(cfg)
+    extra = cfg.pop("extra", {})
+    for k, v in cfg.items():
+        if isinstance(v, list):
+            cfg[k] = tuple(v)
+    return SynthConfig(**cfg, extra=extra)
+
+
+def true_poses(trial: Trial) -> tuple[Trial, str]:
+    """The trial with its true poses, and where they came from.
+
+    A trial written by :func:`oidviz.synth.generate_dataset` stores tracked (noisy) poses with
+    dropouts; its true poses are recomputed by generating it again from its provenance with
+    the tracking noise and dropouts switched off (the generator draws them last, so the truth
+    is unchanged), and the recomputed truth is checked against the stored ``x_true``. Any
+    other trial is returned as it is (its stored poses are rendered; invalid frames render
+    empty).
+
+    Returns
+    -------
+    (trial, source) with ``source`` ``"regenerated without tracking noise"`` or
+    ``"stored poses"``.
+
+    Raises
+    ------
+    ValueError
+        A synthetic trial whose regenerated truth disagrees with the stored ground truth.
+    """
+    prov = trial.provenance
+    gt = trial.ground_truth
+    if gt is None or prov.get("generator") != "oidviz.synth.generate_dataset":
+        return trial, "stored poses"
+    from oidviz.synth import generate_trial
+
+    try:
+        cfg = replace(_synth_config(prov["config"]), tracking_noise_scale=0.0, dropout_rate_hz=0.0)
+        seed, index = int(prov["seed"]), int(prov["index"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ValueError(
+            f"trial {trial.trial_id}: provenance does not describe a generator run ({exc})"
+        ) from exc
+    first = gt.straight_segments.shape[0] > 0
+    for straight in (first, not first):
+        clean = generate_trial(seed, index, cfg, straight=straight)
+        if np.array_equal(clean.ground_truth.x_true, gt.x_true):
+            return clean, "regenerated without tracking noise"
+    raise ValueError(
+        f"trial {trial.trial_id}: regenerating it from its provenance does not reproduce its "
+        "ground truth (different oidviz version?); cannot recover the true poses"
+    )
+
+
+def poses_of(trial: Trial) -> Poses:
+    return Poses(
+        t=trial.t,
+        frame_rate=trial.frame_rate,
+        position=trial.position,
+        q_body=trial.q_body,
+        q_left=trial.q_left,
+        q_right=trial.q_right,
+    )
+
+
+# ---------------------------------------------------------------------------------- geometry
+def body_outline(
+    center: np.ndarray, R_body: np.ndarray, axes: np.ndarray, eye: np.ndarray, n: int = 48
+) -> np.ndarray:
+    """World points of an ellipsoid's occluding contour seen from ``eye``.
+
+    Parameters
+    ----------
+    center : (F, 3)  R_body : (F, 3, 3) body -> lab  axes : (3,) semi-axes  eye : (3,)
+
+    Returns
+    -------
+    ndarray, shape (F, n, 3)
+
+    Notes
+    -----
+    With ``X = c + R_b diag(axes) s``, the ellipsoid is the unit sphere in ``s`` and the eye
+    is at ``o = diag(axes)^-1 R_b^T (eye - c)``. The tangent cone from ``o`` touches the
+    sphere on the circle ``s . o = 1``: centre ``o / |o|^2``, radius ``sqrt(1 - 1/|o|^2)``
+    (the contour generator, Hartley & Zisserman 2003, Sect 8.3).
+    """
+    o = np.einsum("fji,fj->fi", R_body, eye - center) / axes
+    oo = np.einsum("fi,fi->f", o, o)
+    oo = np.maximum(oo, 1.0 + 1e-12)  # an eye inside the body sees no contour
+    u = o / np.sqrt(oo)[:, None]
+    a = np.where(np.abs(u[:, :1]) < 0.9, np.array([1.0, 0, 0]), np.array([0, 1.0, 0]))
+    e1 = np.cross(u, a)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(u, e1)
+    th = np.linspace(0, 2 * np.pi, n, endpoint=False)
+    rho = np.sqrt(1 - 1 / oo)
+    s = (o / oo[:, None])[:, None, :] + rho[:, None, None] * (
+        np.cos(th)[None, :, None] * e1[:, None, :] + np.sin(th)[None, :, None] * e2[:, None, :]
+    )
+    return center[:, None, :] + np.einsum("fij,fnj->fni", R_body, s * axes)
+
+
+def wing_points(
+    points_wing: np.ndarray,
+    hinge: np.ndarray,
+    position: np.ndarray,
+    R_body: np.ndarray,
+    R_wing: np.ndarray,
+) -> np.ndarray:
+    """Wing-frame points -> world; ``points_wing`` (P, 3), hinge (3,), position (F, 3),
+    R_body (F, 3, 3) body -> lab, R_wing (F, 3, 3) wing -> body; returns (F, P, 3)."""
+    pb = hinge + np.einsum("fij,pj->fpi", R_wing, points_wing)
+    return position[:, None, :] + np.einsum("fij,fpj->fpi", R_body, pb)
+
+
+def wing_outlines(model: FlyModel, position, R_body, R_left, R_right) -> dict[str, np.ndarray]:
+    """World outlines of both wings, ``{"left": (F, P, 3), "right": (F, P, 3)}``."""
+    return {
+        "left": wing_points(model.outline("left"), model.hinge[0], position, R_body, R_left),
+        "right": wing_points(model.outline("right"), model.hinge[1], position, R_body, R_right),
+    }
+
+
+def _nlerp(q0: np.ndarray, q1: np.ndarray, w: float) -> np.ndarray:
+    q1 = np.where(np.sum(q0 * q1, axis=-1, keepdims=True) < 0, -q1, q1)
+    q = (1 - w) * q0 + w * q1
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def _sub_poses(poses: Poses, i: int, cfg: RenderConfig):
+    """Poses at the ``n_sub`` instants of frame ``i``'s exposure (centred on ``t[i]``),
+    interpolated linearly (position) and by normalised linear interpolation (quaternions)
+    towards the neighbouring frame."""
+    N = poses.n_frames
+    offs = (np.arange(cfg.n_sub) + 0.5) / cfg.n_sub - 0.5 if cfg.n_sub > 1 else np.zeros(1)
+    offs = offs * cfg.exposure_s * poses.frame_rate  # in frames
+    out = []
+    for d in offs:
+        j = min(max(i + (1 if d >= 0 else -1), 0), N - 1)
+        w = abs(d) if j != i else 0.0
+        out.append(
+            (
+                (1 - w) * poses.position[i] + w * poses.position[j],
+                _nlerp(poses.q_body[i], poses.q_body[j], w),
+                _nlerp(poses.q_left[i], poses.q_left[j], w),
+                _nlerp(poses.q_right[i], poses.q_right[j], w),
+            )
+        )
+    return [np.stack(a) for a in zip(*out, strict=True)]
+
+
+def backlight(camera: Camera, cfg: RenderConfig) -> np.ndarray:
+    """Noise-free background of a camera, float32 (height, width)."""
+    h, w = camera.height, camera.width
+    yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
+    r2 = ((xx - (w - 1) / 2) ** 2 + (yy - (h - 1) / 2) ** 2) / (((w - 1) / 2) ** 2 * 2 + 1e-9)
+    return (cfg.background * (1 - cfg.vignette * r2)).astype(np.float32)
+
+
+def _coverage(uv: np.ndarray, x0: int, y0: int, shape: tuple[int, int], edge: bool):
+    """Fraction of each pixel of the ROI covered by the polygon ``uv`` (N, 2), float32.
+
+    Binary fill of a 4x supersampled grid, averaged over each pixel's 4 x 4 samples
+    (``cv2.fillPoly`` with ``LINE_AA`` draws its anti-aliased edge outside the polygon and
+    enlarges a shape by about 0.7 pixel, which biases silhouette sizes).
+    """
+    h, w = shape
+    mask = np.zeros((h * _SS, w * _SS), np.uint8)
+    # sample centres of the fine grid sit at (i + 0.5) / SS - 0.5 original pixels
+    fine = ((uv - [x0, y0]) + 0.5) * _SS - 0.5
+    pts = np.round(fine * (1 << _SHIFT)).astype(np.int32)
+    cv2.fillPoly(mask, [pts], 1, lineType=cv2.LINE_8, shift=_SHIFT)
+    if edge:
+        # a wing seen edge-on still shows its (veined) edge: a line half a pixel wide
+        cv2.polylines(mask, [pts], True, 1, thickness=_SS // 2, lineType=cv2.LINE_8, shift=_SHIFT)
+    return cv2.resize(mask.astype(np.float32), (w, h), interpolation=cv2.INTER_AREA)
+
+
+def render_frame(
+    cameras, poses: Poses, i: int, model: FlyModel, cfg: RenderConfig, bgs
+) -> list[np.ndarray]:
+    """Frame ``i`` of every camera, uint8 images (height, width).
+
+    ``bgs`` are the cameras' :func:`backlight` images. The sensor noise comes from OpenCV's
+    global generator (``cv2.randn``; seeded by :func:`write_render`). A frame with a
+    non-finite pose renders the empty arena.
+    """
+    out = []
+    pos, qb, ql, qr = _sub_poses(poses, i, cfg)
+    finite = all(np.all(np.isfinite(a)) for a in (pos, qb, ql, qr))
+    if finite:
+        Rb = quat_to_matrix(qb)
+        wings = wing_outlines(model, pos, Rb, quat_to_matrix(ql), quat_to_matrix(qr))
+    pad = int(math.ceil(4 * cfg.blur_sigma_px)) + 3
+    for cam, bg in zip(cameras, bgs, strict=True):
+        img = bg.copy()
+        if finite:
+            shapes = [
+                (body_outline(pos, Rb, model.body_axes, cam.center), cfg.body_transmission),
+                (wings["left"], cfg.wing_transmission),
+                (wings["right"], cfg.wing_transmission),
+            ]
+            uvs = [(cam.project(X), tau) for X, tau in shapes]
+            allp = np.concatenate([uv.reshape(-1, 2) for uv, _ in uvs])
+            x0 = max(int(np.floor(allp[:, 0].min())) - pad, 0)
+            y0 = max(int(np.floor(allp[:, 1].min())) - pad, 0)
+            x1 = min(int(np.ceil(allp[:, 0].max())) + pad + 1, cam.width)
+            y1 = min(int(np.ceil(allp[:, 1].max())) + pad + 1, cam.height)
+            in_front = all(np.all(cam.depth(X) > 0) for X, _ in shapes)
+            if x1 > x0 and y1 > y0 and in_front:
+                T = np.zeros((y1 - y0, x1 - x0), np.float32)
+                for k in range(cfg.n_sub):
+                    Tk = np.ones_like(T)
+                    for j, (uv, tau) in enumerate(uvs):
+                        cov = _coverage(uv[k], x0, y0, T.shape, edge=j > 0)
+                        Tk *= 1 - (1 - tau) * cov
+                    T += Tk
+                T /= cfg.n_sub
+                if cfg.blur_sigma_px > 0:
+                    T = cv2.GaussianBlur(
+                        T, (0, 0), cfg.blur_sigma_px, borderType=cv2.BORDER_REPLICATE
+                    )
+                img[y0:y1, x0:x1] *= T
+        if cfg.noise_sd > 0:
+            noise = np.empty_like(img)
+            cv2.randn(noise, 0.0, cfg.noise_sd)
+            img += noise
+        out.append(np.clip(np.rint(img), 0, 255).astype(np.uint8))
+    return out
+
+
+def write_render(
+    out_dir,
+    trial: Trial,
+    *,
+    cameras=None,
+    frames: tuple[int, int] | None = None,
+    model: FlyModel | None = None,
+    config: RenderConfig | None = None,
+    seed: int = 0,
+    fov: float = 0.04,
+    size: int = 1024,
+    source: dict | None = None,
+    progress=None,
+) -> dict:
+    """Render a trial's true poses to a folder of videos and a calibration.
+
+    Parameters
+    ----------
+    out_dir : path-like
+        Created if missing; existing files of the same names are overwritten.
+    trial : Trial
+        With true poses (see :func:`true_poses`).
+    cameras : list of Camera, optional
+        Default :func:`oidviz.video.camera.default_rig` centred on the fly's position at the
+        middle rendered frame, ``fov`` wide, ``size`` pixels square.
+    frames : (start, stop), optional
+        Frame range to render (default all).
+    seed : int
+        Seed of the sensor noise.
+    source : dict, optional
+        Recorded in ``render.json`` (dataset file, trial id, where the truth came from).
+
+    Returns
+    -------
+    dict
+        What ``render.json`` holds, plus timing (``seconds``, ``frames_per_s``) and file sizes.
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    N = trial.n_frames
+    start, stop = (0, N) if frames is None else (int(frames[0]), int(frames[1]))
+    if not (0 <= start < stop <= N):
+        raise ValueError(f"frames: need 0 <= start < stop <= {N}, got {start}:{stop}")
+    part = slice_trial(trial, start, stop) if (start, stop) != (0, N) else trial
+    poses = poses_of(part)
+    model = fly_model() if model is None else model
+    cfg = RenderConfig() if config is None else config
+    if cameras is None:
+        finite = np.flatnonzero(np.all(np.isfinite(part.position), axis=1))
+        if finite.size == 0:
+            raise ValueError(f"trial {trial.trial_id}: no finite position in frames {start}:{stop}")
+        mid = finite[np.argmin(np.abs(finite - (part.n_frames - 1) / 2))]
+        cameras = default_rig(part.position[mid], fov=fov, size=size)
+    cameras = list(cameras)
+    names = [c.name for c in cameras]
+    if len(set(names)) != len(names):
+        raise ValueError(f"cameras: names must be unique, got {names}")
+    cv2.setRNGSeed(int(np.random.default_rng(seed).integers(0, 2**31 - 1)))
+    write_opencv_yaml(out / "rig.yaml", cameras)
+    bgs = [backlight(c, cfg) for c in cameras]
+    for cam, bg in zip(cameras, bgs, strict=True):
+        acc = np.zeros_like(bg)
+        for _ in range(16):
+            noise = np.empty_like(bg)
+            cv2.randn(noise, 0.0, cfg.noise_sd)
+            acc += np.clip(np.rint(bg + noise), 0, 255)
+        cv2.imwrite(str(out / f"background_{cam.name}.png"), np.rint(acc / 16).astype(np.uint8))
+    writers = []
+    for cam in cameras:
+        path = out / f"{cam.name}{VIDEO_SUFFIX}"
+        w = cv2.VideoWriter(
+            str(path),
+            cv2.VideoWriter_fourcc(*VIDEO_FOURCC),
+            float(part.frame_rate),
+            (cam.width, cam.height),
+            False,
+        )
+        if not w.isOpened():
+            raise OSError(f"{path}: OpenCV cannot open an {VIDEO_FOURCC} video writer here")
+        writers.append(w)
+    t0 = time.perf_counter()
+    try:
+        for i in range(part.n_frames):
+            imgs = render_frame(cameras, poses, i, model, cfg, bgs)
+            for w, img in zip(writers, imgs, strict=True):
+                w.write(img)
+            if progress is not None:
+                progress(i + 1, part.n_frames)
+    finally:
+        for w in writers:
+            w.release()
+    seconds = time.perf_counter() - t0
+    truth_file = None
+    if part.ground_truth is not None:
+        from oidviz.io import save_dataset
+
+        truth = _with_true_pose_series(part)
+        save_dataset(out / "truth.h5", [truth], description="true trial of a rendered video")
+        truth_file = "truth.h5"
+    info = {
+        "format": "oidviz-render",
+        "version": 1,
+        "trial_id": trial.trial_id,
+        "frames": [start, stop],
+        "n_frames": part.n_frames,
+        "frame_rate_hz": float(part.frame_rate),
+        "t0_s": float(part.t[0]),
+        "cameras": names,
+        "videos": [f"{n}{VIDEO_SUFFIX}" for n in names],
+        "backgrounds": [f"background_{n}.png" for n in names],
+        "calibration": "rig.yaml",
+        "truth": truth_file,
+        "config": asdict(cfg),
+        "model": {
+            "body_axes_m": model.body_axes.tolist(),
+            "hinge_m": model.hinge.tolist(),
+            "wing_outline_m": model.wing_outline.tolist(),
+            "wing_grid_m": model.wing_grid.tolist(),
+        },
+        "seed": int(seed),
+        "source": dict(source or {}),
+    }
+    (out / "render.json").write_text(json.dumps(info, indent=1))
+    sizes = {v: (out / v).stat().st_size for v in info["videos"]}
+    return dict(
+        info,
+        seconds=seconds,
+        frames_per_s=part.n_frames / seconds if seconds > 0 else float("inf"),
+        video_bytes=sizes,
+    )
+
+
+def _with_true_pose_series(trial: Trial) -> Trial:
+    """The trial with its (true) poses also stored as ground-truth series ``true_*``."""
+    gt: GroundTruth = trial.ground_truth
+    series = dict(gt.series)
+    series.update(
+        true_position=trial.position,
+        true_q_body=trial.q_body,
+        true_q_left=trial.q_left,
+        true_q_right=trial.q_right,
+    )
+    return replace(trial, ground_truth=replace(gt, series=series))
+
+
+def model_from_info(info: dict) -> FlyModel:
+    """The :class:`FlyModel` recorded in a ``render.json``."""
+    m = info["model"]
+    return FlyModel(
+        body_axes=np.asarray(m["body_axes_m"], float),
+        hinge=np.asarray(m["hinge_m"], float),
+        wing_outline=np.asarray(m["wing_outline_m"], float),
+        wing_grid=np.asarray(m["wing_grid_m"], float),
+    )
