@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import stat
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -42,6 +43,10 @@ __all__ = [
 ]
 
 G = 9.81  # m/s^2, as printed in Eq 13/14/26
+
+
+#: Bytes of a plant file (a plant of a few states is about 1 kB of JSON).
+MAX_PLANT_BYTES = 1 << 20
 
 
 class PlantFileError(ValueError):
@@ -336,7 +341,17 @@ def load_plant(path: str | os.PathLike) -> LinearPlant:
     if suffix not in (".json", ".toml"):
         raise PlantFileError(f"{path}: unknown plant file type '{suffix}' (use .json or .toml)")
     try:
-        raw = path.read_bytes()
+        st = path.stat()
+        if not stat.S_ISREG(st.st_mode):
+            raise PlantFileError(f"{path}: not a regular file")
+        if st.st_size > MAX_PLANT_BYTES:
+            raise PlantFileError(
+                f"{path}: {st.st_size} bytes exceeds the plant-file limit of {MAX_PLANT_BYTES}"
+            )
+        with open(path, "rb") as f:
+            raw = f.read(MAX_PLANT_BYTES + 1)  # the file may have grown since stat
+        if len(raw) > MAX_PLANT_BYTES:
+            raise PlantFileError(f"{path}: exceeds the limit of {MAX_PLANT_BYTES} bytes")
     except OSError as exc:
         raise PlantFileError(f"{path}: cannot read ({exc.strerror})") from None
     try:

@@ -18,7 +18,8 @@ column                                     unit   meaning
 
 Empty cells and ``nan`` read as NaN: such frames are marked invalid (see :class:`Trial`).
 Missing, unknown or duplicated columns, unparsable cells and any failure of the Trial checks
-raise :class:`DatasetError` naming the file and the column (or row).
+raise :class:`DatasetError` naming the file and the column (or row). A file larger than
+:data:`~oidviz.io.limits.MAX_CSV_BYTES`, or not a regular file, is refused before it is read.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ import numpy as np
 
 from oidviz.atomic import atomic_write_text
 from oidviz.io.errors import DatasetError
+from oidviz.io.limits import MAX_CSV_BYTES, check_regular_file, memory_error
 from oidviz.trials import Trial, TrialError
 
 __all__ = ["CSV_COLUMNS", "import_csv", "export_csv"]
@@ -71,7 +73,8 @@ def _cell(path, col: str, row: int, text: str) -> float:
     try:
         return float(s)
     except ValueError:
-        raise DatasetError(path, f"column '{col}' row {row}", f"not a number: {text!r}") from None
+        shown = text if len(text) <= 40 else text[:40] + "…"
+        raise DatasetError(path, f"column '{col}' row {row}", f"not a number: {shown!r}") from None
 
 
 def import_csv(
@@ -99,18 +102,38 @@ def import_csv(
         Any malformed content; the message names the file and the column.
     """
     path = Path(path)
+    check_regular_file(path, MAX_CSV_BYTES)
     try:
-        text = path.read_text(encoding="utf-8")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise DatasetError(path, "file", f"cannot read ({exc})") from exc
-    lines = [ln for ln in text.splitlines() if not ln.lstrip().startswith("#")]
-    if not lines:
-        raise DatasetError(path, "header", "empty file (expected a header row)")
+        return _import_csv(path, trial_id, frame_rate, species, notes)
+    except MemoryError:
+        raise memory_error(path, "file") from None
+
+
+def _lines(path: Path):
+    """The file's lines that are not ``#`` comments, streamed (the file is never held whole)."""
     try:
-        rows = list(csv.reader(lines))
+        with open(path, encoding="utf-8", newline="") as f:
+            for ln in f:
+                if not ln.lstrip().startswith("#"):
+                    yield ln
+    except UnicodeDecodeError as exc:
+        raise DatasetError(path, "file", f"not UTF-8 text (byte {exc.start} of a block)") from None
+    except OSError as exc:
+        raise DatasetError(path, "file", f"cannot read ({exc.strerror})") from None
+
+
+def _import_csv(path: Path, trial_id, frame_rate, species, notes) -> Trial:
+    # Two streaming passes: count the candidate rows, then parse into one preallocated array
+    # (a list of parsed rows costs ~10x the file in memory).
+    n_upper = sum(1 for ln in _lines(path) if ln.strip(" \t\r\n,"))
+    reader = csv.reader(_lines(path))
+    try:
+        first = next(reader, None)
     except csv.Error as exc:
         raise DatasetError(path, "file", f"CSV syntax error ({exc})") from exc
-    header = [h.strip() for h in rows[0]]
+    if first is None:
+        raise DatasetError(path, "header", "empty file (expected a header row)")
+    header = [h.strip() for h in first]
     dup = sorted({h for h in header if header.count(h) > 1})
     if dup:
         raise DatasetError(path, f"column '{dup[0]}'", "appears more than once in the header")
@@ -127,16 +150,25 @@ def import_csv(
             f"column '{unknown[0]}'",
             f"unknown column (allowed: {list(CSV_COLUMNS) + list(OPTIONAL_COLUMNS)})",
         )
-    body = [r for r in rows[1:] if any(c.strip() for c in r)]
-    if len(body) < 2:
-        raise DatasetError(path, "rows", f"need at least 2 data rows, got {len(body)}")
     ncol = len(header)
-    data = np.empty((len(body), ncol))
-    for i, r in enumerate(body):
-        if len(r) != ncol:
-            raise DatasetError(path, f"row {i + 2}", f"has {len(r)} cells, header has {ncol}")
-        for j, c in enumerate(r):
-            data[i, j] = _cell(path, header[j], i + 2, c)
+    data = np.empty((max(n_upper - 1, 0), ncol))
+    i = 0
+    try:
+        for r in reader:
+            if not any(c.strip() for c in r):
+                continue
+            if len(r) != ncol:
+                raise DatasetError(path, f"row {i + 2}", f"has {len(r)} cells, header has {ncol}")
+            if i >= data.shape[0]:  # the file changed between the passes
+                raise DatasetError(path, "file", "changed while it was being read")
+            for j, c in enumerate(r):
+                data[i, j] = _cell(path, header[j], i + 2, c)
+            i += 1
+    except csv.Error as exc:
+        raise DatasetError(path, "file", f"CSV syntax error ({exc})") from exc
+    data = data[:i]
+    if i < 2:
+        raise DatasetError(path, "rows", f"need at least 2 data rows, got {i}")
     col = {h: data[:, j] for j, h in enumerate(header)}
     t = col["t"]
     if not np.all(np.isfinite(t)):

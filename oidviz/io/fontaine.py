@@ -9,6 +9,10 @@ pitch offset) differ from oidviz's wing frame; the trial's provenance and notes 
 callers must not decompose them with :func:`oidviz.kinematics.quat_to_wing_angles` as if they
 were oidviz wing frames. Frame-convention-free quantities (wingbeat frequency, unit norms,
 stroke peak-to-peak in a fitted plane) are valid.
+
+Each member's declared size (the ``.npy`` header, read alone) is checked against
+:data:`~oidviz.io.limits.MAX_FRAMES` and :data:`~oidviz.io.limits.MAX_ARRAY_BYTES` before
+the member is decompressed.
 """
 
 from __future__ import annotations
@@ -20,6 +24,13 @@ from pathlib import Path
 import numpy as np
 
 from oidviz.io.errors import DatasetError
+from oidviz.io.limits import (
+    MAX_ARRAY_BYTES,
+    MAX_FRAMES,
+    check_array_size,
+    check_regular_file,
+    memory_error,
+)
 from oidviz.trials import Trial, TrialError
 
 __all__ = ["import_fontaine_npz", "FONTAINE_KEYS"]
@@ -38,6 +49,20 @@ WING_FRAME_NOTE = (
 )
 
 
+def _check_member(path, z, key: str) -> None:
+    """Read the ``.npy`` header of member ``key`` and check its declared shape."""
+    names = set(z.zip.namelist())
+    with z.zip.open(key + ".npy" if key + ".npy" in names else key) as f:
+        version = np.lib.format.read_magic(f)
+        if version == (1, 0):
+            shape, _, dtype = np.lib.format.read_array_header_1_0(f)
+        else:
+            shape, _, dtype = np.lib.format.read_array_header_2_0(f)
+    if shape and shape[0] > MAX_FRAMES:
+        raise DatasetError(path, key, f"declared {shape[0]} rows exceeds {MAX_FRAMES} frames")
+    check_array_size(path, key, shape, dtype.itemsize, MAX_ARRAY_BYTES)
+
+
 def import_fontaine_npz(path: str | os.PathLike, *, trial_id: str | None = None) -> Trial:
     """Read one ``fontaine-tracks`` sequence into a :class:`Trial` (species D. melanogaster).
 
@@ -47,9 +72,17 @@ def import_fontaine_npz(path: str | os.PathLike, *, trial_id: str | None = None)
         Unreadable file, a missing key, wrong shape/dtype, or failed Trial checks.
     """
     path = Path(path)
+    check_regular_file(path, 2**62)  # sizes are checked per member below
     try:
         with np.load(path, allow_pickle=False) as z:
+            for k in z.files:
+                if k in FONTAINE_KEYS:
+                    _check_member(path, z, k)
             data = {k: np.asarray(z[k]) for k in z.files if k in FONTAINE_KEYS}
+    except DatasetError:
+        raise
+    except MemoryError:
+        raise memory_error(path, "file") from None
     except (OSError, ValueError, zipfile.BadZipFile, EOFError, KeyError) as exc:
         raise DatasetError(
             path, "file", f"not a readable .npz ({type(exc).__name__}: {exc})"

@@ -20,6 +20,16 @@ then moved over the target with ``os.replace``.
 
 Every malformed or unreadable file raises :class:`~oidviz.io.errors.DatasetError` naming the
 file and the HDF5 path of the offending field.
+
+Bounded reads. Every dataset's declared shape is checked before it is read: per-frame arrays
+must have the ``n_frames`` rows their trial declares (at most
+:data:`~oidviz.io.limits.MAX_FRAMES`), and no array may exceed
+:data:`~oidviz.io.limits.MAX_ARRAY_BYTES`; attributes are bounded by
+:data:`~oidviz.io.limits.MAX_TEXT_BYTES`. A trial file holds its own data: soft and external
+links, datasets stored in external raw files and virtual datasets (which map other files) are
+refused before they are followed (HDF5 User's Guide: "Links in HDF5", "External Storage",
+"Virtual Dataset"; h5py exposes them as ``ExternalLink``, ``Dataset.external`` and
+``Dataset.is_virtual``).
 """
 
 from __future__ import annotations
@@ -36,6 +46,14 @@ import numpy as np
 from oidviz import __version__
 from oidviz.atomic import atomic_path
 from oidviz.io.errors import DatasetError
+from oidviz.io.limits import (
+    MAX_ARRAY_BYTES,
+    MAX_FRAMES,
+    MAX_TEXT_BYTES,
+    check_array_size,
+    check_regular_file,
+    memory_error,
+)
 from oidviz.trials import GroundTruth, Trial, TrialError
 
 __all__ = [
@@ -86,6 +104,8 @@ def _field(path, field: str):
         yield
     except DatasetError:
         raise
+    except MemoryError:
+        raise memory_error(path, field) from None
     except TrialError as exc:
         raise DatasetError(path, field, str(exc)) from exc
     except (
@@ -104,8 +124,7 @@ def _field(path, field: str):
 
 def _open(path) -> h5py.File:
     path = Path(path)
-    if not path.exists():
-        raise DatasetError(path, "file", "does not exist")
+    check_regular_file(path, max_bytes=2**62)  # a dataset file may be large; not /dev/zero
     try:
         return h5py.File(path, "r")
     except (OSError, ValueError, RuntimeError) as exc:
@@ -117,7 +136,18 @@ def _attr(path, obj, name: str, kind):
     if name not in obj.attrs:
         raise DatasetError(path, where, "missing attribute")
     with _field(path, where):
+        size = obj.attrs.get_id(name).get_storage_size()
+        if size > MAX_TEXT_BYTES:
+            raise DatasetError(
+                path, where, f"{size} bytes exceeds the limit of {MAX_TEXT_BYTES} per attribute"
+            )
         v = obj.attrs[name]
+    if isinstance(v, (bytes, str)) and len(v) > MAX_TEXT_BYTES:
+        # a variable-length string's storage size is that of its pointer: check its length
+        # (it is stored uncompressed, so reading it cost no more than the file's own size)
+        raise DatasetError(
+            path, where, f"{len(v)} characters exceeds the limit of {MAX_TEXT_BYTES} per attribute"
+        )
     if isinstance(v, bytes):
         v = v.decode("utf-8", errors="strict")
     if isinstance(v, np.ndarray):
@@ -153,21 +183,58 @@ def _json_attr(path, obj, name: str) -> dict:
     return data
 
 
+def _member(path, grp, name: str):
+    """``grp[name]`` if it is a member stored in this file (a hard link), else DatasetError."""
+    where = f"{grp.name.rstrip('/')}/{name}"
+    with _field(path, where):
+        link = grp.get(name, getlink=True)
+    if link is None:
+        raise DatasetError(path, where, "missing")
+    if isinstance(link, h5py.ExternalLink):
+        raise DatasetError(
+            path, where, "external link refused (a trial file must hold its own data)"
+        )
+    if isinstance(link, h5py.SoftLink):
+        raise DatasetError(path, where, "soft link refused (a trial file holds no links)")
+    with _field(path, where):
+        return grp[name]
+
+
 def _read_array(
-    path, grp, name: str, *, kinds: str = "f", ndim: tuple[int, ...] = (1, 2)
+    path,
+    grp,
+    name: str,
+    *,
+    kinds: str = "f",
+    ndim: tuple[int, ...] = (1, 2),
+    rows: int | None = None,
 ) -> np.ndarray:
+    """Read dataset ``grp/name`` after checking what it declares (``rows``: required length)."""
     where = f"{grp.name}/{name}"
     if name not in grp:
         raise DatasetError(path, where, "missing dataset")
+    obj = _member(path, grp, name)
     with _field(path, where):
-        obj = grp.get(name, getclass=True)
-        if obj is not h5py.Dataset:
+        if not isinstance(obj, h5py.Dataset):
             raise DatasetError(path, where, "expected a dataset, found a group")
-        ds = grp[name]
+        ds = obj
+        if ds.is_virtual:
+            raise DatasetError(
+                path, where, "virtual dataset refused (it maps data from other files)"
+            )
+        if ds.external:
+            raise DatasetError(
+                path, where, "external storage refused (the data lives in another file)"
+            )
         if ds.dtype.kind not in kinds or ds.dtype.names is not None:
             raise DatasetError(path, where, f"wrong dtype {ds.dtype} (expected kind {kinds!r})")
         if ds.ndim not in ndim:
             raise DatasetError(path, where, f"expected {ndim} dimension(s), got shape {ds.shape}")
+        if rows is not None and ds.shape[0] != rows:
+            raise DatasetError(
+                path, where, f"declares {ds.shape[0]} rows but the trial's @n_frames is {rows}"
+            )
+        check_array_size(path, where, ds.shape, ds.dtype.itemsize, MAX_ARRAY_BYTES)
         arr = ds[()]
     return np.asarray(arr)
 
@@ -319,11 +386,13 @@ def _check_header(path, f: h5py.File) -> dict:
             f"unknown schema version {version}; this oidviz ({__version__}) reads "
             f"{list(SUPPORTED_VERSIONS)} — upgrade oidviz or re-export the dataset",
         )
-    if "trials" not in f or f.get("trials", getclass=True) is not h5py.Group:
+    if "trials" not in f:
+        raise DatasetError(path, "/trials", "missing group")
+    if not isinstance(_member(path, f, "trials"), h5py.Group):
         raise DatasetError(path, "/trials", "missing group")
     _check_members(path, f, {"trials"}, {"trials"})
     for name in f["trials"]:
-        if f["trials"].get(name, getclass=True) is not h5py.Group:
+        if not isinstance(_member(path, f["trials"], name), h5py.Group):
             raise DatasetError(
                 path, f"/trials/{name}", "unexpected member (only trial groups belong here)"
             )
@@ -353,7 +422,7 @@ def _trial_group(path, f, trial_id: str):
         raise DatasetError(
             path, f"/trials/{trial_id}", f"no such trial; have {list(grp.keys())[:20]}"
         )
-    g = grp[trial_id]
+    g = _member(path, grp, trial_id)
     if not isinstance(g, h5py.Group):
         raise DatasetError(path, g.name, "expected a group")
     return g
@@ -392,9 +461,14 @@ def _read_trial(path, g) -> Trial:
     has_gt = summ["has_ground_truth"]
     allowed = TRIAL_MEMBERS | ({"ground_truth"} if has_gt else set())
     _check_members(path, g, allowed, allowed)
+    n = summ["n_frames"]
+    if not 0 <= n <= MAX_FRAMES:
+        raise DatasetError(
+            path, f"{g.name}/@n_frames", f"{n} is outside 0..{MAX_FRAMES} (the reader's limit)"
+        )
     arrays = {}
     for name, tail in TRIAL_ARRAYS.items():
-        arr = _read_array(path, g, name, kinds="f", ndim=(1 + len(tail),))
+        arr = _read_array(path, g, name, kinds="f", ndim=(1 + len(tail),), rows=n)
         if arr.shape[1:] != tail:
             raise DatasetError(
                 path,
@@ -402,10 +476,10 @@ def _read_trial(path, g) -> Trial:
                 f"expected shape (N{''.join(', ' + str(s) for s in tail)}), got {arr.shape}",
             )
         arrays[name] = arr.astype(np.float64, copy=False)
-    valid = _read_array(path, g, "valid", kinds="bu", ndim=(1,))
+    valid = _read_array(path, g, "valid", kinds="bu", ndim=(1,), rows=n)
     meta = {k: _attr(path, g, k, kind) for k, kind in TRIAL_ATTRS.items()}
     provenance = _json_attr(path, g, "provenance_json")
-    gt = _read_ground_truth(path, g["ground_truth"]) if has_gt else None
+    gt = _read_ground_truth(path, _member(path, g, "ground_truth"), n) if has_gt else None
     with _field(path, g.name):
         trial = Trial(
             t=arrays["t"],
@@ -428,12 +502,16 @@ def _read_trial(path, g) -> Trial:
     return trial
 
 
-def _read_ground_truth(path, h) -> GroundTruth:
+def _read_ground_truth(path, h, n_frames: int) -> GroundTruth:
     if not isinstance(h, h5py.Group):
         raise DatasetError(path, h.name, "expected a group")
     _check_members(path, h, GT_MEMBERS, GT_MEMBERS)
-    arrs = {name: _read_array(path, h, name, kinds="f", ndim=(1, 2)) for name in GT_ARRAYS}
-    s = h["series"]
+    per_frame = {"x_true": n_frames, "u_true": n_frames}
+    arrs = {
+        name: _read_array(path, h, name, kinds="f", ndim=(1, 2), rows=per_frame.get(name))
+        for name in GT_ARRAYS
+    }
+    s = _member(path, h, "series")
     if not isinstance(s, h5py.Group):
         raise DatasetError(path, s.name, "expected a group")
     series = {k: _read_array(path, s, k, kinds="fiub", ndim=(1, 2)) for k in s.keys()}

@@ -13,6 +13,11 @@ array (N × 15, N ≠ 15) is accepted. Optional scalar variables ``fps`` / ``fra
 otherwise the ``frame_rate`` argument (default 7500 Hz, the lab's free-flight rate, facts.md)
 and consecutive frames are assumed. The wing quaternions are taken as stored (body-relative
 in the tracker's own model frame); that is recorded in the trial's provenance.
+
+Only ``SOLN``, ``fps``, ``frame_rate`` and ``frames`` are read, after their declared sizes
+(``scipy.io.whosmat``, which reads the variables' headers only) are checked against
+:data:`~oidviz.io.limits.MAX_FRAMES` and :data:`~oidviz.io.limits.MAX_ARRAY_BYTES`: a
+compressed variable cannot expand past them.
 """
 
 from __future__ import annotations
@@ -23,6 +28,14 @@ from pathlib import Path
 import numpy as np
 
 from oidviz.io.errors import DatasetError
+from oidviz.io.limits import (
+    MAX_ARRAY_BYTES,
+    MAX_FRAMES,
+    MAX_MAT_BYTES,
+    check_array_size,
+    check_regular_file,
+    memory_error,
+)
 from oidviz.trials import Trial, TrialError
 
 __all__ = ["import_mat", "SOLN_ROWS", "LAB_FRAME_RATE_HZ"]
@@ -75,17 +88,56 @@ def import_mat(
     DatasetError
         Unreadable file, no ``SOLN``, wrong shape or dtype, or failed Trial checks.
     """
+    path = Path(path)
+    check_regular_file(path, MAX_MAT_BYTES)
+    try:
+        return _import_mat(path, trial_id, frame_rate, position_scale, species, notes)
+    except MemoryError:
+        raise memory_error(path, "file") from None
+
+
+_VARIABLES = ("SOLN", "fps", "frame_rate", "frames")
+
+
+def _check_declared(path) -> None:
+    """Check the declared shapes of the variables read, from their headers only."""
     import scipy.io
 
-    path = Path(path)
     try:
-        mat = scipy.io.loadmat(path)
+        declared = scipy.io.whosmat(path)
+    except Exception as exc:  # noqa: BLE001 - scipy raises many types for a bad file
+        raise DatasetError(
+            path, "file", f"not a readable MATLAB file ({type(exc).__name__})"
+        ) from exc
+    for name, shape, _cls in declared:
+        if name not in _VARIABLES:
+            continue
+        n = 1
+        for s in shape:
+            n *= int(s)
+        if name in ("SOLN", "frames") and n > 15 * MAX_FRAMES:
+            raise DatasetError(
+                path, name, f"declared shape {tuple(shape)} exceeds {MAX_FRAMES} frames"
+            )
+        if name in ("fps", "frame_rate") and n != 1:
+            raise DatasetError(path, name, f"expected a numeric scalar, declared shape {shape}")
+        check_array_size(path, name, tuple(shape), 8, MAX_ARRAY_BYTES)
+
+
+def _import_mat(path: Path, trial_id, frame_rate, position_scale, species, notes) -> Trial:
+    import scipy.io
+
+    _check_declared(path)
+    try:
+        mat = scipy.io.loadmat(path, variable_names=list(_VARIABLES))
+    except MemoryError:
+        raise
     except Exception as exc:  # scipy raises many types (MatReadError, ValueError, OSError, ...)
         raise DatasetError(
             path, "file", f"not a readable MATLAB file ({type(exc).__name__}: {exc})"
         ) from exc
     if "SOLN" not in mat:
-        vars_ = sorted(k for k in mat if not k.startswith("__"))
+        vars_ = sorted(name for name, _, _ in scipy.io.whosmat(path))[:20]
         raise DatasetError(path, "SOLN", f"variable missing (file has {vars_})")
     S = np.asarray(mat["SOLN"])
     if S.dtype.kind not in "fiu":
