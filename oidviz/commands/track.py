@@ -1,0 +1,61 @@
+"""``oidviz track``: silhouettes of a rendered (or recorded) video folder -> a tracked trial."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from oidviz.commands.render import _frame_range
+
+
+def register(sub) -> None:
+    p = sub.add_parser(
+        "track",
+        help="track body and wings in a folder of videos (as oidviz render writes) to a trial",
+        description="Background subtraction and silhouettes per camera, body position by "
+        "triangulating the body centroids, body axis from the views' principal axes, roll "
+        "and wing angles by fitting the projected wing model to the silhouettes (from the "
+        "previous frames); frames with a wing hidden by the body, or a poor fit, are invalid. "
+        "Writes one trial to FILE.h5; when the folder holds the truth of a rendered trial, "
+        "the tracked trial carries it and the errors against it are printed.",
+    )
+    p.add_argument("folder", type=Path, help="folder with render.json, rig.yaml and videos")
+    p.add_argument("--out", type=Path, required=True, metavar="FILE.h5", help="output dataset")
+    p.add_argument("--frames", default=None, metavar="START:STOP", help="frame range")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(func=run)
+
+
+def run(args) -> int:
+    from oidviz.io import save_dataset
+    from oidviz.video.track import open_recording, track_recording, tracking_errors
+
+    if args.out.suffix.lower() not in (".h5", ".hdf5"):
+        raise ValueError(f"--out: expected a .h5 file name, got {args.out}")
+    rec = open_recording(args.folder)
+    res = track_recording(rec, frames=_frame_range(args.frames))
+    trial = res.trial
+    save_dataset(args.out, [trial], description=f"oidviz track {args.folder}")
+    out = {
+        "file": str(args.out),
+        "trial_id": trial.trial_id,
+        "n_frames": trial.n_frames,
+        "valid_fraction": trial.valid_fraction,
+        "seconds": res.seconds,
+        "cpu_seconds": res.cpu_seconds,
+        "frames_per_s": trial.n_frames / res.seconds if res.seconds > 0 else None,
+    }
+    if trial.ground_truth is not None and "true_position" in trial.ground_truth.series:
+        out["errors"] = tracking_errors(res)
+    if args.json:
+        print(json.dumps(out, indent=1))
+        return 0
+    print(
+        f"wrote {args.out}: {trial.trial_id}, {trial.n_frames} frames, "
+        f"{trial.valid_fraction:.0%} valid; {res.seconds:.1f} s "
+        f"({out['frames_per_s']:.1f} frames/s; CPU {res.cpu_seconds:.1f} s)"
+    )
+    for name, e in out.get("errors", {}).items():
+        if isinstance(e, dict):
+            print(f"  {name:<22} RMS {e['rms']:8.3f}   correlation time {e['tau_s'] * 1e3:6.2f} ms")
+    return 0

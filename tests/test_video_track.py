@@ -1,0 +1,125 @@
+"""Render -> track round trip and bad recordings (oidviz.video.track)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from oidviz.video.render import true_poses, write_render
+from oidviz.video.track import (
+    RecordingError,
+    TrackConfig,
+    open_recording,
+    track_recording,
+    tracking_errors,
+)
+
+N_FRAMES = 16
+
+
+@pytest.fixture(scope="module")
+def clean_trial():
+    from oidviz.synth import SynthConfig, generate_trial
+
+    cfg = SynthConfig(n_frames=1500, trigger_frame=1400, escape_fraction=0.0)
+    clean, _ = true_poses(generate_trial(7, 0, cfg, straight=False))
+    return clean
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory, clean_trial):
+    # 160 x 160 px over 10 mm: the body is 50 px long, a wing 48 px
+    out = tmp_path_factory.mktemp("render") / "rec"
+    write_render(out, clean_trial, frames=(300, 300 + N_FRAMES), size=160, fov=0.010, seed=1)
+    return out
+
+
+@pytest.fixture(scope="module")
+def tracked(recording):
+    return track_recording(open_recording(recording))
+
+
+def test_render_track_round_trip_errors(tracked):
+    # Tolerances about twice the errors measured on this rendering (16 frames, 160 px,
+    # noise SD 2, blur 0.8 px): position 0.012 mm, yaw 0.47, pitch 0.26, roll 5.2, stroke
+    # 5.0 / 4.7, deviation 3.6 / 3.9, rotation 3.1 / 2.6 deg (left / right).
+    e = tracking_errors(tracked)
+    assert e["valid_fraction"] >= 0.9
+    assert e["position_mm"]["rms"] < 0.03
+    assert e["yaw_deg"]["rms"] < 1.5 and e["pitch_deg"]["rms"] < 1.0
+    assert e["roll_deg"]["rms"] < 10.0
+    for side in ("left", "right"):
+        assert e[f"{side}_stroke_deg"]["rms"] < 10.0
+        assert e[f"{side}_deviation_deg"]["rms"] < 8.0
+        assert e[f"{side}_rotation_deg"]["rms"] < 8.0
+    assert np.nanmax(tracked.fit_residual_px) < 1.0
+    assert np.nanmax(tracked.body_residual_px) < 1.0
+    trial = tracked.trial
+    assert trial.n_frames == N_FRAMES
+    assert len(trial.provenance["quality"]["fit_residual_px"]) == N_FRAMES
+    # the tracked trial carries the rendered trial's truth on the same frames
+    np.testing.assert_allclose(trial.t[0], 300 / 7500.0, rtol=1e-12)
+    assert trial.ground_truth.x_true.shape == (N_FRAMES, 4)
+
+
+def test_body_only_tracking(recording):
+    res = track_recording(open_recording(recording), TrackConfig(fit_wings=False))
+    assert res.body_measured.all()
+    assert not res.trial.valid.any()  # wings unmeasured: invalid in the data model
+    e = tracking_errors(res)
+    # measured on this rendering: position 0.012 mm, yaw 0.47 deg, pitch 0.26 deg
+    assert e["position_mm"]["rms"] < 0.03
+    assert e["pitch_deg"]["rms"] < 1.0
+
+
+def _copy(recording, tmp_path):
+    dst = tmp_path / "rec"
+    shutil.copytree(recording, dst)
+    return dst
+
+
+def test_missing_video_and_calibration(recording, tmp_path):
+    d = _copy(recording, tmp_path)
+    (d / "cam_y.mkv").unlink()
+    with pytest.raises(RecordingError, match=r"cam_y\.mkv: missing video of camera cam_y"):
+        open_recording(d)
+    d2 = tmp_path / "rec2"
+    shutil.copytree(recording, d2)
+    meta = json.loads((d2 / "render.json").read_text())
+    meta["cameras"][2] = "cam_w"
+    (d2 / "render.json").write_text(json.dumps(meta))
+    with pytest.raises(
+        RecordingError, match=r"rig\.yaml: no calibration for camera\(s\) \['cam_w'\]"
+    ):
+        open_recording(d2)
+
+
+def test_unreadable_video(recording, tmp_path):
+    d = _copy(recording, tmp_path)
+    (d / "cam_x.mkv").write_bytes(b"not a video at all" * 100)
+    with pytest.raises(RecordingError, match=r"cam_x\.mkv: OpenCV cannot"):
+        open_recording(d)
+
+
+def test_frame_count_and_rate_mismatch(recording, tmp_path):
+    d = _copy(recording, tmp_path)
+    meta = json.loads((d / "render.json").read_text())
+    meta["n_frames"] = N_FRAMES + 2
+    (d / "render.json").write_text(json.dumps(meta))
+    rec = open_recording(d)
+    with pytest.raises(RecordingError, match=rf"cam_x\.mkv: ends after {N_FRAMES} frames"):
+        for _ in rec.frames():
+            pass
+    meta["n_frames"] = N_FRAMES - 2
+    (d / "render.json").write_text(json.dumps(meta))
+    with pytest.raises(RecordingError, match="has more frames than"):
+        for _ in open_recording(d).frames():
+            pass
+    meta["n_frames"] = N_FRAMES
+    meta["frame_rate_hz"] = 6000.0
+    (d / "render.json").write_text(json.dumps(meta))
+    with pytest.raises(RecordingError, match=r"frame rate 7500 Hz, render\.json says 6000 Hz"):
+        open_recording(d)
