@@ -17,6 +17,8 @@ COMMAND_MODULES = (
     "oidviz.commands.generate",
     "oidviz.commands.qs_model",
     "oidviz.commands.serve",
+    "oidviz.commands.render",
+    "oidviz.commands.track",
 )
 
 
