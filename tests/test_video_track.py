@@ -123,3 +123,30 @@ def test_frame_count_and_rate_mismatch(recording, tmp_path):
     (d / "render.json").write_text(json.dumps(meta))
     with pytest.raises(RecordingError, match=r"frame rate 7500 Hz, render\.json says 6000 Hz"):
         open_recording(d)
+
+
+def test_cli_render_then_track(tmp_path, capsys):
+    from oidviz.cli import main
+    from oidviz.io import load_dataset, save_dataset
+    from oidviz.synth import SynthConfig, generate_trial
+
+    # the dataset holds the noisy tracked trial; render recovers its truth from provenance
+    cfg = SynthConfig(n_frames=1500, trigger_frame=1400, escape_fraction=0.0)
+    noisy = generate_trial(7, 0, cfg, straight=False)
+    ds = tmp_path / "ds.h5"
+    save_dataset(ds, [noisy])
+    out = tmp_path / "video"
+    args = ["render", str(ds), "--trial", noisy.trial_id, "--out", str(out)]
+    assert main(args + ["--frames", "300:304", "--size", "96", "--fov-mm", "10"]) == 0
+    assert "poses: regenerated without tracking noise" in capsys.readouterr().out
+    assert main(["track", str(out), "--out", str(tmp_path / "t.h5"), "--json"]) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert report["n_frames"] == 4 and "errors" in report
+    (tracked,) = load_dataset(tmp_path / "t.h5")
+    assert tracked.trial_id == f"{noisy.trial_id}-tracked"
+    assert "true_position" in tracked.ground_truth.series
+    # bad input: an error naming the argument, exit code 2
+    assert main(["track", str(out), "--out", str(tmp_path / "t.txt")]) == 2
+    assert "--out: expected a .h5 file name" in capsys.readouterr().err
+    assert main(args + ["--frames", "3-4"]) == 2
+    assert "--frames: expected START:STOP" in capsys.readouterr().err
