@@ -150,3 +150,22 @@ def test_cli_render_then_track(tmp_path, capsys):
     assert "--out: expected a .h5 file name" in capsys.readouterr().err
     assert main(args + ["--frames", "3-4"]) == 2
     assert "--frames: expected START:STOP" in capsys.readouterr().err
+
+
+def test_error_correlation_time_of_ar1():
+    # analytic: an AR(1) error x[k+1] = a x[k] + w has autocorrelation a^lag, which falls
+    # below 1/e after tau * fs frames when a = exp(-1 / (tau fs))
+    from oidviz.video.track import _correlation_time
+
+    fs, tau = 7500.0, 0.002
+    a = np.exp(-1 / (tau * fs))
+    rng = np.random.default_rng(0)
+    w = rng.normal(size=200_000)
+    x = np.empty_like(w)
+    x[0] = 0.0
+    for k in range(1, w.size):
+        x[k] = a * x[k - 1] + w[k]
+    assert _correlation_time(x, fs) == pytest.approx(tau, rel=0.1)
+    assert _correlation_time(w, fs) == pytest.approx(1 / fs)  # white: first lag
+    x[1000:1010] = np.nan  # the longest finite run is used
+    assert _correlation_time(x, fs) == pytest.approx(tau, rel=0.1)

@@ -29,10 +29,12 @@ overlapping wings). Then:
    guess), or when the fit residual exceeds ``max_residual_px``.
 
 Not done here, unlike a lab tracker (e.g. Fontaine et al. 2009): no asymmetric body template
-(head and tail are told apart by the head-up assumption, roll only through the wings), no
-wing hinge or wing-edge model beyond a flat planform, no legs, no handling of a second
-animal or of clutter, no smoothing across frames, no re-detection of a wing whose
-rotation sign flipped, and one fixed pair of thresholds instead of adaptive segmentation.
+(head and tail are told apart by the head-up assumption; roll is seen only through the
+wings, where it trades against a left-right stroke asymmetry because the stroke-plane
+normal lies close to the body axis), no wing hinge or wing-edge model beyond a flat
+planform, no legs, no handling of a second animal or of clutter, no smoothing across
+frames, the rotation mirror resolved only by the angle-of-attack rule, and one fixed pair
+of thresholds instead of adaptive segmentation.
 
 References
 ----------
