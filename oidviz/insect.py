@@ -702,6 +702,10 @@ def _analyze(prep, settings, timings, base, inverse: bool = True, warm_start=Non
     return TrialResult(tid, status, reason, Q_hat=inv.Q, R_hat=inv.R, inverse=inv, ci=ci, **fast)
 
 
+#: Scoring iterations of a warm-started ML-LQR fit (from the previous crop's estimate).
+ML_WARM_MAXITER = 3
+
+
 def ml_inputs(prep, i0: int, i1: int, xs, sample_hz: float | None = None) -> tuple:
     """``(measurements, Bryson log-weights, noise start, noise shape)`` for frames
     ``[i0, i1)`` of a prepared trial, for :func:`oidviz.ml_lqr.fit_ml_lqr`.
@@ -731,9 +735,12 @@ def _ml_estimate(prep, plant, i0, i1, xs, K_direct, warm=None) -> MLLQRResult:
             starts.insert(0, nearest_lqr_theta(plant.A, plant.B, K_direct, bryson))
         except (ValueError, np.linalg.LinAlgError):
             pass
+    # Warm-started (a crop drag): a few scoring steps from the previous crop's optimum, a
+    # provisional answer the app replaces by the cold fit once the crop rests.
     return fit_ml_lqr(
         plant.A, plant.B, meas, starts=starts, noise_start=noise0, shape=shape, warm=warm,
         K_reference=K_direct, prior_mean=bryson,
+        maxiter=60 if warm is None else ML_WARM_MAXITER,
     )  # fmt: skip
 
 

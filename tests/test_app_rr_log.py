@@ -343,26 +343,38 @@ def test_versions_kinematics_and_values_round_trip(dataset, tmp_path):
 
 @pytest.mark.slow
 def test_fast_preview_matches_full_analysis(dataset, tmp_path):
-    """The fast stages logged first (segment, filter, K̂) are the full analysis' own."""
+    """The fast stages logged first (segment, filter, K̂) are the full analysis' own.
+
+    Direct route: the inverse completes the preview's version. Default route (ml_lqr): the
+    preview shows the direct K̂ while the fit runs; the fit's K̂ differs, so the result is
+    logged whole as the next version, which retires the preview's."""
     from oidviz.app.server import run_analysis
 
     store = compute.TrialStore(dataset)
     data = store.get(store.ids[0])
     session = RerunSession(tmp_path, grpc_port=0, web_port=None)
-    seen = []
-    for crop in [None, (0.1, 0.35), (0.2, 0.6)]:
-        s = _settings(data, crop)
+    seen, finals = [], []
+    cases = [("direct", None), ("direct", (0.1, 0.35)), ("ml_lqr", (0.2, 0.6))]
+    assert compute.GUI_DEFAULTS["route"] == "ml_lqr"
+    for route, crop in cases:
+        s = _settings(data, crop).replace(route=route)
         preview = compute.analyze_fast(data, s)
         full = compute.analyze(data, s)
         if preview is not None:
-            assert compute.same_fast_stages(preview, full)
-            assert (preview.x_sim is None) == (full.x_sim is None)
+            assert tuple(preview.segment) == tuple(full.segment)
+            np.testing.assert_array_equal(preview.x_seg, full.x_seg)
+            assert compute.same_fast_stages(preview, full) == (route == "direct")
         version, result, summary, times = run_analysis(
             session, data, s, on_preview=lambda *a: seen.append(a[2])
         )
         assert result.status == full.status
+        finals.append(version)
         if preview is not None:
-            assert seen[-1] == version  # preview and inverse logged to the same version
+            if route == "direct":
+                assert seen[-1] == version  # preview and inverse logged to the same version
+            else:
+                assert version == seen[-1] + 1
     session.close()
+    # every final result has its settings record; a replaced preview's version does not
     got = settings_versions(read_rrd(session.path), store.ids[0])
-    assert sorted(got) == list(range(1, 4))
+    assert sorted(got) == finals and finals[-1] == len(cases) + 1

@@ -94,8 +94,9 @@ def test_app_population_and_export_in_process(dataset, tmp_path):
             app.remember_result(tid, res)
             summ = compute.result_summary(res)
             app.project.update(tid, curated=True, segment=summ["segment"], last=summ)
-        # This noisy set gives no weights; give trial 0 known ones (as an "ok" inverse
-        # would) so the Fig 15 rows are exercised, not just the empty case.
+        # The default route (ml_lqr) gives weights for every trial with a segment; trial 0
+        # gets known ones (as an "ok" fit would) so a Fig 15 row is checked against an
+        # analytic answer: relative diagonals diag(Q)/tr(Q) = [0.25, 0.5, 0.25, 0].
         r0 = dataclasses.replace(
             app.results[tids[0]],
             status="ok",
@@ -105,18 +106,21 @@ def test_app_population_and_export_in_process(dataset, tmp_path):
         )
         app.remember_result(tids[0], r0)
         rows = app.update_population()
-        # Fig 15 rows: exactly the curated trials whose inverse gave weights (insect docs).
+        # Fig 15 rows: exactly the curated trials whose estimate gave weights (insect docs).
         with_weights = [t for t in tids if app.results[t].relative_weights() is not None]
-        assert with_weights == [tids[0]]
+        with_segment = [t for t in tids if app.results[t].segment is not None]
+        assert tids[0] in with_weights and with_weights == with_segment
         assert [r["trial_id"] for r in rows] == with_weights
-        assert np.allclose(rows[0]["Q"], [0.25, 0.5, 0.25, 0.0]) and rows[0]["u0"] == 0.3
+        row0 = rows[with_weights.index(tids[0])]
+        assert np.allclose(row0["Q"], [0.25, 0.5, 0.25, 0.0]) and row0["u0"] == 0.3
         # A curated trial of an earlier session (no result in memory) enters from the
         # relative weights stored in the project file.
         with app._results_lock:
             app.results.pop(tids[0])
         app.project.update(tids[0], last=compute.result_summary(r0))
         again = app.update_population()
-        assert [r["trial_id"] for r in again] == [tids[0]] and again[0]["Q"] == rows[0]["Q"]
+        assert sorted(r["trial_id"] for r in again) == sorted(with_weights)
+        assert next(r for r in again if r["trial_id"] == tids[0])["Q"] == row0["Q"]
         app.remember_result(tids[0], r0)
         jpath, cpath, _, _ = app.export_results()
         doc = json.loads(jpath.read_text())
@@ -366,12 +370,14 @@ def test_serve_starts_when_its_default_ports_are_taken(dataset, tmp_path, held_p
 
 @pytest.fixture(scope="module")
 def shipped_003():
-    """Shipped trial 003 and its analysis with the app's settings and a manual crop."""
+    """Shipped trial 003 and its analysis with the app's settings and a manual crop, on the
+    direct route (whose rows include the inverse LQR's; the default ml_lqr route's rows
+    are checked from a summary below)."""
     from oidviz.app import compute
     from oidviz.io import default_dataset_path
 
     data = compute.TrialStore(default_dataset_path()).get("dhydei-s2018-003")
-    settings = compute.gui_default_settings(data, crop=(0.02, 0.2))
+    settings = compute.gui_default_settings(data, crop=(0.02, 0.2)).replace(route="direct")
     return data, settings, compute.analyze(data, settings)
 
 

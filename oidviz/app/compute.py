@@ -61,11 +61,12 @@ __all__ = [
 ]
 
 PLANT_CHOICES = ("eq26", "quasi_steady")
-#: The app's K̂ routes, its default first. The library's and the CLI's default is ``ml_lqr``;
-#: the app starts on ``direct`` because an ML-LQR fit takes seconds per crop on a loaded
-#: 2-core machine (README, benchmarks/bench_insect_routes.py), beyond the drag budget. The
-#: structured estimate is one choice away in the route dropdown.
-ROUTES = ("direct", "ml_lqr", "closed_loop")
+#: The app's K̂ routes, its default first: the structured estimate (``ml_lqr``), the only
+#: route that gives Q̂/R̂ on noisy insect segments (the direct regression's K̂ is attenuated
+#: and usually not stabilising, so the SDP has nothing to invert). A fit takes about 2 s
+#: on an idle 2-core machine (benchmarks/bench_ml_lqr_speed.py); during a crop drag it is
+#: warm-started from the previous crop and shown as provisional until the cold fit at rest.
+ROUTES = ("ml_lqr", "direct", "closed_loop")
 FILTER_KINDS = ("matched", "butterworth", "none")
 
 
@@ -215,6 +216,7 @@ GUI_DEFAULTS = {
     "order": 4,
     "plant": "eq26",
     "objective": "max_diagonal",
+    "route": ROUTES[0],
 }
 
 
@@ -238,7 +240,7 @@ def make_settings(
     order: int,
     plant: str,
     objective: str,
-    route: str = "direct",
+    route: str = ROUTES[0],
 ):
     """New settings from GUI values (degrees and Hz at this edge, SI inside).
 
