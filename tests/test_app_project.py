@@ -36,10 +36,6 @@ def test_round_trip(tmp_path):
         ("{not json", "not valid JSON"),
         ('{"schema": "other", "version": 1, "trials": {}}', "schema"),
         ('{"schema": "oidviz-project", "version": 1, "trials": []}', "trials"),
-        (
-            '{"schema": "oidviz-project", "version": 1, "trials": {"a": {"segment": [2, 1]}}}',
-            "trials.a.segment",
-        ),
     ],
 )
 def test_malformed_file_named(tmp_path, text, field):
@@ -222,3 +218,86 @@ def test_same_settings_ignores_round_off_only():
     assert not same_settings(a, {**b, "crop": [0.1, 0.401]})
     assert not same_settings(a, {**b, "crop": None})
     assert not same_settings({"x": True}, {"x": 1})
+
+
+# -- field-by-field validation: a bad entry is set aside, the rest loads ------------------------
+
+
+def _doc(trials: dict) -> str:
+    return json.dumps({"schema": "oidviz-project", "version": 2, "trials": trials})
+
+
+GOOD = {"curated": True, "segment": [0.1, 0.3], "settings": {"crop": None}, "saved": 1.0}
+
+
+@pytest.mark.parametrize(
+    "bad, field",
+    [
+        ({**GOOD, "last": "oops"}, "trials.b.last"),  # issue 12's probe
+        ({**GOOD, "last": {"u0": "fast"}}, "trials.b.last.u0"),
+        ({**GOOD, "last": {"QR_diag_rel": {"Q": "x"}}}, "trials.b.last.QR_diag_rel"),
+        ({**GOOD, "last": {"n_accepted": -1}}, "trials.b.last.n_accepted"),
+        ({**GOOD, "segment": [2, 1]}, "trials.b.segment"),
+        ({**GOOD, "segment": [0, float("inf")]}, "trials.b.segment"),
+        ({**GOOD, "curated": "yes"}, "trials.b.curated"),
+        ({**GOOD, "settings": []}, "trials.b.settings"),
+        ({**GOOD, "saved": "yesterday"}, "trials.b.saved"),
+        ({**GOOD, "colour": "red"}, "trials.b.colour"),
+        ({**GOOD, "draft": {"last": {}}}, "trials.b.draft"),
+        ({**GOOD, "draft": {"settings": {}, "last": {"status": 3}}}, "trials.b.draft.last.status"),
+        ("entry", "trials.b"),
+    ],
+)
+def test_invalid_entry_set_aside_rest_loads(tmp_path, bad, field):
+    path = tmp_path / "p.json"
+    text = _doc({"a": GOOD, "b": bad}).replace("Infinity", "1e999")
+    path.write_text(text)
+    pr = Project(path)
+    assert pr.trials().keys() == {"a"}  # the valid entry loads
+    assert pr.saved("a")["segment"] == [0.1, 0.3]
+    assert pr.trial("b") == {} and pr.saved("b") is None  # the bad one is not seen
+    assert len(pr.problems) == 1 and pr.problems[0].startswith(f"{path}: {field}")
+    assert "set aside" in pr.problems[0]
+    # an edit of another trial keeps the set-aside entry in the file as it was
+    pr.set_draft("a", settings={"crop": [0.0, 1.0]})
+    assert json.loads(path.read_text())["trials"]["b"] == json.loads(text)["trials"]["b"]
+    # saving the bad trial anew first copies its old entry to <project>.bad.json
+    pr.save_curated("b", curated=False, segment=None, settings={"crop": None}, last=None)
+    assert json.loads(pr.bad_path.read_text())["b"] == [json.loads(text)["trials"]["b"]]
+    again = Project(path)
+    assert again.problems == [] and again.saved("b")["curated"] is False
+
+
+def test_settings_validator_sets_aside_entry(tmp_path):
+    path = tmp_path / "p.json"
+    path.write_text(_doc({"a": GOOD, "b": {**GOOD, "settings": {"u0": "fast"}}}))
+
+    def validate(d):
+        if set(d) - {"crop"}:
+            raise ValueError(f"settings: unknown field(s) {sorted(set(d) - {'crop'})}")
+
+    pr = Project(path, validate_settings=validate)
+    assert pr.trials().keys() == {"a"}
+    assert pr.problems[0].startswith(f"{path}: trials.b.settings: settings: unknown field(s)")
+
+
+def test_unwritable_project_folder_detected_drafts_kept_saves_fail_clearly(tmp_path):
+    blocker = tmp_path / "not-a-folder"
+    blocker.write_text("")
+    path = blocker / "sub" / "p.json"  # its folder cannot be created (a file is in the way)
+    pr = Project(path)
+    assert pr.write_problem is not None and pr.write_problem.startswith(f"{path}: cannot write")
+    # analysis records drafts: no error, kept in memory
+    assert pr.set_draft("t", settings={"crop": [0.0, 1.0]})
+    assert pr.draft("t")["settings"] == {"crop": [0.0, 1.0]}
+    with pytest.raises(ProjectError) as exc:
+        pr.save_curated("t", curated=True, segment=[0.0, 1.0], settings={"crop": None}, last=None)
+    msg = str(exc.value)
+    assert msg.startswith(f"{path}: cannot write the project file (") and "not saved" in msg
+    assert ".tmp" not in msg  # names the real file, not the atomic write's temporary
+
+
+def test_writable_folder_has_no_write_problem(tmp_path):
+    pr = Project(tmp_path / "p.json")
+    assert pr.write_problem is None
+    assert list(tmp_path.iterdir()) == []  # the probe leaves nothing behind

@@ -26,6 +26,18 @@ and converted: an entry that was ever saved (it has ``curated`` or ``segment``) 
 curated record marked ``migrated`` (its settings may include unsaved edits), any other entry
 becomes a draft.
 
+Loading validates the file field by field (:func:`check_entry`: known keys, types, ranges;
+the settings through the caller's ``validate_settings``). An invalid trial entry is reported
+(:attr:`Project.problems`), *set aside* -- kept in the file as it is, invisible to the app --
+and the rest loads; when that trial is saved anew, its old entry is first copied to
+``<project>.bad.json``. Only a file that is not a project file at all (not JSON, another
+schema, no trials object) is refused whole.
+
+A project file that cannot be written (read-only or missing folder, full disk) is detected at
+start (:attr:`Project.write_problem`): drafts are then kept in memory only, and an explicit
+save raises :class:`ProjectError` naming the project file and the reason, so analysis never
+depends on the project folder being writable.
+
 This module imports neither viser nor rerun (it is tested on its own).
 """
 
@@ -36,8 +48,10 @@ import glob
 import json
 import math
 import os
+import tempfile
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -52,6 +66,7 @@ __all__ = [
     "is_saved",
     "remove_stale_temporaries",
     "same_settings",
+    "check_entry",
 ]
 
 PROJECT_SCHEMA = "oidviz-project"
@@ -59,6 +74,11 @@ PROJECT_VERSION = 2
 
 #: the fields of a curated record (the top level of a trial's entry)
 CURATED_FIELDS = ("curated", "segment", "settings", "last", "saved", "migrated")
+#: every key a trial's entry may hold
+ENTRY_FIELDS = (*CURATED_FIELDS, "draft", "modified")
+DRAFT_FIELDS = ("settings", "last", "modified")
+#: Bytes of a project file read at start (a 92-trial project is ~1 MB).
+MAX_PROJECT_BYTES = 64 * 2**20
 
 MIGRATED_NOTE = (
     "read from an oidviz-project version 1 file, which wrote every analysis's settings over "
@@ -106,7 +126,130 @@ def _migrate_v1(doc: dict) -> dict:
     return doc
 
 
-def _validate(path: Path, doc: Any) -> dict:
+def _is_num(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _numbers(v) -> bool:
+    """A (nested) list of finite numbers or nulls."""
+    if isinstance(v, list):
+        return all(_numbers(x) for x in v)
+    return v is None or _is_num(v)
+
+
+# the fields of an analysis summary (``last``) the app reads, and what each must be
+_LAST_CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
+    **{
+        k: (lambda v: v is None or isinstance(v, str), "a string or null")
+        for k in ("status", "reason", "route", "inverse_status", "inverse_reason", "crop_warning")
+    },
+    **{
+        k: (lambda v: v is None or _is_num(v), "a finite number or null")
+        for k in (
+            "u0",
+            "K_distance",
+            "K_error",
+            "K_rel_sd",
+            "inverse_gain_error",
+            "gain_relative_residual",
+        )
+    },
+    "n_accepted": (
+        lambda v: v is None or (isinstance(v, int) and not isinstance(v, bool) and v >= 0),
+        "a non-negative integer or null",
+    ),
+    "warm_started": (lambda v: v is None or isinstance(v, bool), "true, false or null"),
+    **{
+        k: (lambda v: v is None or (isinstance(v, list) and _numbers(v)), "a list of numbers")
+        for k in ("fit_pct", "K_hat", "Q_hat", "R_hat")
+    },
+    "QR_diag_rel": (
+        lambda v: (
+            v is None
+            or (
+                isinstance(v, dict)
+                and set(v) == {"Q", "R"}
+                and all(isinstance(v[k], list) and _numbers(v[k]) for k in "QR")
+            )
+        ),
+        'null or {"Q": [numbers], "R": [numbers]}',
+    ),
+    **{
+        k: (lambda v: v is None or isinstance(v, dict), "an object or null")
+        for k in ("ci", "route_checks", "noise_budget", "timings")
+    },
+}
+
+
+def _check_last(where: str, last: Any) -> None:
+    if last is None:
+        return
+    if not isinstance(last, dict):
+        raise ProjectError(f"{where}: expected an object (an analysis summary) or null")
+    for key, (ok, what) in _LAST_CHECKS.items():
+        if key in last and not ok(last[key]):
+            raise ProjectError(f"{where}.{key}: expected {what}")
+    if "segment" in last:
+        _check_segment_field(f"{where}.segment", last["segment"])
+
+
+def _check_segment_field(where: str, seg: Any) -> None:
+    if seg is not None and not (
+        isinstance(seg, list) and len(seg) == 2 and all(_is_num(v) for v in seg) and seg[0] < seg[1]
+    ):
+        raise ProjectError(f"{where}: expected [t_start, t_stop] with t_start < t_stop")
+
+
+def _check_time(where: str, v: Any) -> None:
+    if v is not None and not (_is_num(v) and v >= 0):
+        raise ProjectError(f"{where}: expected a Unix time (seconds) or null")
+
+
+def _check_settings(where: str, settings: Any, validate) -> None:
+    if not isinstance(settings, dict):
+        raise ProjectError(f"{where}: expected an object")
+    if validate is not None:
+        try:
+            validate(settings)
+        except Exception as exc:  # noqa: BLE001 - any failure of the caller's check
+            raise ProjectError(f"{where}: {exc}") from None
+
+
+def check_entry(where: str, entry: Any, validate_settings=None) -> None:
+    """Raise :class:`ProjectError` naming the first invalid field of a trial's entry.
+
+    ``where`` prefixes the field names (``"<file>: trials.<id>"``); ``validate_settings`` is
+    called on every settings object and may raise anything.
+    """
+    if not isinstance(entry, dict):
+        raise ProjectError(f"{where}: expected an object")
+    unknown = sorted(set(entry) - set(ENTRY_FIELDS))
+    if unknown:
+        raise ProjectError(f"{where}.{unknown[0]}: unknown field (allowed: {list(ENTRY_FIELDS)})")
+    if "curated" in entry and not isinstance(entry["curated"], bool):
+        raise ProjectError(f"{where}.curated: expected true or false")
+    _check_segment_field(f"{where}.segment", entry.get("segment"))
+    if "settings" in entry:
+        _check_settings(f"{where}.settings", entry["settings"], validate_settings)
+    _check_last(f"{where}.last", entry.get("last"))
+    for key in ("saved", "modified"):
+        _check_time(f"{where}.{key}", entry.get(key))
+    if "migrated" in entry and not isinstance(entry["migrated"], str):
+        raise ProjectError(f"{where}.migrated: expected a string")
+    draft = entry.get("draft")
+    if draft is not None:
+        if not isinstance(draft, dict) or "settings" not in draft:
+            raise ProjectError(f"{where}.draft: expected an object with a settings object")
+        unknown = sorted(set(draft) - set(DRAFT_FIELDS))
+        if unknown:
+            raise ProjectError(f"{where}.draft.{unknown[0]}: unknown field")
+        _check_settings(f"{where}.draft.settings", draft["settings"], validate_settings)
+        _check_last(f"{where}.draft.last", draft.get("last"))
+        _check_time(f"{where}.draft.modified", draft.get("modified"))
+
+
+def _validate(path: Path, doc: Any, validate_settings=None) -> tuple[dict, dict, list[str]]:
+    """(the document with its valid entries, the set-aside raw entries, the problems)."""
     if not isinstance(doc, dict):
         raise ProjectError(f"{path}: top level: expected a JSON object")
     if doc.get("schema") != PROJECT_SCHEMA:
@@ -120,24 +263,34 @@ def _validate(path: Path, doc: Any) -> dict:
     trials = doc.get("trials")
     if not isinstance(trials, dict):
         raise ProjectError(f"{path}: trials: expected an object keyed by trial id")
+    raw = copy.deepcopy(trials)
     if doc["version"] == 1:
         doc = _migrate_v1(doc)
-    for tid, entry in trials.items():
-        if not isinstance(entry, dict):
-            raise ProjectError(f"{path}: trials.{tid}: expected an object")
-        if "settings" in entry and not isinstance(entry["settings"], dict):
-            raise ProjectError(f"{path}: trials.{tid}.settings: expected an object")
-        if "curated" in entry and not isinstance(entry["curated"], bool):
-            raise ProjectError(f"{path}: trials.{tid}.curated: expected true or false")
-        entry["segment"] = _check_segment(path, f"trials.{tid}.segment", entry.get("segment"))
-        draft = entry.get("draft")
-        if draft is not None and (
-            not isinstance(draft, dict) or not isinstance(draft.get("settings"), dict)
-        ):
-            raise ProjectError(
-                f"{path}: trials.{tid}.draft: expected an object with a settings object"
-            )
-    return doc
+    bad: dict[str, Any] = {}
+    problems: list[str] = []
+    for tid in list(doc["trials"]):
+        entry = doc["trials"][tid]
+        try:
+            check_entry(f"{path}: trials.{tid}", entry, validate_settings)
+        except ProjectError as exc:
+            problems.append(f"{exc} -- entry set aside (kept in the file), the rest loaded")
+            bad[tid] = raw[tid]
+            del doc["trials"][tid]
+            continue
+        if "segment" in entry:
+            entry["segment"] = _check_segment(path, f"trials.{tid}.segment", entry["segment"])
+    return doc, bad, problems
+
+
+def _probe_writable(path: Path) -> str | None:
+    """None if a file can be created beside ``path`` (an atomic write's temporary), else why."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=path.parent, prefix=f".{path.name}.", suffix=".probe"):
+            pass
+    except OSError as exc:
+        return f"{path}: cannot write the project file ({exc.strerror or exc})"
+    return None
 
 
 STALE_TEMP_S = 60.0
@@ -196,14 +349,29 @@ class Project:
         The project file; created on the first edit if missing.
     dataset : path-like, optional
         Recorded in the file for readers.
+    validate_settings : callable, optional
+        Called on every stored settings object at load; an exception sets the entry aside.
+
+    Attributes
+    ----------
+    problems : list of str
+        One line per invalid entry set aside at load (names the file and the field).
+    write_problem : str or None
+        Why the project file cannot be written (detected at start, updated by each write),
+        or None.
 
     Raises
     ------
     ProjectError
-        The existing file is not a valid project file (it is left untouched).
+        The existing file is not a project file at all (it is left untouched).
     """
 
-    def __init__(self, path: str | os.PathLike, dataset: str | os.PathLike | None = None):
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        dataset: str | os.PathLike | None = None,
+        validate_settings: Callable[[dict], Any] | None = None,
+    ):
         self.path = Path(path)
         self._lock = threading.RLock()
         self._doc: dict = {
@@ -213,13 +381,31 @@ class Project:
             "trials": {},
         }
         self.n_writes = 0
-        self.removed_temporaries = remove_stale_temporaries(self.path)
+        self.problems: list[str] = []
+        self._bad: dict[str, Any] = {}  # set-aside raw entries, written back as they were
+        try:
+            self.removed_temporaries = remove_stale_temporaries(self.path)
+        except OSError:
+            self.removed_temporaries = []
         if self.path.exists():
             try:
+                size = self.path.stat().st_size
+                if size > MAX_PROJECT_BYTES:
+                    raise ProjectError(
+                        f"{self.path}: {size} bytes exceeds the limit of {MAX_PROJECT_BYTES}"
+                    )
                 doc = json.loads(self.path.read_text(encoding="utf-8"))
             except json.JSONDecodeError as exc:
                 raise ProjectError(f"{self.path}: not valid JSON ({exc})") from None
-            self._doc = _validate(self.path, doc)
+            except (OSError, UnicodeDecodeError) as exc:
+                raise ProjectError(f"{self.path}: cannot read ({exc})") from None
+            self._doc, self._bad, self.problems = _validate(self.path, doc, validate_settings)
+        self.write_problem: str | None = _probe_writable(self.path)
+
+    @property
+    def bad_path(self) -> Path:
+        """Where the set-aside entry of a trial saved anew is copied (``<project>.bad.json``)."""
+        return self.path.with_name(self.path.name + ".bad.json")
 
     # -- reading -------------------------------------------------------------------------------
 
@@ -289,14 +475,15 @@ class Project:
             draft = {"settings": copy.deepcopy(settings), "modified": time.time()}
             if last is not None:
                 draft["last"] = copy.deepcopy(last)
-            self._edit(trial_id, {"draft": draft})
+            # a draft is working state: when the file cannot be written it stays in memory
+            self._edit(trial_id, {"draft": draft}, required=False)
             return True
 
     def discard_draft(self, trial_id: str) -> None:
         """Forget a trial's unsaved draft (no write when there is none)."""
         with self._lock:
             if "draft" in self._doc["trials"].get(trial_id, {}):
-                self._edit(trial_id, {}, drop=["draft"])
+                self._edit(trial_id, {}, drop=["draft"], required=False)
 
     def update(self, trial_id: str, *, save: bool = True, **fields: Any) -> dict:
         """Merge ``fields`` into one trial's curated record and (by default) write the file.
@@ -313,12 +500,19 @@ class Project:
         with self._lock:
             self._save_locked()
 
-    def _edit(self, trial_id, fields, *, drop=(), saved=False, write=True) -> dict:
+    def _edit(self, trial_id, fields, *, drop=(), saved=False, write=True, required=True) -> dict:
         if "segment" in fields:
             fields["segment"] = _check_segment(self.path, "segment", fields["segment"])
         if "curated" in fields and not isinstance(fields["curated"], bool):
             raise ProjectError(f"{self.path}: curated: expected a bool")
         json.dumps(fields, allow_nan=False)  # fail before touching the state
+        if trial_id in self._bad:
+            try:
+                self._set_aside_to_bad_file(trial_id)
+            except ProjectError:
+                if required:
+                    raise
+                # a draft: kept in memory; the set-aside entry stays in the file meanwhile
         entry = self._doc["trials"].setdefault(trial_id, {})
         entry.update(copy.deepcopy(fields))
         for k in drop:
@@ -328,11 +522,44 @@ class Project:
         if saved:
             entry["saved"] = now
         if write:
-            self._save_locked()
+            self._save_locked(required=required)
         return copy.deepcopy(entry)
 
-    def _save_locked(self) -> None:
-        text = json.dumps(self._doc, indent=1, sort_keys=True, allow_nan=False)
-        self.path.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(self.path, text + "\n")
+    def _set_aside_to_bad_file(self, trial_id: str) -> None:
+        """Copy a set-aside entry to ``<project>.bad.json`` before its trial is written anew."""
+        try:
+            old = json.loads(self.bad_path.read_text(encoding="utf-8"))
+            if not isinstance(old, dict):
+                old = {}
+        except (OSError, ValueError):
+            old = {}
+        prev = old.get(trial_id, [])
+        old[trial_id] = [*(prev if isinstance(prev, list) else [prev]), self._bad[trial_id]]
+        try:
+            atomic_write_text(self.bad_path, json.dumps(old, indent=1, sort_keys=True) + "\n")
+        except OSError as exc:
+            raise ProjectError(
+                f"{self.bad_path}: cannot keep the set-aside entry of {trial_id} "
+                f"({exc.strerror or exc}); not saved"
+            ) from None
+        del self._bad[trial_id]
+
+    def _save_locked(self, required: bool = True) -> None:
+        doc = self._doc
+        if self._bad:  # set-aside entries go back as they were read
+            doc = {**doc, "trials": {**doc["trials"], **self._bad}}
+        # every edit was checked to be strict JSON; a set-aside entry may hold the NaN or
+        # Infinity it was read with (Python's json reads and writes them back alike)
+        text = json.dumps(doc, indent=1, sort_keys=True, allow_nan=bool(self._bad))
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write_text(self.path, text + "\n")
+        except OSError as exc:
+            self.write_problem = (
+                f"{self.path}: cannot write the project file ({exc.strerror or exc})"
+            )
+            if required:
+                raise ProjectError(f"{self.write_problem}; not saved") from None
+            return
+        self.write_problem = None
         self.n_writes += 1

@@ -42,7 +42,7 @@ import viser
 from viser._messages import GuiSliderMark  # marks set after creation (no public setter)
 
 from oidviz.app import compute
-from oidviz.app.project import Project, is_saved, project_path_for, same_settings
+from oidviz.app.project import Project, ProjectError, is_saved, project_path_for, same_settings
 from oidviz.app.rr_log import (
     RerunSession,
     log_microquad,
@@ -391,6 +391,16 @@ def _noise_share(nb) -> str:
     return f"{pct(nb['state_reliability'])} | {pct(nb['input_reliability'])} (assumed model)"
 
 
+def _md_escape(text: str) -> str:
+    """``text`` shown literally in a markdown panel (paths hold ``_`` and ``*``)."""
+    return "".join("\\" + c if c in "\\`*_[]<>#|" else c for c in text)
+
+
+def _validate_settings(d: dict) -> None:
+    """Raises when a stored settings object would not load (the project sets its entry aside)."""
+    compute.settings_from_dict(d)
+
+
 def _md_table(rows: list[tuple[str, str]]) -> str:
     return "\n".join(f"**{k}**: {v}  " for k, v in rows)
 
@@ -490,7 +500,18 @@ class App:
         self.dataset = Path(dataset)
         self.store = compute.TrialStore(self.dataset, cache_size=cache_size)
         self.cache_size = max(1, int(cache_size))
-        self.project = Project(project_path_for(self.dataset), self.dataset)
+        self.project = Project(
+            project_path_for(self.dataset), self.dataset, validate_settings=_validate_settings
+        )
+        # said once at start in the log, and at the top of every tab
+        self.project_notes = list(self.project.problems)
+        if self.project.write_problem:
+            self.project_notes.append(
+                f"{self.project.write_problem}: analysis works, curation is kept in this "
+                "session only and 'save curation' fails"
+            )
+        for note in self.project_notes:
+            print(f"oidviz serve: project: {note}", flush=True)
         self.session = RerunSession(sessions_dir, rerun_grpc_port, rerun_web_port or None, host)
         self.worker = LatestWorker(on_error=self._on_job_error)
         self._kin_logged: set[str] = set()
@@ -711,8 +732,13 @@ class App:
             base.with_suffix(base.suffix + ".json"),
             base.with_suffix(base.suffix + ".csv"),
         )
-        atomic_write_text(jpath, jtext + "\n")
-        atomic_write_text(cpath, buf.getvalue())
+        self.export_problem = None
+        for path, text in ((jpath, jtext + "\n"), (cpath, buf.getvalue())):
+            try:
+                atomic_write_text(path, text)
+            except OSError as exc:  # the downloads still carry the results
+                self.export_problem = f"{path}: cannot write ({exc.strerror or exc})"
+                break
         return jpath, cpath, jtext.encode(), buf.getvalue().encode()
 
     # -- the start-up scan of accepted segments (worker thread) --------------------------------
@@ -843,6 +869,8 @@ class ClientUI:
         )
         if app.insect_reason:
             gui.add_markdown(f"⚠ {app.insect_reason}")
+        for note in app.project_notes:
+            gui.add_markdown(f"⚠ {_md_escape(note)}")
         with gui.add_folder("Trial"):
             self.gui_trial = gui.add_dropdown(
                 "trial",
@@ -1401,9 +1429,13 @@ class ClientUI:
         seg = None if res is None or res.segment is None else [float(v) for v in res.segment]
         sdict = None if self.settings is None else compute.settings_to_dict(self.settings)
         summary = None if res is None else (self.summary or compute.result_summary(res))
-        self.app.project.save_curated(
-            tid, curated=curated, segment=seg, settings=sdict, last=summary
-        )
+        try:
+            self.app.project.save_curated(
+                tid, curated=curated, segment=seg, settings=sdict, last=summary
+            )
+        except ProjectError as exc:  # e.g. the project folder cannot be written
+            self.gui_curation_msg.content = f"not saved: {_md_escape(str(exc))}"
+            return
         self.app.remember_result(tid, res)
         rows = self.app.update_population(settle=True)
         self.gui_curation_msg.content = (
@@ -1443,7 +1475,13 @@ class ClientUI:
             self._job_finalise(self.data.trial.trial_id, interruptible=False)
         jpath, cpath, jbytes, cbytes = self.app.export_results()
         unsaved = json.loads(jbytes).get("unsaved") or []
-        self.gui_curation_msg.content = f"exported `{jpath.name}` and `{cpath.name}`" + (
+        problem = getattr(self.app, "export_problem", None)
+        head = (
+            f"downloads only: {_md_escape(problem)}"
+            if problem
+            else f"exported `{jpath.name}` and `{cpath.name}`"
+        )
+        self.gui_curation_msg.content = head + (
             f" (saved curation only; not exported, unsaved: {', '.join(unsaved)})"
             if unsaved
             else ""

@@ -1,0 +1,72 @@
+"""The app with a damaged or unwritable project file: it starts, says so, and the rest works."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+
+pytest.importorskip("viser")
+
+from .app_rrd import free_port, generate  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    return generate(tmp_path_factory.mktemp("ds") / "d.h5", trials=2, seed=2)
+
+
+def _app(dataset, tmp_path):
+    from oidviz.app.server import App
+
+    return App(dataset, port=free_port(), rerun_grpc_port=free_port(), rerun_web_port=None,
+               sessions_dir=tmp_path / "s", cache_size=1)  # fmt: skip
+
+
+def test_bad_project_entry_reported_rest_loads(dataset, tmp_path, capsys):
+    from oidviz.app.project import project_path_for
+    from oidviz.app.server import trial_label
+    from oidviz.io import read_summary
+
+    ds = tmp_path / dataset.name
+    shutil.copy(dataset, ds)
+    t0, t1 = (s["trial_id"] for s in read_summary(ds))
+    good = {"curated": True, "segment": [0.1, 0.2], "saved": 1.0,
+            "last": {"status": "ok", "n_accepted": 2, "u0": 0.3}}  # fmt: skip
+    doc = {"schema": "oidviz-project", "version": 2,
+           "trials": {t0: good, t1: {**good, "last": "oops"}}}  # fmt: skip
+    project_path_for(ds).write_text(json.dumps(doc))
+    app = _app(ds, tmp_path)
+    try:
+        assert list(app.project.trials()) == [t0]
+        assert len(app.project_notes) == 1
+        assert f"trials.{t1}.last: expected an object" in app.project_notes[0]
+        assert "oidviz serve: project: " in capsys.readouterr().out  # said in the log
+        info = {s["trial_id"]: s for s in app.store.summary}
+        assert "ok" in trial_label(info[t0], app.project.trial(t0))
+        assert "not run" in trial_label(info[t1], app.project.trial(t1))
+    finally:
+        app.close()
+    # the bad entry is still in the file, as it was
+    assert json.loads(project_path_for(ds).read_text())["trials"][t1]["last"] == "oops"
+
+
+def test_unwritable_project_folder_said_once_analysis_state_kept(dataset, tmp_path, monkeypatch):
+    import oidviz.app.server as server
+
+    blocker = tmp_path / "blocker"
+    blocker.write_text("")
+    blocked = blocker / "p.oidviz.json"  # its folder is a file: nothing can be written there
+    monkeypatch.setattr(server, "project_path_for", lambda _ds: blocked)
+    app = _app(dataset, tmp_path)
+    try:
+        assert len(app.project_notes) == 1
+        note = app.project_notes[0]
+        assert note.startswith(f"{blocked}: cannot write the project file (")
+        assert "analysis works" in note
+        # what every analysis does: record a draft (no error, kept in memory)
+        assert app.project.set_draft("x", settings={"crop": None})
+        assert app.project.draft("x") is not None
+    finally:
+        app.close()
