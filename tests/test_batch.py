@@ -8,6 +8,7 @@ import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -314,6 +315,26 @@ def test_dask_scheduler_and_workers_give_the_in_process_rows(tmp_path, dataset):
         assert main([*argv, str(out_c), "--scheduler", addr]) == 0
         assert main([*argv, str(out_i)]) == 0
         _same_rows(read_rows(out_i), read_rows(out_c), tol=1e-9)
+        # A worker killed (SIGKILL) while it runs a task: its nanny restarts it, the
+        # scheduler runs the task again, and the table is complete and the same.
+        out_k = tmp_path / "killed.parquet"
+        codes = []
+        run = threading.Thread(
+            target=lambda: codes.append(main([*argv, str(out_k), "--scheduler", addr]))
+        )
+        run.start()  # fmt: skip
+        killed = None
+        with Client(addr, timeout="60s") as c:
+            deadline = time.monotonic() + 120
+            while killed is None and run.is_alive() and time.monotonic() < deadline:
+                busy = [w for w, tasks in c.processing().items() if tasks]
+                if busy:
+                    killed = c.run(os.getpid, workers=busy[:1])[busy[0]]
+                    os.kill(killed, signal.SIGKILL)
+                time.sleep(0.05)
+        run.join(300)
+        assert killed is not None and codes == [0]
+        _same_rows(read_rows(out_i), read_rows(out_k), tol=1e-9)
     finally:
         for p in reversed(procs):
             p.terminate()

@@ -115,8 +115,9 @@ def register(sub) -> None:
     p.add_argument(
         "--resume",
         action="store_true",
-        help="with --out: keep the rows already in FILE and the parts of an interrupted run, "
-        "and skip their (file hash, trial id, settings hash, version)",
+        help="with --out: keep the rows already in FILE (of any settings) and the parts of an "
+        "interrupted run, and skip the trials whose (file, file hash, trial id, settings "
+        "hash, version) they hold; without it FILE is replaced by this run's rows",
     )
     p.add_argument(
         "--workers",
