@@ -200,7 +200,20 @@ def test_project_and_crop_reproduce_the_app(tmp_path, dataset, capsys):
     (row,) = read_rows(out)
     assert row["settings_source"] == "crop"
     check(row)
+    # an invalid record is set aside by the project, reported, and its trial runs with the
+    # command-line settings; the valid record is still used
+    doc = json.loads(moved.read_text())
+    doc["trials"]["dhydei-s4-000"] = {"curated": True, "saved": 1.0,
+                                      "settings": {"route": "bogus"}}  # fmt: skip
+    moved.write_text(json.dumps(doc))
     capsys.readouterr()
+    assert main(["analyze", str(dataset), *DIRECT, "--project", str(moved), "--out",
+                 str(out)]) == 1  # fmt: skip
+    err = capsys.readouterr().err
+    assert "dhydei-s4-000" in err and "that trial runs with the command-line settings" in err
+    by_id = {r["trial_id"]: r for r in read_rows(out)}
+    assert by_id["dhydei-s4-000"]["settings_source"] == "command line"
+    check(by_id[tid])
     assert main(["analyze", str(dataset), *DIRECT, "--crop", "0.1", "0.3"]) == 2
     assert "--crop: applies to exactly one trial, but 2 are selected" in capsys.readouterr().err
 

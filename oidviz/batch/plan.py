@@ -109,10 +109,17 @@ def _canonical(settings: dict) -> dict:
     return AnalysisSettings.from_dict(settings).to_dict()
 
 
-def _project_records(project_file: Path) -> dict[str, dict]:
-    """Saved (curated) records of a project file, by trial id (:mod:`oidviz.app.project`)."""
-    proj = Project(project_file)
-    return {tid: proj.saved(tid) for tid in proj.saved_ids()}
+def _project_records(project_file: Path) -> tuple[dict[str, dict], list[str]]:
+    """Saved (curated) records of a project file by trial id (:mod:`oidviz.app.project`),
+    and the project's problems: entries it set aside as invalid (their trials then run with
+    the command-line settings, and the message says so)."""
+    from oidviz.insect import AnalysisSettings
+
+    proj = Project(project_file, validate_settings=AnalysisSettings.from_dict)
+    records = {tid: proj.saved(tid) for tid in proj.saved_ids()}
+    notes = [f"{p} (set aside: that trial runs with the command-line settings)"
+             for p in proj.problems]  # fmt: skip
+    return records, notes
 
 
 def make_plan(
@@ -188,11 +195,12 @@ def make_plan(
             proj_file = own if own.is_file() else None
         if proj_file is not None and use_projects:
             try:
-                records_by_file[f] = _project_records(proj_file)
+                records_by_file[f], notes = _project_records(proj_file)
             except (ValueError, OSError) as exc:  # ProjectError is a ValueError
                 plan.problems.append(f"{f}: skipped: project file {exc}")
                 continue
             plan.projects[f] = proj_file
+            plan.problems.extend(notes)
         plan.files.append(f)
         for tid in ids:
             if exact_trials is not None and tid not in exact_trials:
