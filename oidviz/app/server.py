@@ -53,9 +53,10 @@ from oidviz.app.rr_log import (
 )
 from oidviz.app.scene import FlyScene
 from oidviz.app.worker import Job, LatestWorker, TabScheduler
-from oidviz.atomic import atomic_write_text
+from oidviz.atomic import atomic_write_bytes, atomic_write_text
 from oidviz.inverse import OBJECTIVES, Cancelled, cancellable
 from oidviz.io import load_trial
+from oidviz.plants import MAX_PLANT_BYTES
 
 __all__ = ["App", "ClientUI", "crop_marks", "run_analysis", "status_rows", "trial_label"]
 
@@ -389,6 +390,45 @@ def _noise_share(nb) -> str:
         return " ".join("—" if r is None else f"{100 * (1 - r):.0f}%" for r in v)
 
     return f"{pct(nb['state_reliability'])} | {pct(nb['input_reliability'])} (assumed model)"
+
+
+#: Longest plant-upload file name kept (file systems allow 255 bytes; the copy adds a prefix).
+MAX_UPLOAD_NAME = 120
+
+
+def _short(v, n: int = 60) -> str:
+    """``repr(v)`` cut to ``n`` characters, for messages about what a browser sent."""
+    r = repr(v)
+    return r if len(r) <= n else r[: n - 1] + "…"
+
+
+def clamp_crop(value, t=None) -> tuple[float, float] | None:
+    """(lo, hi) from a crop-slider message: two finite numbers, ordered, clamped to ``[t[0],
+    t[-1]]`` when the trial's times are given; None when ``value`` is not two finite numbers
+    or the clamped crop is empty."""
+    try:
+        lo, hi = (float(v) for v in value)
+    except (TypeError, ValueError):
+        return None
+    if not (math.isfinite(lo) and math.isfinite(hi)):
+        return None
+    lo, hi = min(lo, hi), max(lo, hi)
+    if t is not None and len(t):
+        t0, t1 = float(t[0]), float(t[-1])
+        lo, hi = min(max(lo, t0), t1), min(max(hi, t0), t1)
+    return (lo, hi) if hi > lo else None
+
+
+def safe_upload_name(name: str) -> str | None:
+    """The base name of an uploaded plant file if it is safe to keep, else None: printable,
+    no path separators or NUL, at most :data:`MAX_UPLOAD_NAME` characters, ``.json`` or
+    ``.toml``."""
+    base = name.replace("\\", "/").rsplit("/", 1)[-1]
+    if not base or len(base) > MAX_UPLOAD_NAME or not base.isprintable() or "\0" in base:
+        return None
+    if base.startswith(".") or not base.lower().endswith((".json", ".toml")):
+        return None
+    return base
 
 
 def _md_escape(text: str) -> str:
@@ -1169,9 +1209,23 @@ class ClientUI:
         self._sync_scrubber()
         self.submit_analysis()
 
+    def _crop_value(self) -> tuple[float, float] | None:
+        """The crop slider's (lo, hi) as two finite, ordered times inside the trial (a
+        message from the browser may hold anything); None when it cannot be read."""
+        return clamp_crop(self.gui_crop.value, None if self.data is None else self.data.trial.t)
+
     def _on_crop(self) -> None:
         # A programmatic set also fires on_update; only a user's drag switches manual crop on.
-        value = tuple(float(v) for v in self.gui_crop.value)
+        raw = self.gui_crop.value
+        value = self._crop_value()
+        if value is None:
+            self.show_error(f"crop: expected two finite times (lo, hi), got {_short(raw)}")
+            if self._crop_by_code is not None:
+                self.gui_crop.value = self._crop_by_code
+            return
+        if tuple(raw) != value:  # out of range or reversed: put the clamped crop back
+            self.gui_crop.value = value  # fires _on_crop with it
+            return
         by_code = self._crop_by_code
         moved = by_code is None or not np.allclose(value, by_code, rtol=0.0, atol=1e-9)
         if moved and not self.gui_use_crop.value:
@@ -1286,7 +1340,7 @@ class ClientUI:
             plant = self._plant_file or self.gui_plant_path.value.strip()
             if not plant:
                 raise ValueError("plant: choose a plant file (path or upload)")
-        crop = tuple(self.gui_crop.value) if self.gui_use_crop.value else None
+        crop = self._crop_value() if self.gui_use_crop.value else None
         values = gui_numbers(
             pitch_tol_deg=self.gui_pitch_tol.value,
             speed_tol_frac=self.gui_speed_tol.value,
@@ -1506,7 +1560,8 @@ class ClientUI:
         if self.data is None:
             return
         t = self.data.trial.t
-        lo, hi = self.gui_crop.value if self.gui_use_crop.value else (float(t[0]), float(t[-1]))
+        crop = self._crop_value() if self.gui_use_crop.value else None
+        lo, hi = crop or (float(t[0]), float(t[-1]))
         if hi > lo:
             self.gui_time.min, self.gui_time.max = float(lo), float(hi)
             self.gui_time.value = float(np.clip(self.gui_time.value, lo, hi))
@@ -1518,13 +1573,28 @@ class ClientUI:
 
     def _on_upload(self) -> None:
         up = self.gui_plant_upload.value
-        name = Path(up.name).name
-        if not name.endswith((".json", ".toml")):
-            self.show_error(f"plant upload {name!r}: expected a .json or .toml plant file")
+        name = safe_upload_name(str(getattr(up, "name", "")))
+        if name is None:
+            self.show_error(
+                f"plant upload {_short(getattr(up, 'name', ''))}: expected a file name of at "
+                f"most {MAX_UPLOAD_NAME} printable characters ending in .json or .toml"
+            )
+            return
+        content = getattr(up, "content", b"")
+        if not isinstance(content, bytes) or len(content) > MAX_PLANT_BYTES:
+            size = len(content) if isinstance(content, bytes) else "?"
+            self.show_error(
+                f"plant upload {name!r}: {size} bytes exceeds the plant-file limit of "
+                f"{MAX_PLANT_BYTES} bytes (not kept)"
+            )
             return
         dest = self.app.session.sessions_dir / "uploads" / f"c{self.cid}-{name}"
-        dest.parent.mkdir(parents=True, exist_ok=True)
-        dest.write_bytes(up.content)
+        try:
+            dest.parent.mkdir(parents=True, exist_ok=True)
+            atomic_write_bytes(dest, content)
+        except OSError as exc:
+            self.show_error(f"plant upload {name!r}: cannot keep it in {dest.parent} ({exc})")
+            return
         try:
             compute.validate_plant_file(dest)
         except Exception as exc:  # noqa: BLE001 - show any malformed-file error
@@ -1548,10 +1618,9 @@ class ClientUI:
         def run():
             # 1/100 real time: one wingbeat (~5 ms) takes ~0.5 s; stops at the crop end.
             while self.gui_play.value and self.scene is not None:
-                lo, hi = (
-                    self.gui_crop.value
-                    if self.gui_use_crop.value
-                    else (self.gui_time.min, self.gui_time.max)
+                lo, hi = (self._crop_value() if self.gui_use_crop.value else None) or (
+                    self.gui_time.min,
+                    self.gui_time.max,
                 )
                 t = float(self.gui_time.value) + 0.0002
                 self.gui_time.value = lo if t > hi or t < lo else t

@@ -1,0 +1,81 @@
+"""What the viser callbacks accept from a browser: crafted crop and upload messages.
+
+Property tests (hypothesis): whatever a multi-slider message or an upload name holds, the
+validators return a safe value or None (a reason is shown), never raise.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+pytest.importorskip("viser")
+
+from oidviz.app.server import MAX_UPLOAD_NAME, clamp_crop, safe_upload_name  # noqa: E402
+
+T = np.linspace(0.0, 2.0, 101)  # a trial's times, s
+
+anything = st.recursive(
+    st.none() | st.booleans() | st.integers() | st.floats() | st.text(max_size=5),
+    lambda inner: st.lists(inner, max_size=4) | st.tuples(inner, inner),
+    max_leaves=8,
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(value=anything)
+def test_crop_message_is_clamped_or_refused(value):
+    got = clamp_crop(value, T)
+    if got is not None:
+        lo, hi = got
+        assert math.isfinite(lo) and math.isfinite(hi)
+        assert T[0] <= lo < hi <= T[-1]
+
+
+@pytest.mark.parametrize(
+    "value, want",
+    [
+        ((0.5, 1.5), (0.5, 1.5)),
+        ([1.5, 0.5], (0.5, 1.5)),  # reversed: ordered
+        ((-3.0, 9.0), (0.0, 2.0)),  # out of range: clamped to the trial
+        ((0.5,), None),  # 1 element (issue 12's probe)
+        ((0.1, 0.5, 0.9), None),  # 3 elements
+        ((float("nan"), 1.0), None),
+        ((1.0, 1.0), None),  # empty
+        ((5.0, 6.0), None),  # wholly outside: empty after clamping
+        ("ab", None),
+    ],
+)
+def test_crop_examples(value, want):
+    assert clamp_crop(value, T) == want
+
+
+@settings(max_examples=150, deadline=None)
+@given(name=st.text(max_size=400))
+def test_upload_name_safe_or_refused(name):
+    got = safe_upload_name(name)
+    if got is not None:
+        assert "/" not in got and "\\" not in got and "\0" not in got
+        assert got.isprintable() and len(got) <= MAX_UPLOAD_NAME
+        assert got.lower().endswith((".json", ".toml")) and not got.startswith(".")
+
+
+@pytest.mark.parametrize(
+    "name, want",
+    [
+        ("plant.json", "plant.json"),
+        ("../../etc/plant.toml", "plant.toml"),
+        ("C:\\x\\p.json", "p.json"),
+        ("a\0b.json", None),  # NUL (issue 12's probe)
+        ("p" * 300 + ".json", None),  # 300 characters
+        ("plant.txt", None),
+        (".json", None),
+        ("", None),
+    ],
+)
+def test_upload_name_examples(name, want):
+    assert safe_upload_name(name) == want
