@@ -82,14 +82,14 @@ def choose_port(
             return p
 
 
-def serve_command(dataset, sessions, *, viewer: bool = True) -> list[str]:
+def serve_command(dataset, sessions, *, viewer: bool = True, extra=()) -> list[str]:
     """``python -m oidviz.cli serve DATASET`` on free ports with its sessions folder."""
     cmd = [sys.executable, "-m", "oidviz.cli", "serve", str(dataset),
            "--port", str(free_port()), "--rerun-port", str(free_port()),
            "--rerun-web-port", str(free_port()), "--sessions", str(sessions)]  # fmt: skip
     if not viewer:
         cmd.append("--no-rerun-viewer")
-    return cmd
+    return cmd + [str(a) for a in extra]
 
 
 class ServeProcess:
@@ -100,8 +100,10 @@ class ServeProcess:
     ``timeout`` s. Its stdout keeps being drained so the server never blocks on the pipe.
     """
 
-    def __init__(self, dataset: Path, sessions: Path, *, viewer: bool = True, timeout=90.0):
-        self.cmd = serve_command(dataset, sessions, viewer=viewer)
+    def __init__(
+        self, dataset: Path, sessions: Path, *, viewer: bool = True, timeout=90.0, extra=()
+    ):
+        self.cmd = serve_command(dataset, sessions, viewer=viewer, extra=extra)
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(
             self.cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env

@@ -536,6 +536,7 @@ class App:
         rerun_web_port: int | None = 9090,
         sessions_dir: str | Path = "sessions",
         cache_size: int = 4,
+        rerun_history: str = "384MiB",
     ):
         self.dataset = Path(dataset)
         self.store = compute.TrialStore(self.dataset, cache_size=cache_size)
@@ -552,7 +553,13 @@ class App:
             )
         for note in self.project_notes:
             print(f"oidviz serve: project: {note}", flush=True)
-        self.session = RerunSession(sessions_dir, rerun_grpc_port, rerun_web_port or None, host)
+        self.session = RerunSession(
+            sessions_dir,
+            rerun_grpc_port,
+            rerun_web_port or None,
+            host,
+            grpc_memory_limit=rerun_history,
+        )
         self.worker = LatestWorker(on_error=self._on_job_error)
         self._kin_logged: set[str] = set()
         self._kin_lock = threading.Lock()

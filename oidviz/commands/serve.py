@@ -62,6 +62,12 @@ def register(sub) -> None:
     p.add_argument(
         "--cache", type=int, default=4, help="prepared trials kept in memory (default 4)"
     )
+    p.add_argument(
+        "--rerun-history",
+        default="384MiB",
+        help="what the rerun gRPC server keeps for viewers that connect later, e.g. 64MiB "
+        "(default 384MiB; the server's memory grows up to it; the .rrd keeps everything)",
+    )
     p.set_defaults(func=run)
 
 
@@ -94,6 +100,7 @@ def run(args) -> int:
             rerun_web_port=None if args.no_rerun_viewer else ports["rerun_web_port"],
             sessions_dir=args.sessions,
             cache_size=args.cache,
+            rerun_history=args.rerun_history,
         )
         print(f"oidviz serve: dataset   {path} ({len(app.store.ids)} trials)", flush=True)
         print(f"oidviz serve: project   {app.project.path}", flush=True)
