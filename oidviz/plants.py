@@ -57,7 +57,11 @@ def _as_matrix(name: str, value: Any, shape: tuple[int | None, int | None]) -> n
     try:
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"{name}: cannot be read as a numeric matrix ({exc})") from None
+        # the message names the field, never the entries (a file's content is not echoed)
+        raise ValueError(
+            f"{name}: cannot be read as a numeric matrix ({type(exc).__name__}: "
+            "entries must be numbers in equal-length rows)"
+        ) from None
     if arr.ndim == 1 and shape[1] == 1:
         arr = arr.reshape(-1, 1)
     if arr.ndim != 2:

@@ -79,3 +79,36 @@ def test_upload_name_safe_or_refused(name):
 )
 def test_upload_name_examples(name, want):
     assert safe_upload_name(name) == want
+
+
+def test_plant_path_typed_in_the_page_is_confined(tmp_path):
+    from types import SimpleNamespace
+
+    from oidviz.app.server import App
+
+    data = tmp_path / "data"
+    sessions = tmp_path / "sessions"
+    data.mkdir(), sessions.mkdir()
+    (data / "p.json").write_text("{}")
+    fake = SimpleNamespace(dataset=data / "d.h5", session=SimpleNamespace(sessions_dir=sessions))
+    assert App.allowed_plant_path(fake, "p.json") == (data / "p.json").resolve()
+    assert App.allowed_plant_path(fake, str(sessions / "uploads" / "u.toml")).parent.name == (
+        "uploads"
+    )
+    for outside in ("/etc/passwd.json", "../secret.json", str(tmp_path / "x.toml")):
+        with pytest.raises(ValueError, match="outside the folders"):
+            App.allowed_plant_path(fake, outside)
+    # a symlink inside the folder that points outside is resolved, then refused
+    (data / "link.json").symlink_to(tmp_path / "x.toml")
+    with pytest.raises(ValueError, match="outside the folders"):
+        App.allowed_plant_path(fake, "link.json")
+
+
+def test_plant_file_errors_do_not_echo_values(tmp_path):
+    from oidviz.plants import PlantFileError, load_plant
+
+    p = tmp_path / "p.json"
+    p.write_text('{"A": [["s3cr3t-value-xyz"]], "B": [[1.0]]}')
+    with pytest.raises((PlantFileError, ValueError)) as exc:
+        load_plant(p)
+    assert "s3cr3t" not in str(exc.value) and "A" in str(exc.value)

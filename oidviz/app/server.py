@@ -651,6 +651,23 @@ class App:
 
     # -- shared work (worker thread) -----------------------------------------------------------
 
+    def allowed_plant_path(self, text: str) -> Path:
+        """The plant file a tab typed, resolved, if it lies in the dataset's folder or the
+        sessions folder (uploads land there); otherwise ValueError. The server reads only
+        where it was told to: a path typed into the page must not reach any file the
+        server's user can read."""
+        path = Path(text).expanduser()
+        if not path.is_absolute():
+            path = self.dataset.parent / path
+        path = path.resolve()
+        roots = [self.dataset.resolve().parent, self.session.sessions_dir.resolve()]
+        if not any(path.is_relative_to(r) for r in roots):
+            raise ValueError(
+                f"plant file: {text!r} is outside the folders the app reads plant files "
+                f"from ({', '.join(str(r) for r in roots)}); copy it there or upload it"
+            )
+        return path
+
     def ensure_kinematics_logged(self, data) -> None:
         tid = data.trial.trial_id
         with self._kin_lock:
@@ -1347,6 +1364,7 @@ class ClientUI:
             plant = self._plant_file or self.gui_plant_path.value.strip()
             if not plant:
                 raise ValueError("plant: choose a plant file (path or upload)")
+            plant = str(self.app.allowed_plant_path(plant))
         crop = self._crop_value() if self.gui_use_crop.value else None
         values = gui_numbers(
             pitch_tol_deg=self.gui_pitch_tol.value,
