@@ -44,17 +44,17 @@ def tracked(recording):
 
 def test_render_track_round_trip_errors(tracked):
     # Tolerances about twice the errors measured on this rendering (16 frames, 160 px,
-    # noise SD 2, blur 0.8 px): position 0.012 mm, yaw 0.47, pitch 0.26, roll 5.2, stroke
-    # 5.0 / 4.7, deviation 3.6 / 3.9, rotation 3.1 / 2.6 deg (left / right).
+    # noise SD 2, blur 0.8 px): position 0.012 mm, yaw 0.47, pitch 0.26, roll 3.6, stroke
+    # 3.2 / 3.9, deviation 2.6 / 2.7, rotation 2.1 / 2.8 deg (left / right).
     e = tracking_errors(tracked)
     assert e["valid_fraction"] >= 0.9
     assert e["position_mm"]["rms"] < 0.03
-    assert e["yaw_deg"]["rms"] < 1.5 and e["pitch_deg"]["rms"] < 1.0
-    assert e["roll_deg"]["rms"] < 10.0
+    assert e["yaw_deg"]["rms"] < 1.0 and e["pitch_deg"]["rms"] < 0.6
+    assert e["roll_deg"]["rms"] < 8.0
     for side in ("left", "right"):
-        assert e[f"{side}_stroke_deg"]["rms"] < 10.0
-        assert e[f"{side}_deviation_deg"]["rms"] < 8.0
-        assert e[f"{side}_rotation_deg"]["rms"] < 8.0
+        assert e[f"{side}_stroke_deg"]["rms"] < 8.0
+        assert e[f"{side}_deviation_deg"]["rms"] < 6.0
+        assert e[f"{side}_rotation_deg"]["rms"] < 6.0
     assert np.nanmax(tracked.fit_residual_px) < 1.0
     assert np.nanmax(tracked.body_residual_px) < 1.0
     trial = tracked.trial

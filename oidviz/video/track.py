@@ -103,6 +103,8 @@ class TrackConfig:
     model_spacing_px : float
         Distance from a wing pixel to the nearest projected model point that counts as on
         the wing (about half the spacing of the model's planform points), pixels.
+    diff_step : float
+        Forward-difference step of the fit's Jacobian, rad.
     mirror_margin_deg : float
         How far past 90 deg a wing's rotation must be, on the side that gives a negative
         angle of attack, before its mirror ``180 deg - alpha`` is tried.
@@ -118,6 +120,7 @@ class TrackConfig:
     max_residual_px: float = 2.5
     max_nfev: int = 15
     model_spacing_px: float = 1.0
+    diff_step: float = 1e-3
     mirror_margin_deg: float = 10.0
 
 
@@ -455,13 +458,20 @@ class _WingFit:
         R0 = _body_frame(axis, 0.0)
         self.y0, self.z0 = R0[:, 1].copy(), R0[:, 2].copy()
 
-    def points(self, p) -> np.ndarray:
-        """World points (2, Q + O, 3): each wing's grid then outline."""
-        c, sn = math.cos(p[0]), math.sin(p[0])
-        Rb = np.column_stack([self.axis, c * self.y0 + sn * self.z0, c * self.z0 - sn * self.y0])
-        out = np.empty((2,) + self.local[0].shape)
-        for k, Rw in enumerate(_wing_R(p[1:7])):
-            out[k] = self.pos + (self.model.hinge[k] + self.local[k] @ Rw.T) @ Rb.T
+    def points(self, P) -> np.ndarray:
+        """World points (B, 2, Q + O, 3) of parameter sets ``P`` (B, 7): each wing's grid,
+        then its outline."""
+        B = P.shape[0]
+        c, sn = np.cos(P[:, 0])[:, None], np.sin(P[:, 0])[:, None]
+        Rb = np.stack(
+            [np.broadcast_to(self.axis, (B, 3)), c * self.y0 + sn * self.z0,
+             c * self.z0 - sn * self.y0],
+            axis=2,
+        )  # fmt: skip
+        out = np.empty((B, 2) + self.local[0].shape)
+        for b in range(B):
+            for k, Rw in enumerate(_wing_R(P[b, 1:7])):
+                out[b, k] = self.pos + (self.model.hinge[k] + self.local[k] @ Rw.T) @ Rb[b].T
         return out
 
     def _project(self, j, X):
@@ -471,51 +481,70 @@ class _WingFit:
         h = X @ P[:, :3].T + P[:, 3]
         return h[..., :2] / h[..., 2:3]
 
-    def view_residuals(self, p, with_hidden: bool = False):
-        W = self.points(p)
-        ng = self.ng
-        r, hidden = [], []
+    def data_residuals(self, P) -> np.ndarray:
+        """Image residuals (B, R) of parameter sets ``P`` (B, 7), pixels."""
+        W = self.points(P)
+        B, ng = P.shape[0], self.ng
+        r = []
         for j, v in enumerate(self.views):
-            uv = self._project(j, W)  # (2, Q + O, 2)
-            r.append(_sample(v.dt_out, uv[:, :ng].reshape(-1, 2), v.x0, v.y0))
+            uv = self._project(j, W)  # (B, 2, Q + O, 2)
+            r.append(_sample(v.dt_out, uv[:, :, :ng].reshape(-1, 2), v.x0, v.y0).reshape(B, -1))
             if v.wing_px.shape[0]:
                 # wing pixels must lie on a wing: distance to the nearest projected model
                 # point, less the half-spacing of the model's points
-                d, _ = cKDTree(uv.reshape(-1, 2)).query(v.wing_px)
+                m = uv.reshape(B, -1, 2)
+                d = np.stack([cKDTree(m[b]).query(v.wing_px)[0] for b in range(B)])
                 r.append(np.maximum(d - self.cfg.model_spacing_px, 0.0))
-            if with_hidden:
-                h = []
-                for g in uv[:, :ng]:
-                    x = np.round(g[:, 0] - v.x0).astype(int)
-                    y = np.round(g[:, 1] - v.y0).astype(int)
-                    inside = (x >= 0) & (x < v.body.shape[1]) & (y >= 0) & (y < v.body.shape[0])
-                    hit = np.zeros(x.size, bool)
-                    hit[inside] = v.body[y[inside], x[inside]]
-                    h.append(float(hit.mean()))
-                hidden.append(h)
-        return np.concatenate(r), np.array(hidden)
+        return np.concatenate(r, axis=1)
+
+    def hidden(self, p) -> np.ndarray:
+        """Fraction of each wing's grid points (projected) on the body blob, (views, 2)."""
+        W = self.points(p[None])[0]
+        out = []
+        for j, v in enumerate(self.views):
+            uv = self._project(j, W)
+            h = []
+            for g in uv[:, : self.ng]:
+                x = np.round(g[:, 0] - v.x0).astype(int)
+                y = np.round(g[:, 1] - v.y0).astype(int)
+                inside = (x >= 0) & (x < v.body.shape[1]) & (y >= 0) & (y < v.body.shape[0])
+                hit = np.zeros(x.size, bool)
+                hit[inside] = v.body[y[inside], x[inside]]
+                h.append(float(hit.mean()))
+            out.append(h)
+        return np.array(out)
 
     def residuals(self, p):
-        r, _ = self.view_residuals(p)
+        r = self.data_residuals(p[None])[0]
         if self.prior_p is None:
             return r
         d = p - self.prior_p
         d[1:] = (d[1:] + np.pi) % (2 * np.pi) - np.pi
         return np.concatenate([r, d / self.prior_sd])
 
+    def jacobian(self, p):
+        """Forward differences of :meth:`residuals`, all 7 steps in one batch."""
+        h = self.cfg.diff_step
+        P = np.vstack([p, p + h * np.eye(7)])
+        R = self.data_residuals(P)
+        J = ((R[1:] - R[0]) / h).T
+        if self.prior_p is None:
+            return J
+        return np.vstack([J, np.diag(1.0 / self.prior_sd)])
+
     def rms(self, p) -> float:
-        r, _ = self.view_residuals(p)
+        r = self.data_residuals(p[None])[0]
         return float(np.sqrt(np.mean(r**2))) if r.size else float("nan")
 
     def solve(self, p0):
         res = optimize.least_squares(
             self.residuals,
             p0,
+            jac=self.jacobian,
             loss="soft_l1",
             f_scale=2.0,
             x_scale=np.full(7, 0.1),
             max_nfev=self.cfg.max_nfev,
-            diff_step=1e-3,
         )
         return res.x
 
@@ -635,7 +664,7 @@ def track_recording(
         p = fit.solve(p0)
         if history:
             p = _resolve_rotation_mirror(fit, p, history[-1], cfg)
-        _, hidden = fit.view_residuals(p, with_hidden=True)
+        hidden = fit.hidden(p)
         vis = (hidden < 0.5).sum(axis=0)
         visible[k] = vis
         fit_res[k] = fit.rms(p)
