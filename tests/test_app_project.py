@@ -301,3 +301,16 @@ def test_writable_folder_has_no_write_problem(tmp_path):
     pr = Project(tmp_path / "p.json")
     assert pr.write_problem is None
     assert list(tmp_path.iterdir()) == []  # the probe leaves nothing behind
+
+
+def test_set_aside_entry_of_a_version_1_file_moves_to_the_bad_file(tmp_path):
+    # found by the fuzz suite: {"last": {}} in version 1 becomes a draft without settings
+    # (invalid, set aside); written back into the version 2 file it would load as valid
+    path = tmp_path / "p.json"
+    path.write_text(json.dumps({"schema": "oidviz-project", "version": 1,
+                                "trials": {"a": {"last": {}}}}))  # fmt: skip
+    pr = Project(path)
+    assert pr.trials() == {} and len(pr.problems) == 1
+    pr.save()
+    assert Project(path).trials() == {}
+    assert json.loads(pr.bad_path.read_text()) == {"a": [{"last": {}}]}

@@ -271,7 +271,9 @@ def _validate(path: Path, doc: Any, validate_settings=None) -> tuple[dict, dict,
     for tid in list(doc["trials"]):
         entry = doc["trials"][tid]
         try:
-            check_entry(f"{path}: trials.{tid}", entry, validate_settings)
+            # a trial id is shown as is when printable, else quoted (one-line messages)
+            shown = tid if tid.isprintable() and tid.strip() == tid and tid else repr(tid)
+            check_entry(f"{path}: trials.{shown}", entry, validate_settings)
         except ProjectError as exc:
             problems.append(f"{exc} -- entry set aside (kept in the file), the rest loaded")
             bad[tid] = raw[tid]
@@ -383,6 +385,7 @@ class Project:
         self.n_writes = 0
         self.problems: list[str] = []
         self._bad: dict[str, Any] = {}  # set-aside raw entries, written back as they were
+        self._bad_needs_move = False
         try:
             self.removed_temporaries = remove_stale_temporaries(self.path)
         except OSError:
@@ -399,7 +402,11 @@ class Project:
                 raise ProjectError(f"{self.path}: not valid JSON ({exc})") from None
             except (OSError, UnicodeDecodeError) as exc:
                 raise ProjectError(f"{self.path}: cannot read ({exc})") from None
+            version = doc.get("version") if isinstance(doc, dict) else None
             self._doc, self._bad, self.problems = _validate(self.path, doc, validate_settings)
+            # set-aside entries of a version 1 file mean something else in version 2: they
+            # go to the .bad file, not back into the (now version 2) project file
+            self._bad_needs_move = version != PROJECT_VERSION
         self.write_problem: str | None = _probe_writable(self.path)
 
     @property
@@ -545,6 +552,14 @@ class Project:
         del self._bad[trial_id]
 
     def _save_locked(self, required: bool = True) -> None:
+        if self._bad and self._bad_needs_move:
+            try:
+                for tid in list(self._bad):
+                    self._set_aside_to_bad_file(tid)
+            except ProjectError:
+                if required:
+                    raise
+                return  # a draft: kept in memory, the file stays as it was
         doc = self._doc
         if self._bad:  # set-aside entries go back as they were read
             doc = {**doc, "trials": {**doc["trials"], **self._bad}}
