@@ -14,11 +14,13 @@ import numpy as np
 from oidviz.control import (
     lqr,
     noisy_chirp_reference,
+    position_tracking_E,
     simulate_closed_loop,
     square_wave_reference,
     time_vector,
 )
 from oidviz.identify import microquad_closed_loop_structure
+from oidviz.ml_lqr.output_error import OutputErrorLQRResult, fit_lqr_output_error
 from oidviz.pipeline import OIDResult, optimal_identification
 from oidviz.plants import microquad_position
 
@@ -63,6 +65,14 @@ class MicroquadCase:
     r: np.ndarray
     noise: float
     seed: int
+    ml: OutputErrorLQRResult | None = None
+
+    @property
+    def QR_error_pct_ml(self) -> np.ndarray | None:
+        """Per-entry |Q̂/R̂ − Q/R| / (Q/R) of the ML-LQR estimate, % (None when not run)."""
+        if self.ml is None or self.ml.QR_rel is None:
+            return None
+        return 100 * np.abs(self.ml.QR_rel - self.QR_design) / self.QR_design
 
     @property
     def K_deviation_pct(self) -> np.ndarray:
@@ -120,8 +130,21 @@ class MicroquadCase:
             ),
             "status": res.status,
             "reason": res.reason,
+            "ml_lqr": None
+            if self.ml is None
+            else {
+                **self.ml.to_dict(),
+                "QR_error_pct": _list(self.QR_error_pct_ml),
+                "QR_mean_error_pct": None
+                if self.QR_error_pct_ml is None
+                else float(self.QR_error_pct_ml.mean()),
+            },
             "paper": PAPER,
         }
+
+
+def _list(a):
+    return None if a is None else np.asarray(a).tolist()
 
 
 def run_microquad(
@@ -134,6 +157,7 @@ def run_microquad(
     Q: np.ndarray | None = None,
     R: np.ndarray | None = None,
     objective: str = "max_diagonal",
+    ml_lqr: bool = False,
 ) -> MicroquadCase:
     """Simulate Eq 21 with the Fig 7 reference, add noise, and run OID.
 
@@ -152,6 +176,9 @@ def run_microquad(
         Design weights (default Eq 19).
     objective : str
         Inverse-LQR objective.
+    ml_lqr : bool
+        Also estimate the weights directly over the LQR family
+        (:func:`oidviz.ml_lqr.output_error.fit_lqr_output_error`), beside the OID chain.
     """
     if not (noise >= 0 and np.isfinite(noise)):
         raise ValueError(f"noise: must be a non-negative fraction, got {noise}")
@@ -180,6 +207,9 @@ def run_microquad(
         objective=objective,
         validation_data=(tv, xv, rv),
     )
+    ml = None
+    if ml_lqr:
+        ml = fit_lqr_output_error(plant.A, plant.B, position_tracking_E(plant.n), t, x_meas, r)
     return MicroquadCase(
-        K_true, np.diag(Q) / R[0, 0], result, t, x_true, x_meas, r, float(noise), int(seed)
+        K_true, np.diag(Q) / R[0, 0], result, t, x_true, x_meas, r, float(noise), int(seed), ml
     )

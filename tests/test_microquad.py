@@ -64,3 +64,50 @@ def test_cli_text_and_bad_argument(capsys):
     assert "Q̂/R̂ paper Eq 30" in out and "inverse LQR: optimal" in out
     assert main(["microquad", "--noise", "-0.1"]) == 2
     assert "noise" in capsys.readouterr().err
+
+
+def test_ml_lqr_noise_free_returns_the_design_weights():
+    # Structured OID on the micro-quadrotor (output error over the LQR family): with exact
+    # data the residual is zero at the design weights, so the estimate is Eq 19's
+    # diag(Q)/R = [0.5, 0.5, 0.25, 0.05, 0.05] to 1e-4 relative, with a tight interval.
+    from oidviz.control import position_tracking_E
+    from oidviz.ml_lqr.output_error import fit_lqr_output_error
+    from oidviz.plants import microquad_position
+
+    case = run_microquad(noise=0.0)
+    plant = microquad_position()
+    # a shorter experiment (the first 15 s: three steps) keeps the test fast
+    m = case.t < 15.0
+    ml = fit_lqr_output_error(
+        plant.A, plant.B, position_tracking_E(5), case.t[m], case.x_meas[m], case.r[m]
+    )
+    assert ml.status == "ok", ml.reason
+    np.testing.assert_allclose(ml.QR_rel, case.QR_design, rtol=1e-4)
+    np.testing.assert_allclose(ml.K, case.K_true, rtol=1e-4)
+    assert np.all(ml.QR_lo <= ml.QR_rel) and np.all(ml.QR_rel <= ml.QR_hi)
+    assert min(ml.fit_pct) > 99.99
+
+
+def test_ml_lqr_bad_input_is_named():
+    from oidviz.control import position_tracking_E
+    from oidviz.ml_lqr.output_error import fit_lqr_output_error
+    from oidviz.plants import microquad_position
+
+    plant = microquad_position()
+    t = np.arange(100) * 0.01
+    with pytest.raises(ValueError, match="x: expected shape"):
+        fit_lqr_output_error(plant.A, plant.B, position_tracking_E(5), t, np.ones((100, 4)), t)
+    x = np.ones((100, 5))
+    with pytest.raises(ValueError, match="constant"):
+        fit_lqr_output_error(plant.A, plant.B, position_tracking_E(5), t, x, t)
+
+
+@pytest.mark.slow
+def test_ml_lqr_one_percent_noise_within_paper_error():
+    # 1 % noise, seed 1: the direct estimate's mean Q̂/R̂ error is below the paper's 2.1 %
+    # (Sect 5.4.1) and its 90 % intervals contain the design weights.
+    case = run_microquad(noise=0.01, seed=1, ml_lqr=True)
+    d = case.to_dict()["ml_lqr"]
+    assert d["status"] == "ok" and d["QR_mean_error_pct"] < 2.1
+    assert np.all(np.array(d["QR_lo"]) <= case.QR_design)
+    assert np.all(case.QR_design <= np.array(d["QR_hi"]))
