@@ -108,6 +108,9 @@ class TrackConfig:
     mirror_margin_deg : float
         How far past 90 deg a wing's rotation must be, on the side that gives a negative
         angle of attack, before its mirror ``180 deg - alpha`` is tried.
+    branch_residual_ratio, branch_jump_deg : float
+        Growth of the fit residual over the previous frame's, or jump of a wing rotation,
+        that triggers a refit from the wing's other mirror branches.
     """
 
     fly_threshold: float = 0.15
@@ -122,6 +125,8 @@ class TrackConfig:
     model_spacing_px: float = 1.0
     diff_step: float = 1e-3
     mirror_margin_deg: float = 10.0
+    branch_residual_ratio: float = 1.3
+    branch_jump_deg: float = 40.0
 
 
 @dataclass(frozen=True)
@@ -561,6 +566,36 @@ def _grid_start(fit: _WingFit) -> np.ndarray:
     return best
 
 
+def _check_wing_branches(fit: _WingFit, p, prev, prev_rms: float, cfg: TrackConfig):
+    """Refit from a wing's other mirror branches when the fit looks like it jumped.
+
+    A flat wing's silhouettes are unchanged, or nearly, under reflections of its chord about
+    the stroke plane (``alpha -> -alpha``), about the plane normal to the stroke direction
+    (``pi - alpha``) and both (``alpha + pi``) when the views are symmetric about those
+    planes. When the residual grew by more than ``branch_residual_ratio`` over the previous
+    frame's, or a wing's rotation jumped by more than ``branch_jump_deg``, each wing's
+    three other branches (and the previous rotation) are refitted and the best fit kept.
+    """
+    rms = fit.rms(p)
+    jump = [abs(_wrap(p[k + 2] - prev[k + 2])) > cfg.branch_jump_deg * _DEG for k in (1, 4)]
+    grew = np.isfinite(prev_rms) and rms > cfg.branch_residual_ratio * prev_rms + 0.05
+    if not (grew or any(jump)):
+        return p
+    for k, jumped in zip((1, 4), jump, strict=True):
+        if not (grew or jumped):
+            continue
+        al = p[k + 2]
+        for cand in (-al, np.pi - al, al + np.pi, prev[k + 2]):
+            q0 = p.copy()
+            q0[k + 2] = _wrap(cand)
+            q0[k + 1] = prev[k + 1]  # deviation from the previous frame
+            q = fit.solve(q0)
+            rq = fit.rms(q)
+            if rq < rms:
+                p, rms = q, rq
+    return p
+
+
 def _resolve_rotation_mirror(fit: _WingFit, p, prev, cfg: TrackConfig) -> np.ndarray:
     """Pick between a wing's rotation ``alpha`` and its mirror ``pi - alpha``.
 
@@ -626,6 +661,7 @@ def track_recording(
     visible = np.zeros((n, 2), dtype=int)
     valid = np.zeros(n, dtype=bool)
     history: list[np.ndarray] = []
+    prev_rms = np.nan
     t0 = time.perf_counter()
     c0 = time.process_time()
     for i, imgs in rec.frames(start, stop):
@@ -663,6 +699,7 @@ def track_recording(
         fit.prior_p = p0.copy() if history else None
         p = fit.solve(p0)
         if history:
+            p = _check_wing_branches(fit, p, history[-1], prev_rms, cfg)
             p = _resolve_rotation_mirror(fit, p, history[-1], cfg)
         hidden = fit.hidden(p)
         vis = (hidden < 0.5).sum(axis=0)
@@ -673,6 +710,7 @@ def track_recording(
         ok = bool(np.all(vis >= 2) and fit_res[k] <= cfg.max_residual_px)
         valid[k] = ok
         history = (history + [p])[-2:] if ok else []
+        prev_rms = fit_res[k]
         if progress is not None:
             progress(k + 1, n)
     seconds = time.perf_counter() - t0
