@@ -112,3 +112,18 @@ def test_plant_file_errors_do_not_echo_values(tmp_path):
     with pytest.raises((PlantFileError, ValueError)) as exc:
         load_plant(p)
     assert "s3cr3t" not in str(exc.value) and "A" in str(exc.value)
+
+
+@pytest.mark.parametrize(
+    "v, ok",
+    [(0.1, True), (0, True), (0.5, True), (1e6, False), (-0.1, False), (float("nan"), False),
+     ("0.1", False), (True, False), (None, False)],
+)  # fmt: skip
+def test_microquad_numbers_checked_on_the_server(v, ok):
+    from oidviz.app.server import checked_number
+
+    if ok:
+        assert checked_number(v, "noise", 0.0, 0.5) == float(v)
+    else:
+        with pytest.raises(ValueError, match="noise"):
+            checked_number(v, "noise", 0.0, 0.5)

@@ -402,6 +402,16 @@ def _short(v, n: int = 60) -> str:
     return r if len(r) <= n else r[: n - 1] + "…"
 
 
+def checked_number(v, name: str, lo=None, hi=None) -> float:
+    """``v`` as a finite float within ``[lo, hi]`` (None: unbounded), else ``ValueError``
+    naming the field and its range."""
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        raise ValueError(f"{name}: expected a finite number, got {_short(v)}")
+    if (lo is not None and v < lo) or (hi is not None and v > hi):
+        raise ValueError(f"{name}: {v:g} is outside [{lo:g}, {hi:g}]")
+    return float(v)
+
+
 def clamp_crop(value, t=None) -> tuple[float, float] | None:
     """(lo, hi) from a crop-slider message: two finite numbers, ordered, clamped to ``[t[0],
     t[-1]]`` when the trial's times are given; None when ``value`` is not two finite numbers
@@ -1394,15 +1404,19 @@ class ClientUI:
 
     def _job_analyze(self, tid: str) -> None:
         n = self.sched.begin()
+        # the tab's next request sets this event and abandons the fit (a cold ML-LQR fit
+        # takes seconds: a new pick or crop must not wait for the old one to finish)
+        cancel = self.sched.start_resolve(n)
         answered = True  # an exception is answered by the error it shows
         try:
-            answered = self._analyze(tid)
+            answered = self._analyze(tid, cancel)
         finally:
             if answered:
                 self.sched.finish(n)
 
-    def _analyze(self, tid: str) -> bool:
-        """Analyse the GUI's settings; False when a newer pick replaced the trial."""
+    def _analyze(self, tid: str, cancel: threading.Event | None = None) -> bool:
+        """Analyse the GUI's settings; False when a newer pick replaced the trial or a
+        newer request abandoned the analysis (``cancel`` set; that request answers)."""
         data = self.data
         if data is None or data.trial.trial_id != tid:
             return False
@@ -1430,9 +1444,15 @@ class ClientUI:
             self.result, self.summary = preview, psum
             self._show_result(psum, version, t_fast, 0.0, settings)
 
-        version, result, summary, times = run_analysis(
-            self.app.session, data, settings, on_preview=on_preview, warm_cache=self.warm_cache
-        )
+        try:
+            with cancellable(cancel or threading.Event()):
+                version, result, summary, times = run_analysis(
+                    self.app.session, data, settings, on_preview=on_preview,
+                    warm_cache=self.warm_cache,
+                )  # fmt: skip
+        except Cancelled:
+            self._last_sdict = None  # the same settings again must be analysed, not skipped
+            return False
         self.settings, self.result, self.summary, self.version = settings, result, summary, version
         if settings.crop is None and result.segment is not None:
             # Show the automatic segment on the crop slider (a code set: not a manual crop).
@@ -1569,13 +1589,22 @@ class ClientUI:
         self.client.send_file_download(jpath.name, jbytes)
 
     def _job_microquad(self) -> None:
-        q = [float(h.value) for h in self.gui_mq_q]
-        s = self.app.microquad(
-            q,
-            float(self.gui_mq_r.value),
-            float(self.gui_mq_noise.value),
-            int(self.gui_mq_seed.value),
-        )
+        # the page enforces the fields' ranges, a crafted message need not (noise 1e6 made
+        # the simulation run for 15 s and every tab wait): check them here too
+        try:
+            q = [checked_number(h.value, f"Q[{i},{i}]", h.min, h.max)
+                 for i, h in enumerate(self.gui_mq_q)]  # fmt: skip
+            r = checked_number(self.gui_mq_r.value, "R", self.gui_mq_r.min, self.gui_mq_r.max)
+            noise = checked_number(
+                self.gui_mq_noise.value, "noise", self.gui_mq_noise.min, self.gui_mq_noise.max
+            )
+            seed = checked_number(
+                self.gui_mq_seed.value, "seed", self.gui_mq_seed.min, self.gui_mq_seed.max
+            )
+        except ValueError as exc:
+            self.gui_mq_status.content = f"❌ not run: {_md_escape(str(exc))}"
+            return
+        s = self.app.microquad(q, r, noise, int(seed))
         self.gui_mq_status.content = _md_table(microquad_rows(s))
 
     # -- plant file ------------------------------------------------------------------------------
