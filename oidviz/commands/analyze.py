@@ -381,20 +381,21 @@ def _report(args, path, preps, results) -> int:
                 + "  ".join(f"{v:.4g}" for v in np.diag(r.R_hat))
             )
     print("\npopulation (relative diagonal weights, Fig 15):")
+    w = 11  # a column holds an interval such as "0.08–1.00"
     print(
         f"{'trial':<22}{'u0 mm/s':>8}  "
-        + "".join(f"{s:>8}" for s in STATE_NAMES)
+        + "".join(f"{s:>{w}}" for s in STATE_NAMES)
         + "  "
-        + "".join(f"{s:>9}" for s in INPUT_NAMES)
+        + "".join(f"{s:>{w}}" for s in INPUT_NAMES)
         + "  status"
     )
     for row in pop["rows"]:
         print(
             f"{row['trial']:<22}{row['u0'] * 1e3:>8.0f}  "
-            + "".join(f"{v:>8.3f}" for v in row["Q_rel"])
+            + "".join(f"{v:>{w}.3f}" for v in row["Q_rel"])
             + "  "
-            + "".join(f"{v:>9.3f}" for v in row["R_rel"])
-            + f"  {row['inverse_status']}"
+            + "".join(f"{v:>{w}.3f}" for v in row["R_rel"])
+            + f"  {row['inverse_status'] or row['status']}"
         )
         ci = row.get("ci") or {}
         if ci.get("level") == 0.90:  # the ml_lqr route's Cramér–Rao intervals
@@ -403,14 +404,14 @@ def _report(args, path, preps, results) -> int:
             label = "  95% interval" + ("" if row.get("route") == "direct" else " (direct route)")
         if "Q_rel_lo" in ci:
             print(
-                f"{label:<30}"
+                f"{label:<32}"
                 + "".join(
-                    f"{f'{a:.2f}-{b:.2f}':>8}"
+                    f"{f'{a:.2f}–{b:.2f}':>{w}}"
                     for a, b in zip(ci["Q_rel_lo"], ci["Q_rel_hi"], strict=True)
                 )
                 + "  "
                 + "".join(
-                    f"{f'{a:.2f}-{b:.2f}':>9}"
+                    f"{f'{a:.2f}–{b:.2f}':>{w}}"
                     for a, b in zip(ci["R_rel_lo"], ci["R_rel_hi"], strict=True)
                 )
                 + (
@@ -420,9 +421,9 @@ def _report(args, path, preps, results) -> int:
                 )
             )
         elif ci.get("status") == "skipped":
-            print(f"{label:<30}none: bootstrap skipped ({ci['reason']})")
+            print(f"{label:<32}none: bootstrap skipped ({ci['reason']})")
         elif ci:
-            print(f"{label:<30}none: {ci.get('n_optimal', 0)} resamples had exact weights")
+            print(f"{label:<32}none: {ci.get('n_optimal', 0)} resamples had exact weights")
     print(f"status counts: {pop['status_counts']}; largest Q̂ weight: {pop['largest_state_counts']}")
     if pooled is not None:
         _print_pooled(pooled)
