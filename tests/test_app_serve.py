@@ -416,6 +416,9 @@ def test_status_names_plant_filter_route_objective(shipped_003):
                  "R_rel_lo": [0.2, 0.1, 0.3], "R_rel_hi": [0.4, 0.3, 0.6]}}  # fmt: skip
     ml_rows = _rows(ml, settings.replace(route="ml_lqr"), data, result)
     assert ml_rows["inverse LQR"] == "not used: the ml_lqr route estimates Q̂ and R̂ directly"
+    # a fit warm-started from the previous crop (a drag) is marked provisional
+    warm = _rows({**ml, "warm_started": True}, settings.replace(route="ml_lqr"), data, result)
+    assert "provisional" in warm["inverse LQR"]
     assert ml_rows["Q̂/R̂ rel diag interval"] == (
         "90% [0.1–0.3, 0.2–0.5, 0–0.1, 0–0.2, 0.2–0.4, 0.1–0.3, 0.3–0.6]"
     )

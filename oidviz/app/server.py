@@ -273,6 +273,11 @@ def status_rows(s: dict, version: int, t_an: float, t_log: float, settings, data
         inverse = f"not run: no K̂ ({stage})"
     elif inv is None and route == "ml_lqr":
         inverse = "not used: the ml_lqr route estimates Q̂ and R̂ directly"
+        if s.get("warm_started"):
+            inverse += (
+                " (fit warm-started from the previous crop: provisional; re-fitted cold when "
+                "the crop rests)"
+            )
     elif inv is None:
         inverse = f"not run ({stage})"
     else:
