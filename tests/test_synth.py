@@ -429,3 +429,15 @@ def test_dataset_file_is_lazy(tmp_path):
     ds = DatasetFile(p)
     assert len(ds) == 2 and ds.trial_ids == ["dhydei-s9-000", "dhydei-s9-001"]
     assert ds.load("dhydei-s9-001").ground_truth.params["index"] == 1
+
+
+def test_short_trials_with_events_past_their_end_generate():
+    # A manoeuvre drawn to start after a short trial's last sample has no response there
+    # (its peak pitch is 0); it used to divide by that peak ("zero norm quaternions").
+    # oidviz generate --trials 2 --seed 7 --frames 3000 --straight-fraction 0.5 failed so.
+    from oidviz.synth import SynthConfig, generate_dataset
+
+    trials = generate_dataset(2, 7, SynthConfig(n_frames=3000, straight_fraction=0.5))
+    for tr in trials:
+        assert tr.n_frames == 3000
+        assert np.all(np.isfinite(tr.q_body[tr.valid]))

@@ -496,6 +496,9 @@ def _simulate_attempt(rng, cfg: SynthConfig, straight: bool, loop: _Loop):
     def add_event(ev):
         x_ref, xr = _event_response(loop, t_ext, ev["t0"], ev["T"], ev["kind"])
         peak = np.abs(xr[:, 3]).max()
+        if not peak > 0:  # the event starts after the trial's last sample: no response
+            ev["setpoint_gain"] = 0.0
+            return
         a = ev["pitch_deg"] * DEG / peak
         ev["setpoint_gain"] = float(a)
         u_ff_ext[:] += a * (x_ref @ loop.K.T)
