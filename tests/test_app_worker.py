@@ -326,3 +326,24 @@ def test_scheduler_threads_count_every_request():
         t.join(10)
     assert sched.requests == 800 and sched.pending
     assert sched.finish(sched.begin()) and not sched.pending
+
+
+def test_scheduler_analysis_is_abandoned_only_by_this_tabs_next_request():
+    # A running analysis (a cold ML-LQR fit takes seconds) is abandoned by the tab's next
+    # request -- whose job then answers -- and by nothing else: scheduling or cancelling the
+    # at-rest re-solve (which another tab's request does) must leave it running, or the tab
+    # would wait for an answer no job gives.
+    sched, _, _ = _scheduler()
+    n = sched.request()
+    ev = sched.start_analysis(n)
+    assert not ev.is_set()
+    sched.cancel_resolve()  # another tab's request interrupts this tab's re-solves
+    assert sched.schedule_resolve(lambda n: None)
+    assert not ev.is_set()
+    sched.request()  # a newer pick or crop of this tab
+    assert ev.is_set()
+    assert sched.start_analysis(n).is_set()  # a job that began before it is moot at once
+    ev2 = sched.start_analysis(sched.begin())
+    assert not ev2.is_set()
+    sched.close()
+    assert ev2.is_set()

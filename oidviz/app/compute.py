@@ -63,9 +63,9 @@ __all__ = [
 PLANT_CHOICES = ("eq26", "quasi_steady")
 #: The app's K̂ routes, its default first: the structured estimate (``ml_lqr``), the only
 #: route that gives Q̂/R̂ on noisy insect segments (the direct regression's K̂ is attenuated
-#: and usually not stabilising, so the SDP has nothing to invert). A fit takes about 2 s
-#: on an idle 2-core machine (benchmarks/bench_ml_lqr_speed.py); during a crop drag it is
-#: warm-started from the previous crop and shown as provisional until the cold fit at rest.
+#: and usually not stabilising, so the SDP has nothing to invert). A cold fit takes seconds
+#: (benchmarks/bench_ml_lqr_speed.py); during a crop drag it is warm-started from the
+#: previous crop and shown as provisional until the cold fit at rest.
 ROUTES = ("ml_lqr", "direct", "closed_loop")
 FILTER_KINDS = ("matched", "butterworth", "none")
 

@@ -1411,7 +1411,7 @@ class ClientUI:
         n = self.sched.begin()
         # the tab's next request sets this event and abandons the fit (a cold ML-LQR fit
         # takes seconds: a new pick or crop must not wait for the old one to finish)
-        cancel = self.sched.start_resolve(n)
+        cancel = self.sched.start_analysis(n)
         answered = True  # an exception is answered by the error it shows
         try:
             answered = self._analyze(tid, cancel)
@@ -1450,7 +1450,7 @@ class ClientUI:
             self._show_result(psum, version, t_fast, 0.0, settings)
 
         try:
-            with cancellable(cancel or threading.Event()):
+            with cancellable(cancel if cancel is not None else threading.Event()):
                 version, result, summary, times = run_analysis(
                     self.app.session, data, settings, on_preview=on_preview,
                     warm_cache=self.warm_cache,

@@ -151,6 +151,8 @@ class TabScheduler:
         self.answered = 0
         #: set to abandon the running at-rest re-solve
         self.cancel_event = threading.Event()
+        #: set by the next request (only) to abandon the running analysis
+        self.analysis_cancel = threading.Event()
         self.closed = False
 
     @property
@@ -162,6 +164,7 @@ class TabScheduler:
         """Count a new analysis request and cancel any re-solve; returns its number."""
         with self._lock:
             self.requests += 1
+            self.analysis_cancel.set()
             self.cancel_resolve()
             self._notify()
             return self.requests
@@ -170,6 +173,17 @@ class TabScheduler:
         """An analysis job starts: the number of the newest request it answers."""
         with self._lock:
             return self.requests
+
+    def start_analysis(self, n: int) -> threading.Event:
+        """An analysis job that began at ``n`` starts: an event that the tab's next request
+        sets (already set if one came after ``n``), so a fit of seconds never delays a newer
+        pick or crop. Other tabs' requests and re-solve scheduling never set it: the job is
+        abandoned only when a newer job of this tab will answer."""
+        with self._lock:
+            self.analysis_cancel = threading.Event()
+            if n != self.requests or self.closed:
+                self.analysis_cancel.set()
+            return self.analysis_cancel
 
     def finish(self, n: int) -> bool:
         """The job that began at ``n`` has shown its result (or found nothing to do); True
@@ -238,6 +252,7 @@ class TabScheduler:
         """The tab is gone: nothing is scheduled any more, a running re-solve is abandoned."""
         with self._lock:
             self.closed = True
+            self.analysis_cancel.set()
             self.cancel_resolve()
 
 
