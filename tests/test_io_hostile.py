@@ -4,8 +4,9 @@ The files are small but declare huge sizes, point at other files (HDF5 external 
 external raw storage, virtual datasets, soft links) or are not regular files (``/dev/zero``).
 Each case runs in one child process under an address-space cap (``RLIMIT_AS``, 4 GiB: a
 reader that allocated what a file declares fails there instead of swapping the machine), and
-the child's peak resident set is checked after every case (``ru_maxrss`` only grows, so the
-last value bounds them all).
+the child's peak resident set is checked after every case (``VmHWM`` of /proc/self/status
+only grows, so the last value bounds them all; not ``ru_maxrss``, which Linux carries over
+from the parent across exec, so it reported the pytest process's 520 MB in a full run).
 """
 
 from __future__ import annotations
@@ -195,7 +196,9 @@ CHILD = textwrap.dedent(
             out = {"name": name, "type": None, "message": "accepted"}
         except BaseException as exc:  # noqa: BLE001 - the test judges the type
             out = {"name": name, "type": type(exc).__name__, "message": str(exc)}
-        out["maxrss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        with open("/proc/self/status") as f:
+            hwm = next(ln for ln in f if ln.startswith("VmHWM:"))
+        out["maxrss_mb"] = int(hwm.split()[1]) / 1024
         print(json.dumps(out), flush=True)
     """
 )

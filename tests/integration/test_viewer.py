@@ -134,11 +134,17 @@ def find_tabs(viewer) -> dict[str, tuple[float, float]]:
 
 
 def show_tab(viewer, tabs, name: str, tmp_path) -> None:
-    viewer.mouse.click(*tabs[name])
-    for _ in range(20):
-        viewer.wait_for_timeout(250)
-        if active_tab(active_blueprint(viewer, tmp_path)) == name:
-            break
+    # The viewer (software-rendered wasm) can miss a click while it is busy drawing under
+    # load: click again, up to three times, each followed by 5 s of polling.
+    for _ in range(3):
+        viewer.mouse.click(*tabs[name])
+        for _ in range(20):
+            viewer.wait_for_timeout(250)
+            if active_tab(active_blueprint(viewer, tmp_path)) == name:
+                break
+        else:
+            continue
+        break
     assert active_tab(active_blueprint(viewer, tmp_path)) == name
     viewer.wait_for_timeout(2500)  # software rendering of the new tab
 
