@@ -17,8 +17,9 @@ A_CL_EQ27, K_EQ29 = EQ27_A_CL, EQ29_K
 
 
 def test_microquad_exact_gain_recovers_design_ratio():
-    # facts.md: max-diagonal inverse of the exact Eq 20 gain gives Q/R =
-    # diag(0.5, 0.5, 0.25, 0.05, 0.05) (Eq 19 divided by R = 20).
+    # Analytic: Faruque et al. 2018 Eq 19 divided by R = 20 is Q/R =
+    # diag(0.5, 0.5, 0.25, 0.05, 0.05); the max-diagonal inverse (Eq 12) of the exact
+    # Eq 20 gain recovers it (round trip).
     plant = microquad_position()
     K, _ = lqr(plant.A, plant.B, np.diag([10, 10, 5, 1, 1.0]), 20.0)
     res = inverse_lqr(plant.A, plant.B, K)
@@ -80,7 +81,8 @@ def test_property_forward_inverse_forward(problem):
 
 
 def test_insect_exact_khat_is_not_optimal_and_says_why():
-    # facts.md: K̂ from Eq 26/27 has K̂B eigenvalues ≈ 744.8, 232 ± 1512j, so no
+    # Faruque et al. 2018 Eq 7 on Eq 26/27: K̂B has eigenvalues ≈ 744.8, 232 ± 1512j, but
+    # any LQR gain K = R⁻¹BᵀP has KB = R⁻¹(BᵀPB) with real non-negative eigenvalues, so no
     # Q ⪰ 0, R ≻ 0 exists; the paper's Eq 31 weights are indefinite.
     plant = drosophila_hydei()
     K = extract_gain(plant.A, plant.B, A_CL_EQ27).K
@@ -102,7 +104,8 @@ def test_insect_exact_khat_is_not_optimal_and_says_why():
 
 
 def test_rounded_eq29_is_caught_by_stability_check():
-    # facts.md: A − B·K29 has an eigenvalue ≈ +0.066 (B entries ~3e4 amplify rounding).
+    # Faruque et al. 2018 Eq 29 is printed to 4 significant digits; with the Eq 26 plant,
+    # A − B·K29 has an eigenvalue ≈ +0.066 (B entries ~3e4 amplify the rounding).
     plant = drosophila_hydei()
     res = inverse_lqr(plant.A, plant.B, K_EQ29)
     assert res.status == "infeasible"
