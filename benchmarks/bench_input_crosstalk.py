@@ -40,7 +40,7 @@ from oidviz.synth import SynthConfig, generate_dataset
 from oidviz.synth.criteria import first_escape_index
 from oidviz.synth.dhydei import _compose_wing
 from oidviz.synth.validation import input_regression, steady_input_regression
-from oidviz.wingbeat import (
+from oidviz.wingbeat_reference import (
     IN_PLANE_AMPLITUDE,
     IN_PLANE_OFFSET,
     STROKE_PLANE_PITCH,

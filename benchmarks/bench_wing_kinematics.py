@@ -32,7 +32,7 @@ import numpy as np
 
 from oidviz import kinematics as kin
 from oidviz.filters import centred_window_integral
-from oidviz.wingbeat import reference_wingbeat
+from oidviz.wingbeat_reference import reference_wingbeat
 
 FS = 7500.0
 F_WB = 188.7

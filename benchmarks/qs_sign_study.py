@@ -41,7 +41,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from oidviz import aero
-from oidviz import wingbeat as wb
+from oidviz import wingbeat_reference as wb
 from oidviz.aero.model import _Evaluator
 from oidviz.plants import drosophila_hydei
 

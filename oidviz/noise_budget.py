@@ -38,7 +38,7 @@ from oidviz.synth.dhydei import (
     TRACK_WING_DEG,
 )
 from oidviz.synth.noise import correlated_error
-from oidviz.wingbeat import reference_wingbeat
+from oidviz.wingbeat_reference import reference_wingbeat
 
 __all__ = ["TrackingNoise", "noise_sd", "reliability"]
 

@@ -14,7 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from oidviz import aero, kinematics
-from oidviz import wingbeat as wb
+from oidviz import wingbeat_reference as wb
 from oidviz.plants import LinearPlant, drosophila_hydei, from_quasi_steady, load_plant, save_plant
 
 MORPH = aero.Morphology()

@@ -38,7 +38,7 @@ from oidviz.synth.criteria import (
 )
 from oidviz.synth.dhydei import TRACK_BODY_RPY_DEG, _compose_wing, true_controller
 from oidviz.synth.validation import input_regression, steady_input_regression
-from oidviz.wingbeat import (
+from oidviz.wingbeat_reference import (
     IN_PLANE_AMPLITUDE,
     IN_PLANE_OFFSET,
     STROKE_PLANE_PITCH,

@@ -1,4 +1,4 @@
-"""Tests of the reference wingbeat Fourier series (oidviz.wingbeat)."""
+"""Tests of the reference wingbeat Fourier series (oidviz.wingbeat_reference)."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from oidviz import wingbeat as wb
+from oidviz import wingbeat_reference as wb
 
 CSV = Path(__file__).resolve().parents[1] / ".." / "shared" / "data" / "steady-wingbeat.csv"
 needs_csv = pytest.mark.skipif(not CSV.exists(), reason=f"reference data absent: {CSV}")

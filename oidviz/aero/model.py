@@ -80,7 +80,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 from scipy import optimize
 
-from oidviz import wingbeat as wb
+from oidviz import wingbeat_reference as wb
 from oidviz.aero.blade import DEFAULT_BLEND, blade_element_forces
 from oidviz.aero.coefficients import DLS1999, AeroCoefficients
 from oidviz.aero.morphology import Morphology, wing_strips

@@ -151,7 +151,7 @@ from oidviz.synth.criteria import (
 )
 from oidviz.synth.noise import band_limited, correlated_error, raised_cosine_bump
 from oidviz.trials import GroundTruth, Trial
-from oidviz.wingbeat import (
+from oidviz.wingbeat_reference import (
     IN_PLANE_AMPLITUDE,
     IN_PLANE_OFFSET,
     STROKE_PLANE_PITCH,

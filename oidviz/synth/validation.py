@@ -164,7 +164,7 @@ def steady_input_regression(
     """
     from oidviz.kinematics import wing_kinematics
     from oidviz.synth.dhydei import _compose_wing
-    from oidviz.wingbeat import reference_wingbeat_in_stroke_plane
+    from oidviz.wingbeat_reference import reference_wingbeat_in_stroke_plane
 
     gt = trial.ground_truth
     fs = float(trial.frame_rate)

@@ -22,7 +22,7 @@ harmonics, i.e. 17 coefficients per angle, 51 in all::
 RMS residual against the CSV mean (max abs in brackets), degrees:
 stroke phi 0.048 (0.19), deviation theta 0.079 (0.31), rotation alpha 0.254 (0.74).
 All are below the CSV's mean 95% confidence half-width (0.68, 0.59, 1.19 deg).
-Re-derive with ``python -m oidviz.wingbeat [path/to/steady-wingbeat.csv]``.
+Re-derive with ``python -m oidviz.wingbeat_reference [path/to/steady-wingbeat.csv]``.
 
 Conventions
 -----------
@@ -577,7 +577,7 @@ def _refit_report(path: str | Path, n_harmonics: int = N_HARMONICS) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Re-derive and print the coefficients: ``python -m oidviz.wingbeat [CSV] [N_HARMONICS]``."""
+    """Re-derive and print the coefficients: ``python -m oidviz.wingbeat_reference [CSV] [N]``."""
     argv = sys.argv[1:] if argv is None else argv
     default = Path(__file__).resolve().parents[2] / "shared" / "data" / "steady-wingbeat.csv"
     path = Path(argv[0]) if argv else default
