@@ -18,8 +18,8 @@ from oidviz.control import (
 )
 from oidviz.plants import microquad_position
 
-# facts.md: the Riccati solve for Eq 14 with the Eq 19 weights (the paper prints
-# −0.6250 and 1.7632 for the last two, from rounded plant coefficients).
+# Our own Riccati solve for Faruque et al. 2018 Eq 14 with the Eq 19 weights (the paper's
+# Eq 20 prints −0.6250 and 1.7632 for the last two, from rounded plant coefficients).
 K_EQ20_OURS = [-0.7071, -1.4537, -0.6260, 0.1853, 1.7671]
 
 

@@ -13,11 +13,11 @@ def test_eq26_eq27_reproduce_eq29():
     plant = drosophila_hydei()
     g = extract_gain(plant.A, plant.B, A_CL_EQ27)
     # Eq 29 to 3 significant digits in the u, w, q columns; the θ column is ~1e-4 of
-    # the row and is numerical noise in the paper too (facts.md).
+    # the row and is numerical noise in the paper too (its printed θ entries are ~1e-4..1e-6).
     np.testing.assert_allclose(g.K[:, :3], K_EQ29[:, :3], rtol=2e-3, atol=0)
     assert np.abs(g.K[:, 3]).max() < 1e-3
     assert g.closed_loop_stable
-    assert g.residual < 1e-6  # facts.md: ≈ 4e-8
+    assert g.residual < 1e-6  # Eq 8 residual ≈ 4e-8 (computed here from Eq 26/27)
     np.testing.assert_allclose(plant.A - plant.B @ g.K, A_CL_EQ27, atol=1e-6)
 
 

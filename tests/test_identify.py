@@ -33,7 +33,8 @@ def loop():
 
 
 def test_discrete_fit_is_exact_for_zoh_data(loop):
-    # facts.md: the matrix-log conversion of a discrete LS fit is exact for ZOH data.
+    # Analytic: zero-order-hold data obey x[k+1] = expm(A_cl dt) x[k] + Γ r[k] exactly, so the
+    # discrete LS fit and its matrix-log conversion recover A_cl to rounding.
     res = identify(loop["t"], loop["x"], loop["r"], method="discrete")
     np.testing.assert_allclose(res.A_cl, loop["A_cl"], rtol=1e-7, atol=1e-7)
     np.testing.assert_allclose(res.E, position_tracking_E(), atol=1e-8)

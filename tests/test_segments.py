@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from oidviz import segments as seg
 
 FS = 7500.0
-F = 188.7  # Hz, facts.md
+F = 188.7  # Hz, D. hydei wingbeat frequency (Dickinson lab analysis code, unpublished)
 DEG = math.pi / 180
 
 

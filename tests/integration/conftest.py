@@ -7,8 +7,8 @@ from pathlib import Path
 
 import pytest
 
-# facts.md: the flags that make Debian's chromium run headless here (software WebGL);
-# the same list the screenshot tool uses.
+# The flags that make Debian's chromium package run headless under Python playwright here
+# (software WebGL, no sandbox, no network services); the same list the screenshot tool uses.
 from oidviz.app.screenshot import CHROMIUM_ARGS
 
 CHROMIUM = Path(os.environ.get("OIDVIZ_CHROMIUM", "/usr/bin/chromium"))
