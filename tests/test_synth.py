@@ -67,7 +67,9 @@ def test_same_seed_same_arrays_other_seed_differs():
 
 def test_trial_shape_like_the_lab(dataset):
     tr = dataset[0]
-    assert tr.n_frames == 5588 and tr.frame_rate == 7500.0  # facts.md
+    # 7500 frames/s: Faruque et al. 2018 Sect 4.2; 5588 frames with the stimulus at frame
+    # 2795: the length of the lab's free-flight recordings (Muijres et al. 2014 data, unpublished)
+    assert tr.n_frames == 5588 and tr.frame_rate == 7500.0
     assert tr.ground_truth.params["trigger_frame"] == 2795
     assert tr.species == "Drosophila hydei"
     assert 0.15 <= tr.ground_truth.u0 <= 0.57  # issue 3: u0 from 150-570 mm/s
@@ -335,7 +337,10 @@ def _body_errors(tr):
 
 
 def test_tracking_noise_magnitudes_and_scale():
-    """Body-orientation error RMS matches Fontaine et al. 2009 (facts.md); the one scale factor."""
+    """Body-orientation error RMS matches Fontaine et al. 2009 (J Exp Biol 212:1307).
+
+    Also checks the one scale factor.
+    """
     cfg0 = SynthConfig(tracking_noise_scale=0.0)
     e0 = _body_errors(generate_trial(4, 1, cfg0, straight=False))
     assert np.abs(e0).max() < 1e-9  # scale 0: body pose is the truth
