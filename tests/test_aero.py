@@ -54,7 +54,8 @@ def test_strips_reproduce_area_and_second_moment():
         assert s.area.sum() == pytest.approx(MORPH.wing_area, rel=1e-12)
         r2 = np.sqrt((s.area * s.r**2).sum() / MORPH.wing_area) / MORPH.wing_length
         assert r2 == pytest.approx(MORPH.r2_hat, rel=1e-12)
-    # facts.md: mean chord ~0.947 mm, area ~2.83 mm^2
+    # D. hydei wing from the Dickinson lab's body-model analysis code (unpublished):
+    # R = 2.99 mm, aspect ratio 3.158, so mean chord ~0.947 mm and area ~2.83 mm^2
     assert MORPH.mean_chord == pytest.approx(0.947e-3, rel=1e-3)
     assert MORPH.wing_area == pytest.approx(2.83e-6, rel=2e-3)
 
