@@ -108,11 +108,28 @@ def test_revolving_wing_matches_eq23_closed_form(alpha_deg):
 
 
 def test_dls1999_coefficients_published_values():
-    # Dickinson et al. 1999 fit: C_L max 1.805 at 45.6 deg; C_D(0) = 0.393, C_D(90) = 3.46
-    c = aero.DLS1999
-    assert float(c.C_L(np.deg2rad((90 + 7.2) / 2.13))) == pytest.approx(1.805, abs=1e-9)
-    assert float(c.C_D(0.0)) == pytest.approx(1.92 - 1.55 * np.cos(np.deg2rad(9.82)), abs=1e-12)
-    assert float(c.C_D(np.pi / 2)) == pytest.approx(3.4608, abs=1e-3)
+    # Published fits of Dickinson, Lehmann & Sane 1999 (Science 284:1954; Faruque et al. 2018
+    # Eq 23 uses them), alpha in degrees, typed here as independent literals (not read from
+    # aero.DLS1999): C_L = 0.225 + 1.58 sin(2.13 alpha - 7.20), C_D = 1.92 - 1.55 cos(2.04 alpha
+    # - 9.82). Evaluated at several angles over the measured range 0-90 deg.
+    alpha_deg = np.array([0.0, 5.0, 10.0, 20.0, 30.0, 45.0, 45.6, 60.0, 75.0, 90.0])
+
+    def sind(x):
+        return np.sin(np.deg2rad(x))
+
+    def cosd(x):
+        return np.cos(np.deg2rad(x))
+
+    C_L = 0.225 + 1.58 * sind(2.13 * alpha_deg - 7.20)
+    C_D = 1.92 - 1.55 * cosd(2.04 * alpha_deg - 9.82)
+    a = np.deg2rad(alpha_deg)
+    np.testing.assert_allclose(aero.DLS1999.C_L(a), C_L, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(aero.DLS1999.C_D(a), C_D, rtol=0, atol=1e-12)
+    # Landmarks of the published curves (analytic from the fits): C_L peaks at 1.805 where
+    # 2.13 alpha - 7.2 = 90 (alpha = 45.6 deg); C_D(0) = 0.393; C_D(90 deg) = 3.461.
+    assert float(aero.DLS1999.C_L(np.deg2rad(97.2 / 2.13))) == pytest.approx(1.805, abs=1e-12)
+    assert float(aero.DLS1999.C_D(0.0)) == pytest.approx(0.393, abs=1e-3)
+    assert float(aero.DLS1999.C_D(np.pi / 2)) == pytest.approx(3.461, abs=1e-3)
 
 
 def test_rotational_force_adds_lift_when_angle_of_attack_increases():
