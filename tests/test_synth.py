@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from oidviz import segments
 from oidviz.cli import main as cli_main
 from oidviz.control import discretize, lqr
 from oidviz.filters import moving_average
@@ -408,7 +409,6 @@ def test_segments_module_agrees_on_true_states(dataset):
     """Cross-check with the independent oidviz.segments: on the TRUE states it finds a segment
     containing every built segment (its segments are maximal, ours are the manoeuvre-free core)
     and none in the trials built without one."""
-    segments = pytest.importorskip("oidviz.segments")
     crit = segments.SegmentCriteria(min_wingbeats=20, reference="segment")
     for tr in dataset:
         gt = tr.ground_truth
