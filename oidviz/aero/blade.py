@@ -7,7 +7,8 @@ of mass):
   stroke-plane angle ``beta``, measured like body pitch (positive nose-up), so
   ``x_sp = cos(beta) x_b + sin(beta) z_b`` and the stroke-plane normal
   ``z_sp = -sin(beta) x_b + cos(beta) z_b``. The *D. hydei* default ``beta = -47.5 deg``
-  (facts.md) makes the stroke plane horizontal at the free-flight body pitch of 47.5 deg.
+  (from the Dickinson lab's D. hydei analysis code, unpublished) makes the stroke plane
+  horizontal at the free-flight body pitch of 47.5 deg.
 * Wing angles, left wing, (3-1-2) sequence (phi, theta_w, alpha) of Sect 5.1.2 in the
   stroke-plane frame: span ``s = (sin phi cos theta, cos phi cos theta, sin theta)``, so
   phi > 0 sweeps the wing forward and theta > 0 lifts it dorsally out of the stroke plane;
@@ -37,7 +38,7 @@ Aerodynamics per strip (still air):
   linearisation) and leaves the force elsewhere exact. This regularisation is not free: across
   blend = 0.5-6 deg the derivatives move by up to ~10% (M_w), ~2% (M_u, M_q, M_Phi), < 0.5% for
   the force derivatives; weight support is unchanged to 4 digits.
-* Optional rotational force (Sane & Dickinson 2002; facts.md):
+* Optional rotational force (Sane & Dickinson 2002, J Exp Biol 205:1087; C_rot = 1.55):
   ``dF_rot = C_rot rho omega_s c^2 |U| dr``, with omega_s the spanwise angular velocity of the
   wing (wing rotation plus body pitch rate), applied perpendicular to the flow in the
   Kutta-Joukowski sense (positive when the wing pitches up, i.e. adds to lift when the angle of

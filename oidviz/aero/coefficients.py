@@ -7,8 +7,8 @@ dynamically scaled *Drosophila* wing revolving at constant angle of attack:
     C_D(alpha) = 1.92  - 1.55 cos(2.04 alpha - 9.82 deg)
 
 with alpha in degrees in the fit, measured over 0 <= alpha <= 90 deg. Functions here take
-alpha in rad. The paper cites "Dickinson et al. 1954"; that is this 1999 paper, page 1954
-(``shared/reference/facts.md``).
+alpha in rad. Faruque et al. (2018) cite "Dickinson et al. 1954"; that is this 1999 paper,
+whose first page is 1954.
 
 References
 ----------
@@ -55,8 +55,8 @@ class AeroCoefficients:
     d3: float = 9.82
     C_rot: float = 1.55
     source: str = (
-        "C_L, C_D: Dickinson, Lehmann & Sane 1999, Science 284:1954 (paper Eq 23, facts.md); "
-        "C_rot = 1.55: Sane & Dickinson 2002, J Exp Biol 205:1087 (facts.md)"
+        "C_L, C_D: Dickinson, Lehmann & Sane 1999, Science 284:1954 (Faruque et al. 2018 Eq 23); "
+        "C_rot = 1.55: Sane & Dickinson 2002, J Exp Biol 205:1087"
     )
 
     def C_L(self, alpha: np.ndarray) -> np.ndarray:

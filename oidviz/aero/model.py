@@ -37,8 +37,8 @@ follow the measured profile in phase; both wings move symmetrically.
 Trim at u0 (:func:`trim`), mode "full" (default): solved for Phi, beta (stroke-plane angle) and
 phi_off so that X = 0, Z = -m g, M = 0 with w = q = 0. Mode "forces": Phi and beta for X = 0,
 Z = -m g, with phi_off held at the measured value and the pitch moment left unbalanced.
-Held in both: body pitch (47.5 deg, facts.md), wingbeat frequency, the deviation and rotation
-profiles, morphology and mass.
+Held in both: body pitch (47.5 deg, from the Dickinson lab's analysis code, unpublished),
+wingbeat frequency, the deviation and rotation profiles, morphology and mass.
 
 Signs against Eq 26 (measured by ``benchmarks/qs_sign_study.py``): "full" gives 10 of the 13
 free Eq 3 signs, "forces" 11. None of the sign conventions explains the differences (hinge
@@ -131,22 +131,25 @@ class QSModel:
     coefficients : AeroCoefficients
         Lift/drag/rotational coefficients (Dickinson et al. 1999).
     rho : float
-        Air density, kg/m^3: 1.204 (dry air, 20 C, 101.325 kPa; within facts.md's 1.188-1.225).
+        Air density, kg/m^3: 1.204 (dry air, 20 C, 101.325 kPa, ideal gas; the ISA sea-level
+        value is 1.225).
     f_hz : float
-        Wingbeat frequency, Hz: 188.7 (D. hydei, facts.md).
+        Wingbeat frequency, Hz: 188.7 (D. hydei, from the Dickinson lab's analysis code,
+        unpublished; Faruque et al. 2018 Sect 5.1.2 rounds it to 200 Hz).
     body_pitch : float
-        Body pitch at trim (elevation of x_b above x_s), rad: 47.5 deg (facts.md). Held.
+        Body pitch at trim (elevation of x_b above x_s), rad: 47.5 deg (free-flight body
+        pitch from the Dickinson lab's analysis code, unpublished). Held.
     beta0 : float
         Reference stroke-plane angle relative to the body axis, rad, positive nose-up
-        (kinematics.py convention): -47.5 deg (facts.md), a horizontal stroke plane at the
-        reference body pitch.
+        (kinematics.py convention): -47.5 deg (from the Dickinson lab's analysis code,
+        unpublished), a horizontal stroke plane at the reference body pitch.
     wingbeat : dict or None
         Fourier coefficients of the reference wing motion in the form of
         :data:`oidviz.wingbeat.COEFFICIENTS` (e.g. a dataset's ensemble average fitted with
         :func:`oidviz.wingbeat.fit_wingbeat`); None uses the
         measured mean wingbeat.
     n_strips : int
-        Spanwise blade elements (20 is usual, facts.md).
+        Spanwise blade elements (20 is a common choice in blade-element models).
     n_phases : int
         Uniform phase samples per wingbeat for the stroke average.
     rotational : bool
@@ -197,13 +200,15 @@ class QSModel:
             "morphology": self.morphology.to_dict(),
             "coefficients": asdict(self.coefficients),
             "rho": self.rho,
-            "rho_source": "dry air at 20 C, 101.325 kPa (facts.md range 1.188-1.225)",
+            "rho_source": "dry air at 20 C, 101.325 kPa (ideal gas)",
             "f_hz": self.f_hz,
-            "f_hz_source": "D. hydei wingbeat frequency, facts.md",
+            "f_hz_source": "D. hydei wingbeat frequency, Dickinson lab analysis code (unpublished)",
             "body_pitch_deg": float(np.rad2deg(self.body_pitch)),
-            "body_pitch_source": "facts.md (held at trim)",
+            "body_pitch_source": "D. hydei free-flight body pitch, Dickinson lab analysis code "
+            "(unpublished); held at trim",
             "beta0_deg": float(np.rad2deg(self.beta0)),
-            "beta0_source": "facts.md stroke plane -47.5 deg from the body axis (nose-up +)",
+            "beta0_source": "stroke plane -47.5 deg from the body axis (nose-up +), Dickinson "
+            "lab analysis code (unpublished)",
             "beta_c_sign": "Eq 26 sense: beta_c > 0 tilts the stroke plane forward (nose-down), "
             "= -(beta - beta_trim) in the kinematics.py convention",
             "wingbeat": "oidviz.wingbeat.COEFFICIENTS (steady-wingbeat.csv, Dickinson lab)"

@@ -1,7 +1,8 @@
 """Wing and body morphology for the quasi-steady model, with *Drosophila hydei* defaults.
 
-Every default carries its source (``shared/reference/facts.md`` unless stated); "unverified"
-means facts.md could not confirm it and it should be treated as an adjustable parameter.
+Every default carries its source in ``MORPHOLOGY_SOURCES``. Most *D. hydei* numbers come from
+the Dickinson lab's body-model analysis code and have no published source; "unverified" means
+no independent source confirms them, so treat them as adjustable parameters.
 
 Body frame b (oidviz convention): origin at the centre of mass, x_b forward along the body long
 axis, y_b to the fly's left, z_b dorsal. SI units throughout.
@@ -30,22 +31,26 @@ __all__ = ["Morphology", "MORPHOLOGY_SOURCES", "WingStrips", "wing_strips"]
 
 MORPHOLOGY_SOURCES = {
     "mass": "2.05 mg: midpoint of the D. hydei body mass range 1.8 mg (starved) - 2.3 mg "
-    "(fresh), facts.md (Dickinson-lab analysis code)",
-    "wing_length": "2.99 mm, facts.md (Dickinson-lab analysis code)",
-    "aspect_ratio": "R / mean chord = 3.158, facts.md (mean chord 0.947 mm, area 2.83 mm^2)",
-    "r2_hat": "0.59, facts.md (unverified, derived from a template wing outline)",
+    "(fresh), from the Dickinson lab's body-model analysis code (unpublished)",
+    "wing_length": "2.99 mm, from the Dickinson lab's body-model analysis code (unpublished)",
+    "aspect_ratio": "R / mean chord = 3.158 (mean chord 0.947 mm, area 2.83 mm^2), from the "
+    "Dickinson lab's body-model analysis code (unpublished)",
+    "r2_hat": "0.59, derived from a template wing outline in the Dickinson lab's analysis code "
+    "(unpublished); unverified",
     "r1_hat": "None: from Ellington 1984 r2 = 0.929 r1^0.732 (r1 ~ 0.538 for r2 = 0.59)",
-    "body_length": "3.14 mm, facts.md",
+    "body_length": "3.14 mm, from the Dickinson lab's body-model analysis code (unpublished)",
     "hinge": "[0.2021, 0.1055, 0.1477] body lengths from the centre of mass (x fwd, y left, "
-    "z dorsal), facts.md lists [0.2021, +-0.1055, -0.1477] from the Dickinson-lab body-model "
-    "origin. That frame is x forward, y right, z down: the Dickinson-lab flycity code "
+    "z dorsal). The Dickinson lab's body-model analysis code (unpublished) gives "
+    "[0.2021, +-0.1055, -0.1477] from its body-model origin. That frame is x forward, y right, "
+    "z down: the Dickinson-lab flycity code "
     "(FlyRanch/flycity, Initial_cg_and_orientation.m) sets the body's initial orientation "
     "with R_strk' * diag(1, -1, -1). So its z = -0.1477 is dorsal, +0.1477 in our z-dorsal "
     "frame, as anatomy says (the wings articulate on the dorsal thorax). Eq 26 agrees: at fixed "
     "kinematics its M_u > 0 needs the hinge above the centre of mass "
     "(benchmarks/qs_sign_study.py [3]). ASSUMPTION: that origin is the centre of mass (the "
     "flycity body model also stores a separate cg_b, value not available here)",
-    "I_yy": "1.6e-12 kg m^2, pitch moment of inertia, facts.md (cylinder model, derived)",
+    "I_yy": "1.6e-12 kg m^2, pitch moment of inertia of a cylinder body model (derived, close "
+    "to m L^2 / 12), from the Dickinson lab's body-model analysis code (unpublished)",
 }
 
 
