@@ -25,6 +25,8 @@ from typing import Any
 
 import numpy as np
 
+from oidviz.series import mask_runs
+
 __all__ = [
     "SegmentCriteria",
     "SegmentCandidate",
@@ -259,11 +261,6 @@ def _series(name: str, x, n: int | None) -> np.ndarray:
         want = "(N,)" if n is None else f"({n},)"
         raise ValueError(f"{name}: expected shape {want}, got {a.shape}")
     return a
-
-
-def _runs(mask: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    d = np.diff(np.r_[0, mask.astype(np.int8), 0])
-    return np.flatnonzero(d == 1), np.flatnonzero(d == -1)
 
 
 def _smooth(
@@ -534,10 +531,10 @@ def straight_segments(
     cands: list[SegmentCandidate] = []
     if crit.reference == "trial":
         m = passes(0, n, u0, th0)
-        for a, b in zip(*_runs(m), strict=True):
+        for a, b in zip(*mask_runs(m), strict=True):
             cands.append(make(int(a), int(b), u0, th0, ""))
     else:
-        for lo, hi in zip(*_runs(before), strict=True):
+        for lo, hi in zip(*mask_runs(before), strict=True):
             _greedy_segments(int(lo), int(hi), u, theta, crit, make, cause_at, describe, cands)
         cands.sort(key=lambda c: c.start)
 

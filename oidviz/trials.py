@@ -40,6 +40,8 @@ from typing import Any
 
 import numpy as np
 
+from oidviz.series import mask_runs
+
 __all__ = [
     "TrialError",
     "Trial",
@@ -93,10 +95,19 @@ def _frozen(arr: np.ndarray) -> np.ndarray:
 
 
 def nan_runs(mask: np.ndarray) -> list[tuple[int, int]]:
-    """Runs of True in a boolean mask as ``[(start, stop), ...]`` (stop exclusive)."""
-    m = np.concatenate([[False], np.asarray(mask, bool), [False]])
-    d = np.diff(m.astype(np.int8))
-    return list(zip(np.flatnonzero(d == 1).tolist(), np.flatnonzero(d == -1).tolist(), strict=True))
+    """Runs of True in a boolean mask as ``[(start, stop), ...]`` (stop exclusive).
+
+    Parameters
+    ----------
+    mask : array_like of bool, shape (N,)
+
+    Returns
+    -------
+    list of (int, int)
+        :func:`oidviz.series.mask_runs` as a list of pairs.
+    """
+    starts, stops = mask_runs(mask)
+    return list(zip(starts.tolist(), stops.tolist(), strict=True))
 
 
 def _check_time(t: np.ndarray) -> None:
