@@ -2,8 +2,10 @@
 
 What is simulated
 -----------------
-Each trial mimics one of the paper's 92 tracked sequences (Sect 4.2; facts.md): 7500 frames/s,
-5588 frames (0.745 s) with the stimulus trigger at frame 2795.
+Each trial mimics one of the paper's 92 tracked sequences (Faruque et al. 2018 Sect 4.2):
+7500 frames/s, 5588 frames (0.745 s) with the stimulus trigger at frame 2795 (the length and
+trigger frame of the Dickinson lab's free-flight recordings of Muijres et al. 2014; not stated
+in a paper).
 
 1. **Trim.** Forward speed ``u0 ~ U(150, 570) mm/s`` (the paper's 152–571 mm/s), reference body
    pitch ``theta_ref ~ N(47.5°, 1.5°)``, wingbeat frequency ``f ~ N(188.7, 5) Hz``, reference
@@ -20,24 +22,25 @@ Each trial mimics one of the paper's 92 tracked sequences (Sect 4.2; facts.md): 
      and ``R_TRUE = diag(26, 257, 269)`` (SI units: m/s, m/s, rad/s, rad; rad). Closed-loop
      poles −2619, −293, −59 ± 13j s⁻¹ against Eq 27's −1172, −51, −24 and −0.015; inputs
      a few degrees RMS (1–4° from the feedback alone in simulation; 3–8° before escapes
-     with the voluntary pitch manoeuvres). The largest weight is on w (then u). This design
-     replaced a first one
-     (``Q = diag(Eq 31's Q̂ diagonal)``, ``R = 1e5·diag(Eq 31's R̂ diagonal)``, largest weight
-     on q as the paper finds) because that controller's feedback was so weak (|K| ~ 0.02 rad
-     per unit state; feedback ≈ motor noise in the inputs) that no method could recover it:
-     regressing the TRUE inputs on the TRUE states over 0.3 s gave K errors of 100–400%
-     (lead's measurement, 2026-12-13). It was chosen by a random search over diagonal (Q, R)
-     for (a) straight flight being possible (over 0.4 s, |Δu| < 0.02 m/s and |Δθ| < 8° under
-     the default disturbances) and (b) the smallest median error of that regression on true,
-     matched-filtered states over 0.3 s (15%). The paper's own Q̂ (Eq 31) is not a valid LQR
-     weight (facts.md), so it could not serve as ground truth anyway.
+     with the voluntary pitch manoeuvres). The largest weight is on w (then u). The
+     paper-like alternative (``Q = diag(Eq 31's Q̂ diagonal)``, ``R = 1e5·diag(Eq 31's R̂
+     diagonal)``, largest weight on q as the paper finds) is not used because that
+     controller's feedback is so weak (|K| ~ 0.02 rad per unit state; feedback ≈ motor noise
+     in the inputs) that no method can recover it: regressing the TRUE inputs on the TRUE
+     states over 0.3 s gives K errors of 100–400%. This one was chosen by a random search over
+     diagonal (Q, R) for (a) straight flight being possible (over 0.4 s, |Δu| < 0.02 m/s and
+     |Δθ| < 8° under the default disturbances) and (b) the smallest median error of that
+     regression on true, matched-filtered states over 0.3 s (15%). The paper's own Q̂, R̂
+     (Eq 31) are not a valid LQR weight pair (both are indefinite), so they could not serve
+     as ground truth anyway.
    * ``n``: band-limited motor noise on each input, RMS ``U(0.5, 1)°``, band ``[U(5, 15),
      U(40, 90)] Hz`` -- below half the wingbeat frequency, as flies change their kinematics
      stroke by stroke (so ``u`` is never exactly ``-K x``);
    * ``g``: gusts and internal disturbances, band-limited (``U(2, 10) Hz``) accelerations on
      ``u'`` (RMS ``U(0.1, 0.3) m/s²``), ``w'`` (RMS ``U(1, 2) m/s²``) and ``q'`` (RMS
-     ``U(700, 1300) rad/s²``; pitch corrections of 40° in 29 ms (facts.md) need ~1700
-     rad/s²). They dominate the excitation, so most of each input is feedback;
+     ``U(700, 1300) rad/s²``; the pitch corrections of up to 40° in 29 ms of D. melanogaster,
+     Whitehead et al. 2015 (J Exp Biol 218:3508), need ~1700 rad/s²). They dominate the
+     excitation, so most of each input is feedback;
    * ``u_ff = K_true x_ref``: voluntary pitch manoeuvres as moves of the same controller's
      set-point, ``u = -K_true (x - x_ref) + n``, with ``x_ref = [0, 0, θ_r', θ_r]`` and θ_r a
      raised-cosine pitch excursion (scaled so the achieved pitch excursion is 15–30°, 20–50 ms)
@@ -101,7 +104,8 @@ Each trial mimics one of the paper's 92 tracked sequences (Sect 4.2; facts.md): 
 
 Tracking-noise model (applied to the stored poses, not to the truth)
 --------------------------------------------------------------------
-RMS magnitudes of Fontaine et al. 2009 (facts.md), all multiplied by ONE factor
+RMS magnitudes of Fontaine et al. 2009 (J Exp Biol 212:1307, the tracker's errors against a
+human digitizer), all multiplied by ONE factor
 ``tracking_noise_scale`` (default 1):
 
 * position: 4.4% of the 3.14 mm body length = 0.138 mm RMS of the 3-D error
@@ -112,8 +116,8 @@ RMS magnitudes of Fontaine et al. 2009 (facts.md), all multiplied by ONE factor
 
 Each error is 98% (of variance) correlated -- a stationary first-order low-pass process --
 and 2% white frame-to-frame jitter, because these figures are errors against ground truth, not
-jitter. The split and the body time constant come from the real tracker output in
-``shared/data/fontaine-tracks`` (same tracker as Fontaine et al. 2009): there the tracker's
+jitter. The split and the body time constant come from real output of the Fontaine et al.
+2009 tracker on Dickinson-lab flight recordings (not shipped with this repository): there its
 body angles change by only 0.2-0.8° RMS from frame to frame and deviate by 0.2-0.7° RMS from a
 5 ms quadratic smooth, so the 3-6° errors must vary slowly. Body position and orientation
 errors use a 25 ms correlation time (about 5 wingbeats; an AR(1) process with τ = 25 ms gives
@@ -173,12 +177,13 @@ __all__ = [
 
 Q_TRUE = np.diag([1.8e4, 3.0e4, 0.13, 1.35])
 R_TRUE = np.diag([26.0, 257.0, 269.0])
-BODY_LENGTH_M = 3.14e-3  # facts.md, D. hydei
-WINGBEAT_HZ = 188.7  # facts.md
-BODY_PITCH_DEG = 47.5  # facts.md
+BODY_LENGTH_M = 3.14e-3  # D. hydei, Dickinson lab's body-model analysis code (unpublished)
+WINGBEAT_HZ = 188.7  # D. hydei, Dickinson lab's analysis code (unpublished)
+BODY_PITCH_DEG = 47.5  # D. hydei free flight, Dickinson lab's analysis code (unpublished)
 DEG = math.pi / 180.0
 
-# Fontaine et al. 2009 tracking RMS errors (facts.md)
+# Fontaine et al. 2009 (J Exp Biol 212:1307) tracking errors against a human digitizer:
+# position 4.4% of body length, body roll/pitch/yaw, wing stroke/deviation/rotation
 TRACK_POS_RMS_M = 0.044 * BODY_LENGTH_M
 TRACK_BODY_RPY_DEG = (6.5, 3.2, 3.4)
 TRACK_WING_DEG = (3.3, 2.1, 8.8)  # stroke, deviation, rotation
@@ -207,7 +212,8 @@ class SynthConfig:
     Attributes
     ----------
     n_frames, frame_rate, trigger_frame
-        Trial length, Hz, and the stimulus frame (facts.md: 5588, 7500, 2795).
+        Trial length, Hz, and the stimulus frame (5588, 7500, 2795: the Dickinson lab's
+        free-flight recordings, Faruque et al. 2018 Sect 4.2).
     u0_range
         Forward-speed range, m/s (paper: 0.152–0.571).
     straight_fraction
@@ -226,7 +232,7 @@ class SynthConfig:
         Length range of the straight window of a straight trial, in wingbeats (inclusive;
         capped by the time before the escape, about 0.36 s).
     instroke_forces
-        Also drive the body with the within-wingbeat quasi-steady loads (issue 5 hook; see
+        Also drive the body with the within-wingbeat quasi-steady loads (see
         :func:`_add_instroke`), so q carries the wingbeat-frequency oscillation of Fig 13.
     """
 
