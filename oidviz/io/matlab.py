@@ -10,9 +10,9 @@
 Quaternions are converted to oidviz's scalar-first order. A file holding the transposed
 array (N × 15, N ≠ 15) is accepted. Optional scalar variables ``fps`` / ``frame_rate``
 (Hz) and a vector ``frames`` (camera frame numbers, one per column) are used when present;
-otherwise the ``frame_rate`` argument (default 7500 Hz, the lab's free-flight rate, facts.md)
-and consecutive frames are assumed. The wing quaternions are taken as stored (body-relative
-in the tracker's own model frame); that is recorded in the trial's provenance.
+otherwise the ``frame_rate`` argument (default 7500 Hz, the lab's free-flight rate; Faruque et
+al. 2018 Sect 4.2) and consecutive frames are assumed. The wing quaternions are taken as stored
+(body-relative in the tracker's own model frame); that is recorded in the trial's provenance.
 
 Only ``SOLN``, ``fps``, ``frame_rate`` and ``frames`` are read, after their declared sizes
 (``scipy.io.whosmat``, which reads the variables' headers only) are checked against
@@ -40,7 +40,7 @@ from oidviz.trials import Trial, TrialError
 
 __all__ = ["import_mat", "SOLN_ROWS", "LAB_FRAME_RATE_HZ"]
 
-LAB_FRAME_RATE_HZ = 7500.0  # facts.md: the lab's raw free-flight data, 7500 fps
+LAB_FRAME_RATE_HZ = 7500.0  # the lab's free-flight video rate (Faruque et al. 2018 Sect 4.2)
 SOLN_ROWS = {
     "position": slice(0, 3),
     "q_body": slice(3, 7),
