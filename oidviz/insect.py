@@ -63,6 +63,7 @@ from oidviz.ml_lqr import (
 from oidviz.noise_budget import TrackingNoise, noise_sd, reliability
 from oidviz.plants import LinearPlant, drosophila_hydei, load_plant
 from oidviz.segments import Segmentation, SegmentCriteria, straight_segments_from_body
+from oidviz.series import mask_runs
 
 __all__ = [
     "AnalysisSettings",
@@ -550,8 +551,7 @@ def _analyze(prep, settings, timings, base, inverse: bool = True, warm_start=Non
     if not np.all(ok):
         bad = np.flatnonzero(~ok)
         # Dropouts (or filter edges) inside the segment: analyse the longest clean run.
-        runs = np.split(np.arange(i1 - i0), np.flatnonzero(np.diff(ok.astype(int)) != 0) + 1)
-        clean = [r for r in runs if ok[r[0]]]
+        clean = [np.arange(a, b) for a, b in zip(*mask_runs(ok), strict=True)]
         longest = max(clean, key=len) if clean else np.array([], int)
         if longest.size * fwb / fs < 2:
             return TrialResult(
