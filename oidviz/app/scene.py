@@ -3,8 +3,9 @@
 Scene units are millimetres. The fly sits at the scene origin (a body-following view); its
 orientation is the trial's ``q_body`` (body -> lab; viser frames take ``wxyz``, scalar-first
 like oidviz). Under the body frame, each wing hangs from a hinge frame at the D. hydei hinge
-position (facts.md ``[0.2021, ±0.1055, −0.1477]`` body lengths in the lab's z-down body
-model, i.e. ``+0.1477`` dorsal here, as :mod:`oidviz.aero.morphology`) with the wing -> body
+position (``[0.2021, ±0.1055, −0.1477]`` body lengths in the z-down body model of the
+Dickinson lab's analysis code, unpublished, i.e. ``+0.1477`` dorsal here, as
+:mod:`oidviz.aero.morphology`) with the wing -> body
 quaternion ``q_left`` / ``q_right``; the wing is a thin box whose span lies along ``+y_w``
 (left) / ``-y_w`` (right) and chord along ``x_w`` (the :mod:`oidviz.kinematics` convention,
 applied through :func:`~oidviz.kinematics.wing_tip_body`). The stroke plane is drawn as a
@@ -26,11 +27,11 @@ from oidviz.kinematics import wing_tip_body
 
 __all__ = ["FlyScene", "BODY_LENGTH_MM", "WING_LENGTH_MM", "HINGE_BL"]
 
-BODY_LENGTH_MM = 3.14  # facts.md, D. hydei morphology
+BODY_LENGTH_MM = 3.14  # D. hydei morphology, as oidviz.aero.morphology (Dickinson lab, unpublished)
 WING_LENGTH_MM = 2.99
 CHORD_MM = 0.947
-# body lengths, left wing (+y), z dorsal: facts.md lists −0.1477 in the lab's z-down body
-# model, i.e. above the centre of mass (oidviz.aero.morphology documents the evidence)
+# body lengths, left wing (+y), z dorsal: the lab's z-down body model gives −0.1477, i.e.
+# above the centre of mass (oidviz.aero.morphology documents the source and the evidence)
 HINGE_BL = np.array([0.2021, 0.1055, 0.1477])
 PATH_SCALE = 20.0  # scene mm per lab metre for the flight-path inset
 PATH_OFFSET = np.array([0.0, 0.0, -6.0])

@@ -2,7 +2,8 @@
 
 Starts ``oidviz serve`` on free loopback ports in a subprocess (a throw-away sessions folder and
 a copy of the dataset, so no project file is written beside the real one), opens it in
-headless Debian chromium through Python playwright (the facts.md recipe), picks a trial, and
+headless Debian chromium through Python playwright (``executable_path=/usr/bin/chromium`` with
+:data:`CHROMIUM_ARGS`, software WebGL; never ``playwright install``), picks a trial, and
 saves ``<out>/app.png`` (viser GUI + 3D fly) and ``<out>/rerun.png`` (the bundled rerun web
 viewer showing that trial). Needs ``/usr/bin/chromium`` and ``playwright`` (test extra).
 

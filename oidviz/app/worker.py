@@ -1,6 +1,7 @@
 """One compute thread, latest request wins; one request book per browser tab.
 
-viser runs GUI callbacks on a thread pool, and one slider drag fires many of them (facts.md).
+viser (1.1.1) runs GUI callbacks on a thread pool, so several can run at once, and one slider
+drag fires many of them; setting ``handle.value`` from Python fires ``on_update`` too.
 Callbacks therefore never compute: they call :meth:`LatestWorker.submit` with a *channel* (for
 example ``"client-3/trial"``) and a job. The worker keeps only the newest pending job of each
 channel, runs the jobs one at a time in submission order, and hands each job's exception to

@@ -2,7 +2,8 @@
 
 Starts the viser server, a rerun gRPC server and the rerun web viewer bundled in the
 ``rerun-sdk`` wheel (works offline), all on ``--host`` (default 127.0.0.1: several viser and
-rerun entry points bind 0.0.0.0 unless told otherwise, facts.md). Prints the URLs.
+rerun entry points bind 0.0.0.0 unless told otherwise, e.g. viser 1.1.1's ``ViserServer`` and
+rerun-sdk 0.46's ``GrpcServerSink``). Prints the URLs.
 
 Ports: a default port (8080, 9876, 9090) that is taken is replaced by the next free one, and
 the one used is printed, so a second app (or any other server) never stops this one from
