@@ -1,11 +1,12 @@
-"""Benchmark: wing kinematics of the paper's whole tracked data volume (issue 4, item 2).
+"""Benchmark: wing kinematics of the paper's whole tracked data volume.
 
-Target: 459,303 frames (the paper's tracked total, facts.md) with both wings through
-:func:`oidviz.kinematics.wing_kinematics` in < 1 s and < 1 GiB peak memory, median of 5.
+Target: 459,303 frames (the paper's tracked total, Faruque et al. 2018 Sect 5.5) with both
+wings through :func:`oidviz.kinematics.wing_kinematics` in < 1 s and < 1 GiB peak memory,
+median of 5.
 
 Data: synthetic, 7500 fps, the reference wingbeat shape (:mod:`oidviz.wingbeat`) at 188.7 Hz
 with slowly modulated amplitude, bias and stroke plane, plus white tracking noise of the RMS
-given by facts.md (stroke 3.3, deviation 2.1, rotation 8.8 deg; Fontaine et al. 2009).
+of Fontaine et al. 2009, J Exp Biol 212:1307 (stroke 3.3, deviation 2.1, rotation 8.8 deg).
 
 Measured in the same run, for comparison:
 

@@ -15,7 +15,8 @@ Candidates (see the report for the conclusion):
 
 (a) hinge height z_h = +0.1477, 0, -0.1477 body lengths (our z_b is dorsal);
 (b) beta_c sign (ours: beta_c = -(beta - beta_trim), forward tilt positive), and the reference
-    stroke plane (-47.5 deg facts.md, -55 deg as the Dickinson-lab flycity code's ``beta_strk``);
+    stroke plane (-47.5 deg as oidviz.aero's default, from the Dickinson lab's analysis code,
+    unpublished; -55 deg as the Dickinson-lab flycity code's ``beta_strk``);
 (c) phi_off sign, Phi as amplitude or peak-to-peak, and the data's stroke/deviation sign
     (fore-aft mirror of the measured wingbeat: phi -> -phi, alpha -> pi - alpha; deviation
     mirror: theta -> -theta);
