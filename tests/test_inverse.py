@@ -201,13 +201,59 @@ def test_property_refinement_riccati_matches_scipy(problem):
     assert np.linalg.norm(K_fast - K) <= 1e-7 * max(np.linalg.norm(K), 1.0)
 
 
-def test_cold_approximate_unchanged_by_faster_residual(eq27_cold):
-    # Regression value printed by the implementation before the residual was rewritten
-    # (np.block Hamiltonian, np.tril_indices on every call), this session: the LM iterates
-    # are deterministic, so a residual computing the same numbers gives the same answer.
-    _, _, cold = eq27_cold
-    assert cold.gain_error == pytest.approx(0.43555665655994513, rel=1e-3)
-    assert cold.solver_stats["refine_start"] == "identity (scaled)"
+def _reference_riccati_gain(A, B, Q, R):
+    """The refinement's Riccati gain written the straightforward way: the Hamiltonian
+    [[A, −BR⁻¹Bᵀ], [−Q, −Aᵀ]] built with np.block, P from its stable invariant subspace
+    (P = U₂U₁⁻¹, symmetrised), K = R⁻¹BᵀP (eigenvector method: Potter 1966, SIAM J Appl
+    Math 14:496)."""
+    n = A.shape[0]
+    H = np.block([[A, -B @ np.linalg.solve(R, B.T)], [-Q, -A.T]])
+    w, V = np.linalg.eig(H)
+    stable = w.real < 0
+    if stable.sum() != n:
+        raise np.linalg.LinAlgError("Hamiltonian has eigenvalues on the imaginary axis")
+    U = V[:, stable]
+    P = np.linalg.solve(U[:n].T, U[n:].T).T.real
+    return np.linalg.solve(R, B.T @ (0.5 * (P + P.T)))
+
+
+def _reference_from_chol(v, n):
+    """Q = LLᵀ from the row-major lower-triangle entries of L (np.tril_indices every call)."""
+    L = np.zeros((n, n))
+    L[np.tril_indices(n)] = v
+    return L @ L.T
+
+
+@pytest.mark.slow
+def test_cold_approximate_unchanged_by_faster_residual(eq27_cold, monkeypatch):
+    # The refinement's residual was rewritten for speed (Hamiltonian filled in place, cached
+    # triangle indices). Property: the Levenberg–Marquardt iterates are deterministic, so a
+    # residual that computes the same numbers gives the same answer — the cold solve with
+    # the straightforward residual above must return the same weights, gain and start.
+    # (Measured: identical to the last bit. scipy's QZ-based ARE solver is several times slower
+    # and, on this stiff plant, steers LM to a different end point, so it is not the reference.)
+    import oidviz.inverse as inv
+
+    plant, K, cold = eq27_cold
+    monkeypatch.setattr(inv, "_lqr_fast", _reference_riccati_gain)
+    monkeypatch.setattr(inv, "_from_chol", _reference_from_chol)
+    ref = inverse_lqr(plant.A, plant.B, K)
+    assert cold.status == ref.status == "approximate", cold.reason
+    assert cold.solver_stats["refine_start"] == ref.solver_stats["refine_start"]
+    assert cold.solver_stats["refine_nfev"] == ref.solver_stats["refine_nfev"]
+    assert cold.solver_stats["refine_objective"] == pytest.approx(
+        ref.solver_stats["refine_objective"], rel=1e-9
+    )
+    np.testing.assert_allclose(cold.Q, ref.Q, rtol=1e-9, atol=1e-12 * np.abs(ref.Q).max())
+    np.testing.assert_allclose(cold.R, ref.R, rtol=1e-9, atol=1e-12 * np.abs(ref.R).max())
+    np.testing.assert_allclose(cold.K_opt, ref.K_opt, rtol=1e-9, atol=1e-12 * np.abs(K).max())
+    # Round trip of the answer itself: K_opt is the LQR gain of the returned weights (scipy's
+    # ARE solve) and gain_error is its relative distance from K̂.
+    K_opt, _ = lqr(plant.A, plant.B, cold.Q, cold.R)
+    np.testing.assert_allclose(K_opt, cold.K_opt, rtol=1e-6, atol=1e-9 * np.abs(K).max())
+    assert cold.gain_error == pytest.approx(
+        np.linalg.norm(cold.K_opt - K) / np.linalg.norm(K), rel=1e-12
+    )
     assert "warm_start" not in cold.solver_stats
 
 
