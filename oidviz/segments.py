@@ -63,8 +63,10 @@ class SegmentCriteria:
     min_wingbeats : float
         Shortest accepted segment, in wingbeats (at the trial's wingbeat frequency). The paper
         gives none; the default 20 wingbeats (~0.1 s for *D. hydei*) is about the shortest
-        segment the identification prototype handled (facts.md) and the length below which
-        the synthetic generator does not guarantee an absence of straight windows.
+        segment on which a direct regression of the inputs on the states still recovered the
+        gain of a simulated loop (Faruque et al. 2018, Eq 26) to ~25 % (~9 % on 0.3 s), and
+        the length below which the synthetic generator does not guarantee an absence of
+        straight windows.
     reference : {"trial", "segment"}
         Where ``u0`` and the mean pitch come from: the trial's defined frames before the cut-off
         (paper) or each segment itself.

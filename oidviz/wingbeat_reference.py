@@ -6,11 +6,12 @@ never as the measured file itself.
 
 Source
 ------
-``../shared/data/steady-wingbeat.csv`` (see ``shared/data/README.md``): the ensemble-mean wingbeat
-of free-flying *Drosophila* from the Dickinson-lab flight analysis code base that produced the
-*D. hydei* data of Muijres et al. 2014 (``Matlab_program_Matt/variables/constants.mat``, arrays
-``stroke_steady``, ``dev_steady``, ``pitch_steady``; the CSV's ``*_deg`` mean columns), 200 phases
-uniformly in [0, 1).
+The ensemble-mean wingbeat of free-flying *Drosophila* in the Dickinson-lab flight-analysis
+code that produced the *D. hydei* data of Muijres et al. 2014 (Science 344:172;
+``Matlab_program_Matt/variables/constants.mat``, arrays ``stroke_steady``, ``dev_steady``,
+``pitch_steady``), exported as ``steady-wingbeat.csv`` with a ``phase`` column and the means
+``stroke_deg``, ``deviation_deg``, ``rotation_deg``, 200 phases uniformly in [0, 1). The file
+is not part of the package; the coefficients below are.
 
 Fit
 ---
@@ -22,12 +23,14 @@ harmonics, i.e. 17 coefficients per angle, 51 in all::
 RMS residual against the CSV mean (max abs in brackets), degrees:
 stroke phi 0.048 (0.19), deviation theta 0.079 (0.31), rotation alpha 0.254 (0.74).
 All are below the CSV's mean 95% confidence half-width (0.68, 0.59, 1.19 deg).
-Re-derive with ``python -m oidviz.wingbeat_reference [path/to/steady-wingbeat.csv]``.
+Re-derive with ``python -m oidviz.wingbeat_reference path/to/steady-wingbeat.csv``.
 
 Conventions
 -----------
-* Angles in rad, lab convention of ``shared/reference/facts.md``: wing rotation
-  ``R_alpha . R_theta . R_phi . R_beta``, the (3-1-2) sequence (phi, theta_w, alpha) of Sect 5.1.2.
+* Angles in rad, in the convention of :mod:`oidviz.kinematics.conventions`: wing rotation
+  ``R_alpha . R_theta . R_phi . R_beta`` (the order of the Dickinson-lab analysis code of
+  Muijres et al. 2014), the (3-1-2) sequence (phi, theta_w, alpha) of Faruque et al. 2018
+  (Biol Cybern 112:165), Sect 5.1.2.
   The axis definitions and the left/right mirroring belong to :mod:`oidviz.kinematics`.
 * ``phi`` stroke (positive forward), ``theta`` deviation, ``alpha`` wing rotation about the span
   (~pi/2 = wing vertical; alpha > pi/2 during the backward half-stroke, alpha < pi/2 during the
@@ -577,10 +580,15 @@ def _refit_report(path: str | Path, n_harmonics: int = N_HARMONICS) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Re-derive and print the coefficients: ``python -m oidviz.wingbeat_reference [CSV] [N]``."""
+    """Re-derive and print the coefficients: ``python -m oidviz.wingbeat_reference CSV [N]``."""
     argv = sys.argv[1:] if argv is None else argv
-    default = Path(__file__).resolve().parents[2] / "shared" / "data" / "steady-wingbeat.csv"
-    path = Path(argv[0]) if argv else default
+    if not argv:
+        print(
+            "usage: python -m oidviz.wingbeat_reference STEADY_WINGBEAT_CSV [N_HARMONICS]",
+            file=sys.stderr,
+        )
+        return 2
+    path = Path(argv[0])
     n = int(argv[1]) if len(argv) > 1 else N_HARMONICS
     print(_refit_report(path, n))
     return 0
