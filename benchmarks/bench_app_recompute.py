@@ -7,7 +7,7 @@ Run:  python benchmarks/bench_app_recompute.py [--dataset /tmp/dh92.h5] [--repea
 
 1. Worker path of one crop change, exactly what ``ClientUI._job_analyze`` runs, browser
    rendering excluded: prepared trial cached -> ``compute.make_settings`` ->
-   ``server.run_analysis`` (``compute.analyze`` -> oidviz.insect, ``compute.result_summary``,
+   ``pipeline.run_analysis`` (``compute.analyze`` -> oidviz.insect, ``compute.result_summary``,
    ``rr_log.log_trial_result`` into a live session: ``.rrd`` file sink + loopback gRPC
    server) -> flush. Crops are 0.5 s (3750 frames at 7500 Hz).
    a. Random crops of the trial with the most straight segments, with the tab's
@@ -91,8 +91,9 @@ def drag_offsets(rng, a0: float, lo: float, hi: float, n: int, sigma: float = 0.
 
 def bench_recompute(dataset: Path, repeats: int, seed: int = 0) -> dict:
     from oidviz.app import compute
-    from oidviz.app.rr_log import RerunSession, log_trial_kinematics
-    from oidviz.app.server import run_analysis
+    from oidviz.app.pipeline import run_analysis
+    from oidviz.app.rr_log import log_trial_kinematics
+    from oidviz.app.rr_session import RerunSession
     from oidviz.io import load_trial
 
     store = compute.TrialStore(dataset)

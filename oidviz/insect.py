@@ -821,8 +821,9 @@ def _noise_budget(prep, spec, xs, us) -> tuple[dict, str]:
         note = (
             "noise budget: assumed tracking noise (Fontaine et al. 2009) ≈ "
             + ", ".join(low)
-            + " of the variance over the segment, so K̂ is biased toward zero (errors in "
-            "variables)"
+            + " of the variance over the segment, so a regression K̂ (routes direct, "
+            "closed_loop) is biased toward zero (errors in variables); the ml_lqr route "
+            "models this noise"
         )
     return budget, note
 

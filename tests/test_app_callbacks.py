@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 
 pytest.importorskip("viser")
 
-from oidviz.app.server import MAX_UPLOAD_NAME, clamp_crop, safe_upload_name  # noqa: E402
+from oidviz.app.status import MAX_UPLOAD_NAME, clamp_crop, safe_upload_name  # noqa: E402
 
 T = np.linspace(0.0, 2.0, 101)  # a trial's times, s
 
@@ -120,7 +120,7 @@ def test_plant_file_errors_do_not_echo_values(tmp_path):
      ("0.1", False), (True, False), (None, False)],
 )  # fmt: skip
 def test_microquad_numbers_checked_on_the_server(v, ok):
-    from oidviz.app.server import checked_number
+    from oidviz.app.status import checked_number
 
     if ok:
         assert checked_number(v, "noise", 0.0, 0.5) == float(v)

@@ -26,7 +26,7 @@ def _app(dataset, tmp_path):
 
 def test_bad_project_entry_reported_rest_loads(dataset, tmp_path, capsys):
     from oidviz.app.project import project_path_for
-    from oidviz.app.server import trial_label
+    from oidviz.app.status import trial_label
     from oidviz.io import read_summary
 
     ds = tmp_path / dataset.name

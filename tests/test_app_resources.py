@@ -14,7 +14,7 @@ import pytest
 
 pytest.importorskip("rerun")
 
-from oidviz.app import rr_log  # noqa: E402
+from oidviz.app import blueprint, rr_session  # noqa: E402
 
 pytestmark = pytest.mark.skipif(
     not sys.platform.startswith("linux"), reason="reads /proc/self/status"
@@ -29,7 +29,7 @@ def _status() -> tuple[int, float]:
 
 
 def test_blueprint_sends_keep_thread_count_constant(tmp_path):
-    session = rr_log.RerunSession(tmp_path, grpc_port=0, web_port=None)
+    session = rr_session.RerunSession(tmp_path, grpc_port=0, web_port=None)
     try:
         for tid in ("A", "B", "A"):  # warm-up: the first sends allocate rerun's pools
             session.focus(tid)
@@ -50,11 +50,11 @@ def test_send_blueprint_releases_its_stream(tmp_path):
 
     rec = rr.RecordingStream("oidviz-test")
     rec.set_sinks(rr.FileSink(str(tmp_path / "bp.rrd")))
-    bp = rr_log.session_blueprint("T")
-    rr_log.send_blueprint(rec, bp)
+    bp = blueprint.session_blueprint("T")
+    rr_session.send_blueprint(rec, bp)
     threads0, _ = _status()
     for _ in range(40):
-        rr_log.send_blueprint(rec, bp)
+        rr_session.send_blueprint(rec, bp)
     threads1, _ = _status()
     assert threads1 - threads0 <= 2, (threads0, threads1)
     rec.flush()

@@ -14,11 +14,9 @@ from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
 from oidviz.app import compute  # noqa: E402
+from oidviz.app.blueprint import INPUT_LABELS, STATE_LABELS  # noqa: E402
+from oidviz.app.compute import criteria_signals  # noqa: E402
 from oidviz.app.rr_log import (  # noqa: E402
-    INPUT_LABELS,
-    STATE_LABELS,
-    RerunSession,
-    criteria_signals,
     log_microquad,
     log_population,
     log_trial_failure,
@@ -27,6 +25,7 @@ from oidviz.app.rr_log import (  # noqa: E402
     values_markdown,
     weight_bars,
 )
+from oidviz.app.rr_session import RerunSession  # noqa: E402
 
 from .app_rrd import (  # noqa: E402
     active_tab,
@@ -348,7 +347,7 @@ def test_fast_preview_matches_full_analysis(dataset, tmp_path):
     Direct route: the inverse completes the preview's version. Default route (ml_lqr): the
     preview shows the direct K̂ while the fit runs; the fit's K̂ differs, so the result is
     logged whole as the next version, which retires the preview's."""
-    from oidviz.app.server import run_analysis
+    from oidviz.app.pipeline import run_analysis
 
     store = compute.TrialStore(dataset)
     data = store.get(store.ids[0])

@@ -382,7 +382,7 @@ def shipped_003():
 
 
 def _rows(s, settings, data, result):
-    from oidviz.app.server import status_rows
+    from oidviz.app.status import status_rows
 
     return dict(status_rows(s, 3, 0.01, 0.002, settings, data, result))
 
@@ -460,7 +460,7 @@ def test_status_while_the_inverse_runs_and_when_a_stage_gives_nothing(shipped_00
 
 
 def test_gui_numbers_named_in_the_gui_words():
-    from oidviz.app.server import gui_numbers
+    from oidviz.app.status import gui_numbers
 
     ok = gui_numbers(speed_tol_frac=0.1, order=4.0, min_wingbeats=0)
     assert ok == {"speed_tol_frac": 0.1, "order": 4, "min_wingbeats": 0.0}
@@ -478,7 +478,7 @@ def test_gui_numbers_named_in_the_gui_words():
 
 
 def test_trial_label_and_crop_marks():
-    from oidviz.app.server import crop_marks, trial_label
+    from oidviz.app.status import crop_marks, trial_label
 
     info = {"trial_id": "dhydei-s2018-003", "mean_speed_m_s": 0.55}
     assert trial_label(info, {}) == "dhydei-s2018-003 · … seg · not run"  # scan not there yet
@@ -503,7 +503,8 @@ def test_scan_counts_accepted_segments_before_any_trial_is_visited(dataset, tmp_
     the background (the picker shows them before a visit): the same count a fresh
     preparation of the trial gives, measured, not the generator's ground truth."""
     from oidviz import insect
-    from oidviz.app.server import App, trial_label
+    from oidviz.app.server import App
+    from oidviz.app.status import trial_label
     from oidviz.io import load_trial
 
     from .app_rrd import free_port

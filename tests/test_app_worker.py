@@ -182,7 +182,7 @@ def test_warm_started_result_is_replaced_by_the_cold_solve(monkeypatch, tmp_path
     re-solves the same settings cold, which is exactly what a fresh analysis gives (what
     `oidviz analyze` and the saved project reproduce). Real data: the shipped trial 003,
     whose 0.5 s crops near 0.24 s take the approximate inverse."""
-    from oidviz.app import server
+    from oidviz.app import client
     from oidviz.app.project import Project
     from oidviz.io import default_dataset_path
 
@@ -198,8 +198,8 @@ def test_warm_started_result_is_replaced_by_the_cold_solve(monkeypatch, tmp_path
     r2 = compute.analyze(data, s2, warm_cache=cache)
     assert compute.warm_started(r2)
     logged = []
-    monkeypatch.setattr(server, "log_trial_result", lambda *a, **k: logged.append(k["stage"]))
-    ui = server.ClientUI.__new__(server.ClientUI)
+    monkeypatch.setattr(client, "log_trial_result", lambda *a, **k: logged.append(k["stage"]))
+    ui = client.ClientUI.__new__(client.ClientUI)
     ui.data, ui.settings, ui.result, ui.version = data, s2, r2, 1
     ui.warm_cache = cache
     ui.sched = TabScheduler(lambda *a: None)

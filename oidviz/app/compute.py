@@ -328,7 +328,7 @@ def gui_values(settings) -> dict:
 class WarmStartCache:
     """The last approximate inverse-LQR solution per (trial id, plant, objective).
 
-    One per browser tab (:class:`oidviz.app.server.ClientUI`): a crop drag changes K̂ a
+    One per browser tab (:class:`oidviz.app.client.ClientUI`): a crop drag changes K̂ a
     little at a time, so the previous solution of the same trial, plant and objective is an
     excellent start for :func:`oidviz.inverse.inverse_lqr`'s ``warm_start`` (which accepts
     it only when its bound holds, else runs the full multi-start). Entries are immutable
@@ -577,3 +577,53 @@ def same_fast_stages(preview, full) -> bool:
     return tuple(preview.segment) == tuple(full.segment) and np.allclose(
         preview.K_hat, full.K_hat, rtol=1e-12, atol=1e-15
     )
+
+
+def criteria_signals(body, f_wingbeat: float, criteria) -> dict[str, np.ndarray]:
+    """The signals the straight-flight criteria are applied to, SI units, shape (N,).
+
+    ``u`` and ``theta`` averaged over ``criteria.smooth_wingbeats`` wingbeats and ``r`` over
+    ``criteria.yaw_rate_smooth_wingbeats`` (NaN where the window is incomplete), within each
+    run of defined frames, exactly as :func:`oidviz.segments.straight_segments` smooths them
+    before its tests; NaN outside the runs.
+
+    Parameters
+    ----------
+    body : BodyKinematics
+        ``t, u, theta, r, defined``.
+    f_wingbeat : float
+        Wingbeat frequency used by the segmentation, Hz (``Segmentation.f_wingbeat``).
+    criteria : SegmentCriteria
+
+    Returns
+    -------
+    dict
+        ``{"u": m/s, "theta": rad, "r": rad/s}``.
+
+    References
+    ----------
+    Faruque et al. 2018, Sect 4.2.
+    """
+    # the segmentation's own smoothing helper, so the plot is what the tests see
+    from oidviz.segments import _smooth
+
+    t = np.asarray(body.t, float)
+    u = np.asarray(body.u, float)
+    th = np.asarray(body.theta, float)
+    r = np.asarray(body.r, float)
+    defined = getattr(body, "defined", None)
+    ok = np.ones(t.size, bool) if defined is None else np.asarray(defined, bool)
+    ok = ok & np.isfinite(u) & np.isfinite(th) & np.isfinite(r)
+    out = {"u": np.where(ok, u, np.nan), "theta": np.where(ok, th, np.nan)}
+    out["r"] = np.where(ok, r, np.nan)
+    if t.size < 2 or not (f_wingbeat > 0):
+        return out
+    dt = float(np.median(np.diff(t)))
+    if not dt > 0:
+        return out
+    fs = 1.0 / dt
+    win = criteria.smooth_wingbeats / f_wingbeat
+    out["u"] = _smooth(u, ok, fs, win)
+    out["theta"] = _smooth(th, ok, fs, win)
+    out["r"] = _smooth(r, ok, fs, criteria.yaw_rate_smooth_wingbeats / f_wingbeat, edges="nan")
+    return out

@@ -72,47 +72,31 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import subprocess
-import sys
-import threading
-import time
-import urllib.parse
-from pathlib import Path
 
 import numpy as np
 import rerun as rr
-import rerun.blueprint as rrb
+
+from oidviz.app.blueprint import (
+    INPUT_LABELS,
+    INPUT_NAMES,
+    POPULATION_WEIGHTS,
+    STATE_LABELS,
+    STATE_NAMES,
+    TENSOR_COLORMAP,
+    TIME,
+)
+from oidviz.app.rr_session import RerunSession
 
 __all__ = [
-    "RerunSession",
-    "STATE_NAMES",
-    "INPUT_NAMES",
-    "STATE_LABELS",
-    "INPUT_LABELS",
-    "session_blueprint",
-    "send_blueprint",
-    "criteria_signals",
     "weight_bars",
     "log_trial_kinematics",
     "log_trial_result",
     "log_trial_failure",
     "log_microquad",
     "log_population",
-    "rerun_cli_binary",
 ]
 
-STATE_NAMES = ("u", "w", "q", "theta")
-INPUT_NAMES = ("Phi", "beta_c", "phi_off")
-#: The paper's symbols (Eq 26), used as the bar charts' entity names so the legend reads them.
-STATE_LABELS = ("u", "w", "q", "θ")
-INPUT_LABELS = ("Φ", "β_c", "φ_off")
-TIME = "time"
 DEG = 180.0 / math.pi
-#: Logged static on a bar chart, tensor or text entity: it shows nothing (and leaves the
-#: legend) until its next static row. An empty archetype instead keeps a legend entry, and
-#: an empty tensor is an error in the viewer.
-_CLEAR = rr.Clear(recursive=False)
 
 _STATE_COLORS = ([31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40], [23, 190, 207])
 _INPUT_COLORS = ([148, 103, 189], [140, 86, 75], [227, 119, 194])
@@ -124,394 +108,6 @@ _ACCEPTED_COLOR = [255, 140, 0]
 _ANALYSED_COLOR = [30, 160, 60]
 _MEASURED_COLOR = [31, 119, 180]
 _MODEL_COLOR = [214, 39, 40]
-#: Colour map of the K̂, Q̂, R̂ tensor views (rerun's map for signed values).
-TENSOR_COLORMAP = "CyanToYellow"
-
-
-def rerun_cli_binary() -> str:
-    """Path of the rerun viewer binary shipped in the ``rerun-sdk`` wheel."""
-    import rerun_cli
-
-    exe = Path(rerun_cli.__file__).with_name("rerun")
-    if not exe.is_file():
-        raise FileNotFoundError(f"rerun viewer binary not found at {exe}")
-    return str(exe)
-
-
-def _check_port_free(host: str, port: int, option: str) -> None:
-    """Raise ``OSError`` naming the option if ``host:port`` cannot be bound.
-
-    rerun's gRPC server sink reports a taken port only on its own thread (the SDK would then
-    silently log nowhere), so check first.
-    """
-    import socket
-
-    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as sock:
-        try:
-            sock.bind((host, int(port)))
-        except OSError as exc:
-            raise OSError(f"{option}: cannot listen on {host}:{port} ({exc.strerror})") from None
-
-
-def _die_with_parent() -> None:  # pragma: no cover - runs in the child before exec
-    # Linux: the web viewer gets SIGTERM when the server dies, even by SIGKILL.
-    try:
-        import ctypes
-        import signal
-
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, int(signal.SIGTERM))  # PR_SET_PDEATHSIG
-    except Exception:  # noqa: BLE001 - best effort on other platforms
-        pass
-
-
-def send_blueprint(rec: rr.RecordingStream, blueprint: rrb.Blueprint) -> None:
-    """Send ``blueprint`` on ``rec`` (active and default) and release what sending allocated.
-
-    ``RecordingStream.send_blueprint`` (rerun-sdk 0.46) logs the blueprint into a new
-    blueprint stream with a memory sink, and that sink's storage holds the stream itself
-    (``MemorySinkStorage { rec: RecordingStream, .. }`` in ``re_sdk/src/log_sink.rs``): the
-    cycle is never dropped, so each call left the stream's two batcher threads and its
-    buffers behind for the life of the process (measured: 200 calls, 8 -> 408 threads).
-    This is the same sequence (``rerun.blueprint.api.create_in_memory_blueprint`` and
-    ``rerun.sinks.send_blueprint``), then the blueprint stream is disconnected (its memory
-    sink is swapped out, which breaks the cycle) and rerun's sweep of orphaned recordings
-    (``flush_and_cleanup_orphaned_recordings``, what ``rr.init`` runs) frees it.
-    """
-    from rerun_bindings import rerun_bindings as bindings
-
-    stream = rr.RecordingStream._from_native(
-        bindings.new_blueprint(
-            application_id=rec.get_application_id(),
-            make_default=False,
-            make_thread_default=False,
-            default_enabled=True,
-        )
-    )
-    try:
-        stream.set_time("blueprint", sequence=0)
-        blueprint.to_blueprint()._log_to_stream(stream)
-        storage = stream.memory_recording().storage
-        bindings.send_blueprint(storage, True, True, recording=rec.to_native())
-        del storage
-    finally:
-        stream.disconnect()
-        del stream
-        bindings.flush_and_cleanup_orphaned_recordings()
-
-
-class RerunSession:
-    """One recording: ``.rrd`` file + loopback gRPC server (+ optional bundled web viewer).
-
-    Parameters
-    ----------
-    sessions_dir : path-like
-        Folder for the ``.rrd`` files (created).
-    grpc_port : int
-        Port of the gRPC server (0 = no gRPC server, file only).
-    web_port : int or None
-        Port of the web viewer (None = do not start one).
-    host : str
-        Bind address of the gRPC server and the web viewer (loopback by default).
-    application_id : str
-        rerun application id (the viewer keeps one active blueprint per application id).
-    grpc_memory_limit : str
-        Buffer of the gRPC server for late-joining viewers (rerun's default is 1 GiB).
-
-    Attributes
-    ----------
-    focused : str or None
-        The trial the blueprint shows.
-    blueprints_sent : int
-        How many blueprints this session has sent (one at start, one per change of focus).
-    """
-
-    def __init__(
-        self,
-        sessions_dir: str | os.PathLike,
-        grpc_port: int = 9876,
-        web_port: int | None = 9090,
-        host: str = "127.0.0.1",
-        application_id: str = "oidviz",
-        grpc_memory_limit: str = "384MiB",
-    ):
-        if grpc_port:
-            _check_port_free(host, grpc_port, "--rerun-port")
-        if web_port is not None and grpc_port:
-            _check_port_free(host, web_port, "--rerun-web-port")
-        self.sessions_dir = Path(sessions_dir)
-        self.sessions_dir.mkdir(parents=True, exist_ok=True)
-        stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
-        self.path = self.sessions_dir / f"oidviz-{stamp}-{os.getpid()}.rrd"
-        self.rec = rr.RecordingStream(application_id, recording_id=f"oidviz-{stamp}-{os.getpid()}")
-        sinks: list = [rr.FileSink(str(self.path))]
-        self.grpc_uri: str | None = None
-        if grpc_port:
-            # The gRPC server buffers the whole stream for late-joining viewers, 1 GiB by
-            # default; cap it so a long session cannot grow the server past its budget
-            # (late viewers then miss the oldest data; the .rrd file keeps everything).
-            grpc = rr.GrpcServerSink(
-                bind_ip=host, port=int(grpc_port), server_memory_limit=grpc_memory_limit
-            )
-            sinks.append(grpc)
-            self.grpc_uri = grpc.uri
-        self.rec.set_sinks(*sinks)
-        self.viewer: subprocess.Popen | None = None
-        self.web_url: str | None = None
-        if web_port is not None and self.grpc_uri:
-            env = dict(os.environ, BROWSER="true")  # never open a desktop browser
-            self.viewer = subprocess.Popen(
-                [
-                    rerun_cli_binary(),
-                    "--web-viewer",
-                    "--bind",
-                    host,
-                    "--web-viewer-port",
-                    str(int(web_port)),
-                    "--hide-welcome-screen",
-                    self.grpc_uri,
-                ],
-                stdout=subprocess.DEVNULL,
-                stderr=subprocess.DEVNULL,
-                stdin=subprocess.DEVNULL,
-                env=env,
-                preexec_fn=_die_with_parent if sys.platform.startswith("linux") else None,
-            )
-            self.web_url = (
-                f"http://{host}:{int(web_port)}/?url={urllib.parse.quote(self.grpc_uri, safe='')}"
-            )
-        self.versions: dict[str, int] = {}
-        self.focused: str | None = None
-        self.blueprints_sent = 0
-        self.closed = False
-        self._lock = threading.RLock()
-        # (trial id, group) -> (token of what was drawn, the live temporal leaves)
-        self._leaves: dict[tuple[str, str], tuple[str, list[str]]] = {}
-        self._shown: set[str] = set()  # static entities that show data (see hide)
-        # (trial id, criteria token) -> criteria_signals(...), the few most recent
-        self._signals: dict[tuple[str, str], dict[str, np.ndarray]] = {}
-        self.rec.log(
-            "welcome",
-            rr.TextDocument(
-                "# oidviz\n\nPick a trial in the oidviz app: its kinematics, criteria, model "
-                "fit and K̂ Q̂ R̂ open here.",
-                media_type=rr.MediaType.MARKDOWN,
-            ),
-            static=True,
-        )
-        log_population(self, [], 0)
-        self._send_blueprint()
-
-    # -- blueprint -------------------------------------------------------------------------
-
-    def _send_blueprint(self) -> None:
-        send_blueprint(self.rec, session_blueprint(self.focused))
-        self.blueprints_sent += 1
-
-    def focus(self, trial_id: str) -> bool:
-        """Show ``trial_id`` in the viewer; sends a blueprint only when the trial changes.
-
-        Returns True when a blueprint was sent.
-        """
-        with self._lock:
-            if trial_id == self.focused:
-                return False
-            self.focused = trial_id
-            self._send_blueprint()
-            return True
-
-    def show(self, path: str, archetype) -> None:
-        """Log ``archetype`` static on ``path``: it replaces what the entity showed."""
-        self.rec.log(path, archetype, static=True)
-        self._shown.add(path)
-
-    def hide(self, path: str) -> None:
-        """Clear a static entity (a static ``rr.Clear``); nothing is sent if it shows nothing."""
-        if path in self._shown:
-            self.rec.log(path, _CLEAR, static=True)
-            self._shown.discard(path)
-
-    def next_version(self, key: str) -> int:
-        """1, 2, ... per key (a trial id, "microquad", "population")."""
-        with self._lock:
-            self.versions[key] = self.versions.get(key, 0) + 1
-            return self.versions[key]
-
-    # -- temporal leaves -------------------------------------------------------------------
-
-    def live_token(self, trial_id: str, group: str) -> str | None:
-        """Token of what the live leaves of ``group`` show (None: nothing drawn yet)."""
-        with self._lock:
-            hit = self._leaves.get((trial_id, group))
-            return None if hit is None else hit[0]
-
-    def live_leaves(self, trial_id: str, group: str) -> list[str]:
-        """Entity paths of the live temporal leaves of ``group`` for a trial."""
-        with self._lock:
-            hit = self._leaves.get((trial_id, group))
-            return [] if hit is None else list(hit[1])
-
-    def replace_leaves(self, trial_id: str, group: str, token: str, paths: list[str]) -> None:
-        """Make ``paths`` the live leaves of ``group`` and retire the previous ones.
-
-        Retiring sends an empty ``Scalars`` static on the leaf: static data shadows the leaf's
-        temporal data, so its plot line and legend entry are gone (see the module docstring).
-        It goes out with ``send_columns``, as the new leaves do, so the viewer gets the two in
-        the order they are sent (rows of ``log`` wait in the SDK's batcher, whose flush does
-        not keep the order across entities).
-        """
-        with self._lock:
-            old = self._leaves.get((trial_id, group), ("", []))[1]
-            keep = set(paths)
-            for path in old:
-                if path not in keep:
-                    self.rec.send_columns(
-                        path, indexes=[], columns=rr.Scalars.columns(scalars=np.zeros((1, 0)))
-                    )
-            self._leaves[(trial_id, group)] = (token, list(paths))
-
-    def signals(self, data, seg, token: str) -> dict[str, np.ndarray]:
-        """:func:`criteria_signals` of a trial for a segmentation, cached per criteria."""
-        key = (data.trial.trial_id, token)
-        with self._lock:
-            hit = self._signals.get(key)
-            if hit is None:
-                hit = criteria_signals(data.body, seg.f_wingbeat, seg.criteria)
-                self._signals[key] = hit
-                while len(self._signals) > 8:
-                    self._signals.pop(next(iter(self._signals)))
-            return hit
-
-    def close(self) -> None:
-        """Flush, write the ``.rrd`` footer, stop the gRPC server and the web viewer."""
-        if self.closed:
-            return
-        self.closed = True
-        try:
-            self.rec.flush(timeout_sec=10.0)
-        finally:
-            self.rec.disconnect()
-            if self.viewer is not None and self.viewer.poll() is None:
-                self.viewer.terminate()
-                try:
-                    self.viewer.wait(5)
-                except subprocess.TimeoutExpired:
-                    self.viewer.kill()
-                    self.viewer.wait(5)
-
-
-# ---------------------------------------------------------------------------------------------
-# Blueprint
-
-
-def _time_panel() -> rrb.TimePanel:
-    # Open on the data's own timeline (s); without this the viewer shows ``log_time`` first.
-    return rrb.TimePanel(timeline=TIME, state="collapsed")
-
-
-def session_blueprint(trial_id: str | None) -> rrb.Blueprint:
-    """The whole layout: the trial's four tabs (or a welcome tab), micro-quadrotor, population.
-
-    Every path it names is stable (see the module docstring), so the same blueprint serves
-    every recompute of the trial; the first tab is active when it is sent.
-    """
-    tabs = (
-        [rrb.TextDocumentView(origin="/welcome", name="trial")]
-        if trial_id is None
-        else _trial_tabs(trial_id)
-    )
-    tabs += [microquad_container(), population_container()]
-    return rrb.Blueprint(rrb.Tabs(*tabs), _time_panel(), collapse_panels=True)
-
-
-_BODY_VIEW_NAMES = {
-    "u": "u (mm/s): raw, criteria signal, u0 ± tol",
-    "w": "w (mm/s, down)",
-    "q": "q (deg/s)",
-    "theta": "θ (deg): raw, criteria signal, θ̄ ± tol",
-    "r": "r (deg/s): raw, criteria signal, yaw cut-off",
-}
-
-
-def _trial_tabs(trial_id: str) -> list:
-    base = f"/trial/{trial_id}"
-    kin = rrb.Vertical(
-        rrb.TimeSeriesView(
-            origin=f"{base}/wing",
-            contents=[f"{base}/wing/left/**", f"{base}/wing/right/**"],
-            name="wing angles φ θ α γ ξ β (deg)",
-        ),
-        rrb.TimeSeriesView(origin=f"{base}/inputs", name="inputs Φ β_c φ_off (deg)"),
-        name="wing kinematics",
-    )
-    body = rrb.Grid(
-        *[
-            rrb.TimeSeriesView(
-                contents=[f"{base}/body/{s}", f"{base}/criteria/{s}/**", f"{base}/segments/{s}/**"],
-                name=name,
-            )
-            for s, name in _BODY_VIEW_NAMES.items()
-        ],
-        name="body states + criteria",
-    )
-    model = rrb.Grid(
-        *[
-            rrb.TimeSeriesView(origin=f"{base}/model/{s}", name=f"{s}: measured vs model")
-            for s in STATE_NAMES
-        ],
-        rrb.TimeSeriesView(origin=f"{base}/filtered/inputs", name="filtered inputs"),
-        name="identified model",
-    )
-    mapping = rrb.TensorScalarMapping(colormap=TENSOR_COLORMAP, mag_filter="nearest")
-    oid = f"{base}/oid"
-    tensors = [
-        rrb.TensorView(origin=f"{oid}/{key}", name=title, scalar_mapping=mapping, view_fit="fill")
-        for key, title in (
-            ("K_hat", "K̂ (rows Φ β_c φ_off, cols u w q θ)"),
-            ("Q_hat", "Q̂ (u w q θ)"),
-            ("R_hat", "R̂ (Φ β_c φ_off)"),
-            ("colour_scale", "colour scale of K̂ Q̂ R̂: cyan −max|entry|, dark 0, yellow +max|entry|"),
-        )
-    ]
-    kqr = rrb.Vertical(
-        rrb.Horizontal(
-            rrb.BarChartView(origin=f"{oid}/Q_diag", name="diag Q̂ / Σ, with interval"),
-            rrb.BarChartView(origin=f"{oid}/R_diag", name="diag R̂ / Σ, with interval"),
-        ),
-        rrb.Vertical(rrb.Horizontal(*tensors[:3]), tensors[3], row_shares=[4, 1]),
-        rrb.Horizontal(
-            rrb.TextDocumentView(origin=f"{oid}/values", name="values"),
-            rrb.TextDocumentView(origin=f"{base}/report", name="report"),
-        ),
-        row_shares=[3, 3, 2],
-        name="K̂ Q̂ R̂",
-    )
-    return [body, kin, model, kqr]
-
-
-def microquad_container() -> rrb.Container:
-    """Fig 14: design Q/R against the recovered Q̂/R̂, and the report."""
-    return rrb.Vertical(
-        rrb.BarChartView(origin="/microquad/QR", name="Fig 14: Q/R design (grey) vs Q̂/R̂"),
-        rrb.TextDocumentView(origin="/microquad/report", name="micro-quadrotor report"),
-        name="micro-quadrotor",
-    )
-
-
-POPULATION_WEIGHTS = tuple(f"Q_{s}" for s in STATE_NAMES) + tuple(f"R_{s}" for s in INPUT_NAMES)
-
-
-def population_container() -> rrb.Container:
-    """Fig 15: one bar chart per relative weight, bars at each curated trial's u0."""
-    return rrb.Vertical(
-        rrb.Grid(
-            *[
-                rrb.BarChartView(origin=f"/population/{name}", name=f"{name} vs u0 (mm/s)")
-                for name in POPULATION_WEIGHTS
-            ]
-        ),
-        rrb.TextDocumentView(origin="/population/report", name="population"),
-        name="population (Fig 15)",
-    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -633,56 +229,6 @@ def log_trial_kinematics(session: RerunSession, data) -> None:
 
 _STATE_SCALE = {"u": 1e3, "w": 1e3, "q": DEG, "theta": DEG, "r": DEG}
 _STATE_UNIT = {"u": "mm/s", "w": "mm/s", "q": "deg/s", "theta": "deg", "r": "deg/s"}
-
-
-def criteria_signals(body, f_wingbeat: float, criteria) -> dict[str, np.ndarray]:
-    """The signals the straight-flight criteria are applied to, SI units, shape (N,).
-
-    ``u`` and ``theta`` averaged over ``criteria.smooth_wingbeats`` wingbeats and ``r`` over
-    ``criteria.yaw_rate_smooth_wingbeats`` (NaN where the window is incomplete), within each
-    run of defined frames, exactly as :func:`oidviz.segments.straight_segments` smooths them
-    before its tests; NaN outside the runs.
-
-    Parameters
-    ----------
-    body : BodyKinematics
-        ``t, u, theta, r, defined``.
-    f_wingbeat : float
-        Wingbeat frequency used by the segmentation, Hz (``Segmentation.f_wingbeat``).
-    criteria : SegmentCriteria
-
-    Returns
-    -------
-    dict
-        ``{"u": m/s, "theta": rad, "r": rad/s}``.
-
-    References
-    ----------
-    Faruque et al. 2018, Sect 4.2.
-    """
-    # the segmentation's own smoothing helper, so the plot is what the tests see
-    from oidviz.segments import _smooth
-
-    t = np.asarray(body.t, float)
-    u = np.asarray(body.u, float)
-    th = np.asarray(body.theta, float)
-    r = np.asarray(body.r, float)
-    defined = getattr(body, "defined", None)
-    ok = np.ones(t.size, bool) if defined is None else np.asarray(defined, bool)
-    ok = ok & np.isfinite(u) & np.isfinite(th) & np.isfinite(r)
-    out = {"u": np.where(ok, u, np.nan), "theta": np.where(ok, th, np.nan)}
-    out["r"] = np.where(ok, r, np.nan)
-    if t.size < 2 or not (f_wingbeat > 0):
-        return out
-    dt = float(np.median(np.diff(t)))
-    if not dt > 0:
-        return out
-    fs = 1.0 / dt
-    win = criteria.smooth_wingbeats / f_wingbeat
-    out["u"] = _smooth(u, ok, fs, win)
-    out["theta"] = _smooth(th, ok, fs, win)
-    out["r"] = _smooth(r, ok, fs, criteria.yaw_rate_smooth_wingbeats / f_wingbeat, edges="nan")
-    return out
 
 
 def _log_criteria(leaves: _Leaves, base: str, data, seg, sig: dict) -> None:
@@ -1071,6 +617,9 @@ def _fmt(v) -> str:
     return str(v)
 
 
+_OPTIONAL_REPORT_KEYS = frozenset({"crop_warning", "inverse_reason", "warm_started"})
+
+
 def trial_report(
     trial_id: str, version: int, summary: dict, settings_dict: dict, ci: dict | None = None
 ) -> str:
@@ -1094,7 +643,10 @@ def trial_report(
         "warm_started",
         "timings",
     ):
-        lines.append(f"* **{key}**: {_fmt(summary.get(key))}")
+        value = summary.get(key)
+        if key in _OPTIONAL_REPORT_KEYS and value in (None, "", [], {}):
+            continue  # a field that only says something when set (no dangling "key:")
+        lines.append(f"* **{key}**: {_fmt(value)}")
     if ci:
         shown = {k: v for k, v in ci.items() if not k.endswith(("_lo", "_hi"))}
         lines.append(f"* **intervals**: {_fmt(json.dumps(shown, sort_keys=True))}")

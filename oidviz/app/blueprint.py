@@ -1,0 +1,142 @@
+"""The rerun viewer's layout (blueprint) and the names it queries.
+
+Every entity path the blueprint names is stable: the same blueprint serves every recompute of
+a trial (:mod:`oidviz.app.rr_log` explains how only the latest analysis shows on those paths).
+"""
+
+from __future__ import annotations
+
+import rerun.blueprint as rrb
+
+__all__ = [
+    "STATE_NAMES",
+    "INPUT_NAMES",
+    "STATE_LABELS",
+    "INPUT_LABELS",
+    "TIME",
+    "TENSOR_COLORMAP",
+    "POPULATION_WEIGHTS",
+    "session_blueprint",
+    "microquad_container",
+    "population_container",
+]
+
+STATE_NAMES = ("u", "w", "q", "theta")
+INPUT_NAMES = ("Phi", "beta_c", "phi_off")
+#: The paper's symbols (Eq 26), used as the bar charts' entity names so the legend reads them.
+STATE_LABELS = ("u", "w", "q", "θ")
+INPUT_LABELS = ("Φ", "β_c", "φ_off")
+TIME = "time"
+#: Colour map of the K̂, Q̂, R̂ tensor views (rerun's map for signed values).
+TENSOR_COLORMAP = "CyanToYellow"
+
+
+def _time_panel() -> rrb.TimePanel:
+    # Open on the data's own timeline (s); without this the viewer shows ``log_time`` first.
+    return rrb.TimePanel(timeline=TIME, state="collapsed")
+
+
+def session_blueprint(trial_id: str | None) -> rrb.Blueprint:
+    """The whole layout: the trial's four tabs (or a welcome tab), micro-quadrotor, population.
+
+    Every path it names is stable (see the module docstring), so the same blueprint serves
+    every recompute of the trial; the first tab is active when it is sent.
+    """
+    tabs = (
+        [rrb.TextDocumentView(origin="/welcome", name="trial")]
+        if trial_id is None
+        else _trial_tabs(trial_id)
+    )
+    tabs += [microquad_container(), population_container()]
+    return rrb.Blueprint(rrb.Tabs(*tabs), _time_panel(), collapse_panels=True)
+
+
+_BODY_VIEW_NAMES = {
+    "u": "u (mm/s): raw, criteria signal, u0 ± tol",
+    "w": "w (mm/s, down)",
+    "q": "q (deg/s)",
+    "theta": "θ (deg): raw, criteria signal, θ̄ ± tol",
+    "r": "r (deg/s): raw, criteria signal, yaw cut-off",
+}
+
+
+def _trial_tabs(trial_id: str) -> list:
+    base = f"/trial/{trial_id}"
+    kin = rrb.Vertical(
+        rrb.TimeSeriesView(
+            origin=f"{base}/wing",
+            contents=[f"{base}/wing/left/**", f"{base}/wing/right/**"],
+            name="wing angles φ θ α γ ξ β (deg)",
+        ),
+        rrb.TimeSeriesView(origin=f"{base}/inputs", name="inputs Φ β_c φ_off (deg)"),
+        name="wing kinematics",
+    )
+    body = rrb.Grid(
+        *[
+            rrb.TimeSeriesView(
+                contents=[f"{base}/body/{s}", f"{base}/criteria/{s}/**", f"{base}/segments/{s}/**"],
+                name=name,
+            )
+            for s, name in _BODY_VIEW_NAMES.items()
+        ],
+        name="body states + criteria",
+    )
+    model = rrb.Grid(
+        *[
+            rrb.TimeSeriesView(origin=f"{base}/model/{s}", name=f"{s}: measured vs model")
+            for s in STATE_NAMES
+        ],
+        rrb.TimeSeriesView(origin=f"{base}/filtered/inputs", name="filtered inputs"),
+        name="identified model",
+    )
+    mapping = rrb.TensorScalarMapping(colormap=TENSOR_COLORMAP, mag_filter="nearest")
+    oid = f"{base}/oid"
+    tensors = [
+        rrb.TensorView(origin=f"{oid}/{key}", name=title, scalar_mapping=mapping, view_fit="fill")
+        for key, title in (
+            ("K_hat", "K̂ (rows Φ β_c φ_off, cols u w q θ)"),
+            ("Q_hat", "Q̂ (u w q θ)"),
+            ("R_hat", "R̂ (Φ β_c φ_off)"),
+            ("colour_scale", "colour scale of K̂ Q̂ R̂: cyan −max|entry|, dark 0, yellow +max|entry|"),
+        )
+    ]
+    kqr = rrb.Vertical(
+        rrb.Horizontal(
+            rrb.BarChartView(origin=f"{oid}/Q_diag", name="diag Q̂ / Σ, with interval"),
+            rrb.BarChartView(origin=f"{oid}/R_diag", name="diag R̂ / Σ, with interval"),
+        ),
+        rrb.Vertical(rrb.Horizontal(*tensors[:3]), tensors[3], row_shares=[4, 1]),
+        rrb.Horizontal(
+            rrb.TextDocumentView(origin=f"{oid}/values", name="values"),
+            rrb.TextDocumentView(origin=f"{base}/report", name="report"),
+        ),
+        row_shares=[3, 3, 2],
+        name="K̂ Q̂ R̂",
+    )
+    return [body, kin, model, kqr]
+
+
+def microquad_container() -> rrb.Container:
+    """Fig 14: design Q/R against the recovered Q̂/R̂, and the report."""
+    return rrb.Vertical(
+        rrb.BarChartView(origin="/microquad/QR", name="Fig 14: Q/R design (grey) vs Q̂/R̂"),
+        rrb.TextDocumentView(origin="/microquad/report", name="micro-quadrotor report"),
+        name="micro-quadrotor",
+    )
+
+
+POPULATION_WEIGHTS = tuple(f"Q_{s}" for s in STATE_NAMES) + tuple(f"R_{s}" for s in INPUT_NAMES)
+
+
+def population_container() -> rrb.Container:
+    """Fig 15: one bar chart per relative weight, bars at each curated trial's u0."""
+    return rrb.Vertical(
+        rrb.Grid(
+            *[
+                rrb.BarChartView(origin=f"/population/{name}", name=f"{name} vs u0 (mm/s)")
+                for name in POPULATION_WEIGHTS
+            ]
+        ),
+        rrb.TextDocumentView(origin="/population/report", name="population"),
+        name="population (Fig 15)",
+    )
