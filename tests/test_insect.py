@@ -53,9 +53,36 @@ def test_clean_trial_accepts_generator_segment_and_scores_both_routes(clean_tria
     assert overlap > 0.7 * (t1 - t0)
     assert res.route == "direct"
     assert res.K_hat.shape == (3, 4) and res.K_closed_loop.shape == (3, 4)
-    assert res.K_error == pytest.approx(res.K_error_direct)
-    assert np.isfinite(res.K_distance)
-    assert res.status in ("ok", "approximate", "infeasible")
+    # Both routes scored against the generator's gain: ‖K̂ − K_true‖_F / ‖K_true‖_F, and the
+    # consistency distance ‖K_direct − K_cl‖_F / ‖K_direct‖_F, recomputed here.
+    K_true = np.asarray(gt.K_true)
+    np.testing.assert_array_equal(res.K_true, K_true)
+    np.testing.assert_array_equal(res.K_hat, res.K_direct)
+
+    def rel(K, ref):
+        return np.linalg.norm(K - ref) / np.linalg.norm(ref)
+
+    assert res.K_error == pytest.approx(rel(res.K_hat, K_true), rel=1e-12)
+    assert res.K_error_direct == pytest.approx(res.K_error, rel=1e-12)
+    assert res.K_error_closed_loop == pytest.approx(rel(res.K_closed_loop, K_true), rel=1e-12)
+    assert res.K_distance == pytest.approx(rel(res.K_closed_loop, res.K_direct), rel=1e-12)
+    # Direct route, u = −Kx + c by least squares on noise-free tracking: what is left is the
+    # generator's unmeasured band-limited input noise (correlated with x through the loop, so
+    # least squares is biased) and the wingbeat filter. Measured 0.332 on this 0.24 s segment
+    # (rows 0.36, 0.22, 0.14; an input-noise prototype of this loop gave 9-25 % on 0.3-0.1 s
+    # segments); bound 0.5. A sign error gives 1.74, swapped input rows 1.53, K = 0 gives 1.
+    assert res.K_error_direct < 0.5
+    # The paper's route (equation error on the filtered states, then Eq 7) is biased by errors
+    # in variables and known to be far worse than the direct one: measured 1.05.
+    assert res.K_error_direct < res.K_error_closed_loop < 2.0
+    # Status follows the Eq 9-11 necessary conditions: an LQR gain makes A − BK Hurwitz. With
+    # B ~ 3e4 (Eq 26) a 33 % gain error already destabilises (measured max Re λ = +148), so the
+    # inverse must answer "infeasible" and name that condition (not "approximate" weights).
+    plant = drosophila_hydei()
+    assert np.linalg.eigvals(plant.A - plant.B @ res.K_hat).real.max() > 0
+    assert res.status == "infeasible" and res.inverse.status == "infeasible"
+    assert "closed_loop_hurwitz" in res.reason
+    assert res.Q_hat is None and res.R_hat is None
     assert res.filter["kind"] == "matched" and res.filter["period_s"] > 0
     d = res.to_dict()
     json.dumps(d)  # JSON-able
