@@ -145,6 +145,19 @@ def lqr(A, B, Q, R) -> tuple[np.ndarray, np.ndarray]:
     References
     ----------
     Faruque et al. 2018, Sect 3.5 (LQR control problem); Eq 19–20.
+
+    Examples
+    --------
+    The micro-quadrotor's position-tracking design: the Eq 14 plant with the Eq 19 weights.
+
+    >>> import numpy as np
+    >>> import oidviz as oid
+    >>> plant = oid.microquad_position()
+    >>> K, P = oid.lqr(plant.A, plant.B, np.diag([10, 10, 5, 1, 1.0]), 20.0)
+    >>> K.round(4).tolist()  # Eq 20 prints -0.6250, 1.7632 last (rounded plant coefficients)
+    [[-0.7071, -1.4537, -0.626, 0.1853, 1.7671]]
+    >>> bool(np.all(np.linalg.eigvals(oid.closed_loop(plant.A, plant.B, K)).real < 0))
+    True
     """
     A, B = check_system(A, B)
     n, p = B.shape

@@ -72,6 +72,20 @@ def extract_gain(A, B, A_cl) -> GainResult:
     References
     ----------
     Faruque et al. 2018, Eq 4–8.
+
+    Examples
+    --------
+    The paper's insect example: the Eq 26 plant and the identified Eq 27 closed loop give
+    the Eq 29 gain (printed there as 106.5, −41.15, 21.91, ... to about 3 digits).
+
+    >>> import oidviz as oid
+    >>> from oidviz.plants import EQ27_A_CL
+    >>> plant = oid.drosophila_hydei()
+    >>> g = oid.extract_gain(plant.A, plant.B, EQ27_A_CL)
+    >>> g.K[:, :3].round(1).tolist()  # rows Φ, β_c, φ_off; columns u, w, q
+    [[106.4, -41.1, 21.9], [48.6, -16.7, -0.3], [-44.0, 17.7, -11.6]]
+    >>> g.closed_loop_stable, g.rank_B, bool(g.residual < 1e-6)
+    (True, 3, True)
     """
     A, B = check_system(A, B)
     n = A.shape[0]
@@ -103,6 +117,19 @@ def direct_gain(x, u) -> np.ndarray:
     -------
     K : ndarray, shape (p, n)
         Column-scaled least squares with an intercept (unbiased only for noise-free states).
+
+    Examples
+    --------
+    Noise-free data of a known gain with a constant input offset: the gain is recovered.
+
+    >>> import numpy as np
+    >>> import oidviz as oid
+    >>> rng = np.random.default_rng(0)
+    >>> x = rng.standard_normal((500, 4))
+    >>> K = np.array([[1.0, -2.0, 0.5, 0.0]])
+    >>> u = -x @ K.T + 0.3
+    >>> bool(np.allclose(oid.direct_gain(x, u), K, atol=1e-9))
+    True
     """
     Z = np.column_stack([x, np.ones(len(x))])
     scale = np.linalg.norm(Z, axis=0)

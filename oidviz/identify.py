@@ -626,6 +626,36 @@ def identify(
         Wrong shapes, NaN/Inf, non-monotonic or non-uniform ``t``, fewer samples than
         parameters, rank-deficient regressors, or an unknown method; the message names
         the argument.
+
+    References
+    ----------
+    Faruque et al. 2018, Sect 3.3, 5.2.1; Klein & Morelli 2006, ch. 5–6.
+
+    Examples
+    --------
+    The micro-quadrotor loop (Eq 21) under the Eq 19 LQR gain, driven by the Fig 7 square
+    wave at 100 Hz and sampled without noise: the discrete fit is exact for such
+    zero-order-hold data.
+
+    >>> import numpy as np
+    >>> import oidviz as oid
+    >>> plant = oid.microquad_position()
+    >>> K, _ = oid.lqr(plant.A, plant.B, np.diag([10, 10, 5, 1, 1.0]), 20.0)
+    >>> t = oid.time_vector(40.0)
+    >>> r = oid.square_wave_reference(t)
+    >>> x = oid.simulate_closed_loop(plant.A, plant.B, K, t, r)
+    >>> res = oid.identify(
+    ...     t, x, r, structure=oid.microquad_closed_loop_structure(), method="discrete"
+    ... )
+    >>> res.status, res.method
+    ('ok', 'discrete')
+    >>> A_cl = oid.closed_loop(plant.A, plant.B, K)
+    >>> bool(np.allclose(res.A_cl, A_cl, atol=1e-8)), res.E.ravel().tolist()
+    (True, [-1.0, 0.0, 0.0, 0.0, 0.0])
+    >>> res.A_cl[3].round(2).tolist()  # the q row, where the feedback acts
+    [35.67, 73.33, 37.74, -18.96, -143.91]
+
+    (Eq 21 prints 35.67, 73.33, 37.68, −18.95, −143.7, from the rounded Eq 20 gain.)
     """
     if method not in METHODS:
         raise ValueError(f"method: unknown '{method}'; choose one of {METHODS}")

@@ -586,6 +586,36 @@ def inverse_lqr(
     References
     ----------
     Faruque et al. 2018, Eq 9–12; Priess et al. 2015.
+
+    Examples
+    --------
+    Forward LQR with the micro-quadrotor's Eq 19 design, then back: the maximally-diagonal
+    weights are Eq 19's Q/R (R̂ is normalised to ``tr R̂ = p``, here 1).
+
+    >>> import numpy as np
+    >>> import oidviz as oid
+    >>> plant = oid.microquad_position()
+    >>> K, _ = oid.lqr(plant.A, plant.B, np.diag([10, 10, 5, 1, 1.0]), 20.0)
+    >>> res = oid.inverse_lqr(plant.A, plant.B, K)
+    >>> res.status
+    'optimal'
+    >>> np.diag(res.Q).round(4).tolist(), res.R.tolist()
+    ([0.5, 0.5, 0.25, 0.05, 0.05], [[1.0]])
+    >>> bool(res.gain_error < 1e-6)
+    True
+
+    The insect gain extracted from Eq 26/27 is not the LQR gain of any ``Q ⪰ 0, R ≻ 0``;
+    the result says which necessary condition fails (``approximate=True``, the default,
+    would go on to the nearest optimal gain).
+
+    >>> from oidviz.plants import EQ27_A_CL
+    >>> insect = oid.drosophila_hydei()
+    >>> K_hat = oid.extract_gain(insect.A, insect.B, EQ27_A_CL).K
+    >>> res = oid.inverse_lqr(insect.A, insect.B, K_hat, approximate=False)
+    >>> res.status, res.Q is None
+    ('infeasible', True)
+    >>> res.reason.startswith("necessary condition 'KB_real_nonnegative' fails")
+    True
     """
     if objective not in OBJECTIVES:
         raise ValueError(f"objective: unknown '{objective}'; choose one of {OBJECTIVES}")
