@@ -35,6 +35,20 @@ is imported (so ``import oidviz.identify as m`` binds the function too; use
 ``from oidviz.identify import Structure`` or ``sys.modules["oidviz.identify"]`` for the
 module). ``oid.microquad`` is the module of the micro-quadrotor case; the Eq 13 plant is
 ``oidviz.plants.microquad`` (or ``oid.builtin_plant("microquad")``).
+
+Examples
+--------
+The micro-quadrotor case end to end (Sect 4.1, 5.x.1): simulate the Eq 21 loop under the
+Eq 19 design, identify A_cl from the states and the reference alone, extract K̂ (Eq 7) and
+invert it (Eq 12). Noise-free and with the discrete fit, every stage is exact.
+
+>>> import oidviz as oid
+>>> case = oid.run_microquad(method="discrete")
+>>> case.result.status
+'optimal'
+>>> d = case.to_dict()
+>>> bool(d["K_max_deviation_pct"] < 1e-6), bool(d["QR_mean_error_pct"] < 1e-4)
+(True, True)
 """
 
 from __future__ import annotations
