@@ -4,9 +4,10 @@ Target: 459,303 frames (the paper's tracked total, Faruque et al. 2018 Sect 5.5)
 wings through :func:`oidviz.kinematics.wing_kinematics` in < 1 s and < 1 GiB peak memory,
 median of 5.
 
-Data: synthetic, 7500 fps, the reference wingbeat shape (:mod:`oidviz.wingbeat`) at 188.7 Hz
-with slowly modulated amplitude, bias and stroke plane, plus white tracking noise of the RMS
-of Fontaine et al. 2009, J Exp Biol 212:1307 (stroke 3.3, deviation 2.1, rotation 8.8 deg).
+Data: synthetic, 7500 fps, the reference wingbeat shape (:mod:`oidviz.wingbeat_reference`) at
+188.7 Hz with slowly modulated amplitude, bias and stroke plane, plus white tracking noise of
+the RMS of Fontaine et al. 2009, J Exp Biol 212:1307 (stroke 3.3, deviation 2.1, rotation
+8.8 deg).
 
 Measured in the same run, for comparison:
 

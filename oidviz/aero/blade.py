@@ -78,7 +78,7 @@ def wing_vectors(
     phi, theta, alpha : array_like, shape (n,)
         Stroke, deviation and rotation angles, rad (module docstring).
     beta : float or array_like, shape (n,)
-        Stroke-plane angle relative to the body axis, rad, positive nose-up (kinematics.py).
+        Stroke-plane angle relative to the body axis, rad, positive nose-up (oidviz.kinematics).
     side : {+1, -1}
         +1 left wing, -1 right wing (mirror image).
 
@@ -159,7 +159,7 @@ def blade_element_forces(
     side : {+1, -1}
         Left (+1) or right (-1) wing.
     beta : float or array_like (n,)
-        Stroke-plane angle relative to the body axis, rad, positive nose-up (kinematics.py).
+        Stroke-plane angle relative to the body axis, rad, positive nose-up (oidviz.kinematics).
     morph : Morphology
         Body and wing morphology.
     strips : WingStrips, optional

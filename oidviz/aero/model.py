@@ -30,9 +30,9 @@ through gravity only, which gives Eq 3/26's ``A[0, 3] = -g``, ``A[1, 3] = A[2, 3
 body-axis kinematic term ``u0 q`` in the w equation is left out by default: Eq 26 has
 ``A[1, 2] = 0.0227`` rather than ``u0 + Z_q / m ~ 0.37``, so the paper left it out too.
 
-Wing motion: the reference wingbeat (:mod:`oidviz.wingbeat`, measured mean wingbeat) with the
-stroke rescaled about its mid-point to amplitude Phi and offset phi_off; deviation and rotation
-follow the measured profile in phase; both wings move symmetrically.
+Wing motion: the reference wingbeat (:mod:`oidviz.wingbeat_reference`, measured mean wingbeat)
+with the stroke rescaled about its mid-point to amplitude Phi and offset phi_off; deviation and
+rotation follow the measured profile in phase; both wings move symmetrically.
 
 Trim at u0 (:func:`trim`), mode "full" (default): solved for Phi, beta (stroke-plane angle) and
 phi_off so that X = 0, Z = -m g, M = 0 with w = q = 0. Mode "forces": Phi and beta for X = 0,
@@ -141,13 +141,13 @@ class QSModel:
         pitch from the Dickinson lab's analysis code, unpublished). Held.
     beta0 : float
         Reference stroke-plane angle relative to the body axis, rad, positive nose-up
-        (kinematics.py convention): -47.5 deg (from the Dickinson lab's analysis code,
+        (oidviz.kinematics convention): -47.5 deg (from the Dickinson lab's analysis code,
         unpublished), a horizontal stroke plane at the reference body pitch.
     wingbeat : dict or None
         Fourier coefficients of the reference wing motion in the form of
-        :data:`oidviz.wingbeat.COEFFICIENTS` (e.g. a dataset's ensemble average fitted with
-        :func:`oidviz.wingbeat.fit_wingbeat`); None uses the
-        measured mean wingbeat.
+        :data:`oidviz.wingbeat_reference.COEFFICIENTS` (e.g. a dataset's ensemble average
+        fitted with :func:`oidviz.wingbeat_reference.fit_wingbeat`); None uses the measured
+        mean wingbeat.
     n_strips : int
         Spanwise blade elements (20 is a common choice in blade-element models).
     n_phases : int
@@ -210,8 +210,9 @@ class QSModel:
             "beta0_source": "stroke plane -47.5 deg from the body axis (nose-up +), Dickinson "
             "lab analysis code (unpublished)",
             "beta_c_sign": "Eq 26 sense: beta_c > 0 tilts the stroke plane forward (nose-down), "
-            "= -(beta - beta_trim) in the kinematics.py convention",
-            "wingbeat": "oidviz.wingbeat.COEFFICIENTS (steady-wingbeat.csv, Dickinson lab)"
+            "= -(beta - beta_trim) in the oidviz.kinematics convention",
+            "wingbeat": "oidviz.wingbeat_reference.COEFFICIENTS (steady-wingbeat.csv, "
+            "Dickinson lab)"
             if self.wingbeat is None
             else "user-supplied Fourier coefficients",
             "n_strips": int(self.n_strips),
@@ -622,7 +623,7 @@ def build_qs_plant(
         "mode": trim_mode,
         "Phi_deg": float(np.rad2deg(tr.params.Phi)),
         "beta_deg": float(np.rad2deg(tr.params.beta)),
-        "beta_convention": "relative to the body axis, positive nose-up (kinematics.py)",
+        "beta_convention": "relative to the body axis, positive nose-up (oidviz.kinematics)",
         "phi_off_deg": float(np.rad2deg(tr.params.phi_off)),
         "solved": list(tr.solved),
         "held": list(tr.held),

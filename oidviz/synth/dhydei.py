@@ -13,8 +13,8 @@ in a paper).
    frame, :data:`oidviz.kinematics.BETA_DEFAULT`) as Sect 4.2 measures them: the half
    peak-to-peak (65.1°) and mid-point (14.6°) of the stroke within the least-squares stroke
    plane, and that plane's angle (+35.3° in Eq 26's beta_c sense, forward tilt positive, i.e.
-   kinematic -47.5° + 12.2°; :data:`oidviz.wingbeat.IN_PLANE_AMPLITUDE` and its neighbours),
-   each shifted by an individual ``N(0, 2°)``.
+   kinematic -47.5° + 12.2°; :data:`oidviz.wingbeat_reference.IN_PLANE_AMPLITUDE` and its
+   neighbours), each shifted by an individual ``N(0, 2°)``.
 2. **Longitudinal closed loop.** The Eq 26 plant ``x' = A x + B u + g`` with
    ``x = [u, w, q, theta]`` and the fly's inputs ``u = -K_true x + n + u_ff``:
 
@@ -77,14 +77,14 @@ in a paper).
    ``q_body = Rz(psi) · Ry(-(theta_ref + theta)) · Rx(bank)`` (body -> lab, scalar-first).
 6. **Wings.** Phase ``∫ f dt`` (f wanders 0.5%); each frame's wing motion is the Fourier
    reference wingbeat expressed in its own least-squares stroke plane
-   (:func:`oidviz.wingbeat.reference_wingbeat_in_stroke_plane`: in-plane stroke ``gamma``,
+   (:func:`oidviz.wingbeat_reference.reference_wingbeat_in_stroke_plane`: in-plane stroke ``gamma``,
    deviation ``xi``, rotation) with the in-plane stroke modulated per Eq 1–2,
    ``gamma = phi_off' + (Phi' / IN_PLANE_AMPLITUDE)(gamma_ref - IN_PLANE_OFFSET)``, composed in
    a frame with the plane's roll and the kinematic stroke-plane angle ``beta_{R,L} = -beta_c ±
    beta_d`` (model beta_c is Eq 26's forward-positive sense), ``Phi_{R,L} = Phi ± Phi_d``
    (:func:`_compose_wing`; quaternions only through
    :func:`oidviz.kinematics.wing_angles_to_quat`). ``Phi'``, ``phi_off'`` and a pitch
-   correction of at most 2° come from :func:`oidviz.wingbeat.stroke_modulation`, so that a
+   correction of at most 2° come from :func:`oidviz.wingbeat_reference.stroke_modulation`, so that a
    steady wingbeat with these inputs has exactly the least-squares stroke plane ``beta``, the
    in-plane amplitude ``Phi`` and the mid-point ``phi_off`` that the Sect 4.2 measurement
    (:func:`oidviz.kinematics.wing_kinematics`) finds: the true inputs are the paper's
@@ -635,7 +635,7 @@ def _compose_wing(ref, Phi, beta, phi_off, side, angle_error=None) -> np.ndarray
     frame's phase; ``Phi``, ``phi_off`` the in-plane amplitude and offset and ``beta`` the
     kinematic stroke-plane angle (nose-up positive) to realise, rad, per frame. The in-plane
     stroke is scaled and shifted per Eq 1-2 with the parameters of
-    :func:`oidviz.wingbeat.stroke_modulation` and the frame pitched so that the
+    :func:`oidviz.wingbeat_reference.stroke_modulation` and the frame pitched so that the
     least-squares plane sits at ``beta``. ``angle_error`` (N, 3): tracking error added to
     the three angles before composing.
     """
