@@ -71,6 +71,8 @@ __all__ = [
     "TrialResult",
     "prepare_trial",
     "analyze",
+    "fast_stages",
+    "FastStages",
     "analyze_trial",
     "model_inputs",
     "resolve_plant",
@@ -483,22 +485,130 @@ def analyze(
 ) -> TrialResult:
     """Analyse one prepared trial; never raises for a failed stage (status + reason).
 
-    With ``inverse=False`` only the fast stages run (segment, filter, both K̂ routes,
-    simulation) and the status is ``"preview"``: the app logs that first, because the
-    approximate inverse LQR can take ~1 s. ``warm_start`` is passed to
-    :func:`oidviz.inverse.inverse_lqr` (a previous approximate solution ``(Q, R, K_ref)``).
+    ``fast_stages(prep, settings).complete(warm_start)``. With ``inverse=False`` only the
+    fast stages run (segment, filter, both K̂ routes, simulation) and the status is
+    ``"preview"``. ``warm_start`` is passed to the slow stage: a previous approximate
+    inverse-LQR solution ``(Q, R, K_ref)`` (:func:`oidviz.inverse.inverse_lqr`), or the
+    previous crop's ML-LQR parameter vector (:func:`oidviz.ml_lqr.fit_ml_lqr`).
+    """
+    stages = fast_stages(prep, settings)
+    return stages.complete(warm_start) if inverse else stages.result
+
+
+@dataclass(frozen=True)
+class FastStages:
+    """The fast stages of one analysis, and what its slow stage needs to complete them.
+
+    Attributes
+    ----------
+    result : TrialResult
+        The preview (status ``"preview"``: segment, filter, both free-gain K̂ routes and the
+        simulation of the one shown), or the final result when a stage ended the analysis
+        early (no segment, too short, failed).
+    settings : AnalysisSettings
+
+    :meth:`complete` runs the slow stage (the ML-LQR fit or the inverse-LQR SDP) on these
+    fast stages, so a preview and its completed result are one computation: the completed
+    result has the preview's segment, filtered signals and free-gain K̂ routes (the same
+    arrays), and the app logs the slow stage on top of the preview.
+    """
+
+    result: TrialResult
+    settings: AnalysisSettings
+    context: dict | None = field(default=None, repr=False, compare=False)
+
+    @property
+    def final(self) -> bool:
+        """True when a stage ended the analysis early: :meth:`complete` returns ``result``."""
+        return self.context is None
+
+    def complete(self, warm_start=None) -> TrialResult:
+        """The full result: the slow stage run on these fast stages (never raises)."""
+        if self.context is None:
+            return self.result
+        ctx = self.context
+        timings = dict(self.result.timings)  # the preview keeps its own
+        try:
+            return _complete(ctx, self.settings, timings, warm_start)
+        except Exception as exc:  # a failed stage is a status, never a crash of the caller
+            return TrialResult(
+                ctx["tid"],
+                "failed",
+                f"{type(exc).__name__}: {exc}",
+                timings=timings,
+                settings=self.settings.to_dict(),
+            )
+
+
+def fast_stages(prep: PreparedTrial, settings: AnalysisSettings | None = None) -> FastStages:
+    """Segment, filter, both free-gain K̂ routes and the simulation (never raises).
+
+    These take milliseconds to a few tenths of a second; the slow stage that completes them
+    (:meth:`FastStages.complete`) can take seconds, so the app shows them first.
     """
     settings = settings or AnalysisSettings()
     tid = prep.trial.trial_id
     timings: dict[str, float] = {}
     base = {"settings": settings.to_dict()}
     try:
-        return _analyze(prep, settings, timings, base, inverse, warm_start)
+        out = _fast(prep, settings, timings, base)
     except Exception as exc:  # a failed stage is a status, never a crash of the caller
-        return TrialResult(tid, "failed", f"{type(exc).__name__}: {exc}", timings=timings, **base)
+        out = TrialResult(tid, "failed", f"{type(exc).__name__}: {exc}", timings=timings, **base)
+    if isinstance(out, TrialResult):
+        return FastStages(out, settings)
+    running = "ML-LQR" if settings.route == "ml_lqr" else "inverse LQR"
+    notes = (f"fast stages done; {running} running", *out["notes"])
+    preview = TrialResult(tid, "preview", "; ".join(r for r in notes if r), **out["fast"])
+    return FastStages(preview, settings, out)
 
 
-def _analyze(prep, settings, timings, base, inverse: bool = True, warm_start=None) -> TrialResult:
+def _fast_fields(ctx: dict, K_hat, route: str, timings: dict) -> dict:
+    """The result fields that follow from the fast stages and the K̂ shown (Fig 13 fit)."""
+    plant, xs, us, ts = ctx["plant"], ctx["xs"], ctx["us"], ctx["ts"]
+    K_direct, K_cl = ctx["K_direct"], ctx["K_cl"]
+    K_dist = (
+        float("nan")
+        if K_cl is None
+        else float(np.linalg.norm(K_direct - K_cl) / np.linalg.norm(K_direct))
+    )
+    # Simulation (Fig 13): closed loop A − BK̂ driven by the non-feedback part of the input.
+    A_cl_hat = plant.A - plant.B @ K_hat
+    if np.all(np.linalg.eigvals(A_cl_hat).real < 0):
+        v = us + xs @ K_hat.T
+        x_sim = simulate(A_cl_hat, plant.B, ts, v, xs[0])
+        fit = fit_percent(xs, x_sim)
+    else:  # an unstable closed loop diverges; a fit % would be meaningless
+        x_sim, fit = None, None
+    truth = {}
+    gt = ctx["ground_truth"]
+    if gt is not None:
+        K_true = np.asarray(gt.K_true)
+        truth = dict(
+            K_true=K_true,
+            K_error=_rel_err(K_hat, K_true),
+            K_error_direct=_rel_err(K_direct, K_true),
+            K_error_closed_loop=None if K_cl is None else _rel_err(K_cl, K_true),
+        )
+    return dict(
+        u0=ctx["u0"],
+        fit_pct=fit,
+        route=route,
+        K_hat=K_hat,
+        K_direct=K_direct,
+        K_closed_loop=K_cl,
+        K_distance=K_dist,
+        gain_relative_residual=ctx["rel_res"],
+        t_seg=ctx["t_seg"],
+        x_seg=xs,
+        u_seg=us,
+        x_sim=x_sim,
+        **truth,
+        **{**ctx["common"], "timings": timings},
+    )
+
+
+def _fast(prep, settings, timings, base) -> TrialResult | dict:
+    """The fast stages: a final TrialResult when one ends the analysis, else the context."""
     tid = prep.trial.trial_id
     tic = time.perf_counter()
     if settings.criteria == SegmentCriteria():
@@ -614,8 +724,42 @@ def _analyze(prep, settings, timings, base, inverse: bool = True, warm_start=Non
     except ValueError as exc:
         cl_error = f"closed-loop route failed: {exc}"
     timings["closed_loop_s"] = time.perf_counter() - tic
+    ctx = dict(
+        tid=tid,
+        prep=prep,
+        plant=plant,
+        i0=i0,
+        i1=i1,
+        xs=xs,
+        us=us,
+        ts=ts,
+        t_seg=t[sl],
+        u0=u0,
+        K_direct=K_direct,
+        K_cl=K_cl,
+        rel_res=rel_res,
+        ground_truth=getattr(prep.trial, "ground_truth", None),
+        common=common,
+        notes=(shrink_note, budget_note, cl_error),
+        warning=warning,
+    )
+    K_hat = K_direct if settings.route != "closed_loop" or K_cl is None else K_cl
+    route = "direct" if K_hat is K_direct else "closed_loop"
+    ctx["route"] = route
+    ctx["fast"] = _fast_fields(ctx, K_hat, route, timings)
+    return ctx
+
+
+def _complete(ctx: dict, settings, timings: dict, warm_start=None) -> TrialResult:
+    """The slow stage on the fast stages ``ctx``: the ML-LQR fit, or the inverse-LQR SDP."""
+    tid, prep, plant = ctx["tid"], ctx["prep"], ctx["plant"]
+    i0, i1, xs, us = ctx["i0"], ctx["i1"], ctx["xs"], ctx["us"]
+    K_direct, K_cl = ctx["K_direct"], ctx["K_cl"]
+    fs, fwb = prep.fs, prep.f_wingbeat
+    shrink_note, budget_note, cl_error = ctx["notes"]
+    warning = ctx["warning"]
     ml_res, ml_note = None, ""
-    if settings.route == "ml_lqr" and inverse:
+    if settings.route == "ml_lqr":
         tic = time.perf_counter()
         ml_warm = warm_start if isinstance(warm_start, np.ndarray) else None
         ml_res = _ml_estimate(prep, plant, i0, i1, xs, K_direct, ml_warm)
@@ -623,54 +767,12 @@ def _analyze(prep, settings, timings, base, inverse: bool = True, warm_start=Non
         if ml_res.K is None:
             ml_note = f"ML-LQR failed ({ml_res.reason}); reporting the direct route"
             ml_res = None
-    if ml_res is not None:
-        K_hat, route = ml_res.K, "ml_lqr"
+    if ml_res is not None:  # K̂ and its simulation change; segment and signals do not
+        fast = _fast_fields(ctx, ml_res.K, "ml_lqr", timings)
     else:
-        K_hat = K_direct if settings.route != "closed_loop" or K_cl is None else K_cl
-        route = "direct" if K_hat is K_direct else "closed_loop"
-    K_dist = (
-        float("nan")
-        if K_cl is None
-        else float(np.linalg.norm(K_direct - K_cl) / np.linalg.norm(K_direct))
-    )
-    # Simulation (Fig 13): closed loop A − BK̂ driven by the non-feedback part of the input.
-    A_cl_hat = plant.A - plant.B @ K_hat
-    if np.all(np.linalg.eigvals(A_cl_hat).real < 0):
-        v = us + xs @ K_hat.T
-        x_sim = simulate(A_cl_hat, plant.B, ts, v, xs[0])
-        fit = fit_percent(xs, x_sim)
-    else:  # an unstable closed loop diverges; a fit % would be meaningless
-        x_sim, fit = None, None
-    truth = {}
-    gt = getattr(prep.trial, "ground_truth", None)
-    if gt is not None:
-        K_true = np.asarray(gt.K_true)
-        truth = dict(
-            K_true=K_true,
-            K_error=_rel_err(K_hat, K_true),
-            K_error_direct=_rel_err(K_direct, K_true),
-            K_error_closed_loop=None if K_cl is None else _rel_err(K_cl, K_true),
-        )
-    fast = dict(
-        u0=u0,
-        fit_pct=fit,
-        route=route,
-        K_hat=K_hat,
-        K_direct=K_direct,
-        K_closed_loop=K_cl,
-        K_distance=K_dist,
-        gain_relative_residual=rel_res,
-        t_seg=t[sl],
-        x_seg=xs,
-        u_seg=us,
-        x_sim=x_sim,
-        **truth,
-        **common,
-    )
-    if not inverse:
-        running = "ML-LQR" if settings.route == "ml_lqr" else "inverse LQR"
-        notes = (f"fast stages done; {running} running", shrink_note, budget_note, cl_error)
-        return TrialResult(tid, "preview", "; ".join(r for r in notes if r), **fast)
+        fast = {**ctx["fast"], "timings": timings}
+    route = fast["route"]
+    K_hat = fast["K_hat"]
     if ml_res is not None:
         return _ml_result(
             tid,

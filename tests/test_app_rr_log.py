@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 from types import SimpleNamespace
 
@@ -334,19 +335,41 @@ def test_versions_kinematics_and_values_round_trip(dataset, tmp_path):
     # Fig 14 bars: the design Q/R of Eq 19 (analytic: diag(10,10,5,1,1)/20) and Q̂/R̂ per state.
     design = _bars(chunks, "/microquad/QR")["design"][0]
     np.testing.assert_allclose(design, np.array([10, 10, 5, 1, 1]) / 20.0)
+    # Each state's Q̂/R̂ bar reads back as the value logged (float64, bit for bit), beside its
+    # design bar; the noise-free inverse of the exact Eq 20 gain recovers the design ratio.
     hats = _bars(chunks, "/microquad/QR/hat")
-    assert sorted(hats) == sorted(["x_i", "x", "u", "q", "theta"])
-    assert "/population/Q_u" in rrd and "/population/report" in rrd
-    assert "/microquad/v1/QR_design" in rrd  # the record of the run
+    states = ["x_i", "x", "u", "q", "theta"]  # Eq 18 state order
+    assert sorted(hats) == sorted(states)
+    for i, name in enumerate(states):
+        values, abscissa = hats[name]
+        assert values == [mq["QR_hat"][i]], name
+        assert abscissa == pytest.approx([i + 0.2]), name
+    np.testing.assert_allclose(mq["QR_hat"], np.array([10, 10, 5, 1, 1]) / 20.0, rtol=1e-6)
+    # The record of the run: the design and Q̂/R̂ as logged, decoded from its JSON.
+    rec = rrd["/microquad/v1/QR_design"]
+    assert json.loads(rec["QR_design_json"][-1][0]) == list(mq["QR_design"])
+    assert json.loads(rec["QR_hat_json"][-1][0]) == list(mq["QR_hat"])
+    # Fig 15: one bar per relative weight at the row's u0 (0.3 m/s drawn at 300 mm/s), each the
+    # value logged for it.
+    pop = _bars(chunks, "/population")
+    weights = dict(Q_u=0.1, Q_w=0.2, Q_q=0.3, Q_theta=0.4, R_Phi=0.2, R_beta_c=0.3, R_phi_off=0.5)
+    assert set(pop) == set(weights)
+    for name, w in weights.items():
+        values, abscissa = pop[name]
+        assert values == [w], name
+        assert abscissa == pytest.approx([300.0]), name
+    report = rrd["/population/report"]["TextDocument:text"][-1][0]
+    assert "| a | 300 | 0.1 | 0.2 | 0.3 | 0.4 | 0.2 | 0.3 | 0.5 |" in report
 
 
 @pytest.mark.slow
 def test_fast_preview_matches_full_analysis(dataset, tmp_path):
-    """The fast stages logged first (segment, filter, K̂) are the full analysis' own.
+    """The fast stages logged first (segment, filter, K̂) are the full analysis' own: the
+    slow stage completes them (one computation per crop) and is logged to the same version.
 
-    Direct route: the inverse completes the preview's version. Default route (ml_lqr): the
-    preview shows the direct K̂ while the fit runs; the fit's K̂ differs, so the result is
-    logged whole as the next version, which retires the preview's."""
+    Direct route: the inverse adds Q̂/R̂. Default route (ml_lqr): the preview shows the direct
+    K̂ while the fit runs; the fit's K̂ and model fit are logged again in that version
+    (leaves ``.../fit/v<k>``), which retire the preview's."""
     from oidviz.app.pipeline import run_analysis
 
     store = compute.TrialStore(dataset)
@@ -357,23 +380,30 @@ def test_fast_preview_matches_full_analysis(dataset, tmp_path):
     assert compute.GUI_DEFAULTS["route"] == "ml_lqr"
     for route, crop in cases:
         s = _settings(data, crop).replace(route=route)
-        preview = compute.analyze_fast(data, s)
-        full = compute.analyze(data, s)
-        if preview is not None:
-            assert tuple(preview.segment) == tuple(full.segment)
-            np.testing.assert_array_equal(preview.x_seg, full.x_seg)
-            assert compute.same_fast_stages(preview, full) == (route == "direct")
+        stages = compute.fast_stages(data, s)
+        preview = stages.result
+        assert preview.status == "preview" and preview.Q_hat is None
+        done = compute.analyze(data, s, stages=stages)
+        fresh = compute.analyze(data, s)  # the whole analysis in one go
+        # the completed result carries the preview's fast stages, not a recomputation
+        assert done.x_seg is preview.x_seg and done.K_direct is preview.K_direct
+        assert tuple(done.segment) == tuple(preview.segment)
+        assert (done.K_hat is preview.K_hat) == (route == "direct")
+        # ... and is what the whole analysis gives
+        assert done.status == fresh.status and done.route == fresh.route
+        np.testing.assert_array_equal(done.K_hat, fresh.K_hat)
+        np.testing.assert_array_equal(done.Q_hat, fresh.Q_hat)
+        np.testing.assert_array_equal(done.R_hat, fresh.R_hat)
         version, result, summary, times = run_analysis(
             session, data, s, on_preview=lambda *a: seen.append(a[2])
         )
-        assert result.status == full.status
+        assert result.status == fresh.status
         finals.append(version)
-        if preview is not None:
-            if route == "direct":
-                assert seen[-1] == version  # preview and inverse logged to the same version
-            else:
-                assert version == seen[-1] + 1
+        assert seen[-1] == version  # preview and slow stage logged to the same version
+        live = session.live_leaves(store.ids[0], "analysis")
+        tag = "fit/" if route == "ml_lqr" else ""
+        assert live and all(p.endswith(f"/{tag}v{version}") for p in live), live
     session.close()
-    # every final result has its settings record; a replaced preview's version does not
+    # one version per crop, each with its settings record
     got = settings_versions(read_rrd(session.path), store.ids[0])
-    assert sorted(got) == finals and finals[-1] == len(cases) + 1
+    assert sorted(got) == finals == list(range(1, len(cases) + 1))

@@ -133,7 +133,14 @@ def test_compute_analyze_threads_the_warm_start(monkeypatch):
             return _result("failed", reason="ValueError: warm_start: Q has shape (2, 2)")
         return _result("approximate", q=float(len(calls)))
 
-    monkeypatch.setattr(compute, "insect", lambda: types.SimpleNamespace(analyze=fake_analyze))
+    class FakeStages:  # oidviz.insect.FastStages: the slow stage runs in complete()
+        def __init__(self, prep, settings):
+            self.prep, self.settings = prep, settings
+
+        def complete(self, warm_start=None):
+            return fake_analyze(self.prep, self.settings, warm_start)
+
+    monkeypatch.setattr(compute, "insect", lambda: types.SimpleNamespace(fast_stages=FakeStages))
     data = types.SimpleNamespace(prepared="ok", trial=types.SimpleNamespace(trial_id="t"))
     cache = compute.WarmStartCache()
     compute.analyze(data, _settings(), warm_cache=cache)

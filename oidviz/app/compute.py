@@ -420,23 +420,29 @@ class WarmStartCache:
             return len(self._d)
 
 
-def analyze(data: TrialData, settings, warm_cache: WarmStartCache | None = None):
+def analyze(data: TrialData, settings, warm_cache: WarmStartCache | None = None, stages=None):
     """:func:`oidviz.insect.analyze` on the cached prepared trial (never raises for a stage).
 
-    With ``warm_cache``, the inverse LQR is warm-started from the last approximate solution
-    of the same (trial, plant, objective), and the cache is updated with the new one.
+    With ``stages`` (:func:`fast_stages` of the same trial and settings) only the slow stage
+    runs, on those fast stages: a preview and its result are one computation. With
+    ``warm_cache``, the slow stage is warm-started from the last solution of the same
+    (trial, plant, route, objective), and the cache is updated with the new one.
     """
     if data.prepared is None:
         raise InsectUnavailable(data.prepare_error or "trial not prepared")
+    if stages is None:
+        stages = insect().fast_stages(data.prepared, settings)
+    elif stages.settings != settings:
+        raise ValueError("stages: computed for other settings than the ones given")
     if warm_cache is None:
-        return insect().analyze(data.prepared, settings)
+        return stages.complete()
     key = WarmStartCache.key(data.trial.trial_id, settings)
     ws = warm_cache.get(key)
-    result = insect().analyze(data.prepared, settings, warm_start=ws)
+    result = stages.complete(ws)
     if ws is not None and result.status == "failed" and "warm_start" in (result.reason or ""):
         # A cached start the inverse rejects as malformed: drop it and solve cold.
         warm_cache.discard(key)
-        result = insect().analyze(data.prepared, settings)
+        result = stages.complete()
     warm_cache.update(key, result)
     if not warm_start_info(result).get("used"):  # only cold solves predict the next one
         warm_cache.note_inverse_time(key, (result.timings or {}).get("inverse_s"))
@@ -550,33 +556,25 @@ def run_microquad_case(q_diag, r: float, noise: float, seed: int = 0, objective=
 # Fast stages first
 
 
-def analyze_fast(data: TrialData, settings):
-    """The fast stages only (:func:`oidviz.insect.analyze` with ``inverse=False``): segment,
-    filter, K̂ and the model simulation, status ``"preview"``.
+def fast_stages(data: TrialData, settings):
+    """:func:`oidviz.insect.fast_stages` on the cached prepared trial: segment, filter, the
+    free-gain K̂ routes and the model simulation, to be completed by :func:`analyze`.
 
-    The inverse LQR can take ~0.7 s (the approximate inverse of Priess et al. 2015), so the
-    worker logs this preview first and the inverse after. Returns None when a stage stops
-    early (then only the full analysis is shown).
+    The slow stage (the ML-LQR fit, or the approximate inverse LQR of Priess et al. 2015)
+    can take seconds, so the worker logs these first (``.result``, status ``"preview"``)
+    and the slow stage on top. None when the trial is not prepared.
     """
     prep = data.prepared
     if prep is None:
         return None
-    res = insect().analyze(prep, settings, inverse=False)
-    return res if res.status == "preview" else None
+    return insect().fast_stages(prep, settings)
 
 
-def same_fast_stages(preview, full) -> bool:
-    """True when the full analysis reproduced the preview's segment and K̂ (then only the
-    inverse needs logging on top of the preview)."""
-    if preview is None or full.K_hat is None or full.segment is None:
-        return False
-    if (preview.x_sim is None) != (full.x_sim is None):
-        return False
-    if preview.x_sim is not None and not np.allclose(preview.x_sim, full.x_sim):
-        return False
-    return tuple(preview.segment) == tuple(full.segment) and np.allclose(
-        preview.K_hat, full.K_hat, rtol=1e-12, atol=1e-15
-    )
+def analyze_fast(data: TrialData, settings):
+    """The preview of :func:`fast_stages` (status ``"preview"``), or None when a stage ends
+    the analysis early (then only the full analysis is shown)."""
+    stages = fast_stages(data, settings)
+    return None if stages is None or stages.final else stages.result
 
 
 def criteria_signals(body, f_wingbeat: float, criteria) -> dict[str, np.ndarray]:

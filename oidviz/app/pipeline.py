@@ -5,9 +5,7 @@ from __future__ import annotations
 import time
 
 from oidviz.app import compute
-from oidviz.app.rr_log import (
-    log_trial_result,
-)
+from oidviz.app.rr_log import log_trial_result
 from oidviz.app.rr_session import RerunSession
 from oidviz.app.status import model_note
 
@@ -15,13 +13,14 @@ from oidviz.app.status import model_note
 def run_analysis(session: RerunSession, data, settings, on_preview=None, warm_cache=None):
     """One recompute, fast stages first: what a settings change runs on the worker.
 
-    1. :func:`compute.analyze_fast` (segment, filter, K̂, model simulation; a few ms) is logged
+    1. :func:`compute.fast_stages` (segment, filter, K̂, model simulation; a few ms) is logged
        to ``trial/<id>/v<k>`` at once (``stage="fast"``) and ``on_preview(preview, summary,
        version, seconds)`` is called (the GUI shows it);
-    2. :func:`compute.analyze` (the full analysis, whose inverse LQR can take ~0.7 s) follows;
-       if it reproduces the preview's segment and K̂, only its inverse-LQR part is added to the
-       same version (``stage="inverse"``), otherwise everything is logged to a new version so
-       no plot mixes the two.
+    2. :func:`compute.analyze` completes those same fast stages with the slow one (the
+       ML-LQR fit or the inverse LQR, seconds) and adds it to the same version: Q̂/R̂ only
+       (``stage="inverse"``) when K̂ is the preview's, or also K̂ and its model fit
+       (``stage="complete"``) when the slow stage estimates K̂ itself (``ml_lqr``). A slow
+       stage that fails is logged whole to a new version, so no plot mixes the two.
 
     With ``warm_cache`` (a :class:`compute.WarmStartCache`, one per tab) the inverse is
     warm-started from the last approximate solution of this trial, plant and objective, and
@@ -39,12 +38,13 @@ def run_analysis(session: RerunSession, data, settings, on_preview=None, warm_ca
     skip_preview = warm_cache is not None and warm_cache.expect_fast(
         compute.WarmStartCache.key(tid, settings)
     )
-    preview = None
+    stages = None
     if not skip_preview:
         try:
-            preview = compute.analyze_fast(data, settings)
+            stages = compute.fast_stages(data, settings)
         except Exception:  # noqa: BLE001 - the full analysis reports any failure itself
-            preview = None
+            stages = None
+    preview = None if stages is None or stages.final else stages.result
     version = session.next_version(tid)
     t_fast = float("nan")
     if preview is not None:
@@ -55,16 +55,19 @@ def run_analysis(session: RerunSession, data, settings, on_preview=None, warm_ca
         if on_preview is not None:
             on_preview(preview, psum, version, t_fast)
     t1 = time.perf_counter()
-    result = compute.analyze(data, settings, warm_cache=warm_cache)
+    result = compute.analyze(data, settings, warm_cache=warm_cache, stages=stages)
     t2 = time.perf_counter()
     summary = compute.result_summary(result)
     summary["model_note"] = model_note(result, settings)
-    if compute.same_fast_stages(preview, result):
-        log_trial_result(session, data, result, summary, sdict, version, stage="inverse")
-    else:
-        if preview is not None:
-            version = session.next_version(tid)
-        log_trial_result(session, data, result, summary, sdict, version, stage="all")
+    if preview is None:
+        stage = "all"
+    elif result.K_hat is not None and result.x_seg is preview.x_seg:
+        # completed from the preview's own fast stages: the same version
+        stage = "inverse" if result.K_hat is preview.K_hat else "complete"
+    else:  # the slow stage failed: a new version, so no plot mixes the two
+        version = session.next_version(tid)
+        stage = "all"
+    log_trial_result(session, data, result, summary, sdict, version, stage=stage)
     t3 = time.perf_counter()
     times = {"fast_s": t_fast, "analyze_s": t2 - t1, "log_s": t3 - t2, "preview": not skip_preview}
     return version, result, summary, times

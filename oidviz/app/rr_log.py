@@ -45,7 +45,9 @@ Entity paths (hierarchical, rerun style)
     :func:`oidviz.segments.straight_segments` smooths them, and their bands; kept as long as
     the criteria are unchanged), ``trial/<id>/segments/<state>/{accepted_<j>,analysed}/v<k>``,
     ``trial/<id>/model/<state>/v<k>`` (two series: filtered measurement, model simulation),
-    ``trial/<id>/filtered/inputs/v<k>`` (three series).
+    ``trial/<id>/filtered/inputs/v<k>`` (three series). When analysis ``k``'s slow stage
+    changes K̂ (the ML-LQR fit completing a preview of the direct K̂), its segment, model and
+    filtered leaves are logged again as ``.../fit/v<k>``, which retire the preview's.
 
     Static, replaced by each analysis: ``trial/<id>/oid/{K_hat,Q_hat,R_hat}`` (tensors, a
     signed colour map over ±max|entry|), ``trial/<id>/oid/colour_scale``, ``trial/<id>/oid/
@@ -163,11 +165,12 @@ def _columns(
 
 
 class _Leaves:
-    """Collects the temporal leaves ``<parent>/v<k>`` one analysis logs."""
+    """Collects the temporal leaves ``<parent>/v<k>`` one analysis logs (``<parent>/<tag>/v<k>``
+    with ``tag``: a second set of leaves for the same analysis, e.g. its completed fit)."""
 
-    def __init__(self, rec, version: int):
+    def __init__(self, rec, version: int, tag: str | None = None):
         self.rec = rec
-        self.suffix = f"v{version}"
+        self.suffix = f"v{version}" if tag is None else f"{tag}/v{version}"
         self.paths: list[str] = []
 
     def series(self, parent: str, t, y, name: str, color=None, width=None) -> None:
@@ -501,8 +504,13 @@ def log_trial_result(
 
     ``stage="fast"`` logs segment, criteria, filtered signals, model fit and K̂, and clears
     Q̂/R̂ until the inverse arrives; ``"inverse"`` adds Q̂/R̂, their bars and intervals, the
-    values, the report and the settings record; ``"all"`` both.
+    values, the report and the settings record; ``"all"`` both. ``"complete"`` completes a
+    ``"fast"`` version whose slow stage changed K̂ (the ML-LQR fit): K̂, the model fit and
+    the analysed signals are logged again (to leaves ``.../fit/v<k>``, which retire the
+    preview's ``.../v<k>``), then everything ``"inverse"`` logs.
     """
+    if stage not in ("fast", "inverse", "all", "complete"):
+        raise ValueError(f"stage: expected fast, inverse, all or complete, got {stage!r}")
     rec = session.rec
     tid = data.trial.trial_id
     base = f"trial/{tid}"
@@ -510,7 +518,7 @@ def log_trial_result(
     crop = settings_dict.get("crop")
     ci = _intervals(summary, result)
     with session._lock:
-        if stage in ("fast", "all"):
+        if stage in ("fast", "all", "complete"):
             seg = result.segmentation
             token = _criteria_token(seg)
             sig = None if token == "none" else session.signals(data, seg, token)
@@ -519,9 +527,9 @@ def log_trial_result(
                 if sig is not None:
                     _log_criteria(leaves, base, data, seg, sig)
                 session.replace_leaves(tid, "criteria", token, leaves.paths)
-            leaves = _Leaves(rec, version)
+            leaves = _Leaves(rec, version, tag="fit" if stage == "complete" else None)
             _log_analysis(leaves, base, data, result, sig)
-            session.replace_leaves(tid, "analysis", f"v{version}", leaves.paths)
+            session.replace_leaves(tid, "analysis", leaves.suffix, leaves.paths)
             _log_tensor(
                 session, f"{oid}/K_hat", result.K_hat, ["input Φ β_c φ_off", "state u w q θ"]
             )
@@ -542,7 +550,7 @@ def log_trial_result(
                     ),
                     static=True,
                 )
-        if stage in ("inverse", "all"):
+        if stage in ("inverse", "all", "complete"):
             rel = summary.get("QR_diag_rel")
             _log_tensor(session, f"{oid}/Q_hat", result.Q_hat, ["state u w q θ", "state u w q θ"])
             _log_tensor(session, f"{oid}/R_hat", result.R_hat, ["input Φ β_c φ_off"] * 2)
