@@ -1,4 +1,4 @@
-"""The micro-quadrotor case end to end (issue 2 "Must show"; paper Sect 5.1.1–5.4.1).
+"""The micro-quadrotor case end to end (Faruque et al. 2018 Sect 5.1.1–5.4.1).
 
 All identification uses the sampled states and the reference alone (never the
 simulator's exact derivatives).

@@ -38,7 +38,7 @@ def small_dataset(tmp_path_factory) -> Path:
 
     Seed 3 without tracking noise or dropouts: at the default noise the insect inverse is
     mostly "infeasible" (no Q̂/R̂ at all); here trial 1 gives weights for most crops (about
-    60% of those near the ones the browser test drags to, measured 2026-12-13), and the test
+    60% of those near the ones the browser test drags to, measured), and the test
     picks crops whose neighbourhood gives weights, so it reads real Q̂/R̂ back from the .rrd.
     """
     from ..app_rrd import generate
