@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from oidviz import wingbeat_reference as wb
@@ -99,7 +99,8 @@ def test_stroke_scaling_puts_extremes_at_offset_plus_minus_amplitude():
 
 
 def test_stroke_summary_matches_readme_figures():
-    # shared/data/README.md: stroke about -49 .. +79 deg, amplitude ~128 deg, mean ~ +15 deg
+    # the measured mean wingbeat of the Dickinson-lab analysis code behind Muijres et al. 2014
+    # (Science 344:172): stroke about -49 .. +79 deg, amplitude ~128 deg, mean ~ +15 deg
     assert np.rad2deg(wb.STROKE_PEAK_TO_PEAK) == pytest.approx(128.2, abs=0.5)
     assert np.rad2deg(wb.STROKE_OFFSET) == pytest.approx(14.75, abs=0.3)
     assert np.rad2deg(wb.STROKE_AMPLITUDE) == pytest.approx(64.1, abs=0.3)
@@ -204,14 +205,23 @@ def test_stroke_offset_alone_keeps_the_plane():
     st.floats(-np.deg2rad(40.0), np.deg2rad(40.0)),
     st.floats(-np.deg2rad(40.0), np.deg2rad(40.0)),
 )
+@example(dPhi=0.625, doff=0.6875)  # drawn once from a fresh database: 6.0e-5 rad
+@example(dPhi=np.deg2rad(37.5), doff=np.deg2rad(37.5))  # the grid's worst point, 2.4e-4 rad
 def test_stroke_modulation_gives_the_prescribed_measures(dPhi, doff):
     # round trip: the composition parameters it returns give a steady wingbeat whose Sect 4.2
-    # measures (plane pitch, in-plane amplitude and offset) are the prescribed ones
+    # measures (plane pitch, in-plane amplitude and offset) are the prescribed ones.
+    # Error budget, measured on a 33 x 33 grid of this domain: the only error is that of the
+    # bicubic tables (5-deg grid of 512-phase cycles); it does not depend on the phases
+    # sampled here (2048 and 16384 agree to 1e-8) nor on the inversion (4 and 16 iterations
+    # agree). It is < 4e-7 rad while the forward stroke extreme Phi + phi_off stays below
+    # 130 deg (the measured wingbeat reaches 80 deg). Beyond, the measures bend steeply as
+    # the tip sweeps towards the head, and the spline error grows: 5e-6 at 140 deg, 7e-5 at
+    # 150 deg, 2.4e-4 at 160 deg (dPhi = doff = +37.5 deg). Bounds: 1e-6, and 5e-4 beyond.
     Phi, off = wb.IN_PLANE_AMPLITUDE + dPhi, wb.IN_PLANE_OFFSET + doff
     Phi_c, off_c, pitch = wb.stroke_modulation(Phi, off)
     g, xi, al = wb.reference_wingbeat_in_stroke_plane(
         np.arange(2048) / 2048, Phi=Phi_c, phi_off=off_c
     )
     p2, _, Phi2, off2 = wb.sect42_measures(g, xi, al, roll=wb.STROKE_PLANE_ROLL)
-    # the tables are cubic splines on a 5-deg grid of 512-phase cycles: a few 1e-5 rad
-    np.testing.assert_allclose([Phi2, off2, p2], [Phi, off, pitch], atol=5e-5)
+    atol = 1e-6 if Phi + off <= np.deg2rad(130.0) else 5e-4
+    np.testing.assert_allclose([Phi2, off2, p2], [Phi, off, pitch], atol=atol)
