@@ -81,7 +81,7 @@ OBJECTIVES = ("max_diagonal", "condition")
 _EPS = 1e-6  # margin that turns the strict inequalities of Eq 10–11 into ⪰ constraints
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class InverseLQRResult:
     """Weights for which a gain is (nearly) LQR-optimal.
 
@@ -632,15 +632,15 @@ def inverse_lqr(
     for name in ("stabilisable", "closed_loop_hurwitz"):
         if not cond[name][0]:
             return InverseLQRResult(
-                "infeasible",
-                None,
-                None,
-                None,
-                None,
-                float("nan"),
-                f"necessary condition '{name}' fails: {cond[name][1]}",
-                objective,
-                cond,
+                status="infeasible",
+                Q=None,
+                R=None,
+                P=None,
+                K_opt=None,
+                gain_error=float("nan"),
+                reason=f"necessary condition '{name}' fails: {cond[name][1]}",
+                objective=objective,
+                conditions=cond,
             )
     reason = ""
     stats: dict = {}
@@ -697,7 +697,16 @@ def inverse_lqr(
                     else (f"solved with objective '{obj}' after '{objective}' failed numerically")
                 )
                 return InverseLQRResult(
-                    "optimal", Qn, Rn, P_opt, K_opt, err, note, obj, cond, stats
+                    status="optimal",
+                    Q=Qn,
+                    R=Rn,
+                    P=P_opt,
+                    K_opt=K_opt,
+                    gain_error=err,
+                    reason=note,
+                    objective=obj,
+                    conditions=cond,
+                    solver_stats=stats,
                 )
             reason = (
                 f"the LMI solver returned weights whose LQR gain differs from K by "
@@ -709,7 +718,16 @@ def inverse_lqr(
         )
     if not approximate:
         return InverseLQRResult(
-            "infeasible", None, None, None, None, float("nan"), reason, objective, cond, stats
+            status="infeasible",
+            Q=None,
+            R=None,
+            P=None,
+            K_opt=None,
+            gain_error=float("nan"),
+            reason=reason,
+            objective=objective,
+            conditions=cond,
+            solver_stats=stats,
         )
     return _approximate(
         A, B, K, objective, cond, reason, stats, warm, float(warm_tol), int(warm_max_nfev)
@@ -834,32 +852,33 @@ def _approximate(
         K_opt, P = lqr(A, B, Qn, Rn)
     except LQRError as exc:
         return InverseLQRResult(
-            "infeasible",
-            None,
-            None,
-            None,
-            None,
-            float("nan"),
-            reason + f"; the refined weights are not valid ({exc})",
-            objective,
-            cond,
-            stats,
-            S,
+            status="infeasible",
+            Q=None,
+            R=None,
+            P=None,
+            K_opt=None,
+            gain_error=float("nan"),
+            reason=reason + f"; the refined weights are not valid ({exc})",
+            objective=objective,
+            conditions=cond,
+            solver_stats=stats,
+            S=S,
         )
     err = _gain_error(K_opt, K)
     return InverseLQRResult(
-        "approximate",
-        Qn,
-        Rn,
-        P,
-        K_opt,
-        err,
-        reason + f". Approximate inverse (Priess et al. 2015): the nearest optimal gain found "
+        status="approximate",
+        Q=Qn,
+        R=Rn,
+        P=P,
+        K_opt=K_opt,
+        gain_error=err,
+        reason=reason
+        + f". Approximate inverse (Priess et al. 2015): the nearest optimal gain found "
         f"differs from K by {100 * err:.3g}% (relative Frobenius, SI units); 'nearest' is "
         f"measured in balanced units (states and inputs scaled to comparable size), where "
         f"it is {100 * obj:.3g}% off",
-        objective,
-        cond,
-        stats,
-        S,
+        objective=objective,
+        conditions=cond,
+        solver_stats=stats,
+        S=S,
     )
