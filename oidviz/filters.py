@@ -31,6 +31,9 @@ from typing import Any, Literal
 
 import numpy as np
 
+from oidviz.conventions import FILTER_KINDS
+from oidviz.series import mask_runs
+
 __all__ = [
     "FilterSpec",
     "FilterResult",
@@ -45,7 +48,6 @@ __all__ = [
 ]
 
 EdgeMode = Literal["nan", "shrink"]
-_KINDS = ("matched", "butterworth", "none")
 
 
 @dataclass(frozen=True)
@@ -79,8 +81,8 @@ class FilterSpec:
     order: int | None = None
 
     def __post_init__(self) -> None:
-        if self.kind not in _KINDS:
-            raise ValueError(f"FilterSpec.kind: expected one of {_KINDS}, got {self.kind!r}")
+        if self.kind not in FILTER_KINDS:
+            raise ValueError(f"FilterSpec.kind: expected one of {FILTER_KINDS}, got {self.kind!r}")
         if not (math.isfinite(self.fs) and self.fs > 0):
             raise ValueError(f"FilterSpec.fs: expected a positive frame rate in Hz, got {self.fs}")
         if self.kind == "matched":
@@ -385,8 +387,7 @@ def _sos_runs(x: np.ndarray, sos: np.ndarray, padlen: int) -> np.ndarray:
     xs = x.reshape(n, -1)
     out = np.full_like(xs, np.nan)
     ok = np.all(np.isfinite(xs), axis=1)
-    edges = np.flatnonzero(np.diff(np.r_[0, ok.astype(np.int8), 0]))
-    for a, b in zip(edges[::2], edges[1::2], strict=True):
+    for a, b in zip(*mask_runs(ok), strict=True):
         if b - a > padlen:
             out[a:b] = sosfiltfilt(sos, xs[a:b], axis=0, padlen=padlen)
     return out.reshape(x.shape)

@@ -97,7 +97,7 @@ def _noise_realisations(
         bk = body_kinematics(p, q_body, fs)
         wk = wing_kinematics(fs, q_body, wings["left"], wings["right"], f_wingbeat=f_wb)
         x = apply_filter(spec, bk.states).y
-        u = apply_filter(spec, np.column_stack([wk.dPhi, -wk.dbeta_c, wk.dphi_off])).y
+        u = apply_filter(spec, wk.inputs).y
         if k == 0:
             x_nom, u_nom = x, u
             continue

@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 
 from oidviz.atomic import atomic_write_text
+from oidviz.conventions import INPUT_NAMES, INPUT_UNITS, STATE_NAMES, STATE_UNITS
 
 __all__ = [
     "EQ27_A_CL",
@@ -284,10 +285,10 @@ def drosophila_hydei() -> LinearPlant:
             [31066.0, -14399.0, 59088.0],
             [0.0, 0.0, 0.0],
         ],
-        state_names=("u", "w", "q", "theta"),
-        state_units=("m/s", "m/s", "rad/s", "rad"),
-        input_names=("Phi", "beta_c", "phi_off"),
-        input_units=("rad", "rad", "rad"),
+        state_names=STATE_NAMES,
+        state_units=STATE_UNITS,
+        input_names=INPUT_NAMES,
+        input_units=INPUT_UNITS,
         description="Drosophila hydei longitudinal forward-flight model (quasi-steady)",
         source={"reference": "Faruque et al. 2018, Eq 26"},
     )
@@ -438,10 +439,10 @@ def from_quasi_steady(u0: float = 0.368, **kwargs) -> LinearPlant:
     return LinearPlant(
         A=res.A,
         B=res.B,
-        state_names=("u", "w", "q", "theta"),
-        state_units=("m/s", "m/s", "rad/s", "rad"),
-        input_names=("Phi", "beta_c", "phi_off"),
-        input_units=("rad", "rad", "rad"),
+        state_names=STATE_NAMES,
+        state_units=STATE_UNITS,
+        input_names=INPUT_NAMES,
+        input_units=INPUT_UNITS,
         description=f"quasi-steady longitudinal forward-flight model at u0 = {float(u0)} m/s",
         source=source,
     )

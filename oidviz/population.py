@@ -12,8 +12,7 @@ from typing import Any
 
 import numpy as np
 
-STATE_NAMES = ("u", "w", "q", "theta")
-INPUT_NAMES = ("Phi", "beta_c", "phi_off")
+from oidviz.conventions import INPUT_NAMES, STATE_NAMES
 
 __all__ = ["population_summary", "pooled_estimate"]
 

@@ -10,7 +10,8 @@ segment's own means instead (the synthetic generator's check, :mod:`oidviz.synth
 Every candidate -- a maximal run of frames that meet all criteria -- is returned with the
 reason it was accepted or rejected and, at each end, the criterion that cut it
 (:class:`SegmentCandidate`). Thresholds live in :class:`SegmentCriteria` in SI units (rad,
-rad/s, fractions); :meth:`SegmentCriteria.from_degrees` converts at the edge.
+rad/s, fractions), with the paper's values (:mod:`oidviz.conventions`) as defaults;
+:meth:`SegmentCriteria.from_degrees` converts at the edge.
 
 Index convention: ``start`` is the first frame, ``stop`` is one past the last frame (Python
 slices); ``t_start``/``t_stop`` are the times of the first and the last frame (as
@@ -25,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from oidviz.conventions import MIN_WINGBEATS, PITCH_TOL_DEG, SPEED_TOL_FRAC, YAW_RATE_MAX_DEG_S
 from oidviz.series import mask_runs
 
 __all__ = [
@@ -89,10 +91,10 @@ class SegmentCriteria:
         past a run of defined frames cannot cut.
     """
 
-    pitch_tol: float = math.radians(12.0)
-    speed_tol_frac: float = 0.10
-    yaw_rate_max: float = math.radians(650.0)
-    min_wingbeats: float = 20.0
+    pitch_tol: float = math.radians(PITCH_TOL_DEG)
+    speed_tol_frac: float = SPEED_TOL_FRAC
+    yaw_rate_max: float = math.radians(YAW_RATE_MAX_DEG_S)
+    min_wingbeats: float = MIN_WINGBEATS
     reference: str = "trial"
     smooth_wingbeats: float = 1.0
     yaw_rate_smooth_wingbeats: float = 10.0
@@ -118,10 +120,10 @@ class SegmentCriteria:
     @classmethod
     def from_degrees(
         cls,
-        pitch_tol_deg: float = 12.0,
-        speed_tol_frac: float = 0.10,
-        yaw_rate_max_deg_s: float = 650.0,
-        min_wingbeats: float = 20.0,
+        pitch_tol_deg: float = PITCH_TOL_DEG,
+        speed_tol_frac: float = SPEED_TOL_FRAC,
+        yaw_rate_max_deg_s: float = YAW_RATE_MAX_DEG_S,
+        min_wingbeats: float = MIN_WINGBEATS,
         reference: str = "trial",
         **kw: float,
     ) -> SegmentCriteria:

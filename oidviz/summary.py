@@ -32,6 +32,7 @@ from typing import Any
 import numpy as np
 
 import oidviz
+from oidviz.conventions import INPUT_NAMES, STATE_NAMES
 
 __all__ = [
     "FIELDS",
@@ -50,8 +51,6 @@ __all__ = [
 
 SUMMARY_SCHEMA = "oidviz-trial-summary"
 SUMMARY_SCHEMA_VERSION = 1
-STATE_NAMES = ("u", "w", "q", "theta")
-INPUT_NAMES = ("Phi", "beta_c", "phi_off")
 
 
 @dataclass(frozen=True)

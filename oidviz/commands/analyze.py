@@ -9,10 +9,17 @@ import time
 
 import numpy as np
 
-from oidviz.insect import (
+from oidviz.conventions import (
+    FILTER_KINDS,
     INPUT_NAMES,
+    MIN_WINGBEATS,
+    PITCH_TOL_DEG,
     ROUTES,
+    SPEED_TOL_FRAC,
     STATE_NAMES,
+    YAW_RATE_MAX_DEG_S,
+)
+from oidviz.insect import (
     AnalysisSettings,
     TrialResult,
     population_summary,
@@ -83,11 +90,11 @@ def register(sub) -> None:
     )
     p.add_argument("--plant", default="eq26", help="eq26, quasi_steady, or a JSON/TOML plant file")
     p.add_argument("--objective", choices=OBJECTIVES, default="max_diagonal")
-    p.add_argument("--filter", choices=("matched", "butterworth", "none"), default="matched")
-    p.add_argument("--pitch-tol-deg", type=float, default=12.0)
-    p.add_argument("--speed-tol", type=float, default=0.10, help="fraction of u0")
-    p.add_argument("--yaw-rate-max-deg-s", type=float, default=650.0)
-    p.add_argument("--min-wingbeats", type=float, default=20.0)
+    p.add_argument("--filter", choices=FILTER_KINDS, default=FILTER_KINDS[0])
+    p.add_argument("--pitch-tol-deg", type=float, default=PITCH_TOL_DEG)
+    p.add_argument("--speed-tol", type=float, default=SPEED_TOL_FRAC, help="fraction of u0")
+    p.add_argument("--yaw-rate-max-deg-s", type=float, default=YAW_RATE_MAX_DEG_S)
+    p.add_argument("--min-wingbeats", type=float, default=MIN_WINGBEATS)
     p.add_argument(
         "--bootstrap",
         type=int,

@@ -15,6 +15,7 @@ from typing import Literal
 
 import numpy as np
 
+from oidviz.conventions import beta_c_from_stroke_plane
 from oidviz.kinematics.conventions import (
     BETA_DEFAULT,
     SPAN_SIGN,
@@ -100,7 +101,9 @@ class WingKinematics:
     Phi : ndarray
         Collective stroke amplitude ``(Phi_R + Phi_L) / 2``.
     beta_c : ndarray
-        Collective stroke-plane angle ``(beta_R + beta_L) / 2`` (relative to the body axis).
+        Collective stroke-plane angle ``(beta_R + beta_L) / 2`` (relative to the body axis),
+        in the kinematics sense (nose-up positive, :mod:`~oidviz.kinematics.conventions`);
+        the model input of Eq 26 has the opposite sign (:attr:`inputs`).
     phi_off : ndarray
         Collective stroke bias ``(phi_off_R + phi_off_L) / 2``.
     beta_d : ndarray
@@ -108,8 +111,8 @@ class WingKinematics:
     Phi_mean, beta_c_mean, phi_off_mean, beta_d_mean : float
         Trial means over the defined frames (the reference condition).
     dPhi, dbeta_c, dphi_off, dbeta_d : ndarray
-        Perturbations from the trial means; ``[dPhi, dbeta_c, dphi_off]`` are the model inputs
-        (Eq 26 input order), see :attr:`inputs`.
+        Perturbations from the trial means, in the kinematics sense; the model inputs are
+        :attr:`inputs`.
     beta_lab_c : ndarray or None
         Collective stroke-plane pitch in the lab (body pitch + beta_c; 0 = horizontal) when
         ``q_body`` was given.
@@ -155,8 +158,12 @@ class WingKinematics:
 
     @property
     def inputs(self) -> np.ndarray:
-        """Model inputs ``[dPhi, dbeta_c, dphi_off]`` (Eq 26 order), shape (N, 3), rad."""
-        return np.column_stack([self.dPhi, self.dbeta_c, self.dphi_off])
+        """Model inputs ``[Φ, β_c, φ_off]`` of Eq 26 (order and sign), shape (N, 3), rad.
+
+        ``[dPhi, BETA_C_SIGN * dbeta_c, dphi_off]``: the one place where measured wings become
+        model inputs; :data:`oidviz.conventions.BETA_C_SIGN` says why β_c changes sign.
+        """
+        return np.column_stack([self.dPhi, beta_c_from_stroke_plane(self.dbeta_c), self.dphi_off])
 
 
 def _angles_blocked(q: np.ndarray, side: str, beta_ref: float) -> tuple[np.ndarray, ...]:

@@ -16,6 +16,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.ndimage import maximum_filter1d, minimum_filter1d
 
+from oidviz.conventions import PITCH_TOL_DEG, SPEED_TOL_FRAC, YAW_RATE_MAX_DEG_S
+
 __all__ = [
     "PITCH_DEV_MAX",
     "SPEED_DEV_FRAC",
@@ -26,9 +28,9 @@ __all__ = [
     "straight_windows",
 ]
 
-PITCH_DEV_MAX = float(np.deg2rad(12.0))  # Sect 4.2
-SPEED_DEV_FRAC = 0.10  # Sect 4.2
-YAW_RATE_ESCAPE = float(np.deg2rad(650.0))  # Sect 4.2, rad/s
+PITCH_DEV_MAX = float(np.deg2rad(PITCH_TOL_DEG))  # Sect 4.2, rad
+SPEED_DEV_FRAC = SPEED_TOL_FRAC  # Sect 4.2
+YAW_RATE_ESCAPE = float(np.deg2rad(YAW_RATE_MAX_DEG_S))  # Sect 4.2, rad/s
 
 
 def first_escape_index(r: np.ndarray) -> int:

@@ -23,12 +23,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from oidviz.conventions import INPUT_NAMES
 from oidviz.filters import moving_average
 from oidviz.synth.criteria import first_escape_index
 
 __all__ = ["INPUT_NAMES", "InputRegression", "input_regression", "steady_input_regression"]
-
-INPUT_NAMES = ("Phi", "beta_c", "phi_off")
 
 
 @dataclass(frozen=True)
