@@ -26,10 +26,9 @@ inverse-LQR SDP's verdict on their K̂:
     far off (see the README); the result says which route gave ``K_hat``.
 
 Sign of β_c: the model input β_c is the Eq 26 sense, positive when the stroke plane tilts
-*forward* (Eq 26: X_β ≈ +g, M_β < 0). :mod:`oidviz.kinematics` measures stroke-plane
-angles positive nose-up (tilted back), so the model input is ``−dbeta_c`` of
-:class:`oidviz.kinematics.WingKinematics`; :mod:`oidviz.synth` composes its wings with the
-same mapping. This is applied once, in :func:`model_inputs`.
+*forward* (Eq 26: X_β ≈ +g, M_β < 0), the opposite of the kinematic stroke-plane angle
+(:data:`oidviz.conventions.BETA_C_SIGN`); :attr:`oidviz.kinematics.WingKinematics.inputs`
+applies it, and :func:`model_inputs` returns those inputs.
 
 States are de-meaned over the analysed segment (perturbations about the segment's mean
 flight condition; an intercept in the direct regression). Inputs likewise.
@@ -46,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from oidviz.control import simulate
+from oidviz.conventions import FILTER_KINDS, INPUT_NAMES, ROUTES, STATE_NAMES
 from oidviz.extract import block_bootstrap, direct_gain, extract_gain
 from oidviz.filters import FilterSpec, apply_filter
 from oidviz.identify import Structure, fit_percent, identify
@@ -81,10 +81,6 @@ __all__ = [
     "STATE_NAMES",
     "INPUT_NAMES",
 ]
-
-ROUTES = ("ml_lqr", "direct", "closed_loop")
-STATE_NAMES = ("u", "w", "q", "theta")
-INPUT_NAMES = ("Phi", "beta_c", "phi_off")
 
 
 @dataclass(frozen=True)
@@ -123,12 +119,12 @@ class AnalysisSettings:
 
     criteria: SegmentCriteria = field(default_factory=SegmentCriteria)
     crop: tuple[float, float] | None = None
-    filter_kind: str = "matched"
+    filter_kind: str = FILTER_KINDS[0]
     filter_periods: float = 1.0
     cutoff_hz: float | None = None
     filter_order: int = 4
     plant: str = "eq26"
-    route: str = "ml_lqr"
+    route: str = ROUTES[0]
     objective: str = "max_diagonal"
     bootstrap: int = 0
     seed: int = 0
@@ -142,9 +138,9 @@ class AnalysisSettings:
                     f"crop: expected [t_start, t_stop] with t_stop > t_start, got {self.crop!r}"
                 )
             object.__setattr__(self, "crop", (a, b))
-        if self.filter_kind not in ("matched", "butterworth", "none"):
+        if self.filter_kind not in FILTER_KINDS:
             raise ValueError(
-                f"filter_kind: expected matched, butterworth or none, got {self.filter_kind!r}"
+                f"filter_kind: expected one of {FILTER_KINDS}, got {self.filter_kind!r}"
             )
         if self.route not in ROUTES:
             raise ValueError(f"route: expected one of {ROUTES}, got {self.route!r}")
@@ -225,12 +221,12 @@ class PreparedTrial:
 
 
 def model_inputs(wings) -> np.ndarray:
-    """Model inputs ``[Φ, β_c, φ_off]`` (Eq 26 sense) from wing kinematics, shape (N, 3), rad.
+    """Model inputs ``[Φ, β_c, φ_off]`` (Eq 26 order and sign) from wing kinematics, (N, 3), rad.
 
-    ``β_c`` model = −``dbeta_c`` kinematic (module docstring: Eq 26's β_c is positive for
-    a forward-tilted stroke plane; kinematics measures nose-up positive).
+    :attr:`oidviz.kinematics.WingKinematics.inputs` (β_c sign:
+    :data:`oidviz.conventions.BETA_C_SIGN`).
     """
-    return np.column_stack([wings.dPhi, -wings.dbeta_c, wings.dphi_off])
+    return wings.inputs
 
 
 def prepare_trial(trial) -> PreparedTrial:

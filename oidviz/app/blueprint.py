@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import rerun.blueprint as rrb
 
+from oidviz.conventions import INPUT_LABELS, INPUT_NAMES, STATE_LABELS, STATE_NAMES
+
 __all__ = [
     "STATE_NAMES",
     "INPUT_NAMES",
@@ -21,11 +23,8 @@ __all__ = [
     "population_container",
 ]
 
-STATE_NAMES = ("u", "w", "q", "theta")
-INPUT_NAMES = ("Phi", "beta_c", "phi_off")
-#: The paper's symbols (Eq 26), used as the bar charts' entity names so the legend reads them.
-STATE_LABELS = ("u", "w", "q", "θ")
-INPUT_LABELS = ("Φ", "β_c", "φ_off")
+# STATE_NAMES, INPUT_NAMES and the paper's symbols STATE_LABELS, INPUT_LABELS (Eq 26; the bar
+# charts' entity names, so the legend reads them) are oidviz.conventions' (imported above).
 TIME = "time"
 #: Colour map of the K̂, Q̂, R̂ tensor views (rerun's map for signed values).
 TENSOR_COLORMAP = "CyanToYellow"

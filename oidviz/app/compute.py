@@ -28,6 +28,14 @@ from typing import Any
 
 import numpy as np
 
+from oidviz.conventions import (
+    FILTER_KINDS,
+    MIN_WINGBEATS,
+    PITCH_TOL_DEG,
+    ROUTES,
+    SPEED_TOL_FRAC,
+    YAW_RATE_MAX_DEG_S,
+)
 from oidviz.io import load_trial, read_summary
 from oidviz.jsonsafe import json_safe
 from oidviz.kinematics import (
@@ -61,13 +69,12 @@ __all__ = [
 ]
 
 PLANT_CHOICES = ("eq26", "quasi_steady")
-#: The app's K̂ routes, its default first: the structured estimate (``ml_lqr``), the only
-#: route that gives Q̂/R̂ on noisy insect segments (the direct regression's K̂ is attenuated
-#: and usually not stabilising, so the SDP has nothing to invert). A cold fit takes seconds
-#: (benchmarks/bench_ml_lqr_speed.py); during a crop drag it is warm-started from the
-#: previous crop and shown as provisional until the cold fit at rest.
-ROUTES = ("ml_lqr", "direct", "closed_loop")
-FILTER_KINDS = ("matched", "butterworth", "none")
+# The app's K̂ routes and filter kinds are oidviz.conventions' ROUTES and FILTER_KINDS
+# (imported above). Default route first: the structured estimate (``ml_lqr``), the only
+# route that gives Q̂/R̂ on noisy insect segments (the direct regression's K̂ is attenuated
+# and usually not stabilising, so the SDP has nothing to invert). A cold fit takes seconds
+# (benchmarks/bench_ml_lqr_speed.py); during a crop drag it is warm-started from the
+# previous crop and shown as provisional until the cold fit at rest.
 
 
 class InsectUnavailable(RuntimeError):
@@ -206,11 +213,11 @@ def default_settings(data: TrialData | None = None):
 #: filter, the Eq 26 plant. The server's widgets start from these; tests and benchmarks that
 #: reproduce what the worker computes build their settings from them too.
 GUI_DEFAULTS = {
-    "pitch_tol_deg": 12.0,
-    "speed_tol_frac": 0.10,
-    "yaw_rate_max_deg_s": 650.0,
-    "min_wingbeats": 20.0,
-    "filter_kind": "matched",
+    "pitch_tol_deg": PITCH_TOL_DEG,
+    "speed_tol_frac": SPEED_TOL_FRAC,
+    "yaw_rate_max_deg_s": YAW_RATE_MAX_DEG_S,
+    "min_wingbeats": MIN_WINGBEATS,
+    "filter_kind": FILTER_KINDS[0],
     "filter_periods": 1.0,
     "cutoff_hz": 0.0,  # 0 = half the detected wingbeat frequency, as the library default
     "order": 4,

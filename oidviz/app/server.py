@@ -53,6 +53,7 @@ from oidviz.app.rr_session import RerunSession
 from oidviz.app.status import validate_settings
 from oidviz.app.worker import Job, LatestWorker
 from oidviz.atomic import atomic_write_text
+from oidviz.conventions import INPUT_NAMES, STATE_NAMES
 from oidviz.io import load_trial
 
 __all__ = ["App"]
@@ -312,10 +313,10 @@ class App:
         buf = io.StringIO()
         w = csv.writer(buf)
         head = ["trial_id", "curated", "status", "reason", "t_start", "t_stop", "u0_m_s", "route"]
-        head += [f"fit_pct_{s}" for s in ("u", "w", "q", "theta")]
+        head += [f"fit_pct_{s}" for s in STATE_NAMES]
         head += [f"K_{i}{j}" for i in range(3) for j in range(4)]
-        head += [f"Qrel_{s}" for s in ("u", "w", "q", "theta")]
-        head += [f"Rrel_{s}" for s in ("Phi", "beta_c", "phi_off")]
+        head += [f"Qrel_{s}" for s in STATE_NAMES]
+        head += [f"Rrel_{s}" for s in INPUT_NAMES]
         head += ["inverse_status", "inverse_reason"]
         w.writerow(head)
         for tid, e in sorted(trials.items()):
