@@ -152,3 +152,16 @@ def test_one_definition_everywhere():
     assert insect.AnalysisSettings().filter_kind == cv.FILTER_KINDS[0] == "matched"
     with pytest.raises(ValueError, match="filter_kind"):
         insect.AnalysisSettings(filter_kind="median")
+
+
+def test_criteria_band_labels_follow_the_settings():
+    # the rerun bands name the thresholds in force, not the paper's defaults
+    from oidviz.app import rr_log
+
+    lab = rr_log.criteria_labels(SegmentCriteria())
+    assert (lab["u_hi"], lab["theta_lo"]) == ("u0 + 10 %", "θ̄ − 12°")
+    assert lab["r_hi"] == "+650 deg/s cut-off"
+    lab = rr_log.criteria_labels(SegmentCriteria.from_degrees(7.5, 0.125, 1234.5))
+    assert (lab["u_hi"], lab["u_lo"]) == ("u0 + 12.5 %", "u0 − 12.5 %")
+    assert (lab["theta_hi"], lab["r_lo"]) == ("θ̄ + 7.5°", "−1234.5 deg/s cut-off")
+    assert rr_log.criteria_labels(SegmentCriteria(speed_tol_frac=0.005))["u_hi"] == "u0 + 0.5 %"

@@ -202,6 +202,19 @@ class _Leaves:
             self.series(parent, [t0, t1], [value, value], name, color=_GREY)
 
 
+def criteria_labels(crit) -> dict[str, str]:
+    """Names of the criteria bands, from the thresholds in force (``SegmentCriteria``)."""
+    pct, ptol, ymax = 100 * crit.speed_tol_frac, DEG * crit.pitch_tol, DEG * crit.yaw_rate_max
+    return {
+        "u_hi": f"u0 + {pct:.3g} %",
+        "u_lo": f"u0 − {pct:.3g} %",
+        "theta_hi": f"θ̄ + {ptol:.3g}°",
+        "theta_lo": f"θ̄ − {ptol:.3g}°",
+        "r_hi": f"+{ymax:.5g} deg/s cut-off",
+        "r_lo": f"−{ymax:.5g} deg/s cut-off",
+    }
+
+
 def log_trial_kinematics(session: RerunSession, data) -> None:
     """Wing kinematics, inputs and body states of a trial (once per trial), ``send_columns``.
 
@@ -261,14 +274,15 @@ def _log_criteria(leaves: _Leaves, base: str, data, seg, sig: dict) -> None:
         ]
     tol = crit.speed_tol_frac
     ptol = DEG * crit.pitch_tol
+    lab = criteria_labels(crit)
     for tag, a, b, u0, th0 in refs:
-        leaves.band(f"{base}/criteria/u/hi{tag}", a, b, 1e3 * u0 * (1 + tol), f"u0 + {tol:.0%}")
-        leaves.band(f"{base}/criteria/u/lo{tag}", a, b, 1e3 * u0 * (1 - tol), f"u0 − {tol:.0%}")
-        leaves.band(f"{base}/criteria/theta/hi{tag}", a, b, DEG * th0 + ptol, f"θ̄ + {ptol:.3g}°")
-        leaves.band(f"{base}/criteria/theta/lo{tag}", a, b, DEG * th0 - ptol, f"θ̄ − {ptol:.3g}°")
+        leaves.band(f"{base}/criteria/u/hi{tag}", a, b, 1e3 * u0 * (1 + tol), lab["u_hi"])
+        leaves.band(f"{base}/criteria/u/lo{tag}", a, b, 1e3 * u0 * (1 - tol), lab["u_lo"])
+        leaves.band(f"{base}/criteria/theta/hi{tag}", a, b, DEG * th0 + ptol, lab["theta_hi"])
+        leaves.band(f"{base}/criteria/theta/lo{tag}", a, b, DEG * th0 - ptol, lab["theta_lo"])
     ymax = DEG * crit.yaw_rate_max
-    leaves.band(f"{base}/criteria/r/hi", t0, t1, ymax, f"+{ymax:.0f} deg/s cut-off")
-    leaves.band(f"{base}/criteria/r/lo", t0, t1, -ymax, f"−{ymax:.0f} deg/s cut-off")
+    leaves.band(f"{base}/criteria/r/hi", t0, t1, ymax, lab["r_hi"])
+    leaves.band(f"{base}/criteria/r/lo", t0, t1, -ymax, lab["r_lo"])
     raw = _raw_series(data.body)
     for name in raw:
         y = scaled.get(name, raw[name])
