@@ -40,6 +40,9 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
+    from oidviz.blas import limit_process
+
+    limit_process()  # small matrices: BLAS threads only cost time (oidviz.blas)
     try:
         return int(args.func(args) or 0)
     except (ValueError, OSError) as exc:

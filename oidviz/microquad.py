@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from oidviz.blas import single_threaded
 from oidviz.control import (
     lqr,
     noisy_chirp_reference,
@@ -147,6 +148,7 @@ def _list(a):
     return None if a is None else np.asarray(a).tolist()
 
 
+@single_threaded
 def run_microquad(
     noise: float = 0.0,
     seed: int = 0,

@@ -53,6 +53,7 @@ from oidviz.app.rr_session import RerunSession
 from oidviz.app.status import validate_settings
 from oidviz.app.worker import Job, LatestWorker
 from oidviz.atomic import atomic_write_text
+from oidviz.blas import limit_process
 from oidviz.conventions import INPUT_NAMES, STATE_NAMES
 from oidviz.io import load_trial
 
@@ -88,6 +89,7 @@ class App:
         cache_size: int = 4,
         rerun_history: str = "384MiB",
     ):
+        limit_process()  # one compute worker on small matrices: one BLAS thread (oidviz.blas)
         self.dataset = Path(dataset)
         self.store = compute.TrialStore(self.dataset, cache_size=cache_size)
         self.cache_size = max(1, int(cache_size))

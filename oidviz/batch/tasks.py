@@ -12,6 +12,7 @@ import time
 import traceback
 from typing import Any
 
+from oidviz.blas import single_threaded
 from oidviz.summary import error_summary, summarize
 
 __all__ = ["run_task", "TaskOutput"]
@@ -41,6 +42,7 @@ def _describe(exc: BaseException) -> str:
     return f"{type(exc).__name__}: {exc}{where}"
 
 
+@single_threaded  # a Dask worker's task: parallel across trials, one BLAS thread inside
 def run_task(task: dict[str, Any], keep: bool = False):
     """Run one task; returns its rows (list of dict), or a :class:`TaskOutput` with
     ``keep=True`` (the full results and the prepared trial, for in-process callers).

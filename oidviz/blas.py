@@ -1,0 +1,75 @@
+"""One BLAS thread for oidviz's numerics.
+
+oidviz's linear algebra runs on small matrices (4 to 24 states, 1 to 6 inputs): matrix
+exponentials of a few rows, batched Kalman filters over 24-state models, LQR solves. A
+multi-threaded BLAS (OpenBLAS starts one thread per core) gains nothing on such sizes and
+loses a lot to thread synchronisation when the cores are busy: on a 2-core machine at load
+average 5, one ``scipy.linalg.expm`` of a 6 × 6 matrix took 7.8 ms with OpenBLAS's two
+threads and 0.11 ms with one, and ``oidviz microquad --noise 0.01`` 57 s against 7–10 s,
+with identical results (``benchmarks/bench_blas_threads.py`` measures both in one run).
+Parallelism in oidviz is across trials (``oidviz analyze --workers``), never inside one.
+
+:func:`one_blas_thread` limits every BLAS library loaded in the process to one thread for the
+duration of a block (a context manager and a decorator); :func:`limit_process` does it for
+the rest of the process (what the ``oidviz`` command and the app do at start). Both act on
+the whole process, as BLAS thread counts are process-wide.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import threading
+
+from threadpoolctl import ThreadpoolController
+
+__all__ = ["limit_process", "one_blas_thread", "single_threaded"]
+
+_controller: ThreadpoolController | None = None
+_lock = threading.Lock()
+
+
+def _get() -> ThreadpoolController:
+    # Built on first use, after numpy and scipy have loaded their BLAS libraries (the
+    # controller knows only the libraries loaded when it is made); ~0.5 ms once, then each
+    # limit costs ~10 µs.
+    global _controller
+    with _lock:
+        if _controller is None:
+            import numpy.linalg  # noqa: F401 - load the BLAS libraries the controller must see
+            import scipy.linalg  # noqa: F401
+
+            _controller = ThreadpoolController()
+        return _controller
+
+
+@contextlib.contextmanager
+def one_blas_thread():
+    """Run the block with one BLAS thread, then restore the previous thread counts.
+
+    Examples
+    --------
+    >>> import numpy as np, scipy.linalg
+    >>> with one_blas_thread():
+    ...     E = scipy.linalg.expm(np.zeros((2, 2)))
+    >>> E.tolist()
+    [[1.0, 0.0], [0.0, 1.0]]
+    """
+    with _get().limit(limits=1, user_api="blas"):
+        yield
+
+
+def single_threaded(fn):
+    """Decorator: ``fn`` runs inside :func:`one_blas_thread`."""
+
+    @functools.wraps(fn)
+    def wrapper(*args, **kwargs):
+        with one_blas_thread():
+            return fn(*args, **kwargs)
+
+    return wrapper
+
+
+def limit_process() -> None:
+    """One BLAS thread for the rest of the process (command-line tools, the app's server)."""
+    _get().limit(limits=1, user_api="blas")
