@@ -218,6 +218,7 @@ def test_project_and_crop_reproduce_the_app(tmp_path, dataset, capsys):
     assert "--crop: applies to exactly one trial, but 2 are selected" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_resume_after_kill_9(tmp_path, trials):
     """Kill the client with SIGKILL mid-batch: no output file, the finished parts intact;
     --resume computes only the rest and gives the uninterrupted run's table, no duplicates."""

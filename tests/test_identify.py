@@ -42,6 +42,7 @@ def test_discrete_fit_is_exact_for_zoh_data(loop):
     assert res.structure_imposed == "projected"
 
 
+@pytest.mark.slow
 def test_output_error_noise_free_recovers_truth(loop):
     s = microquad_closed_loop_structure()
     res = identify(loop["t"], loop["x"], loop["r"], structure=s)
@@ -77,6 +78,7 @@ def test_equation_error_numeric_derivatives_close(loop, derivative):
     np.testing.assert_allclose(res.A_cl[3], loop["A_cl"][3], rtol=0.02)
 
 
+@pytest.mark.slow
 def test_segments_are_not_differenced_across_joins(loop):
     # Two disjoint pieces: stacked as segments the fit stays exact; glued into one
     # array the jump at the join corrupts the one-step pairs.

@@ -104,6 +104,7 @@ def test_clean_trial_accepts_generator_segment_and_scores_both_routes(clean_tria
         assert key in d
 
 
+@pytest.mark.slow
 def test_ml_lqr_route_gives_weights_with_intervals(prepared):
     # Structured OID (default route): the estimate is an LQR gain by construction, so
     # lqr(A, B, Q̂, R̂) reproduces K̂ (round trip), A − BK̂ is stable, the weights are
@@ -146,6 +147,7 @@ def test_short_segment_gets_status(prepared):
     assert res.status == "too_short" and "wingbeats" in res.reason
 
 
+@pytest.mark.slow
 def test_dropouts_inside_segment_are_reported(clean_trial):
     gt = clean_trial.ground_truth
     t0, t1 = gt.straight_segments[0]
@@ -177,6 +179,7 @@ def test_dropouts_inside_segment_are_reported(clean_trial):
     assert "longest clean run" in res.reason
 
 
+@pytest.mark.slow
 def test_no_segment_trial_and_rest_of_dataset(tmp_path, clean_trial, capsys):
     cfg = SynthConfig(straight_fraction=0.0)
     curvy = generate_trial(5, 1, config=cfg, straight=False)
@@ -248,6 +251,7 @@ def test_failed_stage_is_a_status_not_an_exception(prepared):
     assert res.status == "failed" and "plant" in res.reason.lower()
 
 
+@pytest.mark.slow
 def test_bootstrap_interval_on_simulated_loop():
     # Bootstrap machinery on a simulated loop where the direct route is well posed.
     plant = drosophila_hydei()

@@ -57,6 +57,7 @@ def lqr_problems(draw):
     return A, B, Q, R, (n, p, k, seed)
 
 
+@pytest.mark.slow
 @settings(
     max_examples=int(os.environ.get("OIDVIZ_HYP_EXAMPLES", 60)),
     deadline=None,
@@ -80,6 +81,7 @@ def test_property_forward_inverse_forward(problem):
     assert np.trace(res.R) == pytest.approx(B.shape[1])
 
 
+@pytest.mark.slow
 def test_insect_exact_khat_is_not_optimal_and_says_why():
     # Faruque et al. 2018 Eq 7 on Eq 26/27: K̂B has eigenvalues ≈ 744.8, 232 ± 1512j, but
     # any LQR gain K = R⁻¹BᵀP has KB = R⁻¹(BᵀPB) with real non-negative eigenvalues, so no
@@ -351,6 +353,7 @@ def test_bad_warm_start_raises_naming_it(warm, word):
     assert word in str(exc.value)
 
 
+@pytest.mark.slow
 def test_cancellable_abandons_the_approximate_inverse(eq27_cold):
     """With its event set, the refinement raises Cancelled (a BaseException, so status
     handlers that catch Exception let it through); outside the block nothing changes."""
@@ -374,6 +377,7 @@ def test_cancellable_abandons_the_approximate_inverse(eq27_cold):
         assert inverse_lqr(mq.A, mq.B, Kq).status == "optimal"
 
 
+@pytest.mark.slow
 def test_cold_solve_does_not_depend_on_earlier_solves():
     # An analysis must not depend on the crops visited before it. The built SDPs are cached
     # and re-solved with new parameters; with cvxpy's default warm start the Clarabel solver

@@ -295,6 +295,7 @@ def _apply(path: Path, mut) -> str:
     raise AssertionError(kind)
 
 
+@pytest.mark.slow
 @settings(max_examples=140, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(mut=mutation)
 def test_malformed_hdf5_raises_dataset_error(mut):

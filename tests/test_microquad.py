@@ -13,6 +13,7 @@ from oidviz.cli import main
 from oidviz.microquad import run_microquad
 
 
+@pytest.mark.slow
 def test_noise_free_recovers_design():
     case = run_microquad(noise=0.0)
     d = case.to_dict()
@@ -40,6 +41,7 @@ def test_equation_error_is_biased_under_noise():
     assert d["K_max_deviation_pct"] > 20
 
 
+@pytest.mark.slow
 def test_cli_json_has_required_keys(capsys):
     assert main(["microquad", "--json"]) == 0
     d = json.loads(capsys.readouterr().out)
@@ -59,6 +61,7 @@ def test_cli_json_has_required_keys(capsys):
     np.testing.assert_allclose(d["QR_design"], [0.5, 0.5, 0.25, 0.05, 0.05])
 
 
+@pytest.mark.slow
 def test_cli_text_and_bad_argument(capsys):
     assert main(["microquad"]) == 0
     out = capsys.readouterr().out
@@ -67,6 +70,7 @@ def test_cli_text_and_bad_argument(capsys):
     assert "noise" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_ml_lqr_noise_free_returns_the_design_weights():
     # Structured OID on the micro-quadrotor (output error over the LQR family): with exact
     # data the residual is zero at the design weights, so the estimate is Eq 19's

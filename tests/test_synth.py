@@ -58,6 +58,7 @@ def dataset():
     return generate_dataset(8, seed=11, config=SynthConfig(straight_fraction=0.5))
 
 
+@pytest.mark.slow
 def test_same_seed_same_arrays_other_seed_differs():
     a = generate_trial(7, 2, straight=True)
     b = generate_trial(7, 2, straight=True)
@@ -337,6 +338,7 @@ def _body_errors(tr):
     return (R_true[ok].inv() * R_obs).as_rotvec()
 
 
+@pytest.mark.slow
 def test_tracking_noise_magnitudes_and_scale():
     """Body-orientation error RMS matches Fontaine et al. 2009 (J Exp Biol 212:1307).
 
@@ -357,6 +359,7 @@ def test_tracking_noise_magnitudes_and_scale():
     assert np.allclose(np.sqrt(np.mean(e2**2, axis=0)) / DEG, 2 * rms, rtol=0.02)
 
 
+@pytest.mark.slow
 def test_generate_save_load_round_trip_and_cli(tmp_path, capsys):
     trials = generate_dataset(2, seed=5)
     p = save_dataset(tmp_path / "s.h5", trials)

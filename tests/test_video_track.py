@@ -125,6 +125,7 @@ def test_frame_count_and_rate_mismatch(recording, tmp_path):
         open_recording(d)
 
 
+@pytest.mark.slow
 def test_cli_render_then_track(tmp_path, capsys):
     from oidviz.cli import main
     from oidviz.io import load_dataset, save_dataset
