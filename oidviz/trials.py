@@ -55,8 +55,9 @@ __all__ = [
 QUAT_NORM_TOL = 0.05
 """Largest accepted ``| |q| - 1 |``; quaternions within it are normalised, beyond it rejected.
 
-The real tracker output in ``shared/data/fontaine-tracks`` has wing-quaternion norm errors up
-to 3.4e-3, so 5% accepts rounding and interpolation but catches unnormalised or garbage input."""
+Real tracker output (free-flight *D. melanogaster* sequences tracked by the automated tracker of
+Fontaine et al. 2009, J Exp Biol 212:1307) has wing-quaternion norm errors up to 3.4e-3, so 5%
+accepts rounding and interpolation but catches unnormalised or garbage input."""
 
 FRAME_RATE_RTOL = 0.01
 """Largest accepted relative mismatch between ``frame_rate`` and ``1 / median(diff(t))``."""

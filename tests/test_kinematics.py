@@ -251,7 +251,8 @@ def test_body_pitch_oscillation_rate():
 
 
 def test_body_noise_robustness():
-    # facts.md tracking noise: position 4.4% of 3.14 mm, orientation ~3 deg RMS (white here)
+    # tracking noise of Fontaine et al. 2009 (J Exp Biol 212:1307): position 4.4% of the 3.14 mm
+    # D. hydei body length, orientation ~3 deg RMS (white here)
     rng = np.random.default_rng(4)
     t, pos, q = _body_pose(7500, 0.3, 0.0, np.deg2rad(47.5), 0.0, 0.0)
     pos_n = pos + rng.normal(0, 0.044 * 3.14e-3, pos.shape)

@@ -1,6 +1,6 @@
 """Importer for the shared ``fontaine-tracks/*.npz`` layout (Fontaine et al. 2009 tracker output).
 
-Keys (``shared/data/README.md``): ``fps`` (), ``frame`` (N,), ``position_mm`` (N, 3),
+Keys (as exported from the tracker): ``fps`` (), ``frame`` (N,), ``position_mm`` (N, 3),
 ``quat_body``, ``quat_left``, ``quat_right`` (N, 4) scalar-LAST, plus the tracker's own angles
 (``tracker_*``, ignored here). Positions are converted mm -> m, quaternions to scalar-first,
 ``t = (frame - frame[0]) / fps``. The wing quaternions are body-relative **in the tracker's
