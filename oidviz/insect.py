@@ -44,6 +44,7 @@ from typing import Any
 
 import numpy as np
 
+from oidviz.blas import single_threaded
 from oidviz.control import simulate
 from oidviz.conventions import FILTER_KINDS, INPUT_NAMES, ROUTES, STATE_NAMES
 from oidviz.extract import block_bootstrap, direct_gain, extract_gain
@@ -229,6 +230,7 @@ def model_inputs(wings) -> np.ndarray:
     return wings.inputs
 
 
+@single_threaded
 def prepare_trial(trial) -> PreparedTrial:
     """Body and wing kinematics, model states and inputs, default segmentation."""
     t0 = time.perf_counter()
@@ -518,6 +520,7 @@ class FastStages:
         """True when a stage ended the analysis early: :meth:`complete` returns ``result``."""
         return self.context is None
 
+    @single_threaded
     def complete(self, warm_start=None) -> TrialResult:
         """The full result: the slow stage run on these fast stages (never raises)."""
         if self.context is None:
@@ -536,6 +539,7 @@ class FastStages:
             )
 
 
+@single_threaded
 def fast_stages(prep: PreparedTrial, settings: AnalysisSettings | None = None) -> FastStages:
     """Segment, filter, both free-gain K̂ routes and the simulation (never raises).
 
