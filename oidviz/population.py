@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from oidviz.blas import single_threaded
 from oidviz.conventions import INPUT_NAMES, STATE_NAMES
 
 __all__ = ["population_summary", "pooled_estimate"]
@@ -55,6 +56,7 @@ def population_summary(results) -> dict[str, Any]:
     }
 
 
+@single_threaded
 def pooled_estimate(pairs, plant_spec: str = "eq26") -> dict[str, Any]:
     """One controller for all analysed segments (structured OID, pooled).
 
