@@ -69,8 +69,8 @@ def test_clean_trial_accepts_generator_segment_and_scores_both_routes(clean_tria
     # Direct route, u = −Kx + c by least squares on noise-free tracking: what is left is the
     # generator's unmeasured band-limited input noise (correlated with x through the loop, so
     # least squares is biased) and the wingbeat filter. Measured 0.332 on this 0.24 s segment
-    # (rows 0.36, 0.22, 0.14; an input-noise prototype of this loop gave 9-25 % on 0.3-0.1 s
-    # segments); bound 0.5. A sign error gives 1.74, swapped input rows 1.53, K = 0 gives 1.
+    # (rows 0.36, 0.22, 0.14); bound 0.5, 1.5x the measured error. Broken estimators measured
+    # on this trial: a sign error gives 1.74, swapped input rows 1.53, K = 0 gives 1.
     assert res.K_error_direct < 0.5
     # The paper's route (equation error on the filtered states, then Eq 7) is biased by errors
     # in variables and known to be far worse than the direct one: measured 1.05.
