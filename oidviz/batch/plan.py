@@ -124,7 +124,7 @@ def _project_records(project_file: Path) -> tuple[dict[str, dict], list[str]]:
 
 def make_plan(
     paths: list[str],
-    base_settings: dict,
+    base_settings: dict | list[dict],
     *,
     trial_patterns: list[str] | None = None,
     exact_trials: list[str] | None = None,
@@ -140,8 +140,10 @@ def make_plan(
     ----------
     paths : list of str
         Dataset files, directories, glob patterns.
-    base_settings : dict
-        The command-line ``AnalysisSettings.to_dict()``.
+    base_settings : dict or list of dict
+        The command-line ``AnalysisSettings.to_dict()``; a list (``oidviz sweep``'s grid
+        points) makes one run per element for every trial, in that order, with one
+        task per trial (its kinematics prepared once for all its runs).
     trial_patterns : list of str, optional
         ``fnmatch`` patterns on the trial id or on ``<file name>:<trial id>``; each must
         match at least one trial.
@@ -165,6 +167,12 @@ def make_plan(
     """
     if project_settings not in ("all", "crop"):
         raise ValueError(f"--project-settings: expected all or crop, got {project_settings!r}")
+    grid = isinstance(base_settings, list)
+    if grid and (not base_settings or (project_settings == "all" and use_projects)):
+        raise ValueError(
+            "make_plan: a list of settings needs at least one element and "
+            "project_settings='crop' or use_projects=False (saved settings would replace them)"
+        )
     files, problems = expand_paths(paths)
     plan = Plan(problems=problems)
     if project is not None:
@@ -175,8 +183,8 @@ def make_plan(
             )
         if not Path(project).is_file():
             raise ValueError(f"--project: {project}: no such file")
-    base = _canonical(base_settings)
-    base_hash = settings_hash(base)
+    bases = [_canonical(b) for b in (base_settings if grid else [base_settings])]
+    base_hashes = [settings_hash(b) for b in bases]
     done = done or set()
     selected: list[tuple[Path, str, str]] = []  # (file, trial_id, file hash)
     records_by_file: dict[Path, dict] = {}
@@ -231,19 +239,24 @@ def make_plan(
             "(choose one with --trials or --trial)"
         )
     for f, tid, digest in selected:
-        if crop is not None:
-            s = _canonical({**base, "crop": [float(crop[0]), float(crop[1])]})
-            run = {"settings": s, "settings_source": "crop", "curated": None}
-        elif (rec := records_by_file.get(f, {}).get(tid)) is not None:
-            run = _project_run(rec, base, project_settings, plan.projects[f], tid)
-        else:
-            run = {"settings": base, "settings_source": "command line", "curated": None}
-        h = base_hash if run["settings"] is base else settings_hash(run["settings"])
-        if (str(f), digest, tid, h, oidviz.__version__) in done:
-            plan.n_skipped += 1
-            continue
-        plan.tasks.append({"file": str(f), "file_sha256": digest, "trial_id": tid, "runs": [run]})
-        plan.n_rows += 1
+        runs = []
+        for base, base_hash in zip(bases, base_hashes, strict=True):
+            if crop is not None:
+                s = _canonical({**base, "crop": [float(crop[0]), float(crop[1])]})
+                run = {"settings": s, "settings_source": "crop", "curated": None}
+            elif (rec := records_by_file.get(f, {}).get(tid)) is not None:
+                run = _project_run(rec, base, project_settings, plan.projects[f], tid)
+            else:
+                run = {"settings": base, "settings_source": "command line", "curated": None}
+            h = base_hash if run["settings"] is base else settings_hash(run["settings"])
+            if (str(f), digest, tid, h, oidviz.__version__) in done:
+                plan.n_skipped += 1
+                continue
+            runs.append(run)
+        if runs:
+            task = {"file": str(f), "file_sha256": digest, "trial_id": tid, "runs": runs}
+            plan.tasks.append(task)
+            plan.n_rows += len(runs)
     return plan
 
 

@@ -80,6 +80,20 @@ def register(sub) -> None:
         "curated result; crop: the command-line settings with the saved crop",
     )
     p.add_argument("--json", action="store_true", help="print a JSON list of per-trial objects")
+    add_settings_arguments(p)
+    p.add_argument(
+        "--pool",
+        action="store_true",
+        help="also fit one controller to all analysed segments (structured OID, shared "
+        "weights and noise levels); with --json the output is {trials, pooled}",
+    )
+    add_batch_arguments(p)
+    p.set_defaults(func=run)
+
+
+def add_settings_arguments(p) -> None:
+    """The analysis settings options (:func:`settings_from_args` builds them); shared by
+    ``oidviz analyze`` and ``oidviz sweep`` (whose ``--grid`` axes are these options)."""
     p.add_argument(
         "--route",
         choices=ROUTES,
@@ -91,6 +105,19 @@ def register(sub) -> None:
     p.add_argument("--plant", default="eq26", help="eq26, quasi_steady, or a JSON/TOML plant file")
     p.add_argument("--objective", choices=OBJECTIVES, default="max_diagonal")
     p.add_argument("--filter", choices=FILTER_KINDS, default=FILTER_KINDS[0])
+    p.add_argument(
+        "--cutoff-hz",
+        type=float,
+        metavar="HZ",
+        help="butterworth filter cut-off (default: half the wingbeat frequency)",
+    )
+    p.add_argument(
+        "--filter-periods",
+        type=float,
+        default=1.0,
+        metavar="N",
+        help="matched filter length, wingbeats (default 1)",
+    )
     p.add_argument("--pitch-tol-deg", type=float, default=PITCH_TOL_DEG)
     p.add_argument("--speed-tol", type=float, default=SPEED_TOL_FRAC, help="fraction of u0")
     p.add_argument("--yaw-rate-max-deg-s", type=float, default=YAW_RATE_MAX_DEG_S)
@@ -103,16 +130,15 @@ def register(sub) -> None:
         "Q̂/R̂ weights (default 100; 0 = off)",
     )
     p.add_argument(
-        "--pool",
-        action="store_true",
-        help="also fit one controller to all analysed segments (structured OID, shared "
-        "weights and noise levels); with --json the output is {trials, pooled}",
-    )
-    p.add_argument(
         "--no-noise-budget",
         action="store_true",
         help="skip the tracking-noise share estimate (oidviz.noise_budget)",
     )
+
+
+def add_batch_arguments(p) -> None:
+    """--out, --resume, --workers, --scheduler, --scheduler-timeout, --quiet (shared by
+    ``oidviz analyze`` and ``oidviz sweep``)."""
     p.add_argument(
         "--out",
         metavar="FILE",
@@ -147,7 +173,6 @@ def register(sub) -> None:
         help="give up connecting to --scheduler after S seconds (default 10)",
     )
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    p.set_defaults(func=run)
 
 
 def _fmt(v, spec="{:.3g}"):
@@ -156,12 +181,16 @@ def _fmt(v, spec="{:.3g}"):
     return spec.format(v)
 
 
-def _settings(args) -> AnalysisSettings:
+def settings_from_args(args) -> AnalysisSettings:
+    """The :class:`~oidviz.insect.AnalysisSettings` of the options that
+    :func:`add_settings_arguments` adds (``args`` may be any namespace with those names)."""
     return AnalysisSettings(
         criteria=SegmentCriteria.from_degrees(
             args.pitch_tol_deg, args.speed_tol, args.yaw_rate_max_deg_s, args.min_wingbeats
         ),
         filter_kind=args.filter,
+        cutoff_hz=args.cutoff_hz,
+        filter_periods=args.filter_periods,
         plant=args.plant,
         route=args.route,
         objective=args.objective,
@@ -170,7 +199,8 @@ def _settings(args) -> AnalysisSettings:
     )
 
 
-def _check_args(args) -> None:
+def check_batch_args(args) -> None:
+    """Raise ``ValueError`` naming the option for bad :func:`add_batch_arguments` values."""
     if args.workers is not None and args.scheduler:
         raise ValueError("--workers and --scheduler: give one (a local cluster or an existing one)")
     if args.workers is not None and args.workers < 1:
@@ -179,6 +209,10 @@ def _check_args(args) -> None:
         raise ValueError(f"--scheduler-timeout: expected seconds > 0, got {args.scheduler_timeout}")
     if args.resume and not args.out:
         raise ValueError("--resume: needs --out FILE (the table to resume)")
+
+
+def _check_args(args) -> None:
+    check_batch_args(args)
     if args.project and args.no_project:
         raise ValueError("--project and --no-project: give one")
     if args.crop is not None:
@@ -187,15 +221,13 @@ def _check_args(args) -> None:
             raise ValueError(f"--crop: expected T0 < T1 (s), got {a} {b}")
 
 
-def run(args) -> int:
-    from oidviz.batch.plan import make_plan
+def open_output(args, command: str = "analyze"):
+    """``(out, parts, prior, done)`` for ``--out``/``--resume``: the output path (or None),
+    its :class:`~oidviz.batch.table.PartStore`, the rows already in it and the row keys to
+    skip (with ``--resume``; without it an interrupted run's parts are removed)."""
     from oidviz.batch.table import PartStore, check_out_path, read_rows
-    from oidviz.io import default_dataset_path
     from oidviz.summary import row_key
 
-    _check_args(args)
-    paths = list(args.paths) or [str(default_dataset_path())]
-    patterns = [p.strip() for arg in (args.trials or []) for p in arg.split(",") if p.strip()]
     out = check_out_path(args.out) if args.out else None
     parts = PartStore(out) if out is not None else None
     prior: list[dict] = []
@@ -208,13 +240,29 @@ def run(args) -> int:
         n_old = parts.clear()
         if n_old:
             print(
-                f"oidviz analyze: removed {n_old} part(s) of an interrupted run of {out} "
+                f"oidviz {command}: removed {n_old} part(s) of an interrupted run of {out} "
                 "(use --resume to keep them)",
                 file=sys.stderr,
             )
+    return out, parts, prior, done
+
+
+def trial_patterns(args) -> list[str]:
+    """The ``--trials`` patterns, split at commas."""
+    return [p.strip() for arg in (args.trials or []) for p in arg.split(",") if p.strip()]
+
+
+def run(args) -> int:
+    from oidviz.batch.plan import make_plan
+    from oidviz.io import default_dataset_path
+
+    _check_args(args)
+    paths = list(args.paths) or [str(default_dataset_path())]
+    patterns = trial_patterns(args)
+    out, parts, prior, done = open_output(args, "analyze")
     plan = make_plan(
         paths,
-        _settings(args).to_dict(),
+        settings_from_args(args).to_dict(),
         trial_patterns=patterns or None,
         exact_trials=args.trial,
         crop=None if args.crop is None else tuple(args.crop),
@@ -234,19 +282,19 @@ def run(args) -> int:
         )
     if legacy:
         return _run_legacy(args, plan) or (1 if plan.problems else 0)
-    return _run_batch(args, plan, out, parts, prior)
+    return run_batch(args, plan, out, parts, prior)
 
 
-def _progress(args, total: int):
+def _progress(args, total: int, desc: str = "analyze", unit: str = "trial"):
     from tqdm import tqdm
 
     return tqdm(
-        total=total, unit="trial", disable=args.quiet, file=sys.stderr, mininterval=0.5,
-        dynamic_ncols=True, desc="analyze",
+        total=total, unit=unit, disable=args.quiet, file=sys.stderr, mininterval=0.5,
+        dynamic_ncols=True, desc=desc,
     )  # fmt: skip
 
 
-def _stream(args, plan, keep: bool, clock: dict | None = None):
+def _stream(args, plan, keep: bool, clock: dict | None = None, desc: str = "analyze"):
     """``(task, rows or TaskOutput)`` as tasks finish, with the progress bar.
 
     ``clock["start"]`` is set when the first task is submitted (after a cluster's start-up
@@ -258,7 +306,7 @@ def _stream(args, plan, keep: bool, clock: dict | None = None):
     failed = 0
     if args.workers is None and not args.scheduler:
         clock["startup_s"], clock["start"] = 0.0, time.perf_counter()
-        bar = _progress(args, plan.n_rows)
+        bar = _progress(args, plan.n_rows, desc, getattr(args, "progress_unit", "trial"))
         try:
             for task, got in iter_in_process(plan.tasks, keep=keep):
                 rows = got.rows if keep else got
@@ -274,7 +322,7 @@ def _stream(args, plan, keep: bool, clock: dict | None = None):
         clock["start"] = time.perf_counter()
         clock["startup_s"] = clock["start"] - t0
         clock["nthreads"] = sum(client.nthreads().values())
-        bar = _progress(args, plan.n_rows)
+        bar = _progress(args, plan.n_rows, desc, getattr(args, "progress_unit", "trial"))
         try:
             for task, rows in iter_dask(client, plan.tasks):
                 failed += sum(r["status"] == "error" for r in rows)
@@ -437,8 +485,11 @@ def _report(args, path, preps, results) -> int:
     return 0
 
 
-def _run_batch(args, plan, out, parts, prior) -> int:
-    """Summary rows of every task (oidviz.summary), to --out or printed."""
+def run_batch(
+    args, plan, out, parts, prior, *, command="analyze", noun="trial(s)", print_rows=None
+) -> int:
+    """Summary rows of every task (oidviz.summary), to --out or printed (``print_rows``,
+    default one line per row); ``noun`` counts the rows in the closing tally."""
     from oidviz.batch.table import merge_rows
 
     clock: dict = {}
@@ -446,7 +497,7 @@ def _run_batch(args, plan, out, parts, prior) -> int:
     counts: dict[str, int] = {}
     n_new = 0
     try:
-        for _, rows in _stream(args, plan, keep=False, clock=clock):
+        for _, rows in _stream(args, plan, keep=False, clock=clock, desc=command):
             n_new += len(rows)
             for r in rows:
                 counts[r["status"]] = counts.get(r["status"], 0) + 1
@@ -464,9 +515,9 @@ def _run_batch(args, plan, out, parts, prior) -> int:
         where = (
             f"on {args.workers} local workers" if args.workers else f"on {args.scheduler}"
         ) + f" ({clock.get('nthreads', '?')} threads; start-up {clock.get('startup_s', 0):.1f} s)"
-    rate = f"{n_new / wall:.2f} trials/s" if wall > 0 and n_new else "—"
+    rate = f"{n_new / wall:.2f} {noun.removesuffix('(s)')}s/s" if wall > 0 and n_new else "—"
     tally = (
-        f"{n_new} trial(s) analysed {where} in {wall:.1f} s ({rate}); "
+        f"{n_new} {noun} analysed {where} in {wall:.1f} s ({rate}); "
         f"{plan.n_skipped} already in the output; statuses {dict(sorted(counts.items()))}"
     )
     if parts is not None:
@@ -479,7 +530,7 @@ def _run_batch(args, plan, out, parts, prior) -> int:
         print(json.dumps(table, indent=1, allow_nan=False))
         print(tally, file=sys.stderr)
     else:
-        _print_rows(table)
+        (print_rows or _print_rows)(table)
         print(tally)
     return 1 if plan.problems or counts.get("error") else 0
 
