@@ -42,7 +42,7 @@ import numpy as np
 import scipy.linalg as sla
 from scipy import optimize, signal
 
-from oidviz.control import simulate
+from oidviz.control import discretize, simulate
 
 __all__ = [
     "Structure",
@@ -481,8 +481,46 @@ def _discrete(segs, structure: Structure):
     return theta, std, r2, np.sqrt((resid**2).mean(0)), Zs.shape[0], float(err)
 
 
-def _simulate_structured(M, n, ts, rs, x0):
-    return simulate(M[:, :n], M[:, n:], ts, rs, x0)
+def _simulate_segments(M, n, segs, x0s) -> list[np.ndarray]:
+    """:func:`oidviz.control.simulate` of every segment ``(ts, _, rs)`` under one model
+    ``M = [A B]``, from initial states ``x0s``.
+
+    The output-error residual simulates the same ``(A, B)`` on every chunk of the data, so
+    the ZOH discretisation (:func:`oidviz.control.discretize`) and the modal decomposition
+    are made once per sample interval, and chunks of equal length are filtered together
+    (one first-order recursion per mode, as ``simulate`` runs it per chunk).
+    """
+    A, B = M[:, :n], M[:, n:]
+    out: list[np.ndarray | None] = [None] * len(segs)
+    groups: dict[tuple[float, int], list[int]] = {}
+    for k, (ts, _, _) in enumerate(segs):
+        dt = float(np.mean(np.diff(ts)))  # chunks of one recording share it to ~1e-16
+        groups.setdefault((round(dt, 12), ts.size), []).append(k)
+    for (_, N), idx in groups.items():
+        dt = float(np.mean(np.diff(segs[idx[0]][0])))
+        Phi, Gam = discretize(A, B, dt)
+        lam, V = np.linalg.eig(Phi)
+        if N < 2 or np.linalg.cond(V) > 1e8:  # near-defective: simulate() per chunk
+            for k in idx:
+                ts, _, rs = segs[k]
+                out[k] = simulate(A, B, ts, rs, x0s[k])
+            continue
+        Vinv = np.linalg.inv(V)
+        U = np.stack([np.asarray(segs[k][2], float).reshape(N, -1)[:-1] for k in idx])
+        X0 = np.stack([np.asarray(x0s[k], float) for k in idx])  # (S, n)
+        wz = (U @ Gam.T) @ Vinv.T  # (S, N-1, n) modal forcing
+        z0 = X0 @ Vinv.T  # (S, n)
+        z = np.empty((len(idx), N, n), dtype=complex)
+        z[:, 0] = z0
+        for i, li in enumerate(lam):
+            zi, _ = signal.lfilter(
+                [1.0], [1.0, -li], wz[:, :, i], axis=1, zi=(li * z0[:, i])[:, None]
+            )
+            z[:, 1:, i] = zi
+        X = (z @ V.T).real
+        for j, k in enumerate(idx):
+            out[k] = X[j]
+    return out
 
 
 def _chunks(segs, chunk_samples: int | None):
@@ -524,10 +562,8 @@ def _output_error(
     def residual(p, weights):
         th, x0 = unpack(p)
         M = structure.matrix(th)
-        out = []
-        for k, (ts, xs, rs) in enumerate(segs):
-            xh = _simulate_structured(M, n, ts, rs, x0[k])
-            out.append(((xh - xs) / weights).ravel())
+        sims = _simulate_segments(M, n, segs, x0)
+        out = [((xh - xs) / weights).ravel() for xh, (_, xs, _) in zip(sims, segs, strict=True)]
         res = np.concatenate(out)
         if not np.all(np.isfinite(res)):
             return np.full(res.shape, 1e6)

@@ -2,11 +2,14 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from oidviz.control import (
     closed_loop,
     lqr,
     position_tracking_E,
+    simulate,
     simulate_closed_loop,
     square_wave_reference,
     time_vector,
@@ -190,3 +193,31 @@ def test_coloured_cov_fft_equals_direct_sum(N, p, lag):
     Z = rng.standard_normal((N, p)).cumsum(0)  # correlated regressors
     v = np.convolve(rng.standard_normal(N), np.ones(7), "same")  # coloured residual
     assert np.allclose(_coloured_cov(Z, v, lag), _coloured_cov_direct(Z, v, lag), rtol=1e-9)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    n=st.integers(1, 6),
+    m=st.integers(1, 3),
+    lengths=st.lists(st.integers(2, 40), min_size=1, max_size=6),
+)
+def test_segments_simulated_together_equal_simulate_per_segment(seed, n, m, lengths):
+    """The output-error residual simulates every chunk under one model at once; each chunk
+    must be exactly what :func:`oidviz.control.simulate` gives it alone (random stable and
+    unstable models, chunks of equal and unequal lengths)."""
+    from oidviz.identify import _simulate_segments
+
+    rng = np.random.default_rng(seed)
+    M = rng.standard_normal((n, n + m))
+    dt = 0.01
+    segs, x0s = [], []
+    for L in lengths:
+        t0 = rng.uniform(0, 5)
+        ts = t0 + dt * np.arange(L)
+        segs.append((ts, None, rng.standard_normal((L, m))))
+        x0s.append(rng.standard_normal(n))
+    got = _simulate_segments(M, n, segs, x0s)
+    for (ts, _, rs), x0, x in zip(segs, x0s, got, strict=True):
+        ref = simulate(M[:, :n], M[:, n:], ts, rs, x0)
+        np.testing.assert_allclose(x, ref, rtol=1e-10, atol=1e-12 * (1 + np.abs(ref).max()))
