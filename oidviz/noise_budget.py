@@ -8,7 +8,7 @@ through the same kinematics and filter (Monte Carlo on a nominal straight, level
 the trial's speed, pitch and wingbeat frequency) — and compares it with the measured
 variance over the analysed segment.
 
-The default model is the one of the synthetic generator (:mod:`oidviz.synth.dhydei`):
+The default model is :mod:`oidviz.noise_model`, which the synthetic generator also draws from:
 Fontaine et al. 2009 RMS errors (position 4.4 % of the body length, body roll/pitch/yaw
 6.5°/3.2°/3.4°, stroke/deviation/rotation 3.3°/2.1°/8.8°), 98 % of the variance correlated
 (25 ms body, 2 ms wings) and 2 % white. The correlation times are assumptions (the real
@@ -29,15 +29,15 @@ from scipy.spatial.transform import Rotation
 
 from oidviz.filters import FilterSpec, apply_filter
 from oidviz.kinematics import BETA_DEFAULT, body_kinematics, wing_angles_to_quat, wing_kinematics
-from oidviz.synth.dhydei import (
+from oidviz.noise_model import (
     TRACK_BODY_RPY_DEG,
     TRACK_POS_RMS_M,
     TRACK_TAU_BODY_S,
     TRACK_TAU_WING_S,
     TRACK_WHITE_FRACTION,
     TRACK_WING_DEG,
+    correlated_error,
 )
-from oidviz.synth.noise import correlated_error
 from oidviz.wingbeat_reference import reference_wingbeat
 
 __all__ = ["TrackingNoise", "noise_sd", "reliability"]
@@ -57,7 +57,7 @@ class TrackingNoise:
     white_fraction: float = TRACK_WHITE_FRACTION
     source: str = (
         "Fontaine et al. 2009 RMS errors; correlation times 25 ms (body) and 2 ms (wings), "
-        "2% white (oidviz.synth.dhydei assumptions)"
+        "2% white (oidviz.noise_model assumptions)"
     )
 
     def to_dict(self) -> dict:

@@ -165,3 +165,29 @@ def test_criteria_band_labels_follow_the_settings():
     assert (lab["u_hi"], lab["u_lo"]) == ("u0 + 12.5 %", "u0 − 12.5 %")
     assert (lab["theta_hi"], lab["r_lo"]) == ("θ̄ + 7.5°", "−1234.5 deg/s cut-off")
     assert rr_log.criteria_labels(SegmentCriteria(speed_tol_frac=0.005))["u_hi"] == "u0 + 0.5 %"
+
+
+def test_tracking_noise_model_is_declared_once():
+    # Fontaine et al. 2009 (J Exp Biol 212:1307): position 4.4 % of the body length, body
+    # roll/pitch/yaw 6.5/3.2/3.4 deg, wing stroke/deviation/rotation 3.3/2.1/8.8 deg RMS; the
+    # simulator and the noise budget both read oidviz.noise_model
+    from oidviz import noise_model as nm
+    from oidviz.noise_budget import TrackingNoise
+    from oidviz.synth import dhydei, noise
+
+    assert nm.TRACK_POS_RMS_BODY_LENGTHS == 0.044
+    assert nm.TRACK_POS_RMS_M == pytest.approx(0.044 * 3.14e-3)
+    assert nm.TRACK_BODY_RPY_DEG == (6.5, 3.2, 3.4) and nm.TRACK_WING_DEG == (3.3, 2.1, 8.8)
+    tn = TrackingNoise()
+    assert (tn.position_rms_m, tn.body_rpy_deg, tn.wing_deg) == (
+        nm.TRACK_POS_RMS_M,
+        nm.TRACK_BODY_RPY_DEG,
+        nm.TRACK_WING_DEG,
+    )
+    assert (tn.tau_body_s, tn.tau_wing_s, tn.white_fraction) == (
+        nm.TRACK_TAU_BODY_S,
+        nm.TRACK_TAU_WING_S,
+        nm.TRACK_WHITE_FRACTION,
+    )
+    assert dhydei.TRACK_WING_DEG is nm.TRACK_WING_DEG
+    assert noise.correlated_error is nm.correlated_error

@@ -84,6 +84,7 @@ from oidviz import wingbeat_reference as wb
 from oidviz.aero.blade import DEFAULT_BLEND, blade_element_forces
 from oidviz.aero.coefficients import DLS1999, AeroCoefficients
 from oidviz.aero.morphology import Morphology, wing_strips
+from oidviz.conventions import BETA_C_SIGN, INPUT_NAMES, STATE_NAMES
 from oidviz.kinematics import BETA_DEFAULT
 
 __all__ = [
@@ -108,8 +109,6 @@ __all__ = [
 ]
 
 G = 9.81  # m/s^2, as in Eq 26
-STATE_NAMES = ("u", "w", "q", "theta")
-INPUT_NAMES = ("Phi", "beta_c", "phi_off")
 # Free parameters of Eq 3 (Sect 3.3): (X_u, Z_u, Z_w, M_u, M_w, M_q) and
 # (X_phi, X_phioff, M_beta, Z_phi, Z_phioff, M_phi, M_phioff), with phi read as the amplitude
 # Phi; the printed Eq 3 B matrix places these in columns inconsistent with its own input order,
@@ -545,7 +544,7 @@ def linearise(
             A[1, 2] += u0
         B = np.zeros((4, 3))
         B[:3, :] = J[:, 3:]
-        B[:3, 1] *= -1.0  # beta_c = -(beta - beta_trim): Eq 26's forward-tilt-positive sense
+        B[:3, 1] *= BETA_C_SIGN  # beta_c = -(beta - beta_trim): Eq 26's forward-tilt sense
         As.append(A)
         Bs.append(B)
     As, Bs = np.array(As), np.array(Bs)

@@ -145,7 +145,17 @@ from scipy.spatial.transform import Rotation
 
 from oidviz import __version__
 from oidviz.control import closed_loop, discretize, lqr, simulate
+from oidviz.conventions import beta_c_from_stroke_plane
 from oidviz.kinematics import BETA_DEFAULT, quat_to_wing_angles, wing_angles_to_quat
+from oidviz.noise_model import (  # the tracking-noise model (Fontaine et al. 2009 magnitudes)
+    TRACK_BODY_RPY_DEG,
+    TRACK_POS_RMS_M,
+    TRACK_TAU_BODY_S,
+    TRACK_TAU_WING_S,
+    TRACK_WHITE_FRACTION,
+    TRACK_WING_DEG,
+    correlated_error,
+)
 from oidviz.plants import drosophila_hydei
 from oidviz.synth.criteria import (
     first_escape_index,
@@ -153,7 +163,7 @@ from oidviz.synth.criteria import (
     segment_is_straight,
     straight_windows,
 )
-from oidviz.synth.noise import band_limited, correlated_error, raised_cosine_bump
+from oidviz.synth.noise import band_limited, raised_cosine_bump
 from oidviz.trials import GroundTruth, Trial
 from oidviz.wingbeat_reference import (
     IN_PLANE_AMPLITUDE,
@@ -182,14 +192,6 @@ WINGBEAT_HZ = 188.7  # D. hydei, Dickinson lab's analysis code (unpublished)
 BODY_PITCH_DEG = 47.5  # D. hydei free flight, Dickinson lab's analysis code (unpublished)
 DEG = math.pi / 180.0
 
-# Fontaine et al. 2009 (J Exp Biol 212:1307) tracking errors against a human digitizer:
-# position 4.4% of body length, body roll/pitch/yaw, wing stroke/deviation/rotation
-TRACK_POS_RMS_M = 0.044 * BODY_LENGTH_M
-TRACK_BODY_RPY_DEG = (6.5, 3.2, 3.4)
-TRACK_WING_DEG = (3.3, 2.1, 8.8)  # stroke, deviation, rotation
-TRACK_TAU_BODY_S = 0.025  # body position/orientation error correlation time
-TRACK_TAU_WING_S = 0.002  # wing-angle error correlation time (assumed, ~0.4 wingbeat)
-TRACK_WHITE_FRACTION = 0.02
 BURN_S = 1.0
 MAX_ATTEMPTS = 12
 
@@ -423,9 +425,13 @@ def _simulate_attempt(rng, cfg: SynthConfig, straight: bool, loop: _Loop):
     f_wb = WINGBEAT_HZ + 5.0 * rng.standard_normal()
     # The reference wingbeat's own Phi, beta_c, phi_off as Sect 4.2 measures them (in-plane
     # amplitude and mid-point, least-squares stroke plane); beta_c in Eq 26's sense (forward
-    # tilt positive) = -(kinematic stroke-plane angle).
+    # tilt positive; oidviz.conventions.BETA_C_SIGN) from the kinematic stroke-plane angle.
     u_ref = np.array(
-        [IN_PLANE_AMPLITUDE, -(BETA_DEFAULT + STROKE_PLANE_PITCH), IN_PLANE_OFFSET]
+        [
+            IN_PLANE_AMPLITUDE,
+            beta_c_from_stroke_plane(BETA_DEFAULT + STROKE_PLANE_PITCH),
+            IN_PLANE_OFFSET,
+        ]
     ) + 2.0 * DEG * rng.standard_normal(3)
     heading0 = rng.uniform(-math.pi, math.pi)
     pos0 = np.array([rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), rng.uniform(-0.02, 0.02)])
@@ -620,9 +626,9 @@ def _pose_and_wings(rng, cfg: SynthConfig, s: dict):
     for side, sgn in (("left", -1.0), ("right", 1.0)):
         Phi_s = Phi + sgn * s["Phi_d"]
         # Model beta_c is Eq 26's sense (positive = stroke plane tilted forward, X_beta ~ +g);
-        # kinematics measures stroke-plane angles nose-up positive: beta_kin = -beta_c.
-        # (oidviz.insect.model_inputs applies the same mapping.)
-        beta_s = -beta_c + sgn * s["beta_d"]
+        # kinematics measures stroke-plane angles nose-up positive (oidviz.conventions.
+        # BETA_C_SIGN; WingKinematics.inputs maps them back).
+        beta_s = beta_c_from_stroke_plane(beta_c) + sgn * s["beta_d"]
         e_w = err(np.asarray(TRACK_WING_DEG) * DEG, TRACK_TAU_WING_S)
         wings[side] = _compose_wing(ref, Phi_s, beta_s, phi_off, side, e_w)
     return pos_obs, q_body, wings, phase
@@ -673,8 +679,9 @@ def _add_instroke(s: dict, phase: np.ndarray, loop: _Loop) -> None:
     Phi, beta_c, phi_off = u_abs[:, 0], u_abs[:, 1], u_abs[:, 2]
     # the aero module's angles have no stroke-plane roll: the same (symmetric) wing motion as
     # the stored wings, decomposed in the frame of the measured wingbeat's angles
-    q = _compose_wing(ref, Phi, -beta_c, phi_off, "left")
-    beta_frame = -beta_c - STROKE_PLANE_PITCH
+    beta_kin = beta_c_from_stroke_plane(beta_c)  # the map is its own inverse
+    q = _compose_wing(ref, Phi, beta_kin, phi_off, "left")
+    beta_frame = beta_kin - STROKE_PLANE_PITCH
     phi, th, al = quat_to_wing_angles(q, "left", beta=beta_frame)
     al = np.unwrap(al)
     pitch = s["theta_ref"] + x[:, 3]

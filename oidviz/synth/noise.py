@@ -1,5 +1,8 @@
 """Random signals for the synthetic generator: band-limited noise and correlated tracking error.
 
+The tracking error's process and magnitudes are :mod:`oidviz.noise_model`'s (shared with the
+noise budget); :func:`correlated_error` is re-exported from there.
+
 All generators take a ``numpy.random.Generator`` so a trial is reproducible from its seed.
 """
 
@@ -7,6 +10,8 @@ from __future__ import annotations
 
 import numpy as np
 from scipy import signal
+
+from oidviz.noise_model import correlated_error  # the tracking-error process (re-exported)
 
 __all__ = ["band_limited", "correlated_error", "raised_cosine_bump"]
 
@@ -37,39 +42,6 @@ def band_limited(
     x = x[burn:]
     rms = np.sqrt(np.mean(x**2, axis=0))
     return x / np.where(rms > 0, rms, 1.0)
-
-
-def correlated_error(
-    rng: np.random.Generator,
-    n: int,
-    fs: float,
-    rms: np.ndarray,
-    tau: float,
-    white_fraction: float,
-) -> np.ndarray:
-    """Tracking error: stationary AR(1) (first-order low-pass, time constant ``tau`` s) plus white.
-
-    Parameters
-    ----------
-    rms : array_like, shape (k,)
-        Total RMS per column (expected value; the realisation varies around it).
-    tau : float
-        Correlation time of the correlated part, s.
-    white_fraction : float
-        Share of the variance that is white (frame-to-frame jitter), in [0, 1].
-
-    Returns
-    -------
-    ndarray, shape (n, k)
-    """
-    rms = np.atleast_1d(np.asarray(rms, float))
-    k = rms.size
-    a = np.exp(-1.0 / (tau * fs))
-    e = rng.standard_normal((n, k))
-    e[0] /= np.sqrt(1.0 - a * a)  # stationary start
-    corr = signal.lfilter([1.0], [1.0, -a], e, axis=0) * np.sqrt(1.0 - a * a)
-    white = rng.standard_normal((n, k))
-    return rms * (np.sqrt(1.0 - white_fraction) * corr + np.sqrt(white_fraction) * white)
 
 
 def raised_cosine_bump(t: np.ndarray, t0: float, duration: float) -> np.ndarray:
