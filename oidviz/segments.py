@@ -277,8 +277,7 @@ def _smooth(
     out = np.where(ok, x, np.nan)
     if window_s * fs <= 1.0:
         return out
-    d = np.diff(np.r_[0, ok.astype(np.int8), 0])
-    for a, b in zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1), strict=True):
+    for a, b in zip(*mask_runs(ok), strict=True):
         out[a:b] = moving_average(x[a:b], fs, window_s, edges=edges)
     return out
 
