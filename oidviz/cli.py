@@ -14,6 +14,7 @@ import sys
 COMMAND_MODULES = (
     "oidviz.commands.microquad",
     "oidviz.commands.analyze",
+    "oidviz.commands.sweep",
     "oidviz.commands.generate",
     "oidviz.commands.qs_model",
     "oidviz.commands.serve",
