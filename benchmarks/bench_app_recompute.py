@@ -193,6 +193,129 @@ def bench_recompute(dataset: Path, repeats: int, seed: int = 0) -> dict:
     return out
 
 
+def bench_kinds(dataset: Path, steps: int, trials: int | None, mq_seeds: int) -> None:
+    """Per trial and route: pick (load + prepare + first analysis) and a crop drag.
+
+    What a user waits for, per trial of ``dataset``: the trial switch (load + prepare + the
+    first analysis of the default segment: preview on screen, then the final Q̂/R̂) and a
+    crop drag of ``steps`` crops moved by 1 ms each, warm-started from the previous crop
+    (the server path, one ``WarmStartCache`` per tab) and cold (the same crops, no cache).
+    Both routes: ``ml_lqr`` (the app's default) and ``direct`` (the paper's two-step route,
+    the baseline in the same run). Trials are grouped by the direct route's inverse-LQR
+    kind on the picked segment (optimal, approximate, infeasible) and by the route's own
+    status. Then the micro-quadrotor tab's computation at 1 % noise (Eq 19 weights).
+    """
+    from oidviz.app import compute
+    from oidviz.app.pipeline import run_analysis
+    from oidviz.app.rr_log import log_trial_kinematics
+    from oidviz.app.rr_session import RerunSession
+    from oidviz.blas import limit_process
+    from oidviz.io import list_trials, load_trial
+
+    limit_process()  # as the app's server runs (oidviz.blas)
+    ids = list_trials(dataset)[: trials or None]
+    tmp = tempfile.mkdtemp(prefix="oidviz-bench-kinds-")
+    session = RerunSession(tmp, grpc_port=free_port(), web_port=None)
+
+    def one(d, s, cache=None):
+        t0 = time.perf_counter()
+        _, r, _, times = run_analysis(session, d, s, warm_cache=cache)
+        session.rec.flush(timeout_sec=10.0)
+        return times["fast_s"], time.perf_counter() - t0, r
+
+    rows = []
+    warm_up = compute._prepare(load_trial(dataset, ids[0]))
+    one(warm_up, compute.gui_default_settings(warm_up).replace(route="direct"))
+    for tid in ids:
+        t0 = time.perf_counter()
+        d = compute._prepare(load_trial(dataset, tid))
+        t_load = time.perf_counter() - t0
+        log_trial_kinematics(session, d)
+        kind = None
+        for route in ("direct", "ml_lqr"):
+            base = compute.gui_default_settings(d).replace(route=route)
+            cache = compute.WarmStartCache()
+            fast, final, r = one(d, base, cache)
+            row = dict(trial=tid, route=route, load=t_load, pick_fast=fast, pick_final=final)
+            row["status"] = r.status
+            if route == "direct":
+                kind = r.inverse_status or r.status
+            row["kind"] = kind
+            warm_fast, warm_final, cold_final = [], [], []
+            if r.segment is not None and r.K_hat is not None:
+                a, b = r.segment
+                for k in range(1, steps + 1):
+                    s = base.replace(crop=(round(a + 1e-3 * k, 3), round(b + 1e-3 * k, 3)))
+                    f, tot, _ = one(d, s, cache)
+                    warm_fast.append(f)
+                    warm_final.append(tot)
+                    cold_final.append(one(d, s)[1])
+            row.update(warm_fast=warm_fast, warm_final=warm_final, cold_final=cold_final)
+            rows.append(row)
+        print(
+            f"  {tid}: {kind:>11s}; load+prepare {t_load:.2f} s; "
+            + "; ".join(
+                f"{x['route']} pick {x['pick_final']:.2f} s"
+                + (f", warm p50 {1e3 * statistics.median(x['warm_final']):.0f} ms"
+                   if x["warm_final"] else "")
+                for x in rows[-2:]
+            ),
+            flush=True,
+        )  # fmt: skip
+    session.close()
+
+    def q(v, p):
+        v = [x for x in v if np.isfinite(x)]
+        return f"{1e3 * pct(v, p):7.0f}" if v else "      —"
+
+    print(
+        "\nms, p50/p95 per route and the direct route's kind (preview = segment, filtered "
+        "signals, K̂ and fits on screen; final = Q̂/R̂ with intervals); switch = load + prepare"
+        " + the first analysis"
+    )
+    print(
+        f"{'route':7s} {'kind':11s} {'n':>3s} | {'switch p50':>10s} {'p95':>7s} | "
+        f"{'warm preview p50':>16s} {'p95':>7s} | {'warm final p50':>14s} {'p95':>7s} | "
+        f"{'cold final p50':>14s} {'p95':>7s}"
+    )
+    for route in ("ml_lqr", "direct"):
+        for kind in sorted({r["kind"] for r in rows}):
+            g = [r for r in rows if r["route"] == route and r["kind"] == kind]
+            if not g:
+                continue
+            sw = [r["load"] + r["pick_final"] for r in g]
+            wf = [x for r in g for x in r["warm_fast"]]
+            wt = [x for r in g for x in r["warm_final"]]
+            ct = [x for r in g for x in r["cold_final"]]
+            print(
+                f"{route:7s} {kind:11s} {len(g):3d} | {q(sw, 50):>10s} {q(sw, 95)} | "
+                f"{q(wf, 50):>16s} {q(wf, 95)} | {q(wt, 50):>14s} {q(wt, 95)} | "
+                f"{q(ct, 50):>14s} {q(ct, 95)}"
+            )
+    for route in ("ml_lqr", "direct"):
+        st = {}
+        for r in rows:
+            if r["route"] == route:
+                st[r["status"]] = st.get(r["status"], 0) + 1
+        print(f"{route} statuses at the picked segment: {st}")
+    ml = [x for r in rows if r["route"] == "ml_lqr" for x in r["warm_final"]]
+    dr = [x for r in rows if r["route"] == "direct" for x in r["warm_final"]]
+    if ml and dr:
+        ratio = statistics.median(ml) / statistics.median(dr)
+        print(f"ratio warm final p50 ml_lqr / direct: {ratio:.1f}")
+    compute.run_microquad_case([10, 10, 5, 1, 1], 20.0, 0.01, 99)  # imports, cvxpy compile
+    times = []
+    for seed in range(mq_seeds):
+        t0 = time.perf_counter()
+        compute.run_microquad_case([10, 10, 5, 1, 1], 20.0, 0.01, seed)
+        times.append(time.perf_counter() - t0)
+    print(
+        f"micro-quadrotor tab, Eq 19 weights, 1 % noise (compute.run_microquad_case): "
+        f"median {statistics.median(times):.2f} s, max {max(times):.2f} s over seeds "
+        f"0-{mq_seeds - 1}"
+    )
+
+
 def fmt(ts) -> str:
     return f"p50 {1e3 * pct(ts, 50):.1f} ms, p95 {1e3 * pct(ts, 95):.1f} ms (n={len(ts)})"
 
@@ -265,6 +388,14 @@ def main() -> int:
         default=20,
         help="trials to pick in headless chromium before the 2nd RSS reading (0 = none)",
     )
+    ap.add_argument(
+        "--kinds",
+        action="store_true",
+        help="per trial and route: switch, warm and cold drag times by kind (then stop)",
+    )
+    ap.add_argument("--steps", type=int, default=5, help="crops per drag (--kinds)")
+    ap.add_argument("--trials", type=int, default=None, help="first N trials only (--kinds)")
+    ap.add_argument("--mq-seeds", type=int, default=3, help="micro-quadrotor runs (--kinds)")
     args = ap.parse_args()
     dataset = Path(args.dataset)
     if not dataset.exists():
@@ -282,6 +413,12 @@ def main() -> int:
         ]
         print("generating:", " ".join(gen[2:]), flush=True)
         subprocess.run(gen, check=True)
+    if args.kinds:
+        print(f"command: python benchmarks/bench_app_recompute.py {' '.join(sys.argv[1:])}")
+        print(f"load average at start: {os.getloadavg()[0]:.2f} (2 cores)")
+        bench_kinds(dataset, args.steps, args.trials, args.mq_seeds)
+        print(f"load average at end: {os.getloadavg()[0]:.2f}")
+        return 0
     print(
         f"command: python benchmarks/bench_app_recompute.py --dataset {dataset} "
         f"--repeats {args.repeats} --browse {args.browse}"
