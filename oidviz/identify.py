@@ -769,8 +769,44 @@ def fit_percent(x: np.ndarray, x_sim: np.ndarray) -> np.ndarray:
 
 
 def validate(A_cl, E, t, x, r, x0=None) -> ValidationResult:
-    """Simulate ``x' = A_cl x + E r`` from ``x0`` (default: the measured ``x[0]``) and
-    compare with the measured ``x`` (Fig 12 uses a different input than the fit)."""
+    """Simulate an identified model against measured states (paper Fig 12).
+
+    Parameters
+    ----------
+    A_cl : array_like, shape (n, n)
+    E : array_like, shape (n, m)
+        The identified closed-loop model ``x' = A_cl x + E r``.
+    t : array_like, shape (N,)
+        Uniform sample times, s.
+    x : array_like, shape (N, n)
+        Measured states, best from another experiment than the fit (Fig 12 uses a noisy
+        chirp where the fit used a square wave).
+    r : array_like, shape (N,) or (N, m)
+        Loop input, held between samples.
+    x0 : array_like, shape (n,), optional
+        Initial state of the simulation; default the measured ``x[0]``.
+
+    Returns
+    -------
+    ValidationResult
+        NRMSE fit per state (:func:`fit_percent`) and the simulated states.
+
+    Examples
+    --------
+    The exact micro-quadrotor loop (Eq 21) checked on the Fig 12 noisy chirp:
+
+    >>> import numpy as np
+    >>> import oidviz as oid
+    >>> from oidviz.control import noisy_chirp_reference
+    >>> plant = oid.microquad_position()
+    >>> K, _ = oid.lqr(plant.A, plant.B, np.diag([10, 10, 5, 1, 1.0]), 20.0)
+    >>> A_cl, E = oid.closed_loop(plant.A, plant.B, K), oid.position_tracking_E()
+    >>> t = oid.time_vector(30.0)
+    >>> r = noisy_chirp_reference(t, seed=1)
+    >>> x = oid.simulate_closed_loop(plant.A, plant.B, K, t, r)
+    >>> oid.validate(A_cl, E, t, x, r).fit_pct.round(6).tolist()
+    [100.0, 100.0, 100.0, 100.0, 100.0]
+    """
     t, x, r = _check_segment(t, x, r, None)
     x0 = x[0] if x0 is None else np.asarray(x0, float)
     x_sim = simulate(A_cl, E, t, r, x0)
