@@ -1,5 +1,6 @@
 """The top-level API: ``import oidviz as oid`` gives the stages, the cases and the result types."""
 
+import importlib
 import subprocess
 import sys
 
@@ -34,12 +35,12 @@ RESULTS = (
 )
 
 
-def test_public_names_exist_and_come_from_their_stage_module():
+def test_public_names_exist_and_are_their_stage_modules_objects():
     assert set(oid.__all__) - {"__version__"} == set(oid._EXPORTS)
     for name in STAGES + RESULTS:
         assert name in oid.__all__, name
         obj = getattr(oid, name)
-        assert obj.__module__ == oid._EXPORTS[name], name
+        assert obj is getattr(importlib.import_module(oid._EXPORTS[name]), name), name
     assert callable(oid.identify)  # the function, although a module has the same name
     assert isinstance(oid.InverseLQRResult, type)
     with pytest.raises(AttributeError, match="no_such_name"):
