@@ -107,12 +107,21 @@ def _failed_rows(task: dict, exc: BaseException) -> list[dict]:
 
 
 def iter_dask(
-    client, tasks: Iterable[dict], max_in_flight: int | None = None, retries: int = 2
+    client,
+    tasks: Iterable[dict],
+    max_in_flight: int | None = None,
+    retries: int = 2,
+    *,
+    fn=run_task,
+    on_error=None,
 ) -> Iterator[tuple[dict, list[dict]]]:
     """``(task, rows)`` as tasks finish on ``client``'s cluster (any order).
 
-    ``max_in_flight`` defaults to four tasks per worker thread.
+    ``max_in_flight`` defaults to four tasks per worker thread. ``fn(task)`` is what runs
+    (default :func:`~oidviz.batch.tasks.run_task`); a task that still fails after
+    ``retries`` yields ``on_error(task, exc)`` instead (default: its ``"error"`` rows).
     """
+    on_error = _failed_rows if on_error is None else on_error
     from distributed import as_completed
 
     if max_in_flight is None:
@@ -125,7 +134,7 @@ def iter_dask(
         task = next(it, None)
         if task is None:
             return None
-        fut = client.submit(run_task, task, pure=False, retries=retries)
+        fut = client.submit(fn, task, pure=False, retries=retries)
         by_key[fut.key] = task
         return fut
 
@@ -137,7 +146,7 @@ def iter_dask(
         task = by_key.pop(fut.key)
         fut.release()
         if isinstance(result, BaseException):
-            rows = _failed_rows(task, result)
+            rows = on_error(task, result)
         else:
             rows = result
         nxt = submit()

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -75,6 +76,36 @@ def register(sub) -> None:
         help="also drive the body with the within-wingbeat quasi-steady loads (Eq 23-25), "
         "so q oscillates at the wingbeat frequency as in the paper's Fig 13",
     )
+    p.add_argument(
+        "--shards",
+        type=int,
+        default=1,
+        metavar="K",
+        help="write K files <out stem>-000.h5 ... beside --out, shard s holding trials "
+        "s*N//K .. (s+1)*N//K-1 of the N-trial dataset (the same trials, ids and plan as "
+        "without --shards; deterministic from seed and shard index); default 1: --out itself",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        metavar="N",
+        help="write the shards on a local Dask cluster of N processes, one thread each "
+        '(pip install "oidviz[cluster]")',
+    )
+    p.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="write the shards on an existing Dask cluster (tcp://host:port; the workers "
+        "must see --out's folder at the same path)",
+    )
+    p.add_argument(
+        "--scheduler-timeout",
+        type=float,
+        default=10.0,
+        metavar="S",
+        help="give up connecting to --scheduler after S seconds (default 10)",
+    )
+    p.add_argument("--quiet", action="store_true", help="no progress bar (with --shards)")
     p.set_defaults(func=run_generate)
 
     q = sub.add_parser(
@@ -95,6 +126,16 @@ def run_generate(args) -> int:
         raise ValueError(f"--seed: must be >= 0, got {args.seed}")
     if args.out.suffix.lower() not in (".h5", ".hdf5"):
         raise ValueError(f"--out: expected a .h5 file name, got {args.out}")
+    if not 1 <= args.shards <= args.trials:
+        raise ValueError(f"--shards: expected 1 to {args.trials} (--trials), got {args.shards}")
+    if args.workers is not None and args.scheduler:
+        raise ValueError("--workers and --scheduler: give one (a local cluster or an existing one)")
+    if args.workers is not None and args.workers < 1:
+        raise ValueError(f"--workers: expected a positive integer, got {args.workers}")
+    if not (math.isfinite(args.scheduler_timeout) and args.scheduler_timeout > 0):
+        raise ValueError(f"--scheduler-timeout: expected seconds > 0, got {args.scheduler_timeout}")
+    if not args.out.parent.is_dir():
+        raise ValueError(f"--out: folder {args.out.parent} does not exist")
     cfg = SynthConfig(
         n_frames=args.frames,
         straight_fraction=args.straight_fraction,
@@ -105,9 +146,6 @@ def run_generate(args) -> int:
         tracking_tau_body_s=args.tracking_tau_body,
         straight_wingbeats=tuple(args.straight_wingbeats),
     )
-    t0 = time.perf_counter()
-    trials = generate_dataset(args.trials, args.seed, cfg)
-    t1 = time.perf_counter()
     desc = (
         f"synthetic Drosophila hydei, oidviz generate --trials {args.trials} --seed {args.seed} "
         f"--straight-fraction {args.straight_fraction} --tracking-noise-scale "
@@ -124,6 +162,11 @@ def run_generate(args) -> int:
         )
         + (" --instroke-forces" if args.instroke_forces else "")
     )
+    if args.shards > 1 or args.workers is not None or args.scheduler:
+        return _run_shards(args, cfg, desc)
+    t0 = time.perf_counter()
+    trials = generate_dataset(args.trials, args.seed, cfg)
+    t1 = time.perf_counter()
     save_dataset(args.out, trials, description=desc)
     t2 = time.perf_counter()
     n_straight = sum(tr.ground_truth.straight_segments.shape[0] > 0 for tr in trials)
@@ -133,6 +176,72 @@ def run_generate(args) -> int:
         f"{size / 1e6:.1f} MB; generate {t1 - t0:.1f} s, save {t2 - t1:.1f} s"
     )
     return 0
+
+
+def _run_shards(args, cfg, desc) -> int:
+    """The shards (:mod:`oidviz.batch.shards`), in-process one after another or on Dask."""
+    from tqdm import tqdm
+
+    from oidviz.batch.execute import dask_client, iter_dask
+    from oidviz.batch.shards import shard_tasks, stale_shards, write_shard
+
+    tasks = shard_tasks(args.trials, args.seed, args.shards, args.out, cfg, desc)
+    paths = [Path(t["path"]) for t in tasks]
+    t0 = time.perf_counter()
+    done: list[dict] = []
+    failed: list[str] = []
+    bar = tqdm(total=args.trials, unit="trial", disable=args.quiet, file=sys.stderr,
+               mininterval=0.5, dynamic_ncols=True, desc="generate")  # fmt: skip
+
+    def on_error(task, exc):
+        return {"error": f"{task['path']}: {type(exc).__name__}: {exc}", "task": task}
+
+    def record(task, got):
+        if "error" in got:
+            failed.append(got["error"])
+        else:
+            done.append(got)
+        bar.update(task["hi"] - task["lo"])
+
+    try:
+        if args.workers is None and not args.scheduler:
+            where = "in-process"
+            for task in tasks:
+                try:
+                    got = write_shard(task)
+                except Exception as exc:  # noqa: BLE001 - the other shards are still written
+                    got = on_error(task, exc)
+                record(task, got)
+        else:
+            with dask_client(args.workers, args.scheduler, args.scheduler_timeout) as client:
+                n = sum(client.nthreads().values())
+                where = (
+                    f"on {args.workers} local workers" if args.workers else f"on {args.scheduler}"
+                ) + f" ({n} threads)"
+                for task, got in iter_dask(client, tasks, fn=write_shard, on_error=on_error):
+                    record(task, got)
+    finally:
+        bar.close()
+    wall = time.perf_counter() - t0
+    n_trials = sum(d["n_trials"] for d in done)
+    n_straight = sum(d["n_straight"] for d in done)
+    size = sum(d["bytes"] for d in done)
+    names = paths[0].name if len(paths) == 1 else f"{paths[0].name} .. {paths[-1].name}"
+    print(
+        f"wrote {len(done)} of {len(tasks)} shard file(s) {names} in {args.out.parent}: "
+        f"{n_trials} trials ({n_straight} with a straight segment), {size / 1e6:.1f} MB; "
+        f"{wall:.1f} s {where}"
+    )
+    for msg in failed:
+        print(f"oidviz generate: shard failed: {msg}", file=sys.stderr)
+    stale = stale_shards(args.out, paths)
+    if stale:
+        print(
+            f"oidviz generate: note: {len(stale)} other file(s) named like shards of {args.out} "
+            f"(e.g. {stale[0].name}) are from an earlier run, not this archive",
+            file=sys.stderr,
+        )
+    return 1 if failed else 0
 
 
 def _fmt(v, spec):
