@@ -152,7 +152,7 @@ class FilterSpec:
         return cls(**{k: v for k, v in d.items() if k in known})
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class FilterResult:
     """A filtered signal and how it was obtained.
 
@@ -345,8 +345,20 @@ def _result(y: np.ndarray, spec: FilterSpec, note: str) -> FilterResult:
     defined = np.isfinite(y) if y.ndim == 1 else np.all(np.isfinite(y), axis=1)
     nd = int(np.count_nonzero(defined))
     if nd == 0:
-        return FilterResult(y, spec, defined, "empty", f"no output frame is defined ({note})")
-    return FilterResult(y, spec, defined, "ok", f"{nd} of {defined.size} frames defined ({note})")
+        return FilterResult(
+            y=y,
+            spec=spec,
+            defined=defined,
+            status="empty",
+            reason=f"no output frame is defined ({note})",
+        )
+    return FilterResult(
+        y=y,
+        spec=spec,
+        defined=defined,
+        status="ok",
+        reason=f"{nd} of {defined.size} frames defined ({note})",
+    )
 
 
 def matched_filter(

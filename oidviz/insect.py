@@ -245,7 +245,7 @@ def prepare_trial(trial) -> PreparedTrial:
     )
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class TrialResult:
     """One trial's analysis. Arrays in SI units; ``to_dict`` gives the JSON form.
 
@@ -531,9 +531,9 @@ class FastStages:
             return _complete(ctx, self.settings, timings, warm_start)
         except Exception as exc:  # a failed stage is a status, never a crash of the caller
             return TrialResult(
-                ctx["tid"],
-                "failed",
-                f"{type(exc).__name__}: {exc}",
+                trial_id=ctx["tid"],
+                status="failed",
+                reason=f"{type(exc).__name__}: {exc}",
                 timings=timings,
                 settings=self.settings.to_dict(),
             )
@@ -553,12 +553,20 @@ def fast_stages(prep: PreparedTrial, settings: AnalysisSettings | None = None) -
     try:
         out = _fast(prep, settings, timings, base)
     except Exception as exc:  # a failed stage is a status, never a crash of the caller
-        out = TrialResult(tid, "failed", f"{type(exc).__name__}: {exc}", timings=timings, **base)
+        out = TrialResult(
+            trial_id=tid,
+            status="failed",
+            reason=f"{type(exc).__name__}: {exc}",
+            timings=timings,
+            **base,
+        )
     if isinstance(out, TrialResult):
         return FastStages(out, settings)
     running = "ML-LQR" if settings.route == "ml_lqr" else "inverse LQR"
     notes = (f"fast stages done; {running} running", *out["notes"])
-    preview = TrialResult(tid, "preview", "; ".join(r for r in notes if r), **out["fast"])
+    preview = TrialResult(
+        trial_id=tid, status="preview", reason="; ".join(r for r in notes if r), **out["fast"]
+    )
     return FastStages(preview, settings, out)
 
 
@@ -618,9 +626,9 @@ def _fast(prep, settings, timings, base) -> TrialResult | dict:
     timings["segments_s"] = time.perf_counter() - tic
     if seg.status == "failed":
         return TrialResult(
-            tid,
-            "failed",
-            f"segmentation failed: {seg.reason}",
+            trial_id=tid,
+            status="failed",
+            reason=f"segmentation failed: {seg.reason}",
             segmentation=seg,
             timings=timings,
             **base,
@@ -629,9 +637,9 @@ def _fast(prep, settings, timings, base) -> TrialResult | dict:
     if i0 is None:
         reasons = "; ".join(c.reason for c in seg.candidates[:3]) or seg.reason
         return TrialResult(
-            tid,
-            "no_segment",
-            f"no straight-flight segment: {reasons}",
+            trial_id=tid,
+            status="no_segment",
+            reason=f"no straight-flight segment: {reasons}",
             segmentation=seg,
             timings=timings,
             **base,
@@ -643,9 +651,10 @@ def _fast(prep, settings, timings, base) -> TrialResult | dict:
     common = dict(segment=seg_t, segmentation=seg, crop_warning=warning, timings=timings, **base)
     if n_wb < 2:
         return TrialResult(
-            tid,
-            "too_short",
-            f"segment is {n_wb:.2f} wingbeats long; at least two are needed to filter and identify",
+            trial_id=tid,
+            status="too_short",
+            reason=f"segment is {n_wb:.2f} wingbeats long; at least two are needed to filter "
+            "and identify",
             **common,
         )
     # Filter the whole trial (matched windows need context), then cut the segment.
@@ -665,9 +674,9 @@ def _fast(prep, settings, timings, base) -> TrialResult | dict:
         longest = max(clean, key=len) if clean else np.array([], int)
         if longest.size * fwb / fs < 2:
             return TrialResult(
-                tid,
-                "too_short",
-                f"{bad.size} undefined frames (dropouts or "
+                trial_id=tid,
+                status="too_short",
+                reason=f"{bad.size} undefined frames (dropouts or "
                 f"filter edges) inside the segment leave no clean run of two "
                 f"wingbeats",
                 **common,
@@ -801,7 +810,16 @@ def _complete(ctx: dict, settings, timings: dict, warm_start=None) -> TrialResul
             plant, xs, us, fs, fwb, settings.bootstrap, settings.seed, settings.objective
         )
         timings["bootstrap_s"] = time.perf_counter() - tic
-    return TrialResult(tid, status, reason, Q_hat=inv.Q, R_hat=inv.R, inverse=inv, ci=ci, **fast)
+    return TrialResult(
+        trial_id=tid,
+        status=status,
+        reason=reason,
+        Q_hat=inv.Q,
+        R_hat=inv.R,
+        inverse=inv,
+        ci=ci,
+        **fast,
+    )
 
 
 #: Scoring iterations of a warm-started ML-LQR fit (from the previous crop's estimate).
@@ -869,9 +887,9 @@ def _ml_result(tid, prep, plant, settings, ml, K_direct, K_cl, fast, timings, no
     parts = (ml.reason, floor, f"SDP on the free gains: {verdict}" if verdict else "") + notes
     status = "ok" if ml.status == "ok" else "flagged"
     return TrialResult(
-        tid,
-        status,
-        "; ".join(p for p in parts if p),
+        trial_id=tid,
+        status=status,
+        reason="; ".join(p for p in parts if p),
         Q_hat=ml.Q,
         R_hat=ml.R,
         ci=dict(ml.intervals),
@@ -941,9 +959,9 @@ def analyze_trial(trial, settings: AnalysisSettings | None = None) -> TrialResul
         prep = prepare_trial(trial)
     except Exception as exc:
         return TrialResult(
-            getattr(trial, "trial_id", "?"),
-            "failed",
-            f"kinematics failed: {type(exc).__name__}: {exc}",
+            trial_id=getattr(trial, "trial_id", "?"),
+            status="failed",
+            reason=f"kinematics failed: {type(exc).__name__}: {exc}",
         )
     return analyze(prep, settings)
 

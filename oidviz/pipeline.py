@@ -19,7 +19,7 @@ from oidviz.plants import LinearPlant
 __all__ = ["OIDResult", "optimal_identification"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class OIDResult:
     """Every stage of one optimal identification.
 
@@ -105,4 +105,12 @@ def optimal_identification(
         status, reason = "failed", ident.reason
     else:
         status, reason = inv.status, inv.reason
-    return OIDResult(plant, ident, gain, inv, val, status, reason)
+    return OIDResult(
+        plant=plant,
+        identification=ident,
+        gain=gain,
+        inverse=inv,
+        validation=val,
+        status=status,
+        reason=reason,
+    )

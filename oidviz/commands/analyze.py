@@ -343,7 +343,7 @@ def _run_legacy(args, plan) -> int:
         for run_, row, res in zip(task["runs"], got.rows, got.results, strict=True):
             sources[task["trial_id"]] = run_["settings_source"]
             if res is None:  # the task raised: its summary row says why
-                res = TrialResult(task["trial_id"], "error", row["reason"])
+                res = TrialResult(trial_id=task["trial_id"], status="error", reason=row["reason"])
             results.append(res)
     if plan.projects:
         n = sum(v == "project" for v in sources.values())

@@ -25,7 +25,7 @@ from oidviz.ml_lqr.model import (
 )
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class MLLQRResult:
     """Maximum-likelihood LQR weights for one segment (or a pool of segments).
 
@@ -410,7 +410,7 @@ def _fit(
     tic = time.perf_counter()
     meas_list = [meas] if isinstance(meas, Measurements) else list(meas)
     if not meas_list:
-        return MLLQRResult("failed", "no segment to fit")
+        return MLLQRResult(status="failed", reason="no segment to fit")
     dts = {round(m.dt, 12) for m in meas_list}
     if len(dts) != 1:
         raise ValueError(f"meas: all segments need one sample interval, got {sorted(dts)}")
@@ -479,12 +479,14 @@ def _fit(
         if best is None or f < best[1]:
             best = (th, f, g, info, box_hit)
     if best is None:
-        return MLLQRResult("failed", "the likelihood could not be evaluated at any start")
+        return MLLQRResult(
+            status="failed", reason="the likelihood could not be evaluated at any start"
+        )
     th = best[0]
     try:
         K, _ = lqr_gain_gradient(model.A, model.B, th[:N_WEIGHTS])
     except (LQRError, np.linalg.LinAlgError, ValueError) as exc:
-        return MLLQRResult("failed", f"no stabilising LQR gain at the optimum: {exc}")
+        return MLLQRResult(status="failed", reason=f"no stabilising LQR gain at the optimum: {exc}")
     Q, R = weights_from_theta(th[:N_WEIGHTS])
     scale = 3.0 / np.trace(R)
     Q, R = Q * scale, R * scale
@@ -530,8 +532,8 @@ def _fit(
     if at_bound:
         reason += f"; noise level(s) at their bound: {', '.join(at_bound)}"
     return MLLQRResult(
-        status,
-        reason,
+        status=status,
+        reason=reason,
         K=K,
         Q=Q,
         R=R,

@@ -36,7 +36,7 @@ __all__ = ["OutputErrorLQRResult", "fit_lqr_output_error"]
 _Z90 = 1.6448536269514722  # two-sided 90 % normal quantile
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class OutputErrorLQRResult:
     """Weights of an LQR tracking loop estimated by output error over the LQR family.
 
@@ -200,7 +200,9 @@ def fit_lqr_output_error(
         if np.all(np.isfinite(sol.fun)) and (best is None or sol.cost < best.cost):
             best = sol
     if best is None or best.cost >= 0.5 * x.size * 1e6 - 1:
-        return OutputErrorLQRResult("failed", "no start gave a stabilising LQR fit", n_sim=n_sim)
+        return OutputErrorLQRResult(
+            status="failed", reason="no start gave a stabilising LQR fit", n_sim=n_sim
+        )
     sol, v = best, best.x
     for _ in range(outer - 1):
         try:
@@ -223,8 +225,8 @@ def fit_lqr_output_error(
     qr = np.diag(Q) / (R[0, 0] if p == 1 else 1.0)
     fit = 100 * (1 - np.linalg.norm(res, axis=0) / np.linalg.norm(x - x.mean(0), axis=0))
     return OutputErrorLQRResult(
-        "ok",
-        f"maximum-likelihood LQR weights (output error over the LQR family, {len(starts)} "
+        status="ok",
+        reason=f"maximum-likelihood LQR weights (output error over the LQR family, {len(starts)} "
         f"starts; {sol.message})",
         K=K,
         Q=Q,
