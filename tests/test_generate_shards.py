@@ -1,10 +1,12 @@
 """`oidviz generate --trials N --shards K`: K files whose union is the N-trial dataset."""
 
+import h5py
 import pytest
 
 from oidviz.batch.shards import shard_paths, shard_ranges, stale_shards
 from oidviz.cli import main
-from oidviz.io import list_trials, load_trial, read_header
+from oidviz.io import list_trials, load_trial, read_header, save_dataset
+from oidviz.synth import SynthConfig, generate_trial
 
 SMALL = ["--trials", "4", "--seed", "3", "--frames", "3000", "--quiet"]
 
@@ -72,3 +74,22 @@ def test_shard_layout_and_bad_arguments(tmp_path, capsys):
         assert main(["generate", *SMALL, "--out", out, *argv]) == 2, argv
         assert msg in capsys.readouterr().err, argv
     assert not list(tmp_path.glob("a*.h5"))
+
+
+def test_file_bytes_do_not_depend_on_when_python_frees_the_datasets(tmp_path, monkeypatch):
+    """A Dask worker's sampling profiler holds frames, so an h5py dataset object may be
+    freed (closed) later than usual; the chunks are allocated at creation all the same
+    (this made a --workers shard differ in layout from the in-process one, arrays equal)."""
+    trial = generate_trial(3, 0, SynthConfig(n_frames=3000))
+    save_dataset(tmp_path / "a.h5", [trial])
+    held = []
+    create = h5py.Group.create_dataset
+
+    def create_and_hold(self, *args, **kw):
+        held.append(create(self, *args, **kw))
+        return held[-1]
+
+    monkeypatch.setattr(h5py.Group, "create_dataset", create_and_hold)
+    save_dataset(tmp_path / "b.h5", [trial])
+    held.clear()
+    assert (tmp_path / "a.h5").read_bytes() == (tmp_path / "b.h5").read_bytes()

@@ -283,7 +283,12 @@ def _write_array(grp, name: str, arr: np.ndarray, compression) -> None:
         )
         if compression == "gzip":
             kw["compression_opts"] = 4
-    grp.create_dataset(name, data=arr, **kw)
+    ds = grp.create_dataset(name, data=arr, **kw)
+    # Allocate the chunks now, in creation order: left in HDF5's chunk cache they are
+    # allocated when the dataset is closed, i.e. when Python frees the object, which a
+    # sampling profiler holding frames (a Dask worker's) delays by chance, so the same
+    # trials would be laid out differently (same arrays, different bytes).
+    ds.id.flush()
 
 
 def _write_trial(parent, trial: Trial, compression) -> None:
