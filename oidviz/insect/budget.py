@@ -1,0 +1,58 @@
+"""The tracking-noise share of a segment's filtered states and inputs
+(:mod:`oidviz.noise_budget`)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from oidviz.conventions import INPUT_NAMES, STATE_NAMES
+from oidviz.noise_budget import TrackingNoise, noise_sd, reliability
+
+
+def trial_noise_sd(prep, spec, segment_frames=None, model=None):
+    """:func:`oidviz.noise_budget.noise_sd` for a prepared trial: the nominal flight uses
+    the whole trial's mean speed and pitch, so it is computed once per trial and filter
+    (then cached) and only the window length varies."""
+    return noise_sd(
+        prep.fs,
+        prep.t.size,
+        prep.f_wingbeat,
+        float(np.nanmean(prep.body.u)),
+        float(np.nanmean(prep.body.theta)),
+        spec,
+        model or TrackingNoise(),
+        segment_frames=segment_frames,
+    )
+
+
+def segment_noise_budget(prep, spec, xs, us) -> tuple[dict, str]:
+    """Noise share of the segment's filtered states and inputs (:mod:`oidviz.noise_budget`)."""
+    model = TrackingNoise()
+    try:
+        nx, nu = trial_noise_sd(prep, spec, len(xs), model)
+    except Exception as exc:  # a diagnostic: never fail the analysis for it
+        return {"status": "failed", "reason": f"{type(exc).__name__}: {exc}"}, ""
+    rx, ru = reliability(xs, nx), reliability(us, nu)
+    budget = {
+        "status": "ok",
+        "model": model.source,
+        "state_noise_sd": nx.tolist(),
+        "input_noise_sd": nu.tolist(),
+        "state_reliability": rx.tolist(),
+        "input_reliability": ru.tolist(),
+        "states": list(STATE_NAMES),
+        "inputs": list(INPUT_NAMES),
+        "note": "reliability = 1 − var(noise)/var(measured) over the segment; an estimate "
+        "under the assumed model (the segment holds few independent noise samples)",
+    }
+    low = [f"{n} {100 * (1 - r):.0f}%" for n, r in zip(STATE_NAMES, rx, strict=True) if r < 0.5]
+    note = ""
+    if any(n.split()[0] in ("u", "w") for n in low):
+        note = (
+            "noise budget: assumed tracking noise (Fontaine et al. 2009) ≈ "
+            + ", ".join(low)
+            + " of the variance over the segment, so a regression K̂ (routes direct, "
+            "closed_loop) is biased toward zero (errors in variables); the ml_lqr route "
+            "models this noise"
+        )
+    return budget, note

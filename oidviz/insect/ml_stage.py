@@ -1,0 +1,97 @@
+"""The ``ml_lqr`` route's slow stage: the structured ML-LQR fit on one segment
+(:mod:`oidviz.ml_lqr`)."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from oidviz.insect.result import TrialResult
+from oidviz.inverse import inverse_lqr
+from oidviz.ml_lqr import (
+    MLLQRResult,
+    NoiseShape,
+    default_noise_theta,
+    fit_ml_lqr,
+    nearest_lqr_theta,
+    segment_measurements,
+)
+from oidviz.noise_budget import TrackingNoise
+
+#: Scoring iterations of a warm-started ML-LQR fit (from the previous crop's estimate).
+ML_WARM_MAXITER = 3
+
+
+def ml_inputs(prep, i0: int, i1: int, xs, sample_hz: float | None = None) -> tuple:
+    """``(measurements, Bryson log-weights, noise start, noise shape)`` for frames
+    ``[i0, i1)`` of a prepared trial, for :func:`oidviz.ml_lqr.fit_ml_lqr`.
+
+    Sampled once a wingbeat of this trial, or at ``sample_hz`` (pooled segments share
+    one sample interval)."""
+    track = TrackingNoise()
+    t = prep.trial
+    meas = segment_measurements(
+        prep.fs, t.position, t.q_body, t.valid, prep.body.velocity, prep.u,
+        sample_hz or prep.f_wingbeat, i0, i1,
+    )  # fmt: skip
+    a = -np.log(np.maximum(np.var(xs, axis=0), 1e-30))
+    b = -np.log(np.maximum(np.nanvar(meas.y[:, 3:], axis=0), 1e-30))
+    bryson = np.concatenate([a - b.mean(), (b - b.mean())[:2]])  # Σ log R = 0
+    pos_sd, pitch_sd = track.position_rms_m / math.sqrt(3.0), math.radians(track.body_rpy_deg[1])
+    noise0 = default_noise_theta(meas, pos_sd, pitch_sd)
+    return meas, bryson, noise0, NoiseShape(tau_track_s=track.tau_body_s)
+
+
+def ml_estimate(prep, plant, i0, i1, xs, K_direct, warm=None) -> MLLQRResult:
+    """The ``ml_lqr`` stage on frames ``[i0, i1)`` (:func:`oidviz.ml_lqr.fit_ml_lqr`)."""
+    meas, bryson, noise0, shape = ml_inputs(prep, i0, i1, xs)
+    starts = [bryson]
+    if warm is None:
+        try:
+            starts.insert(0, nearest_lqr_theta(plant.A, plant.B, K_direct, bryson))
+        except (ValueError, np.linalg.LinAlgError):
+            pass
+    # Warm-started (a crop drag): a few scoring steps from the previous crop's optimum, a
+    # provisional answer the app replaces by the cold fit once the crop rests.
+    return fit_ml_lqr(
+        plant.A, plant.B, meas, starts=starts, noise_start=noise0, shape=shape, warm=warm,
+        K_reference=K_direct, prior_mean=bryson,
+        maxiter=60 if warm is None else ML_WARM_MAXITER,
+    )  # fmt: skip
+
+
+def ml_trial_result(tid, prep, plant, settings, ml, K_direct, K_cl, fast, timings, notes):
+    """The final TrialResult of the ``ml_lqr`` route, with the SDP verdict on the others."""
+    tic = time.perf_counter()
+    checks = {}
+    for name, K in (("direct", K_direct), ("closed_loop", K_cl)):
+        if K is None:
+            continue
+        inv = inverse_lqr(plant.A, plant.B, K, objective=settings.objective, approximate=False)
+        checks[name] = {"inverse_status": inv.status, "inverse_reason": inv.reason}
+    timings["route_checks_s"] = time.perf_counter() - tic
+    n_wb = (fast["t_seg"][-1] - fast["t_seg"][0]) * prep.f_wingbeat
+    floor = ""
+    if np.isfinite(ml.K_rel_sd):
+        need = n_wb * (ml.K_rel_sd / 0.10) ** 2
+        floor = (
+            f"this segment ({n_wb:.0f} wingbeats) determines K to ±{100 * ml.K_rel_sd:.0f} % "
+            f"(1 SD, Cramér–Rao under the fitted model); ±10 % needs ≈ {need:.0f} wingbeats "
+            "at this noise"
+        )
+    verdict = ", ".join(f"{k} K̂ {v['inverse_status']}" for k, v in checks.items())
+    parts = (ml.reason, floor, f"SDP on the free gains: {verdict}" if verdict else "") + notes
+    status = "ok" if ml.status == "ok" else "flagged"
+    return TrialResult(
+        trial_id=tid,
+        status=status,
+        reason="; ".join(p for p in parts if p),
+        Q_hat=ml.Q,
+        R_hat=ml.R,
+        ci=dict(ml.intervals),
+        ml=ml,
+        route_checks=checks,
+        **fast,
+    )
