@@ -15,6 +15,8 @@ trial) and the client's peak RSS. Rows are checked equal across the three (timin
 
     python benchmarks/bench_batch.py                 # 24 trials, seed 7, direct route
     python benchmarks/bench_batch.py --trials 100 --route ml_lqr
+    oidviz generate --trials 500 --seed 7 --shards 10 --workers 2 --out /tmp/b/set.h5
+    python benchmarks/bench_batch.py --dataset '/tmp/b/set-*.h5'   # a 500-trial set
 """
 
 from __future__ import annotations
@@ -60,14 +62,21 @@ def main() -> int:
     ap.add_argument("--frames", type=int, default=5588)
     ap.add_argument("--straight-fraction", type=float, default=0.5)
     ap.add_argument("--route", default="direct", choices=("direct", "closed_loop", "ml_lqr"))
-    ap.add_argument("--dataset", type=Path, help="use this dataset instead of generating one")
+    ap.add_argument(
+        "--dataset",
+        nargs="+",
+        metavar="PATH",
+        help="use these datasets (files, folders, globs: e.g. the shards of oidviz generate "
+        "--shards) instead of generating one",
+    )
     a = ap.parse_args()
     print("command: python " + " ".join([sys.argv[0], *sys.argv[1:]]))
     print(f"cores: {os.cpu_count()}; load average at start: {os.getloadavg()[0]:.2f}")
     with tempfile.TemporaryDirectory() as tmp:
-        ds = a.dataset
-        if ds is None:
+        paths = a.dataset
+        if paths is None:
             ds = Path(tmp) / "bench.h5"
+            paths = [str(ds)]
             gen = [sys.executable, "-m", "oidviz.cli", "generate", "--trials", str(a.trials),
                    "--seed", str(a.seed), "--frames", str(a.frames), "--straight-fraction",
                    str(a.straight_fraction), "--out", str(ds)]  # fmt: skip
@@ -75,7 +84,7 @@ def main() -> int:
             subprocess.run(gen, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
             print(f"generated {ds.name}: {' '.join(gen[3:-2])}, {time.perf_counter() - t0:.1f} s")
         settings = AnalysisSettings(route=a.route, bootstrap=0).to_dict()
-        plan = make_plan([str(ds)], settings, use_projects=False)
+        plan = make_plan(paths, settings, use_projects=False)
         n = plan.n_rows
         runs: dict[str, tuple[float, float, list]] = {}
         t0 = time.perf_counter()

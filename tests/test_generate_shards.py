@@ -48,7 +48,7 @@ def test_shards_on_a_local_cluster_equal_in_process(tmp_path, capsys):
     assert main(["generate", *SMALL, "--shards", "2", "--out", str(here / "a.h5")]) == 0
     argv = ["generate", *SMALL, "--shards", "2", "--out", str(there / "a.h5")]
     assert main([*argv, "--workers", "2"]) == 0
-    assert "on 2 local workers (2 threads)" in capsys.readouterr().out
+    assert "on 2 local workers (2 threads; start-up" in capsys.readouterr().out
     for a, b in zip(_shards(here, 2), _shards(there, 2), strict=True):
         assert a.read_bytes() == b.read_bytes(), a.name
 

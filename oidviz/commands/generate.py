@@ -217,7 +217,7 @@ def _run_shards(args, cfg, desc) -> int:
                 n = sum(client.nthreads().values())
                 where = (
                     f"on {args.workers} local workers" if args.workers else f"on {args.scheduler}"
-                ) + f" ({n} threads)"
+                ) + f" ({n} threads; start-up {time.perf_counter() - t0:.1f} s)"
                 for task, got in iter_dask(client, tasks, fn=write_shard, on_error=on_error):
                     record(task, got)
     finally:
