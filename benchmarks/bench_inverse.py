@@ -10,7 +10,7 @@ LQR). Medians, and the ratio fresh / re-solve.
 
 Then the approximate inverse of the paper's own K̂ (Eq 27 → Eq 7): the cold solve's time,
 and how soon a cold solve running on another thread stops after its
-``oidviz.inverse.cancellable`` event is set 200 ms in (what the app relies on to abandon an
+``should_stop`` event is set 200 ms in (what the app relies on to abandon an
 at-rest re-solve when the crop moves again); ratio against the full solve.
 """
 
@@ -84,7 +84,6 @@ def bench_cancel(repeats: int) -> None:
     import threading
 
     from oidviz.extract import extract_gain
-    from oidviz.inverse import Cancelled, cancellable
     from oidviz.plants import EQ27_A_CL as A_CL_EQ27  # the paper's printed closed loop
 
     dh = drosophila_hydei()
@@ -95,12 +94,8 @@ def bench_cancel(repeats: int) -> None:
         ev, done = threading.Event(), {}
 
         def run(ev=ev, done=done):
-            try:
-                with cancellable(ev):
-                    inverse_lqr(dh.A, dh.B, K)
-                done["status"] = "finished"
-            except Cancelled:
-                done["status"] = "cancelled"
+            res = inverse_lqr(dh.A, dh.B, K, should_stop=ev.is_set)
+            done["status"] = "cancelled" if res.status == "cancelled" else "finished"
             done["t"] = time.perf_counter()
 
         th = threading.Thread(target=run)

@@ -48,10 +48,10 @@ doi:10.1109/TCST.2014.2343935.
 
 from __future__ import annotations
 
-import contextlib
 import threading
 import time
 import warnings
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import cvxpy as cp
@@ -67,8 +67,6 @@ from oidviz.control import (
 )
 
 __all__ = [
-    "Cancelled",
-    "cancellable",
     "InverseLQRResult",
     "InverseLQRProblem",
     "inverse_lqr",
@@ -89,7 +87,8 @@ class InverseLQRResult:
     ----------
     status : str
         ``"optimal"`` (K is the LQR gain of Q, R), ``"approximate"`` (no exact weights
-        exist; K_opt is the nearest optimal gain found) or ``"infeasible"``.
+        exist; K_opt is the nearest optimal gain found), ``"infeasible"``, or
+        ``"cancelled"`` (``should_stop`` ended the approximate inverse; no weights).
     Q : ndarray, shape (n, n) or None
         State weight, normalised so that ``tr R = p``.
     R : ndarray, shape (p, p) or None
@@ -417,31 +416,11 @@ def _lqr_fast(A, B, Q, R):
     return np.linalg.solve(R, B.T @ (0.5 * (P + P.T)))
 
 
-class Cancelled(BaseException):  # noqa: N818 - the name says what happened
-    """The approximate inverse was abandoned because its :func:`cancellable` event was set.
-
-    A ``BaseException`` (like ``KeyboardInterrupt``) so that callers which turn every
-    ``Exception`` of a stage into a status (:func:`oidviz.insect.analyze`) let it through.
-    """
+class _Stopped(Exception):
+    """``should_stop()`` returned True: the approximate inverse is abandoned."""
 
 
-_cancel = threading.local()
-
-
-@contextlib.contextmanager
-def cancellable(event: threading.Event):
-    """Within this block, on this thread, the approximate inverse's refinement checks
-    ``event`` at every residual evaluation (~0.1 ms) and raises :class:`Cancelled` once it
-    is set — e.g. the app abandons a re-solve when the user moves the crop again."""
-    prev = getattr(_cancel, "event", None)
-    _cancel.event = event
-    try:
-        yield
-    finally:
-        _cancel.event = prev
-
-
-def _refine(A, B, K, starts, max_nfev: int = 300):
+def _refine(A, B, K, starts, max_nfev: int = 300, should_stop=None):
     """Levenberg–Marquardt on ``K_lqr(Q, R) − K`` over Cholesky factors of Q and R.
 
     The problem is not convex: run from each ``(Q0, R0)`` in ``starts`` and keep the best.
@@ -452,11 +431,10 @@ def _refine(A, B, K, starts, max_nfev: int = 300):
     n, p = A.shape[0], B.shape[1]
     nq = n * (n + 1) // 2
     kscale = max(np.linalg.norm(K), 1e-300)
-    cancel = getattr(_cancel, "event", None)
 
     def res(v):
-        if cancel is not None and cancel.is_set():
-            raise Cancelled("approximate inverse LQR cancelled")
+        if should_stop is not None and should_stop():
+            raise _Stopped
         try:
             with np.errstate(all="ignore"):
                 Kq = _lqr_fast(A, B, _from_chol(v[:nq], n), _from_chol(v[nq:], p))
@@ -523,6 +501,7 @@ def inverse_lqr(
     warm_start: tuple | None = None,
     warm_tol: float = 0.1,
     warm_max_nfev: int = 15,
+    should_stop: Callable[[], bool] | None = None,
 ) -> InverseLQRResult:
     """Find (Q̂, R̂) for which ``u = −K x`` is the LQR law of ``x' = A x + B u``.
 
@@ -569,6 +548,10 @@ def inverse_lqr(
         larger jumps to the full multi-start.
     warm_max_nfev : int
         Evaluation budget of the warm-started refinement (the cold one has 300 a start).
+    should_stop : callable, optional
+        Called at every residual evaluation of the approximate inverse (~0.1 ms apart);
+        when it returns True the refinement is abandoned and the result has status
+        ``"cancelled"`` (the app passes its tab's "a newer request came" test).
 
     Returns
     -------
@@ -729,9 +712,24 @@ def inverse_lqr(
             conditions=cond,
             solver_stats=stats,
         )
-    return _approximate(
-        A, B, K, objective, cond, reason, stats, warm, float(warm_tol), int(warm_max_nfev)
-    )
+    try:
+        return _approximate(
+            A, B, K, objective, cond, reason, stats, warm, float(warm_tol), int(warm_max_nfev),
+            should_stop,
+        )  # fmt: skip
+    except _Stopped:
+        return InverseLQRResult(
+            status="cancelled",
+            Q=None,
+            R=None,
+            P=None,
+            K_opt=None,
+            gain_error=float("nan"),
+            reason=reason + "; the approximate inverse was stopped (should_stop) before it ended",
+            objective=objective,
+            conditions=cond,
+            solver_stats=stats,
+        )
 
 
 def _analytic_cross_term(A, B, K):
@@ -759,7 +757,9 @@ def _analytic_cross_term(A, B, K):
     return 0.5 * (Qs + Qs.T), R, S
 
 
-def _warm_refine(As, Bs, Ks, warm, dx, du, warm_tol, max_nfev) -> tuple[dict, tuple | None]:
+def _warm_refine(
+    As, Bs, Ks, warm, dx, du, warm_tol, max_nfev, should_stop=None
+) -> tuple[dict, tuple | None]:
     """Refine from a validated warm start (in the balanced coordinates of ``As, Bs, Ks``).
 
     Returns (record for ``solver_stats["warm_start"]``, (Q̃, R̃, nfev, objective) when the
@@ -781,7 +781,9 @@ def _warm_refine(As, Bs, Ks, warm, dx, du, warm_tol, max_nfev) -> tuple[dict, tu
         return rec, None
     e_ref = float(np.linalg.norm(K0 - Krs) / kn)
     delta = float(np.linalg.norm(Ks - Krs) / kn)
-    Qs, Rs, nfev, _, e_w = _refine(As, Bs, Ks, [(Qws, Rws)], max_nfev=max_nfev)
+    Qs, Rs, nfev, _, e_w = _refine(
+        As, Bs, Ks, [(Qws, Rws)], max_nfev=max_nfev, should_stop=should_stop
+    )
     bound = e_w - e_ref + delta
     rec.update(
         objective=e_w,
@@ -802,8 +804,9 @@ def _warm_refine(As, Bs, Ks, warm, dx, du, warm_tol, max_nfev) -> tuple[dict, tu
 
 
 def _approximate(
-    A, B, K, objective, cond, reason, stats_exact, warm=None, warm_tol=0.1, warm_max_nfev=15
-) -> InverseLQRResult:
+    A, B, K, objective, cond, reason, stats_exact, warm=None, warm_tol=0.1, warm_max_nfev=15,
+    should_stop=None,
+) -> InverseLQRResult:  # fmt: skip
     n, p = A.shape[0], B.shape[1]
     dx, du = _balance(A, B, np.zeros_like(K))
     As = A * dx[None, :] / dx[:, None]
@@ -814,7 +817,7 @@ def _approximate(
     warm_sol = None
     if warm is not None:
         stats["warm_start"], warm_sol = _warm_refine(
-            As, Bs, Ks, warm, dx, du, warm_tol, warm_max_nfev
+            As, Bs, Ks, warm, dx, du, warm_tol, warm_max_nfev, should_stop
         )
         stats["warm_start"]["time_s"] = time.perf_counter() - t0
     if warm_sol is not None:
@@ -835,7 +838,7 @@ def _approximate(
             stats["start"] = f"explicit cross-term point (SDP failed: {status})"
         stats["cross_term_norm"] = float(np.linalg.norm(S))
         starts = [(Q0, R0), (np.eye(n), np.eye(p)), (100.0 * np.eye(n), np.eye(p))]
-        Qs, Rs, nfev_cold, i_start, obj = _refine(As, Bs, Ks, starts)
+        Qs, Rs, nfev_cold, i_start, obj = _refine(As, Bs, Ks, starts, should_stop=should_stop)
         nfev = nfev_cold + (stats["warm_start"].get("nfev", 0) if warm is not None else 0)
         stats["refine_start"] = ("cross term", "identity (scaled)", "100·identity (scaled)")[
             i_start

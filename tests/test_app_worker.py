@@ -137,7 +137,7 @@ def test_compute_analyze_threads_the_warm_start(monkeypatch):
         def __init__(self, prep, settings):
             self.prep, self.settings = prep, settings
 
-        def complete(self, warm_start=None):
+        def complete(self, warm_start=None, should_stop=None):
             return fake_analyze(self.prep, self.settings, warm_start)
 
     monkeypatch.setattr(compute, "insect", lambda: types.SimpleNamespace(fast_stages=FakeStages))

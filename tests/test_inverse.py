@@ -354,27 +354,30 @@ def test_bad_warm_start_raises_naming_it(warm, word):
 
 
 @pytest.mark.slow
-def test_cancellable_abandons_the_approximate_inverse(eq27_cold):
-    """With its event set, the refinement raises Cancelled (a BaseException, so status
-    handlers that catch Exception let it through); outside the block nothing changes."""
-    import threading
-
-    from oidviz.inverse import Cancelled, cancellable
-
+def test_should_stop_abandons_the_approximate_inverse(eq27_cold):
+    """``should_stop`` returning True ends the refinement with status "cancelled" and no
+    weights, after the given number of residual evaluations; one that never says stop gives
+    the same answer as without it."""
     plant, K, cold = eq27_cold
-    ev = threading.Event()
-    ev.set()
-    with pytest.raises(Cancelled), cancellable(ev):
-        inverse_lqr(plant.A, plant.B, K)
-    assert not issubclass(Cancelled, Exception)
-    with cancellable(threading.Event()):  # never set: the same answer as without
-        res = inverse_lqr(plant.A, plant.B, K)
+    calls = []
+
+    def stop_after(n):
+        def should_stop():
+            calls.append(1)
+            return len(calls) > n
+
+        return should_stop
+
+    res = inverse_lqr(plant.A, plant.B, K, should_stop=stop_after(5))
+    assert res.status == "cancelled" and res.Q is None and res.K_opt is None
+    assert "stopped" in res.reason and len(calls) == 6  # polled once per evaluation
+    calls.clear()
+    res = inverse_lqr(plant.A, plant.B, K, should_stop=lambda: False)
     np.testing.assert_array_equal(res.K_opt, cold.K_opt)
-    # exact cases never reach the refinement, so a set event does not matter there
+    # exact cases never reach the refinement, so a stop request does not matter there
     mq = microquad_position()
     Kq, _ = lqr(mq.A, mq.B, np.diag([10, 10, 5, 1, 1.0]), 20.0)
-    with cancellable(ev):
-        assert inverse_lqr(mq.A, mq.B, Kq).status == "optimal"
+    assert inverse_lqr(mq.A, mq.B, Kq, should_stop=lambda: True).status == "optimal"
 
 
 @pytest.mark.slow

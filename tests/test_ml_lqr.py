@@ -1,12 +1,9 @@
 """Structured OID (oidviz.ml_lqr): LQR gradient, sampled model, likelihood, estimator."""
 
-import threading
-
 import numpy as np
 import pytest
 
 from oidviz.control import lqr
-from oidviz.inverse import Cancelled, cancellable
 from oidviz.ml_lqr import (
     N_WEIGHTS,
     NZ,
@@ -137,10 +134,11 @@ def test_fit_is_cancellable():
     K = lqr(PLANT.A, PLANT.B, Q_TRUE, R_TRUE)[0]
     sd = np.array([0.012] * 3 + [0.25, 1.9, 800.0] + [8e-5, 0.055] + [0.005] * 3)
     meas = simulate_model(K, sd, 60, 1 / 190, seed=3)
-    ev = threading.Event()
-    ev.set()
-    with cancellable(ev), pytest.raises(Cancelled):
-        fit_ml_lqr(PLANT.A, PLANT.B, meas, starts=[true_theta()], noise_start=np.log(sd))
+    res = fit_ml_lqr(
+        PLANT.A, PLANT.B, meas, starts=[true_theta()], noise_start=np.log(sd),
+        should_stop=lambda: True,
+    )  # fmt: skip
+    assert res.status == "cancelled" and res.K is None and "stopped" in res.reason
 
 
 def test_bad_measurements_are_refused():

@@ -39,7 +39,7 @@ from oidviz.app.status import (
 )
 from oidviz.app.worker import TabScheduler
 from oidviz.atomic import atomic_write_bytes
-from oidviz.inverse import OBJECTIVES, Cancelled, cancellable
+from oidviz.inverse import OBJECTIVES
 from oidviz.plants import MAX_PLANT_BYTES
 
 if TYPE_CHECKING:  # the app owns its tabs; a tab only refers back to it
@@ -617,13 +617,11 @@ class ClientUI:
             self.result, self.summary = preview, psum
             self._show_result(psum, version, t_fast, 0.0, settings)
 
-        try:
-            with cancellable(cancel if cancel is not None else threading.Event()):
-                version, result, summary, times = run_analysis(
-                    self.app.session, data, settings, on_preview=on_preview,
-                    warm_cache=self.warm_cache,
-                )  # fmt: skip
-        except Cancelled:
+        version, result, summary, times = run_analysis(
+            self.app.session, data, settings, on_preview=on_preview, warm_cache=self.warm_cache,
+            should_stop=None if cancel is None else cancel.is_set,
+        )  # fmt: skip
+        if result.status == "cancelled":
             self._last_sdict = None  # the same settings again must be analysed, not skipped
             return False
         self.settings, self.result, self.summary, self.version = settings, result, summary, version
@@ -649,7 +647,7 @@ class ClientUI:
         is shown at rest, saved, exported and used as the next warm start. Returns whether it
         re-solved. Skipped when the trial or the settings have changed meanwhile; when
         ``interruptible`` (the at-rest re-solve), a new request abandons it within one
-        residual evaluation (:func:`oidviz.inverse.cancellable`), so it never delays a drag,
+        residual evaluation (the slow stage's ``should_stop``), so it never delays a drag,
         and it is dropped when a request came after ``requests``; save and export run it to
         the end.
         """
@@ -666,10 +664,8 @@ class ClientUI:
                 return False  # closed, or a newer request is queued: its analysis comes first
         else:
             ev = threading.Event()
-        try:
-            with cancellable(ev):
-                result = compute.analyze(data, settings)  # cold: no warm start
-        except Cancelled:
+        result = compute.analyze(data, settings, should_stop=ev.is_set)  # cold: no warm start
+        if result.status == "cancelled":
             # another tab's request (or a new crop of this one: then the requests check
             # drops the rescheduled job) interrupted it: try again at the next rest
             self._schedule_finalise(tid, sd)

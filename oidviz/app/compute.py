@@ -427,13 +427,21 @@ class WarmStartCache:
             return len(self._d)
 
 
-def analyze(data: TrialData, settings, warm_cache: WarmStartCache | None = None, stages=None):
+def analyze(
+    data: TrialData,
+    settings,
+    warm_cache: WarmStartCache | None = None,
+    stages=None,
+    should_stop=None,
+):
     """:func:`oidviz.insect.analyze` on the cached prepared trial (never raises for a stage).
 
     With ``stages`` (:func:`fast_stages` of the same trial and settings) only the slow stage
     runs, on those fast stages: a preview and its result are one computation. With
     ``warm_cache``, the slow stage is warm-started from the last solution of the same
     (trial, plant, route, objective), and the cache is updated with the new one.
+    ``should_stop`` (callable) is polled by the slow stage: True ends it with status
+    ``"cancelled"`` (the cache is then left as it was).
     """
     if data.prepared is None:
         raise InsectUnavailable(data.prepare_error or "trial not prepared")
@@ -442,14 +450,16 @@ def analyze(data: TrialData, settings, warm_cache: WarmStartCache | None = None,
     elif stages.settings != settings:
         raise ValueError("stages: computed for other settings than the ones given")
     if warm_cache is None:
-        return stages.complete()
+        return stages.complete(should_stop=should_stop)
     key = WarmStartCache.key(data.trial.trial_id, settings)
     ws = warm_cache.get(key)
-    result = stages.complete(ws)
+    result = stages.complete(ws, should_stop=should_stop)
     if ws is not None and result.status == "failed" and "warm_start" in (result.reason or ""):
         # A cached start the inverse rejects as malformed: drop it and solve cold.
         warm_cache.discard(key)
-        result = stages.complete()
+        result = stages.complete(should_stop=should_stop)
+    if result.status == "cancelled":
+        return result
     warm_cache.update(key, result)
     if not warm_start_info(result).get("used"):  # only cold solves predict the next one
         warm_cache.note_inverse_time(key, (result.timings or {}).get("inverse_s"))

@@ -10,7 +10,9 @@ from oidviz.app.rr_session import RerunSession
 from oidviz.app.status import model_note
 
 
-def run_analysis(session: RerunSession, data, settings, on_preview=None, warm_cache=None):
+def run_analysis(
+    session: RerunSession, data, settings, on_preview=None, warm_cache=None, should_stop=None
+):
     """One recompute, fast stages first: what a settings change runs on the worker.
 
     1. :func:`compute.fast_stages` (segment, filter, K̂, model simulation; a few ms) is logged
@@ -28,6 +30,9 @@ def run_analysis(session: RerunSession, data, settings, on_preview=None, warm_ca
     (:meth:`compute.WarmStartCache.expect_fast`): the preview only exists to hide a slow
     inverse, and running the fast stages twice costs more than the warm inverse. Should the
     warm start then be rejected, that one recompute shows nothing until the cold solve ends.
+
+    ``should_stop`` (callable) is polled by the slow stage; when it ends it (status
+    ``"cancelled"``) nothing more is logged and ``summary`` is None.
 
     Returns ``(version, result, summary, times)``; ``times`` has ``fast_s`` (until the preview
     was logged; NaN without one), ``analyze_s``, ``log_s`` (s) and ``preview`` (bool).
@@ -55,8 +60,13 @@ def run_analysis(session: RerunSession, data, settings, on_preview=None, warm_ca
         if on_preview is not None:
             on_preview(preview, psum, version, t_fast)
     t1 = time.perf_counter()
-    result = compute.analyze(data, settings, warm_cache=warm_cache, stages=stages)
+    result = compute.analyze(
+        data, settings, warm_cache=warm_cache, stages=stages, should_stop=should_stop
+    )
     t2 = time.perf_counter()
+    if result.status == "cancelled":  # a newer request answers; nothing more is logged
+        times = {"fast_s": t_fast, "analyze_s": t2 - t1, "log_s": 0.0, "preview": not skip_preview}
+        return version, result, None, times
     summary = compute.result_summary(result)
     summary["model_note"] = model_note(result, settings)
     if preview is None:

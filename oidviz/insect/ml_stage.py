@@ -44,7 +44,7 @@ def ml_inputs(prep, i0: int, i1: int, xs, sample_hz: float | None = None) -> tup
     return meas, bryson, noise0, NoiseShape(tau_track_s=track.tau_body_s)
 
 
-def ml_estimate(prep, plant, i0, i1, xs, K_direct, warm=None) -> MLLQRResult:
+def ml_estimate(prep, plant, i0, i1, xs, K_direct, warm=None, should_stop=None) -> MLLQRResult:
     """The ``ml_lqr`` stage on frames ``[i0, i1)`` (:func:`oidviz.ml_lqr.fit_ml_lqr`)."""
     meas, bryson, noise0, shape = ml_inputs(prep, i0, i1, xs)
     starts = [bryson]
@@ -58,7 +58,7 @@ def ml_estimate(prep, plant, i0, i1, xs, K_direct, warm=None) -> MLLQRResult:
     return fit_ml_lqr(
         plant.A, plant.B, meas, starts=starts, noise_start=noise0, shape=shape, warm=warm,
         K_reference=K_direct, prior_mean=bryson,
-        maxiter=60 if warm is None else ML_WARM_MAXITER,
+        maxiter=60 if warm is None else ML_WARM_MAXITER, should_stop=should_stop,
     )  # fmt: skip
 
 

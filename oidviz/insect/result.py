@@ -26,7 +26,9 @@ class TrialResult:
     trial_id, status, reason : str
         ``status``: "ok" (Q̂/R̂ optimal for K̂), "flagged" (``ml_lqr`` weights the data do
         not support well: see ``reason``), "approximate" (no exact weights; nearest
-        optimal gain), "infeasible", "no_segment", "too_short", "failed".
+        optimal gain), "infeasible", "no_segment", "too_short", "failed", "cancelled"
+        (``should_stop`` ended the slow stage: the fast stages' fields only), "preview"
+        (the fast stages, before the slow one).
     segment : (float, float) or None
         Analysed [t_start, t_stop], s.
     segmentation : Segmentation or None

@@ -115,14 +115,18 @@ class FastStages:
         return self.context is None
 
     @single_threaded
-    def complete(self, warm_start=None) -> TrialResult:
-        """The full result: the slow stage run on these fast stages (never raises)."""
+    def complete(self, warm_start=None, should_stop=None) -> TrialResult:
+        """The full result: the slow stage run on these fast stages (never raises).
+
+        ``should_stop`` (a callable) is polled by the slow stage's iterations; when it
+        returns True the result has status ``"cancelled"`` and no weights.
+        """
         if self.context is None:
             return self.result
         ctx = self.context
         timings = dict(self.result.timings)  # the preview keeps its own
         try:
-            return _complete(ctx, self.settings, timings, warm_start)
+            return _complete(ctx, self.settings, timings, warm_start, should_stop)
         except Exception as exc:  # a failed stage is a status, never a crash of the caller
             return TrialResult(
                 trial_id=ctx["tid"],
@@ -353,7 +357,16 @@ def _fast(prep, settings, timings, base) -> TrialResult | dict:
     return ctx
 
 
-def _complete(ctx: dict, settings, timings: dict, warm_start=None) -> TrialResult:
+def _cancelled(ctx: dict, settings, timings: dict, what: str) -> TrialResult:
+    return TrialResult(
+        trial_id=ctx["tid"],
+        status="cancelled",
+        reason=f"{what} stopped before it ended (a newer request came)",
+        **{**ctx["fast"], "timings": timings},
+    )
+
+
+def _complete(ctx: dict, settings, timings: dict, warm_start=None, should_stop=None):
     """The slow stage on the fast stages ``ctx``: the ML-LQR fit, or the inverse-LQR SDP."""
     tid, prep, plant = ctx["tid"], ctx["prep"], ctx["plant"]
     i0, i1, xs, us = ctx["i0"], ctx["i1"], ctx["xs"], ctx["us"]
@@ -365,8 +378,10 @@ def _complete(ctx: dict, settings, timings: dict, warm_start=None) -> TrialResul
     if settings.route == "ml_lqr":
         tic = time.perf_counter()
         ml_warm = warm_start if isinstance(warm_start, np.ndarray) else None
-        ml_res = ml_estimate(prep, plant, i0, i1, xs, K_direct, ml_warm)
+        ml_res = ml_estimate(prep, plant, i0, i1, xs, K_direct, ml_warm, should_stop)
         timings["ml_lqr_s"] = time.perf_counter() - tic
+        if ml_res.status == "cancelled":
+            return _cancelled(ctx, settings, timings, "the ML-LQR fit")
         if ml_res.K is None:
             ml_note = f"ML-LQR failed ({ml_res.reason}); reporting the direct route"
             ml_res = None
@@ -391,8 +406,13 @@ def _complete(ctx: dict, settings, timings: dict, warm_start=None) -> TrialResul
         )
     tic = time.perf_counter()
     inv_ws = None if isinstance(warm_start, np.ndarray) else warm_start
-    inv = inverse_lqr(plant.A, plant.B, K_hat, objective=settings.objective, warm_start=inv_ws)
+    inv = inverse_lqr(
+        plant.A, plant.B, K_hat, objective=settings.objective, warm_start=inv_ws,
+        should_stop=should_stop,
+    )  # fmt: skip
     timings["inverse_s"] = time.perf_counter() - tic
+    if inv.status == "cancelled":
+        return _cancelled(ctx, settings, timings, "the approximate inverse LQR")
     status = {"optimal": "ok"}.get(inv.status, inv.status)
     # Everything a user should know, in one line: inverse, crop, the paper's route.
     notes = (ml_note, inv.reason, warning, shrink_note, budget_note, cl_error)

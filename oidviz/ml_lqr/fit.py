@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
-from threadpoolctl import threadpool_limits
 
+from oidviz.blas import one_blas_thread
 from oidviz.control import LQRError
-from oidviz.inverse import Cancelled, _cancel
 from oidviz.ml_lqr.likelihood import Measurements, loglik_batch
 from oidviz.ml_lqr.model import (
     CORNER_NAMES,
@@ -32,8 +32,9 @@ class MLLQRResult:
     Attributes
     ----------
     status : str
-        "ok", "flagged" (an estimate the data do not support well: see ``reason``) or
-        "failed" (no estimate; ``K`` etc. are None).
+        "ok", "flagged" (an estimate the data do not support well: see ``reason``),
+        "failed" (no estimate; ``K`` etc. are None) or "cancelled" (``should_stop`` ended
+        the fit; no estimate).
     reason : str
     K : ndarray, shape (3, 4) or None
         ``lqr(A, B, Q, R)``, rad per (m/s, m/s, rad/s, rad).
@@ -126,12 +127,18 @@ class _Objective:
         h_w: float = 1e-4,
         h_n: float = 1e-5,
         prior: tuple[np.ndarray, float] | None = None,
+        should_stop: Callable[[], bool] | None = None,
     ):
         self.model = model
         self.meas_list = meas_list
         self.h_w, self.h_n = h_w, h_n
         self.prior = prior
+        self.should_stop = should_stop
         self.n_evals = 0
+
+    def _check_stop(self) -> None:
+        if self.should_stop is not None and self.should_stop():
+            raise _Stopped
 
     def _penalty(self, th: np.ndarray) -> float:
         if self.prior is None:
@@ -174,7 +181,7 @@ class _Objective:
         The information is the Gupta–Mehra (1974) form from the innovation sensitivities,
         ``Σ_k ∂eᵀ S⁻¹ ∂e + ½ tr(S⁻¹ ∂S S⁻¹ ∂S)``, the expected Hessian of ``f``.
         """
-        _check_cancel()
+        self._check_stop()
         self.n_evals += 1
         free = np.ones(th.size, bool) if free is None else np.asarray(free, bool)
         mods, steps = self._batch(th, free)
@@ -212,7 +219,7 @@ class _Objective:
 
     def value(self, th_list) -> np.ndarray:
         """−log-likelihood at several θ in one batch (inf where no LQR gain exists)."""
-        _check_cancel()
+        self._check_stop()
         mods, okmask = [], []
         for th in th_list:
             try:
@@ -234,11 +241,8 @@ class _Objective:
         return out
 
 
-def _check_cancel() -> None:
-    # the app abandons a fit when the crop moves again (oidviz.inverse.cancellable)
-    event = getattr(_cancel, "event", None)
-    if event is not None and event.is_set():
-        raise Cancelled("ML-LQR fit cancelled")
+class _Stopped(Exception):
+    """``should_stop()`` returned True: the fit is abandoned (status ``"cancelled"``)."""
 
 
 def _scoring(
@@ -350,6 +354,7 @@ def fit_ml_lqr(
     noise_iter: int = 3,
     K_reference: np.ndarray | None = None,
     uncertainty: bool = True,
+    should_stop: Callable[[], bool] | None = None,
 ) -> MLLQRResult:
     """Maximum-likelihood LQR weights from raw measurements (see the module docstring).
 
@@ -391,21 +396,29 @@ def fit_ml_lqr(
         Flag an estimate whose ‖K‖ exceeds ``gain_ratio_flag`` × ‖K_reference‖.
     uncertainty : bool
         Compute the observed information, the Cramér–Rao SDs and the 90 % intervals.
+    should_stop : callable, optional
+        Called before every likelihood evaluation (a few ms apart); when it returns True the
+        fit is abandoned and the result has status ``"cancelled"`` (the app passes its
+        tab's "a newer request came" test).
 
     Returns
     -------
     MLLQRResult
     """
-    # The filter runs many tiny matrix products: BLAS threads only contend (on a loaded
-    # 2-core machine they made a fit ~30 % slower), so the fit runs single-threaded.
-    with threadpool_limits(1, user_api="blas"):
-        return _fit(**locals())
+    # The filter runs many tiny matrix products: BLAS threads only contend (oidviz.blas).
+    with one_blas_thread():
+        try:
+            return _fit(**locals())
+        except _Stopped:
+            return MLLQRResult(
+                status="cancelled", reason="stopped by should_stop() before the fit ended"
+            )
 
 
 def _fit(
     A, B, meas, starts, noise_start, shape, maxiter, warm, gain_ratio_flag, sd_flag,
     weight_box, prior_mean, prior_sd, tol, rival_gap, fit_spectrum, noise_iter, K_reference,
-    uncertainty,
+    uncertainty, should_stop,
 ) -> MLLQRResult:  # fmt: skip
     tic = time.perf_counter()
     meas_list = [meas] if isinstance(meas, Measurements) else list(meas)
@@ -418,7 +431,7 @@ def _fit(
     prior = None
     if prior_mean is not None and prior_sd is not None:
         prior = (np.asarray(prior_mean, float).reshape(N_WEIGHTS), float(prior_sd))
-    obj = _Objective(model, meas_list, prior=prior)
+    obj = _Objective(model, meas_list, prior=prior, should_stop=should_stop)
     if warm is not None:
         cand = [np.asarray(warm, float)]
     else:
