@@ -416,6 +416,25 @@ def _lqr_fast(A, B, Q, R):
     return np.linalg.solve(R, B.T @ (0.5 * (P + P.T)))
 
 
+def _without_weights(
+    status: str, reason: str, objective: str, cond: dict, solver_stats=None, S=None
+) -> InverseLQRResult:
+    """A result that has no weights (``"infeasible"``, ``"cancelled"``): the reason says why."""
+    return InverseLQRResult(
+        status=status,
+        Q=None,
+        R=None,
+        P=None,
+        K_opt=None,
+        gain_error=float("nan"),
+        reason=reason,
+        objective=objective,
+        conditions=cond,
+        solver_stats={} if solver_stats is None else solver_stats,
+        S=S,
+    )
+
+
 class _Stopped(Exception):
     """``should_stop()`` returned True: the approximate inverse is abandoned."""
 
@@ -614,16 +633,11 @@ def inverse_lqr(
     cond = necessary_conditions(A, B, K)
     for name in ("stabilisable", "closed_loop_hurwitz"):
         if not cond[name][0]:
-            return InverseLQRResult(
-                status="infeasible",
-                Q=None,
-                R=None,
-                P=None,
-                K_opt=None,
-                gain_error=float("nan"),
-                reason=f"necessary condition '{name}' fails: {cond[name][1]}",
-                objective=objective,
-                conditions=cond,
+            return _without_weights(
+                "infeasible",
+                f"necessary condition '{name}' fails: {cond[name][1]}",
+                objective,
+                cond,
             )
     reason = ""
     stats: dict = {}
@@ -700,16 +714,11 @@ def inverse_lqr(
             f"necessary condition 'KB_real_nonnegative' fails: {cond['KB_real_nonnegative'][1]}"
         )
     if not approximate:
-        return InverseLQRResult(
-            status="infeasible",
-            Q=None,
-            R=None,
-            P=None,
-            K_opt=None,
-            gain_error=float("nan"),
-            reason=reason,
-            objective=objective,
-            conditions=cond,
+        return _without_weights(
+            "infeasible",
+            reason,
+            objective,
+            cond,
             solver_stats=stats,
         )
     try:
@@ -718,16 +727,11 @@ def inverse_lqr(
             should_stop,
         )  # fmt: skip
     except _Stopped:
-        return InverseLQRResult(
-            status="cancelled",
-            Q=None,
-            R=None,
-            P=None,
-            K_opt=None,
-            gain_error=float("nan"),
-            reason=reason + "; the approximate inverse was stopped (should_stop) before it ended",
-            objective=objective,
-            conditions=cond,
+        return _without_weights(
+            "cancelled",
+            reason + "; the approximate inverse was stopped (should_stop) before it ended",
+            objective,
+            cond,
             solver_stats=stats,
         )
 
@@ -854,16 +858,11 @@ def _approximate(
     try:
         K_opt, P = lqr(A, B, Qn, Rn)
     except LQRError as exc:
-        return InverseLQRResult(
-            status="infeasible",
-            Q=None,
-            R=None,
-            P=None,
-            K_opt=None,
-            gain_error=float("nan"),
-            reason=reason + f"; the refined weights are not valid ({exc})",
-            objective=objective,
-            conditions=cond,
+        return _without_weights(
+            "infeasible",
+            reason + f"; the refined weights are not valid ({exc})",
+            objective,
+            cond,
             solver_stats=stats,
             S=S,
         )
