@@ -99,7 +99,7 @@ def _plant(raw):
         resolve_plant(raw)
     except (ValueError, OSError, KeyError, TypeError) as exc:
         raise ValueError(f"unreadable plant file ({exc})") from None
-    return str(Path(raw).resolve())
+    return raw  # as given, as oidviz analyze --plant keeps it (same settings hash)
 
 
 #: grid axis → (argparse dest of ``oidviz analyze``'s option, value parser). The parsers
