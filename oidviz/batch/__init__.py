@@ -8,4 +8,8 @@
   ``LocalCluster`` or an existing scheduler); results stream back as they finish.
 * :mod:`oidviz.batch.table` -- the columnar outputs (Parquet, CSV, JSON) and the crash-safe
   part files that ``--resume`` reads.
+* :mod:`oidviz.batch.shards` -- ``oidviz generate --shards``: a synthetic archive as K HDF5
+  files written on the same executors.
+
+``oidviz sweep`` (:mod:`oidviz.commands.sweep`) is the same path with one run per grid point.
 """
