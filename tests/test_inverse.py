@@ -392,14 +392,14 @@ def test_cold_solve_does_not_depend_on_earlier_solves():
     # noise or dropouts, trial 2, crops as the app's browser test drags them).
     from pathlib import Path
 
-    from oidviz import inverse
+    from oidviz.inverse import PROBLEMS
 
     seq = np.load(Path(__file__).parent / "data" / "inverse_crop_sequence.npz")
     A, B, K = seq["A"], seq["B"], seq["K"]
-    inverse._PROBLEMS.clear()
+    PROBLEMS.clear()
     first = inverse_lqr(A[-1], B[-1], K[-1])
     assert first.status == "approximate", first.reason
-    inverse._PROBLEMS.clear()
+    PROBLEMS.clear()
     for i in range(len(K)):
         last = inverse_lqr(A[i], B[i], K[i])
     np.testing.assert_allclose(last.Q, first.Q, rtol=1e-9, atol=1e-12 * np.abs(first.Q).max())
