@@ -3,5 +3,8 @@
 The measurement stage in front of :mod:`oidviz.trials`: :mod:`oidviz.video.camera` (OpenCV
 camera model, DLT and OpenCV YAML calibrations, triangulation), :mod:`oidviz.video.render`
 (a trial's true poses drawn as backlit high-speed video) and :mod:`oidviz.video.track`
-(silhouettes back to a :class:`~oidviz.trials.Trial`). No UI imports.
+(silhouettes back to a :class:`~oidviz.trials.Trial`), which runs
+:mod:`oidviz.video.recording` (the recording folder), :mod:`oidviz.video.silhouette`
+(silhouettes, body position and axis), :mod:`oidviz.video.wing_fit` (roll and wing angles)
+and :mod:`oidviz.video.score` (errors against true poses). No UI imports.
 """
