@@ -25,7 +25,7 @@ import numpy as np
 from oidviz.control import discretize, simulate
 from oidviz.io import save_dataset
 from oidviz.synth import SynthConfig, generate_dataset, generate_trial
-from oidviz.synth.dhydei import _loop
+from oidviz.synth.loop import true_loop
 
 
 def _median(fn, repeats):
@@ -49,7 +49,7 @@ def main(argv=None) -> int:
     generate_trial(args.seed, 0, cfg)  # warm-up (LQR design, imports)
     t_one = _median(lambda: generate_trial(args.seed, 0, cfg), args.repeats)
 
-    loop = _loop()
+    loop = true_loop()
     n = cfg.n_frames + int(cfg.frame_rate)  # trial + 1 s burn-in, as the generator simulates
     t = np.arange(n) / cfg.frame_rate
     w = np.random.default_rng(0).standard_normal((n, loop.B_in.shape[1])) * 1e-2

@@ -140,13 +140,8 @@ import math
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
-from scipy import signal
-from scipy.spatial.transform import Rotation
 
 from oidviz import __version__
-from oidviz.control import closed_loop, discretize, lqr, simulate
-from oidviz.conventions import beta_c_from_stroke_plane
-from oidviz.kinematics import BETA_DEFAULT, quat_to_wing_angles, wing_angles_to_quat
 from oidviz.noise_model import (  # the tracking-noise model (Fontaine et al. 2009 magnitudes)
     TRACK_BODY_RPY_DEG,
     TRACK_POS_RMS_M,
@@ -154,25 +149,23 @@ from oidviz.noise_model import (  # the tracking-noise model (Fontaine et al. 20
     TRACK_TAU_WING_S,
     TRACK_WHITE_FRACTION,
     TRACK_WING_DEG,
-    correlated_error,
 )
-from oidviz.plants import drosophila_hydei
-from oidviz.synth.criteria import (
-    first_escape_index,
-    segment_deviations,
-    segment_is_straight,
-    straight_windows,
+from oidviz.synth.criteria import first_escape_index, segment_deviations
+from oidviz.synth.flight import (  # the constants are re-exported for their readers
+    BODY_LENGTH_M,  # noqa: F401
+    BODY_PITCH_DEG,  # noqa: F401
+    DEG,
+    WINGBEAT_HZ,  # noqa: F401
+    _simulate_attempt,
 )
-from oidviz.synth.noise import band_limited, raised_cosine_bump
+from oidviz.synth.loop import Q_TRUE, R_TRUE, SynthError, true_controller, true_loop
+from oidviz.synth.wings import (  # _compose_wing is re-exported for its readers
+    _add_instroke,
+    _compose_wing,  # noqa: F401
+    _dropouts,
+    _pose_and_wings,
+)
 from oidviz.trials import GroundTruth, Trial
-from oidviz.wingbeat_reference import (
-    IN_PLANE_AMPLITUDE,
-    IN_PLANE_OFFSET,
-    STROKE_PLANE_PITCH,
-    STROKE_PLANE_ROLL,
-    reference_wingbeat_in_stroke_plane,
-    stroke_modulation,
-)
 
 __all__ = [
     "Q_TRUE",
@@ -185,26 +178,7 @@ __all__ = [
     "SynthError",
 ]
 
-Q_TRUE = np.diag([1.8e4, 3.0e4, 0.13, 1.35])
-R_TRUE = np.diag([26.0, 257.0, 269.0])
-BODY_LENGTH_M = 3.14e-3  # D. hydei, Dickinson lab's body-model analysis code (unpublished)
-WINGBEAT_HZ = 188.7  # D. hydei, Dickinson lab's analysis code (unpublished)
-BODY_PITCH_DEG = 47.5  # D. hydei free flight, Dickinson lab's analysis code (unpublished)
-DEG = math.pi / 180.0
-
-BURN_S = 1.0
 MAX_ATTEMPTS = 12
-
-
-class SynthError(RuntimeError):
-    """The generator could not build a trial meeting its design (should not happen)."""
-
-
-def true_controller(plant=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(K_true, Q_TRUE, R_TRUE)`` for the Eq 26 plant (or ``plant``), by :func:`lqr`."""
-    plant = drosophila_hydei() if plant is None else plant
-    K, _ = lqr(plant.A, plant.B, Q_TRUE, R_TRUE)
-    return K, Q_TRUE.copy(), R_TRUE.copy()
 
 
 @dataclass(frozen=True)
@@ -301,415 +275,6 @@ def straight_plan(n_trials: int, seed: int, fraction: float) -> np.ndarray:
     return mask
 
 
-# -------------------------------------------------------------------------------------------
-class _Loop:
-    """Closed-loop matrices shared by all trials (computed once)."""
-
-    def __init__(self):
-        plant = drosophila_hydei()
-        self.plant = plant
-        self.K, self.Q, self.R = true_controller(plant)
-        self.A_cl = closed_loop(plant.A, plant.B, self.K)
-        self.B = plant.B
-        self.B_in = np.hstack([plant.B, np.eye(4)[:, :3]])
-        self._disc: dict[float, tuple] = {}
-
-    def sim(self, which: str, dt: float, u: np.ndarray) -> np.ndarray:
-        """Exact ZOH simulation from x0 = 0 of ``x' = A_cl x + G u`` (G = B_in or B K_true).
-
-        Same maths as :func:`oidviz.control.simulate` (modal form of the discretised loop),
-        with the matrix exponential and eigen-decomposition computed once per frame rate.
-        """
-        if dt not in self._disc:
-            Phi, Gam_in = discretize(self.A_cl, self.B_in, dt)
-            _, Gam_ref = discretize(self.A_cl, self.B @ self.K, dt)
-            lam, V = np.linalg.eig(Phi)
-            if np.linalg.cond(V) > 1e8:  # pragma: no cover - the loop has distinct poles
-                raise SynthError("closed-loop transition matrix is nearly defective")
-            self._disc[dt] = (lam, V, np.linalg.inv(V), {"in": Gam_in, "ref": Gam_ref})
-        lam, V, Vinv, gams = self._disc[dt]
-        wz = u[:-1] @ (Vinv @ gams[which]).T
-        z = np.zeros((u.shape[0], lam.size), dtype=complex)
-        for i, li in enumerate(lam):
-            z[1:, i] = signal.lfilter([1.0], [1.0, -li], wz[:, i])
-        return (z @ V.T).real
-
-
-_LOOP: _Loop | None = None
-
-
-def _loop() -> _Loop:
-    global _LOOP
-    if _LOOP is None:
-        _LOOP = _Loop()
-    return _LOOP
-
-
-def _escape_profile(rng, t, t_on, f_wb):
-    """Yaw-rate pulse (rad/s) of an escape turn and its parameters."""
-    r_pk = rng.uniform(1500.0, 5000.0) * DEG * rng.choice([-1.0, 1.0])
-    t_rise = rng.uniform(1.0, 2.0) / f_wb
-    t_fall = rng.uniform(2.0, 4.0) / f_wb
-    dpsi = rng.uniform(45.0, 150.0) * DEG
-    t_hold = max(0.0, dpsi / abs(r_pk) - 0.5 * (t_rise + t_fall))
-    s = t - t_on
-    prof = np.zeros_like(t)
-    m = (s >= 0) & (s < t_rise)
-    prof[m] = 0.5 * (1 - np.cos(np.pi * s[m] / t_rise))
-    m = (s >= t_rise) & (s < t_rise + t_hold)
-    prof[m] = 1.0
-    s2 = s - t_rise - t_hold
-    m = (s2 >= 0) & (s2 < t_fall)
-    prof[m] = 0.5 * (1 + np.cos(np.pi * s2[m] / t_fall))
-    info = {
-        "t_onset_s": float(t_on),
-        "peak_yaw_rate_deg_s": float(r_pk / DEG),
-        "rise_s": float(t_rise),
-        "hold_s": float(t_hold),
-        "fall_s": float(t_fall),
-        "heading_change_deg": float(
-            np.sign(r_pk) * abs(r_pk) * (0.5 * (t_rise + t_fall) + t_hold) / DEG
-        ),
-    }
-    return r_pk * prof, info
-
-
-def _event_response(loop: _Loop, t_ext, t0, T, kind):
-    """Unit set-point trajectory (N_ext, 4) and the closed-loop state response for one manoeuvre.
-
-    A voluntary pitch manoeuvre moves the controller's set-point: ``u = -K (x - x_ref)``, with
-    ``x_ref = [0, 0, theta_ref', theta_ref]`` for a raised-cosine pitch bump (or doublet);
-    the feedforward part of the input is ``K x_ref``.
-    """
-    dt = t_ext[1] - t_ext[0]
-    if kind == "bump":
-        shape = raised_cosine_bump(t_ext, t0, T)
-    else:  # doublet: up then down, net pitch integral ~0 so the speed change is transient
-        shape = raised_cosine_bump(t_ext, t0, T / 2) - raised_cosine_bump(t_ext, t0 + T / 2, T / 2)
-    x_ref = np.zeros((t_ext.size, 4))
-    x_ref[:, 2] = np.gradient(shape, dt)
-    x_ref[:, 3] = shape
-    i0 = max(int((t0 - t_ext[0]) / dt) - 2, 0)
-    x = np.zeros((t_ext.size, 4))
-    x[i0:] = loop.sim("ref", dt, x_ref[i0:])
-    return x_ref, x
-
-
-def _fill_events(rng, t_lo, t_hi, kinds, gap=(0.01, 0.05)):
-    ev = []
-    c = t_lo + rng.uniform(0.0, 0.02)
-    while True:
-        T = rng.uniform(0.02, 0.05)
-        kind = kinds[int(rng.integers(len(kinds)))]
-        if kind == "doublet":
-            T *= 2.0
-        if c + T > t_hi:
-            break
-        amp = rng.uniform(15.0, 30.0) * DEG * rng.choice([-1.0, 1.0])
-        ev.append({"t0": float(c), "T": float(T), "kind": kind, "pitch_deg": float(amp / DEG)})
-        c += T + rng.uniform(*gap)
-    return ev
-
-
-def _simulate_attempt(rng, cfg: SynthConfig, straight: bool, loop: _Loop):
-    fs = float(cfg.frame_rate)
-    N = int(cfg.n_frames)
-    dt = 1.0 / fs
-    t = np.arange(N) * dt
-    nb = int(round(BURN_S * fs))
-    t_ext = np.arange(-nb, N) * dt
-
-    # ---- trim and individual parameters
-    u0 = rng.uniform(*cfg.u0_range)
-    theta_ref = (BODY_PITCH_DEG + 1.5 * rng.standard_normal()) * DEG
-    f_wb = WINGBEAT_HZ + 5.0 * rng.standard_normal()
-    # The reference wingbeat's own Phi, beta_c, phi_off as Sect 4.2 measures them (in-plane
-    # amplitude and mid-point, least-squares stroke plane); beta_c in Eq 26's sense (forward
-    # tilt positive; oidviz.conventions.BETA_C_SIGN) from the kinematic stroke-plane angle.
-    u_ref = np.array(
-        [
-            IN_PLANE_AMPLITUDE,
-            beta_c_from_stroke_plane(BETA_DEFAULT + STROKE_PLANE_PITCH),
-            IN_PLANE_OFFSET,
-        ]
-    ) + 2.0 * DEG * rng.standard_normal(3)
-    heading0 = rng.uniform(-math.pi, math.pi)
-    pos0 = np.array([rng.uniform(-0.03, 0.03), rng.uniform(-0.03, 0.03), rng.uniform(-0.02, 0.02)])
-    sig_m = rng.uniform(*cfg.motor_noise_deg) * DEG
-    band_m = (rng.uniform(5.0, 15.0), rng.uniform(40.0, 90.0))
-    sig_g = rng.uniform(*cfg.gust_accel)
-    sig_gq = rng.uniform(*cfg.gust_pitch)
-    sig_gw = rng.uniform(*cfg.gust_heave)
-    band_g = rng.uniform(2.0, 10.0)
-    sig_r = rng.uniform(*cfg.heading_rate_rms_deg) * DEG
-
-    # ---- escape timing
-    has_escape = bool(rng.random() < cfg.escape_fraction)
-    t_trig = cfg.trigger_frame * dt
-    t_esc = t_trig + rng.uniform(0.012, 0.035) if has_escape else None
-    t_pre = t_esc if has_escape else t[-1]
-
-    # ---- lateral motion
-    r = sig_r * band_limited(rng, N, fs, rng.uniform(3.0, 6.0))[:, 0]
-    esc_info = None
-    if has_escape:
-        r_esc, esc_info = _escape_profile(rng, t, t_esc, f_wb)
-        r = r + r_esc
-    heading = heading0 + np.concatenate([[0.0], np.cumsum(0.5 * (r[1:] + r[:-1]) * dt)])
-    k_bank = rng.uniform(30.0, 75.0) / 3000.0  # deg of bank per deg/s of yaw rate
-    bank = -k_bank * r + 1.5 * DEG * band_limited(rng, N, fs, 5.0)[:, 0]
-    bank_rate = np.gradient(bank, dt)
-    k_bd = rng.uniform(4.0, 10.0) * DEG / 100.0  # rad of beta_d per rad/s of roll rate
-    k_Pd = rng.uniform(3.0, 8.0) * DEG / 100.0
-    beta_d = k_bd * bank_rate + 0.3 * DEG * band_limited(rng, N, fs, 20.0)[:, 0]
-    Phi_d = k_Pd * bank_rate + 0.3 * DEG * band_limited(rng, N, fs, 20.0)[:, 0]
-    v_side = rng.uniform(0.002, 0.006) * band_limited(rng, N, fs, 3.0)[:, 0]
-
-    # ---- longitudinal noise-driven loop
-    n_ext = sig_m * band_limited(rng, N + nb, fs, band_m[1], 3, f_lo=band_m[0])
-    g_ext = np.zeros((N + nb, 3))
-    g_ext[:, :2] = np.array([sig_g, sig_gw]) * band_limited(rng, N + nb, fs, band_g, 2)
-    g_ext[:, 2] = sig_gq * band_limited(rng, N + nb, fs, band_g, 1)[:, 0]
-    x_ext = loop.sim("in", dt, np.hstack([n_ext, g_ext]))
-
-    # ---- manoeuvre plan
-    seg = None
-    events: list[dict] = []
-    guard = 0.005
-    if straight:
-        n_wb = int(rng.integers(cfg.straight_wingbeats[0], cfg.straight_wingbeats[1] + 1))
-        L = n_wb / f_wb
-        room = t_pre - 0.03
-        if room < 22 / f_wb:
-            return None
-        L = min(L, room)
-        ts = rng.uniform(0.01, room - L + 0.01)
-        i0 = int(math.ceil(ts * fs))
-        i1 = min(int(i0 + round(L * fs)), N)
-        seg = (i0, i1)
-        events += _fill_events(rng, 0.0, t[i0] - guard, ["doublet"])
-        events += _fill_events(rng, t[i1 - 1] + guard, t_pre, ["bump", "doublet"])
-    else:
-        events += _fill_events(rng, 0.0, t_pre, ["bump", "doublet", "doublet"])
-    if has_escape:
-        events.append(
-            {
-                "t0": float(t_esc),
-                "T": float(rng.uniform(0.02, 0.04)),
-                "kind": "bump",
-                "pitch_deg": float(rng.uniform(10.0, 30.0) * rng.choice([-1.0, 1.0])),
-            }
-        )
-        events += _fill_events(rng, t_esc + 0.06, t[-1], ["bump", "doublet"], gap=(0.03, 0.12))
-
-    u_ff_ext = np.zeros((N + nb, 3))
-    x_man = np.zeros_like(x_ext)
-
-    def add_event(ev):
-        x_ref, xr = _event_response(loop, t_ext, ev["t0"], ev["T"], ev["kind"])
-        peak = np.abs(xr[:, 3]).max()
-        if not peak > 0:  # the event starts after the trial's last sample: no response
-            ev["setpoint_gain"] = 0.0
-            return
-        a = ev["pitch_deg"] * DEG / peak
-        ev["setpoint_gain"] = float(a)
-        u_ff_ext[:] += a * (x_ref @ loop.K.T)
-        x_man[:] += a * xr
-
-    for ev in events:
-        add_event(ev)
-
-    speed_of = lambda x: u0 + x[nb:, 0]  # noqa: E731
-    pitch_of = lambda x: theta_ref + x[nb:, 3]  # noqa: E731
-    min_len = int(math.ceil(20.0 / f_wb * fs))
-    step = max(int(round(fs / f_wb)), 1)
-    for _ in range(10):
-        x_tot = x_ext + x_man
-        speed, pitch = speed_of(x_tot), pitch_of(x_tot)
-        if seg is not None and not segment_is_straight(speed, pitch, r, *seg):
-            return None
-        wins = straight_windows(speed, pitch, r, min_len, step)
-        if seg is not None:
-            wins = [w for w in wins if w[1] <= seg[0] or w[0] >= seg[1]]
-        if not wins:
-            break
-        w0, w1 = wins[0]
-        c = t[(w0 + w1) // 2] - 0.02
-        ev = {
-            "t0": float(c),
-            "T": 0.04,
-            "kind": "bump",
-            "pitch_deg": float(rng.uniform(18.0, 30.0) * rng.choice([-1.0, 1.0])),
-            "inserted": True,
-        }
-        events.append(ev)
-        add_event(ev)
-    else:
-        return None
-
-    x_true = x_tot[nb:]
-    n = n_ext[nb:]
-    u_ff = u_ff_ext[nb:]
-    u_true = -x_true @ loop.K.T + n + u_ff
-    return dict(
-        t=t,
-        fs=fs,
-        u0=u0,
-        theta_ref=theta_ref,
-        f_wb=f_wb,
-        u_ref=u_ref,
-        heading=heading,
-        pos0=pos0,
-        r=r,
-        bank=bank,
-        beta_d=beta_d,
-        Phi_d=Phi_d,
-        v_side=v_side,
-        x_true=x_true,
-        u_true=u_true,
-        n=n,
-        u_ff=u_ff,
-        gust=g_ext[nb:],
-        seg=seg,
-        events=events,
-        esc_info=esc_info,
-        has_escape=has_escape,
-        noise={
-            "motor_rms_deg": sig_m / DEG,
-            "motor_band_hz": list(band_m),
-            "gust_accel_rms": sig_g,
-            "gust_heave_rms": sig_gw,
-            "gust_pitch_rms": sig_gq,
-            "gust_band_hz": band_g,
-            "heading_rate_rms_deg_s": sig_r / DEG,
-            "bank_per_yaw_rate_s": k_bank,
-            "beta_d_per_roll_rate_s": k_bd,
-            "Phi_d_per_roll_rate_s": k_Pd,
-        },
-    )
-
-
-def _pose_and_wings(rng, cfg: SynthConfig, s: dict):
-    t, fs = s["t"], s["fs"]
-    N = t.size
-    dt = 1.0 / fs
-    x = s["x_true"]
-    psi = s["heading"]
-    speed = s["u0"] + x[:, 0]
-    c, sn = np.cos(psi), np.sin(psi)
-    vel = np.column_stack([speed * c - s["v_side"] * sn, speed * sn + s["v_side"] * c, -x[:, 1]])
-    pos = s["pos0"] + np.concatenate(
-        [np.zeros((1, 3)), np.cumsum(0.5 * (vel[1:] + vel[:-1]) * dt, axis=0)]
-    )
-    pitch = s["theta_ref"] + x[:, 3]
-    rot_true = Rotation.from_euler("ZYX", np.column_stack([psi, -pitch, s["bank"]]))
-
-    phase = rng.uniform() + np.cumsum(
-        np.full(N, s["f_wb"] * dt) * (1 + 0.005 * band_limited(rng, N, fs, 2.0)[:, 0])
-    )
-    ref = reference_wingbeat_in_stroke_plane(np.mod(phase, 1.0))
-    u_abs = s["u_ref"] + s["u_true"]
-    Phi, beta_c, phi_off = u_abs[:, 0], u_abs[:, 1], u_abs[:, 2]
-
-    k = cfg.tracking_noise_scale
-
-    def err(rms, tau):
-        # Always draw (then scale), so trials differing only in the noise scale share truth,
-        # dropouts and noise realisation.
-        return k * correlated_error(rng, N, fs, np.asarray(rms, float), tau, TRACK_WHITE_FRACTION)
-
-    tau_b = cfg.tracking_tau_body_s
-    pos_obs = pos + err(np.full(3, TRACK_POS_RMS_M / math.sqrt(3.0)), tau_b)
-    e_body = err(np.asarray(TRACK_BODY_RPY_DEG) * DEG, tau_b)
-    q_body = (rot_true * Rotation.from_rotvec(e_body)).as_quat(scalar_first=True)
-    wings = {}
-    for side, sgn in (("left", -1.0), ("right", 1.0)):
-        Phi_s = Phi + sgn * s["Phi_d"]
-        # Model beta_c is Eq 26's sense (positive = stroke plane tilted forward, X_beta ~ +g);
-        # kinematics measures stroke-plane angles nose-up positive (oidviz.conventions.
-        # BETA_C_SIGN; WingKinematics.inputs maps them back).
-        beta_s = beta_c_from_stroke_plane(beta_c) + sgn * s["beta_d"]
-        e_w = err(np.asarray(TRACK_WING_DEG) * DEG, TRACK_TAU_WING_S)
-        wings[side] = _compose_wing(ref, Phi_s, beta_s, phi_off, side, e_w)
-    return pos_obs, q_body, wings, phase
-
-
-def _compose_wing(ref, Phi, beta, phi_off, side, angle_error=None) -> np.ndarray:
-    """Wing -> body quaternions of the wingbeat whose Sect 4.2 measures are the inputs.
-
-    ``ref`` = (gamma, xi, alpha) of :func:`reference_wingbeat_in_stroke_plane` at each
-    frame's phase; ``Phi``, ``phi_off`` the in-plane amplitude and offset and ``beta`` the
-    kinematic stroke-plane angle (nose-up positive) to realise, rad, per frame. The in-plane
-    stroke is scaled and shifted per Eq 1-2 with the parameters of
-    :func:`oidviz.wingbeat_reference.stroke_modulation` and the frame pitched so that the
-    least-squares plane sits at ``beta``. ``angle_error`` (N, 3): tracking error added to
-    the three angles before composing.
-    """
-    g_ref, xi, alpha = ref
-    Phi_c, off_c, d_pitch = stroke_modulation(Phi, phi_off)
-    gamma = off_c + (Phi_c / IN_PLANE_AMPLITUDE) * (g_ref - IN_PLANE_OFFSET)
-    if angle_error is not None:
-        gamma, xi, alpha = (gamma + angle_error[:, 0], xi + angle_error[:, 1],
-                            alpha + angle_error[:, 2])  # fmt: skip
-    return wing_angles_to_quat(gamma, xi, alpha, side, beta=beta - d_pitch, roll=STROKE_PLANE_ROLL)
-
-
-def _add_instroke(s: dict, phase: np.ndarray, loop: _Loop) -> None:
-    """Superpose the closed loop's response to the within-wingbeat quasi-steady loads.
-
-    The Eq 26 loop carries the stroke-AVERAGED loads; real bodies also feel the load
-    oscillation at the wingbeat frequency and its harmonics (paper Fig 13). We evaluate the
-    blade-element model (:func:`oidviz.aero.instroke_forces`, Eq 23–25) frame by frame on this
-    trial's true wing motion (the same Eq 1–2 modulation as the stored wings) and body state,
-    convert (X, Z, M) to accelerations (mass and I_yy of :class:`oidviz.aero.Morphology`),
-    remove their one-wingbeat moving average (the part the linear model already holds), and
-    add the closed loop's ZOH response to that zero-mean oscillation to ``x_true``; the
-    feedback then acts on it too (``u_true -= K_true x_osc``). One pass: the loads are
-    computed from the motion before the oscillation is added (the oscillation changes the
-    loads by second-order terms).
-    """
-    from oidviz.aero import QSModel
-    from oidviz.aero.instroke import instroke_forces, longitudinal_body_state, longitudinal_loads
-    from oidviz.filters import moving_average
-
-    model = QSModel()
-    t, x, fs = s["t"], s["x_true"], s["fs"]
-    u_abs = s["u_ref"] + s["u_true"]
-    ref = reference_wingbeat_in_stroke_plane(np.mod(phase, 1.0))
-    Phi, beta_c, phi_off = u_abs[:, 0], u_abs[:, 1], u_abs[:, 2]
-    # the aero module's angles have no stroke-plane roll: the same (symmetric) wing motion as
-    # the stored wings, decomposed in the frame of the measured wingbeat's angles
-    beta_kin = beta_c_from_stroke_plane(beta_c)  # the map is its own inverse
-    q = _compose_wing(ref, Phi, beta_kin, phi_off, "left")
-    beta_frame = beta_kin - STROKE_PLANE_PITCH
-    phi, th, al = quat_to_wing_angles(q, "left", beta=beta_frame)
-    al = np.unwrap(al)
-    pitch = s["theta_ref"] + x[:, 3]
-    v_b, w_b = longitudinal_body_state(s["u0"] + x[:, 0], x[:, 1], x[:, 2], pitch)
-    loads = instroke_forces(t, (v_b, w_b), np.stack([phi, th, al]), beta=beta_frame, model=model)
-    X, Z, M = longitudinal_loads(loads, pitch)
-    m, Iyy = model.morphology.mass, model.morphology.I_yy
-    acc = np.column_stack([X / m, Z / m, M / Iyy])
-    acc_osc = acc - moving_average(acc, fs, 1.0 / s["f_wb"], edges="shrink")
-    x_osc = simulate(loop.A_cl, np.eye(4)[:, :3], t, acc_osc)
-    s["x_true"] = x + x_osc
-    s["u_true"] = s["u_true"] - x_osc @ loop.K.T
-    s["noise"]["instroke_forces"] = {
-        "q_osc_rms_rad_s": float(np.sqrt(np.mean(x_osc[:, 2] ** 2))),
-        "accel_osc_rms": np.sqrt(np.mean(acc_osc**2, axis=0)).tolist(),
-    }
-
-
-def _dropouts(rng, cfg: SynthConfig, N: int) -> np.ndarray:
-    valid = np.ones(N, dtype=bool)
-    n_runs = rng.poisson(cfg.dropout_rate_hz * N / cfg.frame_rate)
-    for _ in range(n_runs):
-        L = int(rng.integers(3, 41))
-        i = int(rng.integers(0, max(N - L, 1)))
-        valid[i : i + L] = False
-    return valid
-
-
 def generate_trial(
     seed: int, index: int, config: SynthConfig | None = None, *, straight: bool | None = None
 ) -> Trial:
@@ -737,7 +302,7 @@ def generate_trial(
         straight = bool(
             np.random.default_rng([int(seed), int(index), 0x5EED]).random() < cfg.straight_fraction
         )
-    loop = _loop()
+    loop = true_loop()
     for attempt in range(MAX_ATTEMPTS):
         rng = np.random.default_rng([int(seed), int(index), attempt])
         s = _simulate_attempt(rng, cfg, straight, loop)

@@ -162,7 +162,7 @@ def steady_input_regression(
         the measured inputs (constant inside each record, to peak-picking accuracy).
     """
     from oidviz.kinematics import wing_kinematics
-    from oidviz.synth.dhydei import _compose_wing
+    from oidviz.synth.wings import _compose_wing
     from oidviz.wingbeat_reference import reference_wingbeat_in_stroke_plane
 
     gt = trial.ground_truth
