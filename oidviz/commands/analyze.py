@@ -183,7 +183,27 @@ def _fmt(v, spec="{:.3g}"):
 
 def settings_from_args(args) -> AnalysisSettings:
     """The :class:`~oidviz.insect.AnalysisSettings` of the options that
-    :func:`add_settings_arguments` adds (``args`` may be any namespace with those names)."""
+    :func:`add_settings_arguments` adds (``args`` may be any namespace with those names).
+
+    Raises ``ValueError`` naming the option, in the units the option takes, for a
+    criterion that is not a positive number and for a plant file that cannot be read."""
+    for name, unit in (
+        ("pitch_tol_deg", "degrees"),
+        ("speed_tol", "a fraction of the trial's mean speed"),
+        ("yaw_rate_max_deg_s", "deg/s"),
+        ("min_wingbeats", "wingbeats"),
+    ):
+        v = getattr(args, name)
+        if not (math.isfinite(v) and v > 0):
+            option = "--" + name.replace("_", "-")
+            raise ValueError(f"{option}: expected a positive number ({unit}), got {v:g}")
+    if args.plant not in ("eq26", "quasi_steady"):
+        from oidviz.insect import resolve_plant
+
+        try:
+            resolve_plant(args.plant)
+        except (OSError, ValueError) as exc:
+            raise ValueError(f"--plant: {exc}") from exc
     return AnalysisSettings(
         criteria=SegmentCriteria.from_degrees(
             args.pitch_tol_deg, args.speed_tol, args.yaw_rate_max_deg_s, args.min_wingbeats
