@@ -63,10 +63,10 @@ def main(argv=None) -> int:
 
     dt = 1 / cfg.frame_rate
     t_py = _median(python_loop, args.repeats)
-    t_ctl = _median(lambda: simulate(loop.A_cl, loop.B_in, t, w), args.repeats)
+    t_ctl = _median(lambda: simulate(loop.A_cl, loop.B_in, t, w).x, args.repeats)
     t_gen = _median(lambda: loop.sim("in", dt, w), args.repeats)
     ref = python_loop()
-    assert np.allclose(ref, simulate(loop.A_cl, loop.B_in, t, w), atol=1e-9)
+    assert np.allclose(ref, simulate(loop.A_cl, loop.B_in, t, w).x, atol=1e-9)
     assert np.allclose(ref, loop.sim("in", dt, w), atol=1e-9)
     print(f"one trial ({cfg.n_frames} frames): median {t_one:.3f} s over {args.repeats} runs")
     print(

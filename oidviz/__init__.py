@@ -7,8 +7,8 @@ Stages of the method (paper Fig 2b)
     :func:`drosophila_hydei` (Eq 26), :func:`from_quasi_steady`, :func:`builtin_plant`,
     :func:`load_plant`, :func:`save_plant`.
     LQR and closed-loop simulation (Sect 4.1): :func:`lqr`, :func:`closed_loop`,
-    :func:`simulate`, :func:`simulate_closed_loop`, :func:`square_wave_reference`,
-    :func:`time_vector`, :func:`position_tracking_E`.
+    :func:`simulate`, :func:`simulate_closed_loop` (→ :class:`Simulation`),
+    :func:`square_wave_reference`, :func:`time_vector`, :func:`position_tracking_E`.
     Closed-loop identification (Sect 3.3): :func:`identify`, :func:`validate`,
     :class:`Structure`, :func:`microquad_closed_loop_structure`, :func:`eq3_structure`.
     Gain extraction (Sect 3.4, Eq 4-8): :func:`extract_gain`, :func:`direct_gain`.
@@ -77,6 +77,7 @@ _EXPORTS: dict[str, str] = {
             "LQRError",
             "lqr",
             "closed_loop",
+            "Simulation",
             "simulate",
             "simulate_closed_loop",
             "square_wave_reference",
@@ -125,6 +126,7 @@ __all__ = [  # grouped by stage, as in _EXPORTS
     "LQRError",
     "lqr",
     "closed_loop",
+    "Simulation",
     "simulate",
     "simulate_closed_loop",
     "square_wave_reference",
@@ -194,6 +196,7 @@ sys.modules[__name__].__class__ = _Package
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from oidviz.control import (
         LQRError,
+        Simulation,
         closed_loop,
         lqr,
         position_tracking_E,

@@ -11,6 +11,8 @@ does for a sampled input.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import numpy as np
 import scipy.linalg as sla
 from scipy import signal
@@ -26,6 +28,7 @@ __all__ = [
     "closed_loop",
     "position_tracking_E",
     "discretize",
+    "Simulation",
     "simulate",
     "simulate_closed_loop",
     "square_wave_reference",
@@ -247,7 +250,23 @@ def _dlsim_modal(Phi: np.ndarray, w: np.ndarray, x0: np.ndarray) -> np.ndarray |
     return x
 
 
-def simulate(A, B, t, u, x0=None) -> np.ndarray:
+@dataclass(frozen=True, kw_only=True)
+class Simulation:
+    """A simulated state trajectory (:func:`simulate`, :func:`simulate_closed_loop`).
+
+    Attributes
+    ----------
+    t : ndarray, shape (N,)
+        Sample times, s.
+    x : ndarray, shape (N, n)
+        State at each sample time.
+    """
+
+    t: np.ndarray = field(repr=False)
+    x: np.ndarray = field(repr=False)
+
+
+def simulate(A, B, t, u, x0=None) -> Simulation:
     """Simulate ``x' = A x + B u`` at sample times ``t`` with ``u`` held between samples (ZOH).
 
     Parameters
@@ -263,7 +282,17 @@ def simulate(A, B, t, u, x0=None) -> np.ndarray:
 
     Returns
     -------
-    x : ndarray, shape (N, n)
+    Simulation
+        ``t`` (as given, float) and the states ``x``, shape (N, n).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from oidviz.control import simulate
+    >>> t = np.arange(3) * 0.1
+    >>> sim = simulate([[0.0]], [[1.0]], t, np.ones(3))
+    >>> sim.x.ravel().round(12).tolist()
+    [0.0, 0.1, 0.2]
     """
     A = np.asarray(A, float)
     B = np.asarray(B, float)
@@ -279,19 +308,36 @@ def simulate(A, B, t, u, x0=None) -> np.ndarray:
     Phi, Gam = discretize(A, B, dt)
     w = u[:-1] @ Gam.T
     x = _dlsim_modal(Phi, w, x0)
-    if x is not None:
-        return x
-    x = np.empty((t.size, n))
-    x[0] = x0
-    for k in range(t.size - 1):
-        x[k + 1] = Phi @ x[k] + w[k]
-    return x
+    if x is None:
+        x = np.empty((t.size, n))
+        x[0] = x0
+        for k in range(t.size - 1):
+            x[k + 1] = Phi @ x[k] + w[k]
+    return Simulation(t=t, x=x)
 
 
-def simulate_closed_loop(A, B, K, t, r, E=None, x0=None) -> np.ndarray:
+def simulate_closed_loop(A, B, K, t, r, E=None, x0=None) -> Simulation:
     """Simulate the tracking loop ``x' = (A − BK) x + E r`` (Eq 15, 21).
 
-    ``E`` defaults to the position-tracking matrix of Eq 16. Returns states, shape (N, n).
+    Parameters
+    ----------
+    A : array_like, shape (n, n)
+    B : array_like, shape (n, m)
+    K : array_like, shape (m, n)
+        Feedback gain, ``u = -K x``.
+    t : array_like, shape (N,)
+        Uniform sample times, s.
+    r : array_like, shape (N,) or (N, k)
+        Reference at each sample time, held between samples (ZOH).
+    E : array_like, shape (n, k), optional
+        Reference input matrix; the position-tracking matrix of Eq 16 by default.
+    x0 : array_like, shape (n,), optional
+        Initial state (zeros by default).
+
+    Returns
+    -------
+    Simulation
+        ``t`` and the states ``x``, shape (N, n).
     """
     A_cl = closed_loop(A, B, K)
     n = A_cl.shape[0]

@@ -503,7 +503,7 @@ def _simulate_segments(M, n, segs, x0s) -> list[np.ndarray]:
         if N < 2 or np.linalg.cond(V) > 1e8:  # near-defective: simulate() per chunk
             for k in idx:
                 ts, _, rs = segs[k]
-                out[k] = simulate(A, B, ts, rs, x0s[k])
+                out[k] = simulate(A, B, ts, rs, x0s[k]).x
             continue
         Vinv = np.linalg.inv(V)
         U = np.stack([np.asarray(segs[k][2], float).reshape(N, -1)[:-1] for k in idx])
@@ -679,7 +679,7 @@ def identify(
     >>> K, _ = oid.lqr(plant.A, plant.B, np.diag([10, 10, 5, 1, 1.0]), 20.0)
     >>> t = oid.time_vector(40.0)
     >>> r = oid.square_wave_reference(t)
-    >>> x = oid.simulate_closed_loop(plant.A, plant.B, K, t, r)
+    >>> x = oid.simulate_closed_loop(plant.A, plant.B, K, t, r).x
     >>> res = oid.identify(
     ...     t, x, r, structure=oid.microquad_closed_loop_structure(), method="discrete"
     ... )
@@ -803,11 +803,11 @@ def validate(A_cl, E, t, x, r, x0=None) -> ValidationResult:
     >>> A_cl, E = oid.closed_loop(plant.A, plant.B, K), oid.position_tracking_E()
     >>> t = oid.time_vector(30.0)
     >>> r = noisy_chirp_reference(t, seed=1)
-    >>> x = oid.simulate_closed_loop(plant.A, plant.B, K, t, r)
+    >>> x = oid.simulate_closed_loop(plant.A, plant.B, K, t, r).x
     >>> oid.validate(A_cl, E, t, x, r).fit_pct.round(6).tolist()
     [100.0, 100.0, 100.0, 100.0, 100.0]
     """
     t, x, r = _check_segment(t, x, r, None)
     x0 = x[0] if x0 is None else np.asarray(x0, float)
-    x_sim = simulate(A_cl, E, t, r, x0)
+    x_sim = simulate(A_cl, E, t, r, x0).x
     return ValidationResult(fit_pct=fit_percent(x, x_sim), x_sim=x_sim)

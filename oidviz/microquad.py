@@ -191,12 +191,12 @@ def run_microquad(
     rng = np.random.default_rng(seed)
     t = time_vector(duration, rate_hz)
     r = square_wave_reference(t)
-    x_true = simulate_closed_loop(plant.A, plant.B, K_true, t, r)
+    x_true = simulate_closed_loop(plant.A, plant.B, K_true, t, r).x
     x_meas = x_true + noise * x_true.std(0) * rng.standard_normal(x_true.shape)
     # Validation on a different input (Fig 12): a noisy chirp, measured with the same noise.
     tv = time_vector(min(duration, 30.0), rate_hz)
     rv = noisy_chirp_reference(tv, seed=seed + 1)
-    xv_true = simulate_closed_loop(plant.A, plant.B, K_true, tv, rv)
+    xv_true = simulate_closed_loop(plant.A, plant.B, K_true, tv, rv).x
     xv = xv_true + noise * xv_true.std(0) * rng.standard_normal(xv_true.shape)
     result = optimal_identification(
         plant,

@@ -7,6 +7,7 @@ from scipy import signal
 
 from oidviz.control import (
     LQRError,
+    Simulation,
     closed_loop,
     lqr,
     noisy_chirp_reference,
@@ -63,7 +64,7 @@ def test_simulate_matches_scipy_lsim_zoh():
     K, _ = lqr(p.A, p.B, np.eye(5), np.eye(1))
     t = time_vector(10.0, 100.0)
     r = square_wave_reference(t, step_s=2.0)
-    x = simulate_closed_loop(p.A, p.B, K, t, r)
+    x = simulate_closed_loop(p.A, p.B, K, t, r).x
     sys = signal.StateSpace(
         closed_loop(p.A, p.B, K), position_tracking_E(), np.eye(5), np.zeros((5, 1))
     )
@@ -74,8 +75,20 @@ def test_simulate_matches_scipy_lsim_zoh():
 def test_simulate_free_response_is_matrix_exponential():
     A = np.array([[0.0, 1.0], [-4.0, -0.4]])
     t = np.linspace(0, 3, 301)
-    x = simulate(A, np.zeros((2, 1)), t, np.zeros(t.size), x0=[1.0, 0.0])
+    x = simulate(A, np.zeros((2, 1)), t, np.zeros(t.size), x0=[1.0, 0.0]).x
     np.testing.assert_allclose(x[-1], sla.expm(3 * A) @ [1.0, 0.0], atol=1e-12)
+
+
+def test_simulate_returns_a_frozen_simulation_with_its_times():
+    A = np.array([[0.0, 1.0], [-4.0, -0.4]])
+    t = np.linspace(0, 1, 11)
+    sim = simulate(A, np.ones((2, 1)), t, np.ones(t.size))
+    assert isinstance(sim, Simulation) and sim.x.shape == (11, 2)
+    np.testing.assert_array_equal(sim.t, t)
+    with pytest.raises(AttributeError):
+        sim.x = sim.x  # frozen
+    with pytest.raises(TypeError):
+        Simulation(t, sim.x)  # keyword-only
 
 
 def test_step_tracking_steady_state_is_reference():
@@ -83,7 +96,7 @@ def test_step_tracking_steady_state_is_reference():
     p = microquad_position()
     K, _ = lqr(p.A, p.B, np.diag([10, 10, 5, 1, 1.0]), 20.0)
     t = time_vector(60.0, 100.0)
-    x = simulate_closed_loop(p.A, p.B, K, t, np.full(t.size, 0.3))
+    x = simulate_closed_loop(p.A, p.B, K, t, np.full(t.size, 0.3)).x
     assert x[-1, 1] == pytest.approx(0.3, abs=1e-6)
 
 

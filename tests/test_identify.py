@@ -31,7 +31,7 @@ def loop():
     K, _ = lqr(p.A, p.B, np.diag([10, 10, 5, 1, 1.0]), 20.0)
     t = time_vector(40.0, 100.0)
     r = square_wave_reference(t)
-    x = simulate_closed_loop(p.A, p.B, K, t, r)
+    x = simulate_closed_loop(p.A, p.B, K, t, r).x
     return {"A_cl": closed_loop(p.A, p.B, K), "t": t, "r": r, "x": x}
 
 
@@ -219,5 +219,5 @@ def test_segments_simulated_together_equal_simulate_per_segment(seed, n, m, leng
         x0s.append(rng.standard_normal(n))
     got = _simulate_segments(M, n, segs, x0s)
     for (ts, _, rs), x0, x in zip(segs, x0s, got, strict=True):
-        ref = simulate(M[:, :n], M[:, n:], ts, rs, x0)
+        ref = simulate(M[:, :n], M[:, n:], ts, rs, x0).x
         np.testing.assert_allclose(x, ref, rtol=1e-10, atol=1e-12 * (1 + np.abs(ref).max()))

@@ -262,7 +262,7 @@ def test_bootstrap_interval_on_simulated_loop():
     fs, N = 7500.0, 2250
     t = np.arange(N) / fs
     g = rng.standard_normal((N, 4)) * [1.0, 1.0, 500.0, 0.0]
-    x = simulate(plant.A - plant.B @ K, np.eye(4), t, g)
+    x = simulate(plant.A - plant.B @ K, np.eye(4), t, g).x
     u = -x @ K.T
     ci = _bootstrap_direct(plant, x - x.mean(0), u - u.mean(0), fs, 188.7, 20, 0, "max_diagonal")
     assert ci["n_optimal"] == 20

@@ -181,7 +181,7 @@ def _fast_fields(ctx: dict, K_hat, route: str, timings: dict) -> dict:
     A_cl_hat = plant.A - plant.B @ K_hat
     if np.all(np.linalg.eigvals(A_cl_hat).real < 0):
         v = us + xs @ K_hat.T
-        x_sim = simulate(A_cl_hat, plant.B, ts, v, xs[0])
+        x_sim = simulate(A_cl_hat, plant.B, ts, v, xs[0]).x
         fit = fit_percent(xs, x_sim)
     else:  # an unstable closed loop diverges; a fit % would be meaningless
         x_sim, fit = None, None

@@ -175,7 +175,7 @@ def fit_lqr_output_error(
     def simulate_theta(v):
         Q, R = _weights(v[:nt], n, p)
         K = lqr_gain(A, B, Q, R)
-        return simulate(A - B @ K, E, t, r, v[nt:]), K
+        return simulate(A - B @ K, E, t, r, v[nt:]).x, K
 
     def residuals(v, w):
         nonlocal n_sim

@@ -145,7 +145,7 @@ def _add_instroke(s: dict, phase: np.ndarray, loop: TrueLoop) -> None:
     m, Iyy = model.morphology.mass, model.morphology.I_yy
     acc = np.column_stack([X / m, Z / m, M / Iyy])
     acc_osc = acc - moving_average(acc, fs, 1.0 / s["f_wb"], edges="shrink")
-    x_osc = simulate(loop.A_cl, np.eye(4)[:, :3], t, acc_osc)
+    x_osc = simulate(loop.A_cl, np.eye(4)[:, :3], t, acc_osc).x
     s["x_true"] = x + x_osc
     s["u_true"] = s["u_true"] - x_osc @ loop.K.T
     s["noise"]["instroke_forces"] = {
