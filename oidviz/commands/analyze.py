@@ -152,18 +152,24 @@ def add_batch_arguments(p) -> None:
         "interrupted run, and skip the trials whose (file, file hash, trial id, settings "
         "hash, version) they hold; without it FILE is replaced by this run's rows",
     )
+    add_executor_arguments(p, "trials", "the dataset files")
+
+
+def add_executor_arguments(p, what: str, files: str, quiet_help: str = "no progress bar") -> None:
+    """--workers, --scheduler, --scheduler-timeout, --quiet: where ``what`` runs (in-process
+    by default, a local Dask cluster, or an existing one whose workers see ``files``)."""
     p.add_argument(
         "--workers",
         type=int,
         metavar="N",
-        help="run trials on a local Dask cluster of N processes, one thread each "
+        help=f"run {what} on a local Dask cluster of N processes, one thread each "
         '(pip install "oidviz[cluster]")',
     )
     p.add_argument(
         "--scheduler",
         metavar="ADDRESS",
-        help="run trials on an existing Dask cluster (e.g. tcp://host:8786; the workers "
-        "must see the dataset files at the same paths)",
+        help=f"run {what} on an existing Dask cluster (e.g. tcp://host:8786; the workers "
+        f"must see {files} at the same paths)",
     )
     p.add_argument(
         "--scheduler-timeout",
@@ -172,7 +178,7 @@ def add_batch_arguments(p) -> None:
         metavar="S",
         help="give up connecting to --scheduler after S seconds (default 10)",
     )
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", action="store_true", help=quiet_help)
 
 
 def _fmt(v, spec="{:.3g}"):
@@ -221,14 +227,19 @@ def settings_from_args(args) -> AnalysisSettings:
 
 def check_batch_args(args) -> None:
     """Raise ``ValueError`` naming the option for bad :func:`add_batch_arguments` values."""
+    check_executor_args(args)
+    if args.resume and not args.out:
+        raise ValueError("--resume: needs --out FILE (the table to resume)")
+
+
+def check_executor_args(args) -> None:
+    """Raise ``ValueError`` naming the option for bad :func:`add_executor_arguments` values."""
     if args.workers is not None and args.scheduler:
         raise ValueError("--workers and --scheduler: give one (a local cluster or an existing one)")
     if args.workers is not None and args.workers < 1:
         raise ValueError(f"--workers: expected a positive integer, got {args.workers}")
     if not (math.isfinite(args.scheduler_timeout) and args.scheduler_timeout > 0):
         raise ValueError(f"--scheduler-timeout: expected seconds > 0, got {args.scheduler_timeout}")
-    if args.resume and not args.out:
-        raise ValueError("--resume: needs --out FILE (the table to resume)")
 
 
 def _check_args(args) -> None:

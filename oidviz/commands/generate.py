@@ -8,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+from oidviz.commands.analyze import add_executor_arguments, check_executor_args
 from oidviz.io import default_dataset_path, read_header, read_summary, save_dataset
 from oidviz.synth import SynthConfig, generate_dataset
 
@@ -85,27 +86,9 @@ def register(sub) -> None:
         "s*N//K .. (s+1)*N//K-1 of the N-trial dataset (the same trials, ids and plan as "
         "without --shards; deterministic from seed and shard index); default 1: --out itself",
     )
-    p.add_argument(
-        "--workers",
-        type=int,
-        metavar="N",
-        help="write the shards on a local Dask cluster of N processes, one thread each "
-        '(pip install "oidviz[cluster]")',
+    add_executor_arguments(
+        p, "the shards", "--out's folder", quiet_help="no progress bar (with --shards)"
     )
-    p.add_argument(
-        "--scheduler",
-        metavar="ADDRESS",
-        help="write the shards on an existing Dask cluster (tcp://host:port; the workers "
-        "must see --out's folder at the same path)",
-    )
-    p.add_argument(
-        "--scheduler-timeout",
-        type=float,
-        default=10.0,
-        metavar="S",
-        help="give up connecting to --scheduler after S seconds (default 10)",
-    )
-    p.add_argument("--quiet", action="store_true", help="no progress bar (with --shards)")
     p.set_defaults(func=run_generate)
 
     q = sub.add_parser(
@@ -128,12 +111,7 @@ def run_generate(args) -> int:
         raise ValueError(f"--out: expected a .h5 file name, got {args.out}")
     if not 1 <= args.shards <= args.trials:
         raise ValueError(f"--shards: expected 1 to {args.trials} (--trials), got {args.shards}")
-    if args.workers is not None and args.scheduler:
-        raise ValueError("--workers and --scheduler: give one (a local cluster or an existing one)")
-    if args.workers is not None and args.workers < 1:
-        raise ValueError(f"--workers: expected a positive integer, got {args.workers}")
-    if not (math.isfinite(args.scheduler_timeout) and args.scheduler_timeout > 0):
-        raise ValueError(f"--scheduler-timeout: expected seconds > 0, got {args.scheduler_timeout}")
+    check_executor_args(args)
     if not args.out.parent.is_dir():
         raise ValueError(f"--out: folder {args.out.parent} does not exist")
     cfg = SynthConfig(
