@@ -98,6 +98,8 @@ class ClientUI:
             self._build_trials(gui)
         with tabs.add_tab("Micro-quadrotor"):
             self._build_microquad(gui)
+        with tabs.add_tab("Population"):
+            self._build_population(gui)
         self.submit_microquad()
 
     def _number(self, gui, label: str, key: str, **kw):
@@ -227,6 +229,66 @@ class ClientUI:
         for h in (*self.gui_mq_q, self.gui_mq_r, self.gui_mq_noise, self.gui_mq_seed):
             h.on_update(lambda _: self.submit_microquad())
         self.gui_mq_status = gui.add_markdown("…")
+
+    def _build_population(self, gui) -> None:
+        gui.add_markdown(
+            "Fig 15 shows the curated trials. To see a results table instead (`oidviz analyze"
+            " --out` or `oidviz sweep --out`: .parquet, .csv, .json in the dataset's or the "
+            "sessions folder), open it and pick a settings point."
+        )
+        self.gui_pop_path = gui.add_text("results table", initial_value="")
+        open_button = gui.add_button("open table")
+        open_button.on_click(lambda _: self.submit_population_table())
+        self.gui_pop_point = gui.add_dropdown("settings point", ["—"], initial_value="—")
+        self.gui_pop_point.on_update(lambda _: self.submit_population_point())
+        back = gui.add_button("show the curated trials")
+        back.on_click(lambda _: self._submit("population", self._job_population_curated, "Fig 15"))
+        self.gui_pop_status = gui.add_markdown("")
+        self._pop_points: list[dict] = []
+        self._pop_source = ""
+
+    def submit_population_table(self) -> None:
+        text = str(self.gui_pop_path.value or "").strip()
+        self.gui_pop_status.content = f"⏳ reading {md_escape(short_text(text))} …"
+        self._submit("population", lambda: self._job_population_table(text), "results table")
+
+    def submit_population_point(self) -> None:
+        label = self.gui_pop_point.value
+        self._submit("population", lambda: self._job_population_point(label), "Fig 15 point")
+
+    def _job_population_table(self, text: str) -> None:
+        try:
+            if not text:
+                raise ValueError("results table: type the path of an oidviz --out table")
+            path = self.app.allowed_plant_path(text, what="results table")
+            points = compute.population_from_table(path)
+        except ValueError as exc:
+            self.gui_pop_status.content = f"⚠ {md_escape(str(exc))}"
+            return
+        self._pop_points, self._pop_source = points, path.name
+        labels = [p["label"] for p in points]
+        self.gui_pop_point.options = labels
+        if self.gui_pop_point.value != labels[0]:
+            self.gui_pop_point.value = labels[0]  # its update shows it
+        else:
+            self._job_population_point(labels[0])
+
+    def _job_population_point(self, label: str) -> None:
+        point = next((p for p in self._pop_points if p["label"] == label), None)
+        if point is None:
+            return
+        source = f"{self._pop_source}, settings {point['hash'][:12]} ({label})"
+        self.app.show_population(point["rows"], point["without"], source)
+        self.gui_pop_status.content = (
+            f"✔ Fig 15 (rerun, population tab) shows {md_escape(source)}; saving a curation "
+            "shows the curated trials again"
+        )
+
+    def _job_population_curated(self) -> None:
+        rows = self.app.update_population()
+        self.gui_pop_status.content = (
+            f"✔ Fig 15 shows the curated trials ({len(rows)} with weights)"
+        )
 
     # -- the trial picker ------------------------------------------------------------------------
 

@@ -642,3 +642,69 @@ def criteria_signals(body, f_wingbeat: float, criteria) -> dict[str, np.ndarray]
     out["theta"] = _smooth(th, ok, fs, win)
     out["r"] = _smooth(r, ok, fs, criteria.yaw_rate_smooth_wingbeats / f_wingbeat, edges="nan")
     return out
+
+
+def _leaves(d, prefix: str = "") -> dict:
+    out = {}
+    for k, v in (d or {}).items():
+        key = f"{prefix}{k}"
+        if isinstance(v, dict):
+            out.update(_leaves(v, key + "."))
+        else:
+            out[key] = v
+    return out
+
+
+def population_from_table(path) -> list[dict]:
+    """Fig 15 for each settings point of a results table (``oidviz analyze`` or ``oidviz
+    sweep`` ``--out FILE``: Parquet, CSV or JSON rows of :mod:`oidviz.summary`).
+
+    Returns one dict per settings point, in the table's order: ``hash`` (the rows'
+    ``settings_hash``), ``label`` (the settings in which the points differ, and how many
+    trials have weights), ``rows`` (:func:`oidviz.app.rr_log.log_population` rows: trial,
+    u0 in m/s, relative Q̂/R̂ diagonals and their intervals) and ``without`` ((trial,
+    status) of the rows without weights). Raises ``ValueError`` naming the file when it is
+    not such a table.
+    """
+    from oidviz.batch.table import read_rows
+
+    table = read_rows(path)
+    if not table:
+        raise ValueError(f"{path}: the table has no rows")
+    files = {r.get("file") for r in table}
+    points: dict[str, dict] = {}
+    for r in table:
+        h = str(r["settings_hash"])
+        p = points.setdefault(
+            h, {"hash": h, "settings": r.get("settings"), "rows": [], "without": []}
+        )
+        tid = str(r["trial_id"])
+        if len(files) > 1:  # trial ids are unique per file only
+            tid = f"{Path(str(r.get('file'))).stem}:{tid}"
+        if r.get("Q_rel") is not None and r.get("R_rel") is not None and r.get("u0") is not None:
+            ci = {k: r[k] for k in ("Q_rel_lo", "Q_rel_hi", "R_rel_lo", "R_rel_hi") if r.get(k)}
+            row = {"trial_id": tid, "u0": float(r["u0"]), "Q": r["Q_rel"], "R": r["R_rel"]}
+            p["rows"].append({**row, "ci": ci})
+        else:
+            p["without"].append((tid, str(r.get("status") or "no weights")))
+    leaves = {
+        h: _leaves(p["settings"] if isinstance(p["settings"], dict) else {})
+        for h, p in points.items()
+    }
+    keys = sorted({k for lv in leaves.values() for k in lv})
+    differ = [k for k in keys if len({repr(lv.get(k)) for lv in leaves.values()}) > 1]
+    for h, p in points.items():
+        parts = [f"{k.split('.')[-1]} {_setting_text(k, leaves[h].get(k))}" for k in differ]
+        n, m = len(p["rows"]), len(p["rows"]) + len(p["without"])
+        p["label"] = f"{', '.join(parts) or 'settings ' + h[:8]}: {n} of {m} trials with weights"
+    return list(points.values())
+
+
+def _setting_text(key: str, v) -> str:
+    """A setting's value for a label, angles in degrees (the settings hold radians)."""
+    if isinstance(v, float):
+        if key.endswith(("pitch_tol", "yaw_rate_max")):
+            unit = "°" if key.endswith("pitch_tol") else "°/s"
+            return f"{math.degrees(v):.4g}{unit}"
+        return f"{v:.4g}"
+    return "—" if v is None else str(v)

@@ -753,14 +753,20 @@ def log_microquad(session: RerunSession, summary: dict, version: int) -> None:
 
 
 def log_population(
-    session: RerunSession, rows: list[dict], version: int, without: list[tuple[str, str]] = ()
+    session: RerunSession,
+    rows: list[dict],
+    version: int,
+    without: list[tuple[str, str]] = (),
+    source: str | None = None,
 ) -> None:
     """Fig 15: relative Q̂ and R̂ diagonal weights of each curated trial, bars at its u0.
 
     ``rows``: ``{"trial_id", "u0" (m/s), "Q" (4,), "R" (3,)}`` (relative weights), optionally
     ``"ci"`` with ``Q_rel_lo/hi`` and ``R_rel_lo/hi`` (drawn as thin bars either side);
     ``without``: ``(trial_id, why)`` of curated trials that have no weights (listed in the
-    report so the count is not misread). Static: the charts show only this call's rows.
+    report so the count is not misread); ``source``: where the rows come from when they are
+    not the curated trials (a results table and its settings point; named in the report).
+    Static: the charts show only this call's rows.
     """
     rec = session.rec
     rows = [r for r in rows if r.get("Q") is not None and r.get("u0") is not None]
@@ -800,9 +806,11 @@ def log_population(
                     session.show(f"{p}/{end}", bar)
                 else:
                     session.hide(f"{p}/{end}")
+        what = "curated trial(s)" if source is None else "trial(s)"
         text = (
-            f"# population v{version}: {len(rows) + len(without)} curated trial(s), "
+            f"# population v{version}: {len(rows) + len(without)} {what}, "
             f"{len(rows)} with Q̂/R̂"
+            + ("" if source is None else f"\n\nfrom {source}")
             + "".join(f"\n\n* {tid}: no weights ({why})" for tid, why in without)
             + "\n\n| trial | u0 (mm/s) | "
             + " | ".join(names)

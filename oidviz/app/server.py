@@ -204,11 +204,11 @@ class App:
 
     # -- shared work (worker thread) -----------------------------------------------------------
 
-    def allowed_plant_path(self, text: str) -> Path:
-        """The plant file a tab typed, resolved, if it lies in the dataset's folder or the
-        sessions folder (uploads land there); otherwise ValueError. The server reads only
-        where it was told to: a path typed into the page must not reach any file the
-        server's user can read."""
+    def allowed_plant_path(self, text: str, what: str = "plant file") -> Path:
+        """The file a tab typed (a plant file, a results table), resolved, if it lies in the
+        dataset's folder or the sessions folder (uploads land there); otherwise ValueError.
+        The server reads only where it was told to: a path typed into the page must not
+        reach any file the server's user can read."""
         path = Path(text).expanduser()
         if not path.is_absolute():
             path = self.dataset.parent / path
@@ -216,8 +216,9 @@ class App:
         roots = [self.dataset.resolve().parent, self.session.sessions_dir.resolve()]
         if not any(path.is_relative_to(r) for r in roots):
             raise ValueError(
-                f"plant file: {text!r} is outside the folders the app reads plant files "
-                f"from ({', '.join(str(r) for r in roots)}); copy it there or upload it"
+                f"{what}: {text!r} is outside the folders the app reads files from "
+                f"({', '.join(str(r) for r in roots)}); copy it there"
+                + (" or upload it" if what == "plant file" else "")
             )
         return path
 
@@ -275,6 +276,11 @@ class App:
         ]  # fmt: skip
         log_population(self.session, rows, self.session.next_version("population"), without)
         return rows
+
+    def show_population(self, rows: list[dict], without, source: str) -> None:
+        """Fig 15 from other rows than the curated trials' (a results table's settings
+        point); the next curation save shows the curated trials again."""
+        log_population(self.session, rows, self.session.next_version("population"), without, source)
 
     def microquad(self, q, r, noise, seed) -> dict:
         """Micro-quadrotor summary, cached per parameter set (each tab starts with Eq 19)."""
