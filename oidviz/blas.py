@@ -3,10 +3,11 @@
 oidviz's linear algebra runs on small matrices (4 to 24 states, 1 to 6 inputs): matrix
 exponentials of a few rows, batched Kalman filters over 24-state models, LQR solves. A
 multi-threaded BLAS (OpenBLAS starts one thread per core) gains nothing on such sizes and
-loses a lot to thread synchronisation when the cores are busy: on a 2-core machine at load
-average 5, one ``scipy.linalg.expm`` of a 6 × 6 matrix took 7.8 ms with OpenBLAS's two
-threads and 0.11 ms with one, and ``oidviz microquad --noise 0.01`` 57 s against 7–10 s,
-with identical results (``benchmarks/bench_blas_threads.py`` measures both in one run).
+loses to thread synchronisation, the more the busier the cores: on a 2-core machine,
+``run_microquad(noise=0.01)`` took 4.5 s with OpenBLAS's two threads and 1.7 s with one at
+load average 1.7, and 57 s against 9 s at load 8, where one 6 × 6 ``scipy.linalg.expm``
+took 12.7 ms against 0.1 ms; the results are identical (``benchmarks/bench_blas_threads.py``
+measures both in one run).
 Parallelism in oidviz is across trials (``oidviz analyze --workers``), never inside one.
 
 :func:`one_blas_thread` limits every BLAS library loaded in the process to one thread for the
