@@ -113,6 +113,9 @@ def test_app_population_and_export_in_process(dataset, tmp_path):
         assert [r["trial_id"] for r in rows] == with_weights
         row0 = rows[with_weights.index(tids[0])]
         assert np.allclose(row0["Q"], [0.25, 0.5, 0.25, 0.0]) and row0["u0"] == 0.3
+        # ... with each estimate's own intervals (ML-LQR: 90 % Cramér–Rao) for Fig 15's bars
+        for r in rows:
+            assert r["ci"] == app.results[r["trial_id"]].ci and r["ci"].get("Q_rel_lo")
         # A curated trial of an earlier session (no result in memory) enters from the
         # relative weights stored in the project file.
         with app._results_lock:

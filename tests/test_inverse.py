@@ -234,12 +234,23 @@ def test_cold_approximate_unchanged_by_faster_residual(eq27_cold, monkeypatch):
     # the straightforward residual above must return the same weights, gain and start.
     # (Measured: identical to the last bit. scipy's QZ-based ARE solver is several times slower
     # and, on this stiff plant, steers LM to a different end point, so it is not the reference.)
-    import oidviz.inverse as inv
+    import oidviz.inverse.approximate as inv  # where the refinement looks them up
 
     plant, K, cold = eq27_cold
-    monkeypatch.setattr(inv, "_lqr_fast", _reference_riccati_gain)
-    monkeypatch.setattr(inv, "_from_chol", _reference_from_chol)
+    calls = []
+
+    def counted(fn):
+        def wrapper(*args):
+            calls.append(fn.__name__)
+            return fn(*args)
+
+        return wrapper
+
+    monkeypatch.setattr(inv, "_lqr_fast", counted(_reference_riccati_gain))
+    monkeypatch.setattr(inv, "_from_chol", counted(_reference_from_chol))
     ref = inverse_lqr(plant.A, plant.B, K)
+    # the reference residual is the one that ran (a patch that misses proves nothing)
+    assert {"_reference_riccati_gain", "_reference_from_chol"} <= set(calls)
     assert cold.status == ref.status == "approximate", cold.reason
     assert cold.solver_stats["refine_start"] == ref.solver_stats["refine_start"]
     assert cold.solver_stats["refine_nfev"] == ref.solver_stats["refine_nfev"]

@@ -258,14 +258,18 @@ class App:
         if live and not self.insect_reason:
             for r in compute.population_summary(live)["rows"]:
                 rows.append(
-                    {"trial_id": r["trial"], "u0": r["u0"], "Q": r["Q_rel"], "R": r["R_rel"]}
-                )
+                    {"trial_id": r["trial"], "u0": r["u0"], "Q": r["Q_rel"], "R": r["R_rel"],
+                     "ci": r.get("ci") or {}}
+                )  # fmt: skip
         seen = {r["trial_id"] for r in rows} | {r.trial_id for r in live}
         for tid in curated:
             last = entries[tid].get("last") or {}
             rel = last.get("QR_diag_rel")
             if tid not in seen and rel and last.get("u0") is not None:
-                rows.append({"trial_id": tid, "u0": last["u0"], "Q": rel["Q"], "R": rel["R"]})
+                rows.append(
+                    {"trial_id": tid, "u0": last["u0"], "Q": rel["Q"], "R": rel["R"],
+                     "ci": last.get("ci") or {}}
+                )  # fmt: skip
         with_weights = {r["trial_id"] for r in rows}
         live_status = {r.trial_id: r.status for r in live}
         without = [
