@@ -13,6 +13,7 @@ from viser._messages import GuiSliderMark  # marks set after creation (no public
 
 from oidviz.app import compute
 from oidviz.app.pipeline import run_analysis
+from oidviz.app.population_tab import PopulationTab
 from oidviz.app.project import ProjectError, same_settings
 from oidviz.app.rr_log import (
     log_trial_result,
@@ -26,12 +27,12 @@ from oidviz.app.status import (
     crop_marks,
     describe_record,
     gui_numbers,
-    join_text,
     md_escape,
     md_table,
     microquad_rows,
     model_note,
     safe_upload_name,
+    segmentation_text,
     short_text,
     speed_text,
     status_rows,
@@ -99,7 +100,7 @@ class ClientUI:
         with tabs.add_tab("Micro-quadrotor"):
             self._build_microquad(gui)
         with tabs.add_tab("Population"):
-            self._build_population(gui)
+            self.population = PopulationTab(self, gui)
         self.submit_microquad()
 
     def _number(self, gui, label: str, key: str, **kw):
@@ -230,66 +231,6 @@ class ClientUI:
             h.on_update(lambda _: self.submit_microquad())
         self.gui_mq_status = gui.add_markdown("…")
 
-    def _build_population(self, gui) -> None:
-        gui.add_markdown(
-            "Fig 15 shows the curated trials. To see a results table instead (`oidviz analyze"
-            " --out` or `oidviz sweep --out`: .parquet, .csv, .json in the dataset's or the "
-            "sessions folder), open it and pick a settings point."
-        )
-        self.gui_pop_path = gui.add_text("results table", initial_value="")
-        open_button = gui.add_button("open table")
-        open_button.on_click(lambda _: self.submit_population_table())
-        self.gui_pop_point = gui.add_dropdown("settings point", ["—"], initial_value="—")
-        self.gui_pop_point.on_update(lambda _: self.submit_population_point())
-        back = gui.add_button("show the curated trials")
-        back.on_click(lambda _: self._submit("population", self._job_population_curated, "Fig 15"))
-        self.gui_pop_status = gui.add_markdown("")
-        self._pop_points: list[dict] = []
-        self._pop_source = ""
-
-    def submit_population_table(self) -> None:
-        text = str(self.gui_pop_path.value or "").strip()
-        self.gui_pop_status.content = f"⏳ reading {md_escape(short_text(text))} …"
-        self._submit("population", lambda: self._job_population_table(text), "results table")
-
-    def submit_population_point(self) -> None:
-        label = self.gui_pop_point.value
-        self._submit("population", lambda: self._job_population_point(label), "Fig 15 point")
-
-    def _job_population_table(self, text: str) -> None:
-        try:
-            if not text:
-                raise ValueError("results table: type the path of an oidviz --out table")
-            path = self.app.allowed_plant_path(text, what="results table")
-            points = compute.population_from_table(path)
-        except ValueError as exc:
-            self.gui_pop_status.content = f"⚠ {md_escape(str(exc))}"
-            return
-        self._pop_points, self._pop_source = points, path.name
-        labels = [p["label"] for p in points]
-        self.gui_pop_point.options = labels
-        if self.gui_pop_point.value != labels[0]:
-            self.gui_pop_point.value = labels[0]  # its update shows it
-        else:
-            self._job_population_point(labels[0])
-
-    def _job_population_point(self, label: str) -> None:
-        point = next((p for p in self._pop_points if p["label"] == label), None)
-        if point is None:
-            return
-        source = f"{self._pop_source}, settings {point['hash'][:12]} ({label})"
-        self.app.show_population(point["rows"], point["without"], source)
-        self.gui_pop_status.content = (
-            f"✔ Fig 15 (rerun, population tab) shows {md_escape(source)}; saving a curation "
-            "shows the curated trials again"
-        )
-
-    def _job_population_curated(self) -> None:
-        rows = self.app.update_population()
-        self.gui_pop_status.content = (
-            f"✔ Fig 15 shows the curated trials ({len(rows)} with weights)"
-        )
-
     # -- the trial picker ------------------------------------------------------------------------
 
     def _trial_labels(self) -> list[str]:
@@ -397,34 +338,13 @@ class ClientUI:
 
     def _show_result(self, s: dict, version: int, t_an: float, t_log: float, settings) -> None:
         self._error_shown = False
-        self.gui_segment.content, self.gui_candidates.content = self._segmentation_text()
+        self.gui_segment.content, self.gui_candidates.content = segmentation_text(self.result)
         self._draw_crop_marks(None if self.result is None else self.result.segmentation)
         warn = s.get("crop_warning") or ""
         self.gui_crop_warning.content = f"⚠ **{warn}**" if warn else ""
         self.gui_status.content = md_table(
             status_rows(s, version, t_an, t_log, settings, self.data, self.result)
         )
-
-    def _segmentation_text(self) -> tuple[str, str]:
-        """The automatically found segment (longest accepted) and every candidate's fate."""
-        segm = None if self.result is None else self.result.segmentation
-        if segm is None:
-            reason = "" if self.result is None else f" ({self.result.reason})"
-            return f"automatic segment: not computed{reason}", "not computed"
-        best = segm.longest
-        head = (
-            "automatic segment: **none**"
-            if best is None
-            else f"automatic segment: **{best.t_start:.3f}–{best.t_stop:.3f} s** "
-            f"({best.n_wingbeats:.0f} wingbeats)"
-        )
-        n_acc = len(segm.accepted)
-        head += f"; {n_acc} of {len(segm.candidates)} candidate(s) accepted"
-        lines = [f"u0 {1e3 * segm.u0:.0f} mm/s; {join_text(segm.status, segm.reason)}"]
-        for c in segm.candidates:
-            mark = "✔" if c.accepted else "✘"
-            lines.append(f"{mark} {c.t_start:.3f}–{c.t_stop:.3f} s: {c.reason}")
-        return head, "  \n".join(lines)
 
     # -- requests (viser threads: count, draw, forward to the worker) ----------------------------
 

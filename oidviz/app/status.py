@@ -417,3 +417,25 @@ def _fmt_vec(v, fmt="{:.3g}") -> str:
     if v is None:
         return "—"
     return "[" + ", ".join("—" if x is None else fmt.format(x) for x in np.ravel(v).tolist()) + "]"
+
+
+def segmentation_text(result) -> tuple[str, str]:
+    """The automatically found segment (longest accepted) and every candidate's fate."""
+    segm = None if result is None else result.segmentation
+    if segm is None:
+        reason = "" if result is None else f" ({result.reason})"
+        return f"automatic segment: not computed{reason}", "not computed"
+    best = segm.longest
+    head = (
+        "automatic segment: **none**"
+        if best is None
+        else f"automatic segment: **{best.t_start:.3f}–{best.t_stop:.3f} s** "
+        f"({best.n_wingbeats:.0f} wingbeats)"
+    )
+    n_acc = len(segm.accepted)
+    head += f"; {n_acc} of {len(segm.candidates)} candidate(s) accepted"
+    lines = [f"u0 {1e3 * segm.u0:.0f} mm/s; {join_text(segm.status, segm.reason)}"]
+    for c in segm.candidates:
+        mark = "✔" if c.accepted else "✘"
+        lines.append(f"{mark} {c.t_start:.3f}–{c.t_stop:.3f} s: {c.reason}")
+    return head, "  \n".join(lines)

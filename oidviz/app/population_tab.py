@@ -1,0 +1,70 @@
+"""The Population tab of one browser tab: Fig 15 from a results table (``oidviz analyze`` or
+``oidviz sweep --out``), one settings point at a time, or the curated trials."""
+
+from __future__ import annotations
+
+from oidviz.app import compute
+from oidviz.app.status import md_escape, short_text
+
+
+class PopulationTab:
+    """Widgets and jobs of the Population tab; jobs go to the owning tab's worker channel."""
+
+    def __init__(self, ui, gui) -> None:
+        self.ui = ui
+        gui.add_markdown(
+            "Fig 15 shows the curated trials. To see a results table instead (`oidviz analyze"
+            " --out` or `oidviz sweep --out`: .parquet, .csv, .json in the dataset's or the "
+            "sessions folder), open it and pick a settings point."
+        )
+        self.gui_path = gui.add_text("results table", initial_value="")
+        open_button = gui.add_button("open table")
+        open_button.on_click(lambda _: self.submit_table())
+        self.gui_point = gui.add_dropdown("settings point", ["—"], initial_value="—")
+        self.gui_point.on_update(lambda _: self.submit_point())
+        back = gui.add_button("show the curated trials")
+        back.on_click(lambda _: self.ui._submit("population", self._job_curated, "Fig 15"))
+        self.gui_status = gui.add_markdown("")
+        self._points: list[dict] = []
+        self._source = ""
+
+    def submit_table(self) -> None:
+        text = str(self.gui_path.value or "").strip()
+        self.gui_status.content = f"⏳ reading {md_escape(short_text(text))} …"
+        self.ui._submit("population", lambda: self._job_table(text), "results table")
+
+    def submit_point(self) -> None:
+        label = self.gui_point.value
+        self.ui._submit("population", lambda: self._job_point(label), "Fig 15 point")
+
+    def _job_table(self, text: str) -> None:
+        try:
+            if not text:
+                raise ValueError("results table: type the path of an oidviz --out table")
+            path = self.ui.app.allowed_plant_path(text, what="results table")
+            points = compute.population_from_table(path)
+        except ValueError as exc:
+            self.gui_status.content = f"⚠ {md_escape(str(exc))}"
+            return
+        self._points, self._source = points, path.name
+        labels = [p["label"] for p in points]
+        self.gui_point.options = labels
+        if self.gui_point.value != labels[0]:
+            self.gui_point.value = labels[0]  # its update shows it
+        else:
+            self._job_point(labels[0])
+
+    def _job_point(self, label: str) -> None:
+        point = next((p for p in self._points if p["label"] == label), None)
+        if point is None:
+            return
+        source = f"{self._source}, settings {point['hash'][:12]} ({label})"
+        self.ui.app.show_population(point["rows"], point["without"], source)
+        self.gui_status.content = (
+            f"✔ Fig 15 (rerun, population tab) shows {md_escape(source)}; saving a curation "
+            "shows the curated trials again"
+        )
+
+    def _job_curated(self) -> None:
+        rows = self.ui.app.update_population()
+        self.gui_status.content = f"✔ Fig 15 shows the curated trials ({len(rows)} with weights)"
