@@ -23,10 +23,10 @@ from oidviz.app.rr_log import (  # noqa: E402
     log_trial_failure,
     log_trial_kinematics,
     log_trial_result,
-    values_markdown,
     weight_bars,
 )
 from oidviz.app.rr_session import RerunSession  # noqa: E402
+from oidviz.app.rr_text import values_markdown  # noqa: E402
 
 from .app_rrd import (  # noqa: E402
     active_tab,
@@ -172,6 +172,36 @@ def test_values_markdown_reads_intervals_defensively():
     assert "Q̂ and R̂ follow" in values_markdown("T", 3, s, {}, running=True)
     none = values_markdown("T", 3, _summary(result, rel=None), {}, running=False)
     assert "no Q̂/R̂: infeasible" in none
+
+
+def _microquad_summary(**fields):
+    """A ``MicroquadCase.to_dict()``-shaped summary of a run that succeeded (no reasons)."""
+    design = [0.5, 0.5, 0.25, 0.05, 0.05]  # diag(10, 10, 5, 1, 1) / 20 (Eq 19)
+    s = dict(noise=0.0, seed=0, K_true=[1.0, 2.0, 3.0, 4.0, 5.0], K_hat=[1.0, 2.0, 3.0, 4.0, 5.0],
+             K_max_deviation_pct=0.0, QR_design=design, QR_hat=design, QR_mean_error_pct=0.0,
+             inverse_status="ok", inverse_reason="", status="ok", reason="")  # fmt: skip
+    return {**s, **fields}
+
+
+def test_microquad_report_leaves_empty_reasons_out(tmp_path):
+    session = RerunSession(tmp_path, grpc_port=0, web_port=None)
+    log_microquad(session, _microquad_summary(), session.next_version("microquad"))
+    failed = _microquad_summary(
+        QR_hat=None, inverse_status="failed", inverse_reason="gain not stabilising"
+    )
+    log_microquad(session, failed, session.next_version("microquad"))
+    session.close()
+    texts = [
+        v[0] for v in rows(read_chunks(session.path), "/microquad/report", "TextDocument:text")
+    ]
+    assert len(texts) == 2
+    ok, bad = texts
+    for text in texts:
+        assert not [line for line in text.splitlines() if line.rstrip().endswith(":")], text
+        assert "* **status**: ok" in text
+    assert "reason" not in ok  # neither inverse_reason nor reason: both empty
+    assert "* **inverse_reason**: gain not stabilising" in bad and "* **reason**" not in bad
+    assert "* **QR_hat**: —" in bad
 
 
 def test_recompute_keeps_blueprint_and_shows_only_the_latest(tmp_path):

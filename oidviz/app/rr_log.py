@@ -84,10 +84,16 @@ from oidviz.app.blueprint import (
     POPULATION_WEIGHTS,
     STATE_LABELS,
     STATE_NAMES,
-    TENSOR_COLORMAP,
     TIME,
 )
 from oidviz.app.rr_session import RerunSession
+from oidviz.app.rr_text import (
+    microquad_report,
+    population_report,
+    symmetric_range,
+    trial_report,
+    values_markdown,
+)
 
 __all__ = [
     "weight_bars",
@@ -405,96 +411,12 @@ def _log_bars(session, parent: str, bars: dict | None, names) -> None:
             session.hide(f"{parent}/{name}")
 
 
-def _symmetric_range(a) -> tuple[float, float]:
-    m = float(np.nanmax(np.abs(a))) if np.size(a) and np.isfinite(a).any() else 1.0
-    m = m if m > 0 else 1.0
-    return (-m, m)
-
-
 def _log_tensor(session, path: str, a, dim_names) -> None:
     if a is None:
         session.hide(path)
         return
     a = np.asarray(a, float)
-    session.show(path, rr.Tensor(a, dim_names=dim_names, value_range=_symmetric_range(a)))
-
-
-def _md_row(cells) -> str:
-    return "| " + " | ".join(cells) + " |"
-
-
-def _md_table(head, rows) -> str:
-    lines = [_md_row(head), _md_row(["---"] * len(head))]
-    lines += [_md_row(r) for r in rows]
-    return "\n".join(lines)
-
-
-def _g(x) -> str:
-    return "—" if x is None or not np.isfinite(x) else f"{x:.4g}"
-
-
-def values_markdown(trial_id: str, version: int, summary: dict, ci: dict, running: bool) -> str:
-    """The K̂ Q̂ R̂ tab's numbers: labelled weights with their intervals, the matrices."""
-    lines = [f"## {trial_id} — analysis v{version}", ""]
-    level = ci.get("level")
-    what = "interval" if level is None else f"{100 * float(level):.0f} % interval"
-    src = ", ".join(
-        str(x)
-        for x in (
-            f"{ci['route']} route" if ci.get("route") else None,
-            f"{ci['n_resamples']} resamples" if ci.get("n_resamples") else None,
-        )
-        if x
-    )
-    rel = summary.get("QR_diag_rel")
-    if running:
-        lines.append("*inverse LQR running: Q̂ and R̂ follow*")
-    elif rel is None:
-        lines.append(f"*no Q̂/R̂: {summary.get('inverse_status') or summary.get('status')}*")
-    for key, labels in (("Q", STATE_LABELS), ("R", INPUT_LABELS)):
-        if running or rel is None:
-            break
-        lo, hi = ci.get(f"{key}_rel_lo"), ci.get(f"{key}_rel_hi")
-        rows = [["estimate", *(_g(v) for v in rel[key])]]
-        if lo is not None and hi is not None:
-            rows += [[f"{what} low", *(_g(v) for v in lo)], [f"{what} high", *(_g(v) for v in hi)]]
-        lines += ["", f"**diag {key}̂ / Σ**" + (f" ({what}: {src})" if lo and src else ""), ""]
-        lines.append(_md_table(["", *labels], rows))
-    K = summary.get("K_hat")
-    if K is not None:
-        Klo, Khi = ci.get("K_lo"), ci.get("K_hi")
-        rows = []
-        for i, name in enumerate(INPUT_LABELS):
-            cells = [name]
-            for j in range(len(STATE_LABELS)):
-                c = _g(K[i][j])
-                if Klo is not None and Khi is not None:
-                    c += f" [{_g(Klo[i][j])}, {_g(Khi[i][j])}]"
-                cells.append(c)
-            rows.append(cells)
-        unit = "input rad per state unit (m/s, rad/s, rad)"
-        lines += ["", f"**K̂** ({unit}" + (f"; {what}" if Klo is not None else "") + ")", ""]
-        lines.append(_md_table(["", *STATE_LABELS], rows))
-    for key, labels in (("Q_hat", STATE_LABELS), ("R_hat", INPUT_LABELS)):
-        M = None if running else summary.get(key)
-        if M is None:
-            continue
-        lines += ["", f"**{key[0]}̂** (tr R̂ = 3)", ""]
-        lines.append(
-            _md_table(["", *labels], [[n, *(_g(x) for x in M[i])] for i, n in enumerate(labels)])
-        )
-    scale = []
-    for key in ("K_hat", "Q_hat", "R_hat"):
-        M = summary.get(key)
-        if M is not None and not (running and key != "K_hat"):
-            scale.append(f"{key[0]}̂ ±{_symmetric_range(np.asarray(M, float))[1]:.3g}")
-    if scale:
-        lines += [
-            "",
-            f"Colour scale ({TENSOR_COLORMAP}): cyan = −max|entry|, dark = 0, yellow = +max|entry|,"
-            f" per matrix: {', '.join(scale)}.",
-        ]
-    return "\n".join(lines)
+    session.show(path, rr.Tensor(a, dim_names=dim_names, value_range=symmetric_range(a)))
 
 
 def _log_inverse_cleared(session, oid: str) -> None:
@@ -629,62 +551,6 @@ def log_trial_failure(session: RerunSession, trial_id: str, version: int, messag
     session.focus(trial_id)
 
 
-def _fmt(v) -> str:
-    if v is None:
-        return "—"
-    if isinstance(v, float):
-        return f"{v:.4g}"
-    if isinstance(v, list):
-        return "[" + ", ".join(_fmt(x) for x in v) + "]"
-    return str(v)
-
-
-_OPTIONAL_REPORT_KEYS = frozenset({"crop_warning", "inverse_reason", "warm_started"})
-
-
-def trial_report(
-    trial_id: str, version: int, summary: dict, settings_dict: dict, ci: dict | None = None
-) -> str:
-    """Markdown report of one analysis: status, segment, K̂, Q̂/R̂, intervals, settings."""
-    lines = [f"# {trial_id} — analysis v{version}", ""]
-    for key in (
-        "status",
-        "reason",
-        "segment",
-        "crop_warning",
-        "u0",
-        "fit_pct",
-        "route",
-        "K_hat",
-        "inverse_status",
-        "inverse_reason",
-        "inverse_gain_error",
-        "Q_hat",
-        "R_hat",
-        "K_error",
-        "warm_started",
-        "timings",
-    ):
-        value = summary.get(key)
-        if key in _OPTIONAL_REPORT_KEYS and value in (None, "", [], {}):
-            continue  # a field that only says something when set (no dangling "key:")
-        lines.append(f"* **{key}**: {_fmt(value)}")
-    if ci:
-        shown = {k: v for k, v in ci.items() if not k.endswith(("_lo", "_hi"))}
-        lines.append(f"* **intervals**: {_fmt(json.dumps(shown, sort_keys=True))}")
-    nb = summary.get("noise_budget") or {}
-    if nb.get("status") == "ok":
-        names = nb["states"] + nb["inputs"]
-        rel = nb["state_reliability"] + nb["input_reliability"]
-        share = ", ".join(
-            f"{n} {'—' if r is None else f'{100 * (1 - r):.0f}%'}"
-            for n, r in zip(names, rel, strict=True)
-        )
-        lines.append(f"* **tracking-noise share of the variance** ({nb['model']}): {share}")
-    lines += ["", "## settings", "```json", json.dumps(settings_dict, indent=1), "```"]
-    return "\n".join(lines)
-
-
 def _microquad_labels() -> tuple[str, ...]:
     from oidviz.plants import microquad_position
 
@@ -717,30 +583,7 @@ def log_microquad(session: RerunSession, summary: dict, version: int) -> None:
                     path,
                     rr.BarChart([float(hat[i])], color=color, abscissa=[i + 0.2], widths=[0.38]),
                 )
-        keys = (
-            "noise",
-            "seed",
-            "K_true",
-            "K_hat",
-            "K_max_deviation_pct",
-            "QR_design",
-            "QR_hat",
-            "QR_mean_error_pct",
-            "inverse_status",
-            "inverse_reason",
-            "status",
-            "reason",
-        )
-        rows = [
-            [name, _g(design[i]), "—" if hat is None else _g(hat[i])]
-            for i, name in enumerate(labels)
-        ]
-        text = (
-            f"# micro-quadrotor v{version}\n\n"
-            + _md_table(["state", "Q/R design", "Q̂/R̂"], rows)
-            + "\n\n"
-            + "\n".join(f"* **{k}**: {_fmt(summary.get(k))}" for k in keys)
-        )
+        text = microquad_report(summary, version, labels)
         rec.log(
             "microquad/report", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True
         )
@@ -806,24 +649,7 @@ def log_population(
                     session.show(f"{p}/{end}", bar)
                 else:
                     session.hide(f"{p}/{end}")
-        what = "curated trial(s)" if source is None else "trial(s)"
-        text = (
-            f"# population v{version}: {len(rows) + len(without)} {what}, "
-            f"{len(rows)} with Q̂/R̂"
-            + ("" if source is None else f"\n\nfrom {source}")
-            + "".join(f"\n\n* {tid}: no weights ({why})" for tid, why in without)
-            + "\n\n| trial | u0 (mm/s) | "
-            + " | ".join(names)
-            + " |\n|---|---|"
-            + "---|" * len(names)
-            + "\n"
-        )
-        for r in rows:
-            text += (
-                f"| {r['trial_id']} | {1e3 * r['u0']:.0f} | "
-                + " | ".join(f"{x:.3g}" for x in list(r["Q"]) + list(r["R"]))
-                + " |\n"
-            )
+        text = population_report(rows, version, without, source)
         rec.log(
             "population/report",
             rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN),
