@@ -8,6 +8,7 @@ States of Eq 26 in the stability axes of Fig 4 of Faruque et al. 2018 (Biol Cybe
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -23,6 +24,9 @@ from oidviz.kinematics.series import (
     fillable_gaps,
 )
 from oidviz.series import mask_runs
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = ["BodyKinematics", "body_kinematics"]
 
@@ -95,10 +99,10 @@ class BodyKinematics:
 
 
 def body_kinematics(
-    position,
-    q_body,
+    position: ArrayLike,
+    q_body: ArrayLike,
     fs: float,
-    valid=None,
+    valid: ArrayLike | None = None,
     *,
     window_s: float = 0.01,
     polyorder: int = 2,
@@ -133,6 +137,16 @@ def body_kinematics(
     Returns
     -------
     BodyKinematics
+        Per-frame states ``u, w, q, theta`` (Eq 26 order, SI units), heading ``psi`` and
+        heading rate ``r``, the smoothed lab velocity and body angular velocity, NaN where a
+        frame is undefined, with ``status`` ("ok", "partial", "failed") and the method used.
+
+    Raises
+    ------
+    ValueError
+        If ``position`` is not ``(N, 3)``, ``q_body`` not ``(N, 4)``, a frame marked valid
+        is not finite (or its quaternion has zero norm), ``fs`` is not positive, or
+        ``polyorder < 1``.
 
     Notes
     -----

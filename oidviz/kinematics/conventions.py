@@ -69,9 +69,12 @@ Units
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = [
     "BETA_DEFAULT",
@@ -124,8 +127,21 @@ def _check_side(side: str) -> str:
     return side
 
 
-def quat_normalize(q, name: str = "q") -> np.ndarray:
+def quat_normalize(q: ArrayLike, name: str = "q") -> np.ndarray:
     """Unit quaternions with ``w >= 0``; shape ``(..., 4)``.
+
+    Parameters
+    ----------
+    q : array_like, shape (..., 4)
+        Scalar-first ``(w, x, y, z)`` quaternions of any non-zero norm and either sign.
+    name : str
+        Name of the argument as the caller knows it, used only in error messages.
+
+    Returns
+    -------
+    ndarray, shape (..., 4)
+        ``q`` divided by its norm and negated where ``w < 0``, so the same rotation always has
+        the same representative (``w >= 0``).
 
     Raises
     ------
@@ -141,8 +157,23 @@ def quat_normalize(q, name: str = "q") -> np.ndarray:
     return np.where(out[..., :1] < 0, -out, out)
 
 
-def quat_multiply(a, b) -> np.ndarray:
-    """Hamilton product ``a * b`` (apply ``b`` first, then ``a``); shape ``(..., 4)``."""
+def quat_multiply(a: ArrayLike, b: ArrayLike) -> np.ndarray:
+    """Hamilton product ``a * b`` (apply ``b`` first, then ``a``); shape ``(..., 4)``.
+
+    Parameters
+    ----------
+    a : array_like, shape (..., 4)
+        Scalar-first quaternion applied second (the outer rotation, e.g. body -> lab).
+    b : array_like, shape (..., 4)
+        Scalar-first quaternion applied first (the inner rotation, e.g. wing -> body).
+        Leading axes of ``a`` and ``b`` broadcast.
+
+    Returns
+    -------
+    ndarray, shape (..., 4)
+        The product, scalar-first; not renormalised and not sign-canonicalised (``w`` may be
+        negative). For ``a`` of G in H and ``b`` of F in G it is the quaternion of F in H.
+    """
     a = _as_quat(a, "a")
     b = _as_quat(b, "b")
     aw, ax, ay, az = np.moveaxis(a, -1, 0)
@@ -158,14 +189,40 @@ def quat_multiply(a, b) -> np.ndarray:
     )
 
 
-def quat_conjugate(q) -> np.ndarray:
-    """Conjugate (the inverse of a unit quaternion); shape ``(..., 4)``."""
+def quat_conjugate(q: ArrayLike) -> np.ndarray:
+    """Conjugate (the inverse of a unit quaternion); shape ``(..., 4)``.
+
+    Parameters
+    ----------
+    q : array_like, shape (..., 4)
+        Scalar-first quaternions.
+
+    Returns
+    -------
+    ndarray, shape (..., 4)
+        ``(w, -x, -y, -z)``: for a unit quaternion of frame F in G, the quaternion of G in F.
+    """
     q = _as_quat(q)
     return q * np.array([1.0, -1.0, -1.0, -1.0])
 
 
-def quat_rotate(q, v) -> np.ndarray:
-    """Rotate vectors: ``R(q) v``; ``q`` shape ``(..., 4)`` (unit), ``v`` shape ``(..., 3)``."""
+def quat_rotate(q: ArrayLike, v: ArrayLike) -> np.ndarray:
+    """Rotate vectors: ``R(q) v``; ``q`` shape ``(..., 4)`` (unit), ``v`` shape ``(..., 3)``.
+
+    Parameters
+    ----------
+    q : array_like, shape (..., 4)
+        Scalar-first unit quaternions of frame F in frame G (not normalised here: a non-unit
+        ``q`` also scales ``v``).
+    v : array_like, shape (..., 3)
+        Vectors in frame F, any unit (m, m/s, unitless directions); leading axes broadcast
+        with those of ``q``.
+
+    Returns
+    -------
+    ndarray, shape (..., 3)
+        The same vectors in frame G, in the units of ``v``.
+    """
     q = _as_quat(q)
     v = np.asarray(v, dtype=float)
     w = q[..., :1]
@@ -174,8 +231,19 @@ def quat_rotate(q, v) -> np.ndarray:
     return v + w * t + np.cross(u, t)
 
 
-def quat_to_matrix(q) -> np.ndarray:
-    """Rotation matrices of unit quaternions; shape ``(..., 3, 3)``."""
+def quat_to_matrix(q: ArrayLike) -> np.ndarray:
+    """Rotation matrices of unit quaternions; shape ``(..., 3, 3)``.
+
+    Parameters
+    ----------
+    q : array_like, shape (..., 4)
+        Scalar-first unit quaternions of frame F in frame G (assumed unit; not normalised).
+
+    Returns
+    -------
+    ndarray, shape (..., 3, 3)
+        ``R(q)`` with ``v_G = R v_F``; its columns are F's axes expressed in G.
+    """
     q = _as_quat(q)
     w, x, y, z = np.moveaxis(q, -1, 0)
     m = np.empty(q.shape[:-1] + (3, 3))
@@ -191,8 +259,25 @@ def quat_to_matrix(q) -> np.ndarray:
     return m
 
 
-def matrix_to_quat(m) -> np.ndarray:
-    """Unit quaternions (``w >= 0``) of rotation matrices of shape ``(..., 3, 3)``."""
+def matrix_to_quat(m: ArrayLike) -> np.ndarray:
+    """Unit quaternions (``w >= 0``) of rotation matrices of shape ``(..., 3, 3)``.
+
+    Parameters
+    ----------
+    m : array_like, shape (..., 3, 3)
+        Rotation matrices (``v_G = m v_F``); slightly non-orthogonal matrices are projected
+        to the nearest rotation by :class:`scipy.spatial.transform.Rotation`.
+
+    Returns
+    -------
+    ndarray, shape (..., 4)
+        Scalar-first unit quaternions with ``w >= 0`` (inverse of :func:`quat_to_matrix`).
+
+    Raises
+    ------
+    ValueError
+        If the last two axes of ``m`` are not ``(3, 3)``.
+    """
     from scipy.spatial.transform import Rotation
 
     m = np.asarray(m, dtype=float)
@@ -203,11 +288,22 @@ def matrix_to_quat(m) -> np.ndarray:
     return quat_normalize(q.reshape(lead + (4,)))
 
 
-def quat_mirror_xz(q) -> np.ndarray:
+def quat_mirror_xz(q: ArrayLike) -> np.ndarray:
     """Mirror a rotation in the body's x-z plane: ``R -> M R M`` with ``M = diag(1, -1, 1)``.
 
     For a quaternion ``(w, x, y, z)`` this is ``(w, -x, y, -z)``: reflecting the rotation axis
     ``n`` gives ``M n``, and the reflection's determinant -1 reverses the sense of rotation.
+
+    Parameters
+    ----------
+    q : array_like, shape (..., 4)
+        Scalar-first quaternions, e.g. a left-wing wing -> body rotation.
+
+    Returns
+    -------
+    ndarray, shape (..., 4)
+        The mirrored quaternions (same norm and same ``w``): the left-right mirror image of
+        the motion, e.g. the right wing's quaternion for the same wing angles.
     """
     q = _as_quat(q)
     return q * np.array([1.0, -1.0, 1.0, -1.0])
@@ -226,7 +322,14 @@ def _axis_quat(axis: int, angle: np.ndarray) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 
 
-def wing_angles_to_quat(phi, theta, alpha, side: Side, beta=BETA_DEFAULT, roll=0.0) -> np.ndarray:
+def wing_angles_to_quat(
+    phi: ArrayLike,
+    theta: ArrayLike,
+    alpha: ArrayLike,
+    side: Side,
+    beta: ArrayLike = BETA_DEFAULT,
+    roll: ArrayLike = 0.0,
+) -> np.ndarray:
     """Wing -> body quaternions from the (3-1-2) wing angles (module docstring convention).
 
     Parameters
@@ -274,7 +377,7 @@ def wing_angles_to_quat(phi, theta, alpha, side: Side, beta=BETA_DEFAULT, roll=0
 
 
 def quat_to_wing_angles(
-    q, side: Side, beta=BETA_DEFAULT, roll=0.0
+    q: ArrayLike, side: Side, beta: ArrayLike = BETA_DEFAULT, roll: ArrayLike = 0.0
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Decompose wing -> body quaternions into the (3-1-2) wing angles (inverse of
     :func:`wing_angles_to_quat`).
@@ -284,6 +387,8 @@ def quat_to_wing_angles(
     q : array_like, shape (N, 4)
         Scalar-first wing -> body quaternions (normalised here; the sign is irrelevant).
     side : {"left", "right"}
+        Which wing ``q`` belongs to; the right wing is mirrored before decomposing, so the
+        same angles mean the same motion on both wings.
     beta : float or array_like, shape (N,)
         Stroke-plane angle of the frame in which the angles are measured, rad (default -47.5 deg).
     roll : float or array_like, shape (N,)
@@ -349,11 +454,28 @@ def _wing_angles_unit(q: np.ndarray, side: str, beta, roll=0.0) -> tuple[np.ndar
     return phi, theta, alpha
 
 
-def wing_span_body(q, side: Side) -> np.ndarray:
+def wing_span_body(q: ArrayLike, side: Side) -> np.ndarray:
     """Unit span vector (root -> tip) of a wing in the body frame; shape ``(N, 3)``.
 
     ``R(q) (SPAN_SIGN[side] * e_y)``: ``+y_w`` for the left wing, ``-y_w`` for the right wing.
     At zero wing angles this is ``+y_b`` (left) / ``-y_b`` (right).
+
+    Parameters
+    ----------
+    q : array_like, shape (N, 4)
+        Scalar-first wing -> body quaternions (normalised here).
+    side : {"left", "right"}
+        Which wing; selects the sign of ``y_w`` along the span (:data:`SPAN_SIGN`).
+
+    Returns
+    -------
+    ndarray, shape (N, 3)
+        Unit span vectors in the body frame (``x_b`` forward, ``y_b`` left, ``z_b`` dorsal).
+
+    Raises
+    ------
+    ValueError
+        If ``side`` is not ``"left"`` or ``"right"``, or a quaternion has zero norm.
     """
     side = _check_side(side)
     return _span_unit(quat_normalize(q, "q"), side)
@@ -365,29 +487,72 @@ def _span_unit(q: np.ndarray, side: str) -> np.ndarray:
     return SPAN_SIGN[side] * col_y
 
 
-def wing_tip_body(q, side: Side) -> np.ndarray:
+def wing_tip_body(q: ArrayLike, side: Side) -> np.ndarray:
     """Wing-tip unit vector in the body frame (the span direction; multiply by the wing length
-    and add the hinge position for a point). Same as :func:`wing_span_body`; shape ``(N, 3)``."""
+    and add the hinge position for a point). Same as :func:`wing_span_body`; shape ``(N, 3)``.
+
+    Parameters
+    ----------
+    q : array_like, shape (N, 4)
+        Scalar-first wing -> body quaternions (normalised here).
+    side : {"left", "right"}
+        Which wing.
+
+    Returns
+    -------
+    ndarray, shape (N, 3)
+        Unit vectors from the wing hinge towards the tip, body frame (unitless).
+    """
     return wing_span_body(q, side)
 
 
-def wing_axes_body(q, side: Side) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def wing_axes_body(q: ArrayLike, side: Side) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Body-frame unit vectors of a wing: ``(span, chord, normal)``, each shape ``(N, 3)``.
 
     ``span`` root -> tip; ``chord`` trailing -> leading edge (``x_w``); ``normal`` the dorsal
     surface normal (``z_w``). At zero angles: chord = ``x_s``, normal = ``z_s`` for both wings.
+
+    Parameters
+    ----------
+    q : array_like, shape (N, 4)
+        Scalar-first wing -> body quaternions (normalised here).
+    side : {"left", "right"}
+        Which wing; only the span's sign depends on it (:data:`SPAN_SIGN`).
+
+    Returns
+    -------
+    span, chord, normal : ndarray, shape (N, 3)
+        Orthonormal unit vectors in the body frame. For the left wing they form a
+        right-handed triad (``chord x span = normal``); for the right wing the span is
+        ``-y_w``, so the triad is left-handed.
     """
     side = _check_side(side)
     m = quat_to_matrix(quat_normalize(q, "q"))
     return SPAN_SIGN[side] * m[..., :, 1], m[..., :, 0], m[..., :, 2]
 
 
-def stroke_plane_normal(beta, roll=0.0, side: Side = "left") -> np.ndarray:
+def stroke_plane_normal(beta: ArrayLike, roll: ArrayLike = 0.0, side: Side = "left") -> np.ndarray:
     """Stroke-plane normal ``z_s`` in the body frame; shape (..., 3).
 
     ``R_y(-beta) R_x(roll) e_z = (-sin beta cos roll, -sin roll, cos beta cos roll)`` for the
     left wing; the right wing's is its x-z mirror image (``y`` component negated). With
     ``roll = 0`` both are ``(-sin beta, 0, cos beta)``.
+
+    Parameters
+    ----------
+    beta : float or array_like, shape (...)
+        Stroke-plane angle relative to the body axis, rad, positive nose-up like body pitch
+        (e.g. :data:`BETA_DEFAULT`, -47.5 deg).
+    roll : float or array_like, shape (...)
+        Stroke-plane roll about ``x_s``, rad; positive raises the plane's lateral direction
+        dorsally on either wing. Broadcasts with ``beta``.
+    side : {"left", "right"}
+        Which wing's plane; only the sign of the ``y`` component depends on it.
+
+    Returns
+    -------
+    ndarray, shape (..., 3)
+        Unit normal in the body frame, pointing dorsally for ``|beta| < pi/2``.
     """
     side = _check_side(side)
     beta, roll = np.broadcast_arrays(np.asarray(beta, dtype=float), np.asarray(roll, float))
@@ -396,13 +561,27 @@ def stroke_plane_normal(beta, roll=0.0, side: Side = "left") -> np.ndarray:
     return np.stack([-np.sin(beta) * cr, ny, np.cos(beta) * cr], axis=-1)
 
 
-def stroke_plane_angles(normal, side: Side) -> tuple[np.ndarray, np.ndarray]:
+def stroke_plane_angles(normal: ArrayLike, side: Side) -> tuple[np.ndarray, np.ndarray]:
     """Stroke-plane angle and roll ``(beta, roll)`` of a plane normal (inverse of
     :func:`stroke_plane_normal`), rad, each of shape ``normal.shape[:-1]``.
 
     ``beta = atan2(-n_x, n_z)`` (the paper's arctangent of the fitted normal, Sect 4.2) and
     ``roll = -asin(n_y)`` for the left wing (``+asin(n_y)`` for the right). The normal is
     normalised here; it should point dorsally (``n_z > 0``).
+
+    Parameters
+    ----------
+    normal : array_like, shape (..., 3)
+        Stroke-plane normals in the body frame, any non-zero length.
+    side : {"left", "right"}
+        Which wing's plane (the sign of the roll depends on it).
+
+    Returns
+    -------
+    beta : ndarray, shape (...)
+        Stroke-plane angle in ``(-pi, pi]``, rad, positive nose-up.
+    roll : ndarray, shape (...)
+        Stroke-plane roll in ``[-pi/2, pi/2]``, rad.
     """
     side = _check_side(side)
     n = np.asarray(normal, dtype=float)

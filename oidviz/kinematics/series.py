@@ -40,6 +40,26 @@ def fillable_gaps(valid: np.ndarray, max_gap: int) -> np.ndarray:
     """Frames that are invalid but inside an interior gap of at most ``max_gap`` frames.
 
     Gaps touching the first or last frame are never fillable (no data on one side).
+
+    Parameters
+    ----------
+    valid : ndarray of bool, shape (N,)
+        Per-frame validity (True where the frame was tracked).
+    max_gap : int
+        Longest run of consecutive invalid frames that may be bridged, in frames; ``<= 0``
+        bridges nothing.
+
+    Returns
+    -------
+    ndarray of bool, shape (N,)
+        True on the invalid frames of every interior gap of ``1..max_gap`` frames (the frames
+        a caller may interpolate across); False elsewhere, including all valid frames.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> fillable_gaps(np.array([1, 0, 1, 0, 0, 0, 1, 0], dtype=bool), 2).astype(int)
+    array([0, 1, 0, 0, 0, 0, 0, 0])
     """
     valid = np.asarray(valid, dtype=bool)
     out = np.zeros(valid.shape, dtype=bool)

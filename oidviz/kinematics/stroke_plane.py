@@ -9,11 +9,15 @@ angle within a plane (:func:`in_plane_angle`).
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from oidviz.kinematics.conventions import BETA_DEFAULT, stroke_plane_normal
 from oidviz.kinematics.series import _check_fs, _valid_mask
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = ["StrokePlaneFit", "fit_stroke_plane", "in_plane_angle"]
 
@@ -111,13 +115,13 @@ def _smallest_eigvec(s, inv, through_hinge, n_ref, iterations):
 
 
 def fit_stroke_plane(
-    tip,
+    tip: ArrayLike,
     fs: float,
     f_wingbeat: float,
-    valid=None,
+    valid: ArrayLike | None = None,
     *,
     periods: float = 1.0,
-    n_ref=None,
+    n_ref: ArrayLike | None = None,
     through_hinge: bool = True,
     min_coverage: float = 0.75,
     min_amplitude: float = float(np.deg2rad(15.0)),
@@ -128,12 +132,16 @@ def fit_stroke_plane(
     Parameters
     ----------
     tip : array_like, shape (N, 3)
-        Wing-tip (span) unit vectors relative to the hinge, e.g. :func:`wing_tip_body`.
+        Wing-tip (span) unit vectors relative to the hinge, one per frame, e.g.
+        :func:`wing_tip_body` (body frame: ``x_b`` forward, ``y_b`` left, ``z_b`` dorsal).
+        Non-finite rows count as invalid.
     fs, f_wingbeat : float
         Frame rate and wingbeat frequency, Hz; the window is ``periods / f_wingbeat`` long
         (one wingstroke in the paper), fractional frames included exactly.
     valid : array_like of bool, shape (N,), optional
-        Invalid frames get zero weight.
+        Invalid frames get zero weight; default all frames valid.
+    periods : float
+        Window length in wingbeat periods (default 1, the paper's single wingstroke).
     n_ref : array_like, shape (3,), optional
         Reference normal that starts the iteration and orients the result; default
         ``stroke_plane_normal(BETA_DEFAULT)``.
@@ -155,6 +163,14 @@ def fit_stroke_plane(
     Returns
     -------
     StrokePlaneFit
+        Per-frame unit normal (in the frame of ``tip``, oriented towards ``n_ref``),
+        stroke-plane angle ``beta`` (rad), window coverage, planarity and sweep; NaN on
+        frames whose window is under-covered or does not sweep.
+
+    Raises
+    ------
+    ValueError
+        If ``tip`` is not ``(N, 3)``, or ``fs`` or ``f_wingbeat`` is not positive.
 
     Notes
     -----
@@ -238,12 +254,30 @@ def fit_stroke_plane(
     )
 
 
-def in_plane_angle(tip, normal, ref=None) -> np.ndarray:
+def in_plane_angle(tip: ArrayLike, normal: ArrayLike, ref: ArrayLike | None = None) -> np.ndarray:
     """Angle of the tip within a (fitted) plane, rad, shape (N,): convention-free stroke angle.
 
     ``atan2(tip . e2, tip . e1)`` with ``e1`` the unit projection of ``ref`` (default: the
     mean tip direction over the valid frames) onto each frame's plane and ``e2 = n x e1``. Its
     peak-to-peak is the stroke amplitude in that plane whatever the wing-frame convention.
+
+    Parameters
+    ----------
+    tip : array_like, shape (N, 3)
+        Wing-tip vectors relative to the hinge (any length; only the direction matters);
+        NaN rows give NaN.
+    normal : array_like, shape (N, 3) or (3,)
+        Unit plane normal per frame (e.g. :attr:`StrokePlaneFit.normal`, same frame as
+        ``tip``) or one normal for all frames; NaN normals give NaN.
+    ref : array_like, shape (3,) or (N, 3), optional
+        Direction of zero angle before projection onto the plane; default the NaN-ignoring
+        mean of ``tip``.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        Angle in ``(-pi, pi]``, rad, measured from ``e1`` towards ``e2 = n x e1``
+        (counter-clockwise seen from the side the normal points to).
     """
     p = np.asarray(tip, dtype=float)
     nrm = np.asarray(normal, dtype=float)

@@ -10,11 +10,15 @@ amplitude ``Phi`` and bias ``phi_off`` of Eq 1-2 of Faruque et al. 2018 (Biol Cy
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from oidviz.kinematics.series import _check_fs, _odd_window, _savgol_runs, _valid_mask
 from oidviz.series import mask_runs
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = ["WingbeatFrequency", "wingbeat_frequency", "HalfStrokes", "half_strokes"]
 
@@ -49,9 +53,9 @@ class WingbeatFrequency:
 
 
 def wingbeat_frequency(
-    x,
+    x: ArrayLike,
     fs: float,
-    valid=None,
+    valid: ArrayLike | None = None,
     *,
     band: tuple[float, float] = (100.0, 400.0),
     refine: bool = True,
@@ -75,6 +79,15 @@ def wingbeat_frequency(
     Returns
     -------
     WingbeatFrequency
+        The frequency ``f`` (Hz; NaN and ``status="failed"`` when fewer than 8 valid frames,
+        the band is too narrow or the peak lies on its edge), the spectral estimate before
+        refinement, the peak's prominence and a one-line ``reason``.
+
+    Raises
+    ------
+    ValueError
+        If ``x`` has fewer than 8 frames or more than 2 dimensions, ``fs`` is not positive,
+        or ``band`` is not ``0 < lo < hi <= fs / 2``.
 
     Notes
     -----
@@ -210,7 +223,7 @@ class HalfStrokes:
 
 
 def half_strokes(
-    gamma,
+    gamma: ArrayLike,
     fs: float,
     f_wingbeat: float,
     *,
@@ -237,6 +250,15 @@ def half_strokes(
     Returns
     -------
     HalfStrokes
+        The M detected reversals (times in s, stroke in rad, kind +1/-1) and the M-1
+        half-strokes between them (mid time, amplitude ``Phi`` and bias ``phi_off`` in rad,
+        ``ok`` flag), plus ``Phi`` and ``phi_off`` interpolated to all N frames. Empty
+        arrays (and all-NaN per-frame series) when fewer than two reversals are found.
+
+    Raises
+    ------
+    ValueError
+        If ``gamma`` is not one-dimensional or ``fs`` is not positive.
 
     References
     ----------

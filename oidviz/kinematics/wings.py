@@ -11,7 +11,7 @@ al. 2018, Biol Cybern 112:165): the wing angles in the reference stroke plane
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import Literal
+from typing import TYPE_CHECKING, Literal
 
 import numpy as np
 
@@ -40,6 +40,9 @@ from oidviz.kinematics.wingbeats import (
     half_strokes,
     wingbeat_frequency,
 )
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = ["WingSeries", "WingKinematics", "wing_kinematics"]
 
@@ -245,10 +248,10 @@ def _one_wing(
 
 def wing_kinematics(
     fs: float,
-    q_body,
-    q_left,
-    q_right,
-    valid=None,
+    q_body: ArrayLike | None,
+    q_left: ArrayLike,
+    q_right: ArrayLike,
+    valid: ArrayLike | None = None,
     *,
     f_wingbeat: float | None = None,
     band: tuple[float, float] = (100.0, 400.0),
@@ -275,6 +278,9 @@ def wing_kinematics(
     f_wingbeat : float, optional
         Wingbeat frequency, Hz; detected from both stroke angles when None
         (:func:`wingbeat_frequency` in ``band``).
+    band : (float, float)
+        Search band of the wingbeat-frequency detection, Hz (default 100-400 Hz); used only
+        when ``f_wingbeat`` is None.
     beta_ref : float
         Reference stroke plane (relative to the body) in which phi, theta, alpha are measured,
         rad; default -47.5 deg.
@@ -303,6 +309,19 @@ def wing_kinematics(
     Returns
     -------
     WingKinematics
+        Per-wing series (wing angles, fitted stroke plane, in-plane angles, half-strokes),
+        the collective ``Phi``, ``beta_c``, ``phi_off`` (rad, kinematics sign convention),
+        their trial means and perturbations, the wingbeat frequency used, and ``status`` /
+        ``reason``; the Eq 26 model inputs are :attr:`WingKinematics.inputs`. A failed
+        frequency detection gives ``status="failed"`` and all-NaN series.
+
+    Raises
+    ------
+    ValueError
+        If ``q_left`` and ``q_right`` are not two ``(N, 4)`` arrays of equal shape,
+        ``q_body`` is given and not ``(N, 4)``, a frame marked valid has a zero or
+        non-finite quaternion, ``fs`` or ``f_wingbeat`` is not positive, or ``in_plane`` is
+        not "refit" or "eq22".
 
     Notes
     -----
