@@ -12,10 +12,14 @@ does for a sampled input.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.linalg as sla
 from scipy import signal
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = [
     "LQRError",
@@ -44,10 +48,28 @@ class LQRError(ValueError):
     """The LQR problem is ill-posed; the message names the failing condition."""
 
 
-def check_matrix(name: str, M, shape=None) -> np.ndarray:
+def check_matrix(name: str, M: ArrayLike, shape: tuple[int, int] | None = None) -> np.ndarray:
     """``M`` as a finite 2-D float array (1-D and scalars promoted to one row).
 
-    Raises ``ValueError`` naming ``name`` for a wrong shape or NaN/Inf.
+    Parameters
+    ----------
+    name : str
+        Name of the argument, used in the error message (e.g. ``"Q"``).
+    M : array_like
+        The matrix; a scalar becomes shape (1, 1) and a 1-D array of length k one row
+        (1, k).
+    shape : tuple of int, optional
+        Required shape ``(rows, cols)`` after promotion; any 2-D shape when None.
+
+    Returns
+    -------
+    ndarray, shape (rows, cols)
+        ``M`` as a float array.
+
+    Raises
+    ------
+    ValueError
+        Naming ``name``, for a wrong shape or NaN/Inf entries.
     """
     M = np.atleast_2d(np.asarray(M, dtype=float))
     if M.ndim != 2:
@@ -59,8 +81,28 @@ def check_matrix(name: str, M, shape=None) -> np.ndarray:
     return M
 
 
-def check_system(A, B) -> tuple[np.ndarray, np.ndarray]:
-    """Validate a state-space pair: A square (n, n), B (n, p); a 1-D B is one column."""
+def check_system(A: ArrayLike, B: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    """Validate a state-space pair: A square (n, n), B (n, p); a 1-D B is one column.
+
+    Parameters
+    ----------
+    A : array_like, shape (n, n)
+        State matrix of ``x' = A x + B u``.
+    B : array_like, shape (n, p) or (n,)
+        Input matrix; a 1-D array of length n is taken as a single input column.
+
+    Returns
+    -------
+    A : ndarray, shape (n, n)
+        The state matrix as a finite float array.
+    B : ndarray, shape (n, p)
+        The input matrix as a finite float array.
+
+    Raises
+    ------
+    ValueError
+        ``A`` not square, ``B`` with a row count other than n, or NaN/Inf entries.
+    """
     A = check_matrix("A", A)
     n = A.shape[0]
     if A.shape != (n, n):
@@ -72,7 +114,21 @@ def check_system(A, B) -> tuple[np.ndarray, np.ndarray]:
 
 
 def is_hurwitz(A: np.ndarray, margin: float = 0.0) -> bool:
-    """True when every eigenvalue of ``A`` has real part < ``-margin``."""
+    """True when every eigenvalue of ``A`` has real part < ``-margin``.
+
+    Parameters
+    ----------
+    A : ndarray, shape (n, n)
+        Continuous-time state matrix (e.g. a closed loop ``A − BK``).
+    margin : float
+        Required stability margin, 1/s: the eigenvalues must lie left of ``-margin``;
+        0 tests plain asymptotic stability.
+
+    Returns
+    -------
+    bool
+        True when ``A`` is Hurwitz with the margin.
+    """
     return bool(np.all(np.linalg.eigvals(A).real < -margin))
 
 
@@ -92,12 +148,48 @@ def uncontrollable_unstable_modes(A: np.ndarray, B: np.ndarray, tol: float = 1e-
 
 
 def is_stabilizable(A: np.ndarray, B: np.ndarray, tol: float = 1e-9) -> bool:
-    """PBH test: every eigenvalue with non-negative real part is controllable."""
+    """PBH test: every eigenvalue with non-negative real part is controllable.
+
+    Parameters
+    ----------
+    A : ndarray, shape (n, n)
+        Continuous-time state matrix.
+    B : ndarray, shape (n, p)
+        Input matrix.
+    tol : float
+        Relative tolerance on the smallest singular value of ``[A − λI, B]``, scaled by
+        ``max(‖A‖₂, ‖B‖₂, 1)``; below it the mode λ counts as uncontrollable.
+
+    Returns
+    -------
+    bool
+        True when (A, B) is stabilisable (Hautus 1969 rank test on the modes with
+        Re λ ≥ 0).
+    """
     return not uncontrollable_unstable_modes(np.asarray(A, float), np.asarray(B, float), tol)
 
 
 def check_symmetric_psd(name: str, M: np.ndarray, strict: bool, rtol: float = 1e-9) -> np.ndarray:
     """Return the symmetric part of ``M`` after checking symmetry and (semi)definiteness.
+
+    Parameters
+    ----------
+    name : str
+        Name of the matrix in the error message (``"Q"``, ``"R"``).
+    M : ndarray, shape (k, k)
+        The weight matrix to check.
+    strict : bool
+        True to require positive definiteness (an input weight R ≻ 0), False for
+        semidefiniteness (a state weight Q ⪰ 0).
+    rtol : float
+        Relative eigenvalue tolerance: the smallest eigenvalue of the symmetric part must
+        exceed ``rtol`` times the largest (strict) or be above ``-rtol`` times the largest
+        magnitude (semidefinite).
+
+    Returns
+    -------
+    ndarray, shape (k, k)
+        ``(M + Mᵀ) / 2``.
 
     Raises
     ------
@@ -118,13 +210,15 @@ def check_symmetric_psd(name: str, M: np.ndarray, strict: bool, rtol: float = 1e
     return Ms
 
 
-def lqr(A, B, Q, R) -> tuple[np.ndarray, np.ndarray]:
+def lqr(A: ArrayLike, B: ArrayLike, Q: ArrayLike, R: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """Continuous-time linear-quadratic regulator.
 
     Parameters
     ----------
     A : array_like, shape (n, n)
+        Open-loop state matrix.
     B : array_like, shape (n, p)
+        Input matrix (a 1-D array is one input column).
     Q : array_like, shape (n, n)
         State weight, symmetric ⪰ 0.
     R : array_like, shape (p, p) or scalar
@@ -186,20 +280,66 @@ def lqr(A, B, Q, R) -> tuple[np.ndarray, np.ndarray]:
     return K, 0.5 * (P + P.T)
 
 
-def closed_loop(A, B, K) -> np.ndarray:
-    """``A_cl = A − B K`` (Eq 4)."""
+def closed_loop(A: ArrayLike, B: ArrayLike, K: ArrayLike) -> np.ndarray:
+    """``A_cl = A − B K`` (Faruque et al. 2018 Eq 4).
+
+    Parameters
+    ----------
+    A : array_like, shape (n, n)
+        Open-loop state matrix.
+    B : array_like, shape (n, p)
+        Input matrix.
+    K : array_like, shape (p, n)
+        Feedback gain of ``u = -K x``.
+
+    Returns
+    -------
+    ndarray, shape (n, n)
+        The closed-loop state matrix.
+    """
     return np.asarray(A, float) - np.asarray(B, float) @ np.asarray(K, float)
 
 
 def position_tracking_E(n: int = 5) -> np.ndarray:
-    """Reference input matrix of Eq 16, ``E = [−1, 0, …, 0]ᵀ``: x_i integrates x − r."""
+    """Reference input matrix of Eq 16, ``E = [−1, 0, …, 0]ᵀ``: x_i integrates x − r.
+
+    Parameters
+    ----------
+    n : int
+        Number of states of the loop; the first state is the position-error integral
+        x_i (5 for the micro-quadrotor, Eq 14).
+
+    Returns
+    -------
+    ndarray, shape (n, 1)
+        ``E`` with −1 in the first row and zeros elsewhere.
+    """
     E = np.zeros((n, 1))
     E[0, 0] = -1.0
     return E
 
 
 def time_vector(duration: float, rate_hz: float = DEFAULT_RATE_HZ) -> np.ndarray:
-    """Uniform sample times ``0, 1/rate, …`` covering ``duration`` seconds (inclusive)."""
+    """Uniform sample times ``0, 1/rate, …`` covering ``duration`` seconds (inclusive).
+
+    Parameters
+    ----------
+    duration : float
+        Length of the record, s; positive and finite.
+    rate_hz : float
+        Sample rate, Hz; positive and finite (default 100 Hz, the Vicon rate of
+        Sect 4.1.1).
+
+    Returns
+    -------
+    ndarray, shape (round(duration * rate_hz) + 1,)
+        Times from 0 to ``duration``, s.
+
+    Raises
+    ------
+    ValueError
+        ``duration`` or ``rate_hz`` not positive and finite.
+    """
     if not (duration > 0 and np.isfinite(duration)):
         raise ValueError(f"duration: must be positive and finite, got {duration}")
     if not (rate_hz > 0 and np.isfinite(rate_hz)):
@@ -209,7 +349,27 @@ def time_vector(duration: float, rate_hz: float = DEFAULT_RATE_HZ) -> np.ndarray
 
 
 def discretize(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    """Zero-order-hold discretisation: ``Φ = e^{A dt}``, ``Γ = ∫₀^dt e^{As} ds B``."""
+    """Zero-order-hold discretisation: ``Φ = e^{A dt}``, ``Γ = ∫₀^dt e^{As} ds B``.
+
+    Both come from one matrix exponential of the augmented matrix ``[[A, B], [0, 0]] dt``
+    (Van Loan 1978).
+
+    Parameters
+    ----------
+    A : ndarray, shape (n, n)
+        Continuous-time state matrix.
+    B : ndarray, shape (n, m)
+        Continuous-time input matrix.
+    dt : float
+        Sample interval, s.
+
+    Returns
+    -------
+    Phi : ndarray, shape (n, n)
+        Discrete state-transition matrix.
+    Gamma : ndarray, shape (n, m)
+        Discrete input matrix for an input held over the interval.
+    """
     n, m = A.shape[0], B.shape[1]
     M = np.zeros((n + m, n + m))
     M[:n, :n] = A
@@ -266,13 +426,17 @@ class Simulation:
     x: np.ndarray = field(repr=False)
 
 
-def simulate(A, B, t, u, x0=None) -> Simulation:
+def simulate(
+    A: ArrayLike, B: ArrayLike, t: ArrayLike, u: ArrayLike, x0: ArrayLike | None = None
+) -> Simulation:
     """Simulate ``x' = A x + B u`` at sample times ``t`` with ``u`` held between samples (ZOH).
 
     Parameters
     ----------
     A : array_like, shape (n, n)
+        Continuous-time state matrix.
     B : array_like, shape (n, m)
+        Continuous-time input matrix.
     t : array_like, shape (N,)
         Uniform sample times, s.
     u : array_like, shape (N,) or (N, m)
@@ -316,13 +480,23 @@ def simulate(A, B, t, u, x0=None) -> Simulation:
     return Simulation(t=t, x=x)
 
 
-def simulate_closed_loop(A, B, K, t, r, E=None, x0=None) -> Simulation:
+def simulate_closed_loop(
+    A: ArrayLike,
+    B: ArrayLike,
+    K: ArrayLike,
+    t: ArrayLike,
+    r: ArrayLike,
+    E: ArrayLike | None = None,
+    x0: ArrayLike | None = None,
+) -> Simulation:
     """Simulate the tracking loop ``x' = (A − BK) x + E r`` (Eq 15, 21).
 
     Parameters
     ----------
     A : array_like, shape (n, n)
+        Open-loop state matrix.
     B : array_like, shape (n, m)
+        Input matrix.
     K : array_like, shape (m, n)
         Feedback gain, ``u = -K x``.
     t : array_like, shape (N,)
@@ -355,6 +529,22 @@ def square_wave_reference(
 
     Holds ``amplitude * levels[i]`` for ``step_s`` seconds each, cycling through ``levels``.
     The default sequence over 40 s excites the loop with steps of several sizes and signs.
+
+    Parameters
+    ----------
+    t : ndarray, shape (N,)
+        Sample times, s (any spacing; the level changes at multiples of ``step_s``).
+    levels : tuple of float
+        Dimensionless step levels, scaled by ``amplitude`` and repeated cyclically.
+    step_s : float
+        Duration of each level, s.
+    amplitude : float
+        Scale of the levels, m.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        Position reference r at each sample time, m.
     """
     t = np.asarray(t, float)
     idx = np.floor(t / step_s).astype(int) % len(levels)
@@ -369,7 +559,29 @@ def noisy_chirp_reference(
     noise: float = 0.05,
     seed: int = 0,
 ) -> np.ndarray:
-    """Linear chirp from ``f0`` to ``f1`` Hz plus white noise, m (validation input, Fig 12)."""
+    """Linear chirp from ``f0`` to ``f1`` Hz plus white noise, m (validation input, Fig 12).
+
+    Parameters
+    ----------
+    t : ndarray, shape (N,)
+        Sample times, s; the sweep reaches ``f1`` at ``t[-1]``.
+    f0 : float
+        Start frequency of the sweep, Hz.
+    f1 : float
+        End frequency of the sweep, Hz.
+    amplitude : float
+        Chirp amplitude, m.
+    noise : float
+        Standard deviation of the added white Gaussian noise, as a fraction of
+        ``amplitude``.
+    seed : int
+        Seed of the NumPy random generator, so the noise is reproducible.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        Position reference r at each sample time, m.
+    """
     t = np.asarray(t, float)
     rng = np.random.default_rng(seed)
     chirp = amplitude * signal.chirp(t, f0=f0, t1=t[-1], f1=f1, method="linear")

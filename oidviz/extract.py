@@ -10,11 +10,17 @@ which minimises the Frobenius residual of Eq 8. We solve it with ``numpy.linalg.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from oidviz.control import check_matrix, check_system
 from oidviz.inverse import inverse_lqr
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
+    from oidviz.plants import LinearPlant
 
 __all__ = ["GainResult", "extract_gain", "direct_gain", "block_bootstrap"]
 
@@ -48,7 +54,7 @@ class GainResult:
     rank_B: int
 
 
-def extract_gain(A, B, A_cl) -> GainResult:
+def extract_gain(A: ArrayLike, B: ArrayLike, A_cl: ArrayLike) -> GainResult:
     """Extract K̂ from ``A_cl = A − B K`` in the least-squares sense (Eq 7–8).
 
     Parameters
@@ -63,6 +69,8 @@ def extract_gain(A, B, A_cl) -> GainResult:
     Returns
     -------
     GainResult
+        The gain K̂ (p, n) minimising ‖A − A_cl − B K‖_F, its residual, the rank of
+        ``B`` and whether ``A − B K̂`` is stable.
 
     Raises
     ------
@@ -105,17 +113,21 @@ def extract_gain(A, B, A_cl) -> GainResult:
     )
 
 
-def direct_gain(x, u) -> np.ndarray:
+def direct_gain(x: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Direct route: least squares of the inputs on the states, ``u = −K x + c``.
 
     Parameters
     ----------
-    x : ndarray, shape (N, n)
+    x : ndarray, shape (N, 4)
+        Measured states at N samples. The returned gain keeps the first four regression
+        coefficients, so ``x`` must have four columns (the insect's [u, w, q, θ]).
     u : ndarray, shape (N, p)
+        Measured inputs at the same samples; a constant offset ``c`` is fitted and
+        dropped.
 
     Returns
     -------
-    K : ndarray, shape (p, n)
+    K : ndarray, shape (p, 4)
         Column-scaled least squares with an intercept (unbiased only for noise-free states).
 
     Examples
@@ -140,7 +152,14 @@ def direct_gain(x, u) -> np.ndarray:
 
 
 def block_bootstrap(
-    plant, xs, us, fs: float, fwb: float, n: int, seed: int, objective: str
+    plant: LinearPlant,
+    xs: np.ndarray,
+    us: np.ndarray,
+    fs: float,
+    fwb: float,
+    n: int,
+    seed: int,
+    objective: str,
 ) -> dict:
     """Wingbeat-block bootstrap of the direct route: K̂ entries and relative Q̂/R̂ diagonals.
 
@@ -148,8 +167,37 @@ def block_bootstrap(
     gives a direct-route K̂ (always) and, when the exact inverse LQR is feasible for it, the
     relative weights (the approximate inverse, ~1 s a solve, is not run per resample).
     Percentile intervals at 95 %. They measure sampling variation within the segment only,
-    not the errors-in-variables bias that tracking noise puts into the regression (README:
-    on the synthetic set K_true often lies outside them).
+    not the errors-in-variables bias that tracking noise puts into the regression (on the
+    synthetic set K_true often lies outside them).
+
+    Parameters
+    ----------
+    plant : LinearPlant
+        Open-loop model whose ``A`` (4, 4) and ``B`` (4, p) the exact inverse LQR uses.
+    xs : ndarray, shape (N, 4)
+        Filtered states of the segment, as for :func:`direct_gain`.
+    us : ndarray, shape (N, p)
+        Filtered inputs of the segment.
+    fs : float
+        Sample rate, Hz.
+    fwb : float
+        Wingbeat frequency, Hz; a block is ``round(fs / fwb)`` samples (at least 2).
+    n : int
+        Number of bootstrap resamples.
+    seed : int
+        Seed of the NumPy random generator choosing the blocks.
+    objective : {"max_diagonal", "condition"}
+        Objective of the exact inverse LQR (:func:`oidviz.inverse.inverse_lqr`).
+
+    Returns
+    -------
+    dict
+        ``{"status": "skipped", "reason": ...}`` with fewer than 4 whole wingbeats;
+        otherwise the counts ``n_resamples``, ``n_optimal``, ``n_not_optimal``, the
+        labels ``route``, ``block``, ``level`` (0.95), the 2.5/97.5 % percentiles
+        ``K_lo``/``K_hi`` (nested lists, shape (p, 4)) and, when any resample was
+        optimal, ``Q_rel_lo``/``Q_rel_hi`` and ``R_rel_lo``/``R_rel_hi``: the diagonals
+        of Q̂ and R̂ each normalised to sum 1.
     """
     rng = np.random.default_rng(seed)
     L = max(2, int(round(fs / fwb)))

@@ -94,7 +94,20 @@ class MicroquadCase:
         return None if qr is None else 100 * np.abs(qr - self.QR_design) / self.QR_design
 
     def to_dict(self) -> dict:
-        """JSON-ready summary (the keys of ``oidviz microquad --json``)."""
+        """JSON-ready summary (the keys of ``oidviz microquad --json``).
+
+        Returns
+        -------
+        dict
+            Plain floats, lists and strings: the noise and seed, the identification
+            method, ``K_true`` and ``K_hat`` (5 entries each) with their per-entry
+            deviation, %, the identified ``A_cl_hat`` (5 × 5) and its parameters with
+            standard errors, the design and recovered diag(Q)/R with the per-entry
+            error, %, the inverse-LQR status and gain error, the validation fit per
+            state, %, the ML-LQR estimate when run (else None) and the paper's printed
+            values under ``"paper"``. Entries that do not exist (no weights when the
+            inverse failed) are None.
+        """
         res = self.result
         inv = res.inverse
         qr = self.QR_hat
@@ -181,6 +194,18 @@ def run_microquad(
     ml_lqr : bool
         Also estimate the weights directly over the LQR family
         (:func:`oidviz.ml_lqr.output_error.fit_lqr_output_error`), beside the OID chain.
+
+    Returns
+    -------
+    MicroquadCase
+        The true gain and design weights, the fit data (times, true and measured states,
+        reference) and the :class:`~oidviz.pipeline.OIDResult` of the chain (validated
+        on a separate noisy chirp, Fig 12), plus the ML-LQR result when requested.
+
+    Raises
+    ------
+    ValueError
+        ``noise`` negative or not finite.
     """
     if not (noise >= 0 and np.isfinite(noise)):
         raise ValueError(f"noise: must be a non-negative fraction, got {noise}")

@@ -8,6 +8,7 @@ every intermediate result, so a user can see where a chain went wrong.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -15,6 +16,11 @@ from oidviz.extract import GainResult, extract_gain
 from oidviz.identify import IdentificationResult, Structure, ValidationResult, identify, validate
 from oidviz.inverse import InverseLQRResult, inverse_lqr
 from oidviz.plants import LinearPlant
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    from numpy.typing import ArrayLike
 
 __all__ = ["OIDResult", "optimal_identification"]
 
@@ -56,15 +62,15 @@ class OIDResult:
 
 def optimal_identification(
     plant: LinearPlant,
-    t,
-    x,
-    r,
+    t: ArrayLike | Sequence[ArrayLike],
+    x: ArrayLike | Sequence[ArrayLike],
+    r: ArrayLike | Sequence[ArrayLike],
     structure: Structure | None = None,
     method: str = "output_error",
     derivative: str = "savgol",
     objective: str = "max_diagonal",
     validation_data: tuple | None = None,
-    **identify_kwargs,
+    **identify_kwargs: Any,
 ) -> OIDResult:
     """Run the OID chain on sampled closed-loop data.
 
@@ -72,21 +78,40 @@ def optimal_identification(
     ----------
     plant : LinearPlant
         Open-loop model P̂ (A, B).
-    t, x, r :
-        Sample times (s), states (N, n) and loop input (N, m), or lists of segments;
-        see :func:`oidviz.identify.identify`.
+    t : array_like, shape (N,), or list of such arrays (segments)
+        Uniform sample times, s.
+    x : array_like, shape (N, n), or list
+        Measured states, in the units of the plant's state vector.
+    r : array_like, shape (N,) or (N, m), or list
+        Loop input (the reference of a tracking loop, or the measured inputs), held
+        between samples; see :func:`oidviz.identify.identify`.
     structure : Structure, optional
-        Free and fixed entries of ``[A_cl | E]``.
-    method, derivative :
-        Identification method and derivative estimate.
+        Free and fixed entries of ``[A_cl | E]``; all free by default.
+    method : {"output_error", "equation_error", "discrete"}
+        Identification method.
+    derivative : {"savgol", "central", "exact"}
+        State-derivative estimate for equation error and the output-error start.
     objective : {"max_diagonal", "condition"}
-        Inverse-LQR objective.
-    validation_data : (t, x, r), optional
-        A different experiment to simulate the identified model against (Fig 12).
+        Inverse-LQR objective (Faruque et al. 2018 Eq 12, or Priess et al. 2015's
+        condition number).
+    validation_data : tuple (t, x, r), optional
+        A different experiment to simulate the identified model against (Fig 12), with
+        the shapes of ``t``, ``x`` and ``r`` (one segment).
+    **identify_kwargs : Any
+        Further keywords of :func:`oidviz.identify.identify` (``xdot``,
+        ``savgol_window``, ``estimate_x0``, ``max_nfev``, ``chunk_samples``).
 
     Returns
     -------
     OIDResult
+        The identification, the gain K̂, the inverse-LQR weights (Q̂, R̂), the optional
+        validation and an overall ``status``.
+
+    Raises
+    ------
+    ValueError
+        ``plant`` is not a :class:`~oidviz.plants.LinearPlant`, its state count differs
+        from the data's, or any stage rejects its input.
     """
     if not isinstance(plant, LinearPlant):
         raise ValueError(f"plant: expected a LinearPlant, got {type(plant).__name__}")

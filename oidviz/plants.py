@@ -150,11 +150,26 @@ class LinearPlant:
         return self.B.shape[1]
 
     def eigenvalues(self) -> np.ndarray:
-        """Open-loop eigenvalues of ``A`` (complex, shape (n,))."""
+        """Open-loop eigenvalues of ``A`` (complex, shape (n,)).
+
+        Returns
+        -------
+        ndarray of complex, shape (n,)
+            Eigenvalues of the state matrix, 1/s, in LAPACK's order (not sorted).
+        """
         return np.linalg.eigvals(self.A)
 
     def to_dict(self) -> dict:
-        """Plain-Python form for JSON/TOML (the file format of :func:`save_plant`)."""
+        """Plain-Python form for JSON/TOML (the file format of :func:`save_plant`).
+
+        Returns
+        -------
+        dict
+            ``description``, ``state_names``, ``state_units``, ``input_names``,
+            ``input_units`` (lists of str), ``A`` (n × n) and ``B`` (n × p) as nested
+            lists of float, and ``source`` with arrays made lists and non-finite floats
+            made strings.
+        """
         return {
             "description": self.description,
             "state_names": list(self.state_names),
@@ -169,6 +184,20 @@ class LinearPlant:
     @classmethod
     def from_dict(cls, data: dict, *, origin: str = "<dict>") -> LinearPlant:
         """Build a plant from the mapping written by :meth:`to_dict`.
+
+        Parameters
+        ----------
+        data : dict
+            The mapping: ``A`` and ``B`` required, ``description``, ``state_names``,
+            ``state_units``, ``input_names``, ``input_units`` and ``source`` optional;
+            any other key is an error.
+        origin : str
+            Where the mapping came from (a file path), named in error messages.
+
+        Returns
+        -------
+        LinearPlant
+            The validated plant.
 
         Raises
         ------
@@ -226,6 +255,12 @@ def _jsonable(obj: Any) -> Any:
 def microquad() -> LinearPlant:
     """Micro-quadrotor longitudinal hover dynamics, paper Eq 13.
 
+    Returns
+    -------
+    LinearPlant
+        States [u, q, θ] (m/s, rad/s, rad), one dimensionless longitudinal command
+        input ``delta_lon``; ``A`` (3, 3), ``B`` (3, 1).
+
     References
     ----------
     Faruque et al. 2018, Eq 13 (identified from Vicon data at 100 Hz).
@@ -246,6 +281,12 @@ def microquad_position() -> LinearPlant:
     """Micro-quadrotor augmented with position and its integral, paper Eq 14.
 
     States [x_i, x, u, q, theta]; x_i is the integral of the position error (Eq 18).
+
+    Returns
+    -------
+    LinearPlant
+        ``A`` (5, 5) with the Eq 13 dynamics in the lower-right block and the kinematic
+        rows x_i' = x, x' = u; ``B`` (5, 1); units (m s, m, m/s, rad/s, rad).
     """
     base = microquad()
     A = np.zeros((5, 5))
@@ -271,6 +312,11 @@ def drosophila_hydei() -> LinearPlant:
 
     Quasi-steady, stroke-averaged, linearised about forward flight; states
     [u, w, q, theta] (m/s, m/s, rad/s, rad), inputs [Phi, beta_c, phi_off] (rad).
+
+    Returns
+    -------
+    LinearPlant
+        ``A`` (4, 4) and ``B`` (4, 3) as printed in Eq 26, with g = 9.81 m/s².
     """
     return LinearPlant(
         A=[
@@ -324,7 +370,23 @@ BUILTIN_PLANTS = {
 
 
 def builtin_plant(name: str) -> LinearPlant:
-    """Return a built-in plant by name (see ``BUILTIN_PLANTS``)."""
+    """Return a built-in plant by name (see ``BUILTIN_PLANTS``).
+
+    Parameters
+    ----------
+    name : {"microquad", "microquad_position", "drosophila_hydei"}
+        The plant: Eq 13, Eq 14 or Eq 26 of Faruque et al. 2018.
+
+    Returns
+    -------
+    LinearPlant
+        A fresh copy of the model.
+
+    Raises
+    ------
+    ValueError
+        Unknown ``name``; the message lists the choices.
+    """
     try:
         return BUILTIN_PLANTS[name]()
     except KeyError:
@@ -335,6 +397,17 @@ def builtin_plant(name: str) -> LinearPlant:
 
 def load_plant(path: str | os.PathLike) -> LinearPlant:
     """Read a user plant from a ``.json`` or ``.toml`` file (format of :meth:`LinearPlant.to_dict`).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The plant file; the extension (``.json`` or ``.toml``, any case) selects the
+        parser, and the file must be a regular file of at most ``MAX_PLANT_BYTES``.
+
+    Returns
+    -------
+    LinearPlant
+        The plant, with ``source["file"]`` set to ``path`` unless the file names one.
 
     Raises
     ------
@@ -370,7 +443,25 @@ def load_plant(path: str | os.PathLike) -> LinearPlant:
 
 
 def save_plant(plant: LinearPlant, path: str | os.PathLike) -> Path:
-    """Write ``plant`` to ``path`` (.json or .toml) atomically (temporary file + rename)."""
+    """Write ``plant`` to ``path`` (.json or .toml) atomically (temporary file + rename).
+
+    Parameters
+    ----------
+    plant : LinearPlant
+        The model to write, in the form of :meth:`LinearPlant.to_dict`.
+    path : str or os.PathLike
+        Destination; its extension (``.json`` or ``.toml``) selects the format.
+
+    Returns
+    -------
+    Path
+        ``path`` as a :class:`pathlib.Path`.
+
+    Raises
+    ------
+    PlantFileError
+        Unknown extension.
+    """
     path = Path(path)
     suffix = path.suffix.lower()
     data = plant.to_dict()

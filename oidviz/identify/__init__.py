@@ -37,10 +37,16 @@ Faruque et al. 2018, Sect 3.3, 5.2.1.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from oidviz.control import simulate
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    from numpy.typing import ArrayLike
 from oidviz.identify.estimators import (  # the private helpers as before the split
     DERIVATIVES,
     METHODS,
@@ -123,7 +129,15 @@ class IdentificationResult:
     details: dict = field(default_factory=dict)
 
     def parameters(self) -> dict[str, tuple[float, float]]:
-        """``{name: (value, standard error)}`` of the free parameters."""
+        """``{name: (value, standard error)}`` of the free parameters.
+
+        Returns
+        -------
+        dict of str to (float, float)
+            For each free parameter, in ``param_names`` order, its estimate and its
+            one-sigma standard error, in the units of that entry of ``[A_cl | E]``
+            (e.g. 1/s for a rate derivative such as ``M_q``).
+        """
         return {
             k: (float(v), float(s))
             for k, v, s in zip(self.param_names, self.theta, self.std_errors, strict=True)
@@ -147,13 +161,13 @@ class ValidationResult:
 
 
 def identify(
-    t,
-    x,
-    r,
+    t: ArrayLike | Sequence[ArrayLike],
+    x: ArrayLike | Sequence[ArrayLike],
+    r: ArrayLike | Sequence[ArrayLike],
     structure: Structure | None = None,
     method: str = "output_error",
     derivative: str = "savgol",
-    xdot=None,
+    xdot: ArrayLike | Sequence[ArrayLike] | None = None,
     savgol_window: int | None = None,
     estimate_x0: bool = True,
     max_nfev: int = 200,
@@ -174,8 +188,9 @@ def identify(
     method : {"output_error", "equation_error", "discrete"}
     derivative : {"savgol", "central", "exact"}
         Derivative estimate for equation error (and for the output-error start).
-    xdot : array_like, optional
-        Caller's state derivatives for ``derivative="exact"``.
+    xdot : array_like, shape (N, n), or list of such arrays, optional
+        Caller's state derivatives for ``derivative="exact"`` (one array per segment
+        when ``t`` is a list).
     savgol_window : int, optional
         Savitzky–Golay window in samples (odd; default 7).
     estimate_x0 : bool
@@ -189,6 +204,9 @@ def identify(
     Returns
     -------
     IdentificationResult
+        ``A_cl`` (n, n) and ``E`` (n, m), the free parameters with standard errors, the
+        per-state R² and residual RMS, each segment's initial state, and ``status``
+        (``"failed"`` with a ``reason`` when the output-error optimiser did not converge).
 
     Raises
     ------
@@ -293,7 +311,21 @@ def identify(
 
 
 def fit_percent(x: np.ndarray, x_sim: np.ndarray) -> np.ndarray:
-    """NRMSE fit per column, %: ``100 (1 − ‖x − x̂‖ / ‖x − mean(x)‖)`` (MATLAB ``compare``)."""
+    """NRMSE fit per column, %: ``100 (1 − ‖x − x̂‖ / ‖x − mean(x)‖)`` (MATLAB ``compare``).
+
+    Parameters
+    ----------
+    x : ndarray, shape (N, n)
+        Measured signals, one per column.
+    x_sim : ndarray, shape (N, n)
+        Simulated (or predicted) signals, same units as ``x``.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        Fit per column, %: 100 for a perfect match, 0 for no better than the mean,
+        negative when worse; NaN for a constant column of ``x``.
+    """
     x = np.asarray(x, float)
     x_sim = np.asarray(x_sim, float)
     den = np.linalg.norm(x - x.mean(0), axis=0)
@@ -302,14 +334,22 @@ def fit_percent(x: np.ndarray, x_sim: np.ndarray) -> np.ndarray:
         return np.where(den > 0, 100.0 * (1.0 - num / den), np.nan)
 
 
-def validate(A_cl, E, t, x, r, x0=None) -> ValidationResult:
+def validate(
+    A_cl: ArrayLike,
+    E: ArrayLike,
+    t: ArrayLike,
+    x: ArrayLike,
+    r: ArrayLike,
+    x0: ArrayLike | None = None,
+) -> ValidationResult:
     """Simulate an identified model against measured states (paper Fig 12).
 
     Parameters
     ----------
     A_cl : array_like, shape (n, n)
+        The identified closed-loop state matrix.
     E : array_like, shape (n, m)
-        The identified closed-loop model ``x' = A_cl x + E r``.
+        Input matrix of the identified closed-loop model ``x' = A_cl x + E r``.
     t : array_like, shape (N,)
         Uniform sample times, s.
     x : array_like, shape (N, n)

@@ -76,11 +76,36 @@ class Structure:
 
     @classmethod
     def full(cls, n: int, m: int) -> Structure:
-        """Every entry of ``[A_cl | E]`` free."""
+        """Every entry of ``[A_cl | E]`` free.
+
+        Parameters
+        ----------
+        n : int
+            Number of states (rows of ``A_cl``).
+        m : int
+            Number of loop inputs (columns of ``E``).
+
+        Returns
+        -------
+        Structure
+            All n (n + m) entries free, starting values zero, default names
+            ``a[i,j]`` / ``e[i,j]``.
+        """
         return cls(np.ones((n, n + m), bool), np.zeros((n, n + m)), None)
 
     def matrix(self, theta: np.ndarray) -> np.ndarray:
-        """``[A_cl | E]`` with the free entries set to ``theta`` (row-major order)."""
+        """``[A_cl | E]`` with the free entries set to ``theta`` (row-major order).
+
+        Parameters
+        ----------
+        theta : ndarray, shape (n_free,)
+            Values of the free parameters, in :attr:`param_names` order.
+
+        Returns
+        -------
+        ndarray, shape (n, n + m)
+            The model matrix, fixed entries from ``value``.
+        """
         M = self.value.copy()
         M[self.free] = theta
         return M
@@ -93,6 +118,12 @@ def microquad_closed_loop_structure() -> Structure:
     and X_q are free (X_θ = −g fixed); the whole q row (M_xi, M_x, M_u, M_q, M_θ) is free
     because the feedback acts there. E = [−1, 0, 0, 0, 0]ᵀ (Eq 16) is fixed. (The paper
     also lists Z_u, which has no row in this 5-state model.)
+
+    Returns
+    -------
+    Structure
+        Shape (5, 6) over states [x_i, x, u, q, θ] and the reference r, with 7 free
+        parameters (X_u, X_q, M_xi, M_x, M_u, M_q, M_theta) and g = 9.81 m/s² fixed.
     """
     value = np.zeros((5, 6))
     value[0, 1] = 1.0
@@ -119,6 +150,17 @@ def eq3_structure(g: float = 9.81) -> Structure:
     Eq 3 pairs X_φ with column β_c in row u and M_β with column Φ in row q; we read the
     pattern by parameter name — X_φ in the Φ column, M_β in the β_c column — and keep
     exactly the 13 printed parameters.
+
+    Parameters
+    ----------
+    g : float
+        Gravitational acceleration, m/s²; fixes ``A[0, 3] = −g`` (the u' = −g θ term).
+
+    Returns
+    -------
+    Structure
+        Shape (4, 7) over states [u, w, q, θ] and inputs [Φ, β_c, φ_off], with the 13
+        Eq 3 parameters free.
     """
     names = np.array([["" for _ in range(7)] for _ in range(4)], dtype=object)
     free = np.zeros((4, 7), bool)

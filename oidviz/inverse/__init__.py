@@ -49,8 +49,12 @@ doi:10.1109/TCST.2014.2343935.
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 from oidviz.control import (
     LQRError,
@@ -89,9 +93,9 @@ __all__ = [
 
 
 def inverse_lqr(
-    A,
-    B,
-    K,
+    A: ArrayLike,
+    B: ArrayLike,
+    K: ArrayLike,
     objective: str = "max_diagonal",
     detectability: bool = True,
     gain_tol: float = 1e-3,
@@ -106,7 +110,9 @@ def inverse_lqr(
     Parameters
     ----------
     A : array_like, shape (n, n)
+        Open-loop state matrix of the plant model.
     B : array_like, shape (n, p)
+        Open-loop input matrix.
     K : array_like, shape (p, n)
         Gain, ``u = −K x``.
     objective : {"max_diagonal", "condition"}
