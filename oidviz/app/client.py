@@ -1,5 +1,11 @@
 """The GUI of one browser tab (:class:`ClientUI`): viser widgets, drawing, and jobs
-forwarded to the app's worker."""
+forwarded to the app's worker.
+
+The Trials tab's widgets are made by :func:`oidviz.app.trials_tab.build_trials_tab`; the
+Micro-quadrotor and Population tabs are their own classes
+(:class:`~oidviz.app.microquad_tab.MicroquadTab`,
+:class:`~oidviz.app.population_tab.PopulationTab`).
+"""
 
 from __future__ import annotations
 
@@ -12,6 +18,7 @@ import numpy as np
 from viser._messages import GuiSliderMark  # marks set after creation (no public setter)
 
 from oidviz.app import compute
+from oidviz.app.microquad_tab import MicroquadTab
 from oidviz.app.pipeline import run_analysis
 from oidviz.app.population_tab import PopulationTab
 from oidviz.app.project import ProjectError, same_settings
@@ -22,14 +29,12 @@ from oidviz.app.scene import FlyScene
 from oidviz.app.status import (
     MAX_UPLOAD_NAME,
     PLANT_LABELS,
-    checked_number,
     clamp_crop,
     crop_marks,
     describe_record,
     gui_numbers,
     md_escape,
     md_table,
-    microquad_rows,
     model_note,
     safe_upload_name,
     segmentation_text,
@@ -38,6 +43,7 @@ from oidviz.app.status import (
     status_rows,
     trial_label,
 )
+from oidviz.app.trials_tab import build_trials_tab
 from oidviz.app.worker import TabScheduler
 from oidviz.atomic import atomic_write_bytes
 from oidviz.inverse import OBJECTIVES
@@ -96,140 +102,12 @@ class ClientUI:
         gui.configure_theme(control_width="large")
         tabs = gui.add_tab_group()
         with tabs.add_tab("Trials"):
-            self._build_trials(gui)
+            build_trials_tab(self, gui)
         with tabs.add_tab("Micro-quadrotor"):
-            self._build_microquad(gui)
+            self.microquad = MicroquadTab(self, gui)
         with tabs.add_tab("Population"):
             self.population = PopulationTab(self, gui)
-        self.submit_microquad()
-
-    def _number(self, gui, label: str, key: str, **kw):
-        """A number input starting at ``GUI_DEFAULTS[key]`` that re-analyses on change."""
-        h = gui.add_number(label, compute.GUI_DEFAULTS[key], **kw)
-        h.on_update(lambda _: self.submit_analysis())
-        return h
-
-    def _build_trials(self, gui) -> None:
-        app = self.app
-        links = (
-            f"[rerun viewer]({app.session.web_url})" if app.session.web_url else "rerun: file only"
-        )
-        self.gui_links = gui.add_markdown(
-            f"{links} · session `{app.session.path.name}` · project `{app.project.path.name}`"
-        )
-        if app.insect_reason:
-            gui.add_markdown(f"⚠ {app.insect_reason}")
-        for note in app.project_notes:
-            gui.add_markdown(f"⚠ {md_escape(note)}")
-        with gui.add_folder("Trial"):
-            self.gui_trial = gui.add_dropdown(
-                "trial",
-                ["(pick a trial)", *self._trial_labels()],
-                hint="✔ curated · ● unsaved draft · accepted segments (paper's criteria until "
-                "analysed) · last status",
-            )
-            self.gui_trial.on_update(lambda _: self.submit_pick())
-            self.gui_saved_state = gui.add_markdown("")
-            self.gui_draft = gui.add_button("open the unsaved draft", visible=False)
-            self.gui_draft.on_click(lambda _: self.submit_open_draft())
-            self.gui_trial_info = gui.add_markdown("")
-        with gui.add_folder("Segment criteria"):
-            self.gui_pitch_tol = self._number(
-                gui, "pitch tol (deg)", "pitch_tol_deg", min=0.1, max=90.0, step=0.5
-            )
-            self.gui_speed_tol = self._number(
-                gui, "speed tol (frac)", "speed_tol_frac", min=0.005, max=1.0, step=0.005
-            )
-            self.gui_yaw_max = self._number(
-                gui, "yaw-rate max (deg/s)", "yaw_rate_max_deg_s", min=1.0, max=20000.0, step=10.0
-            )
-            self.gui_min_wb = self._number(
-                gui, "min wingbeats", "min_wingbeats", min=0.0, max=500.0, step=1.0
-            )
-            self.gui_segment = gui.add_markdown("automatic segment: pick a trial")
-            with gui.add_folder("candidates", expand_by_default=False):
-                self.gui_candidates = gui.add_markdown("pick a trial")
-        with gui.add_folder("Crop"):
-            self.gui_use_crop = gui.add_checkbox("manual crop", False)
-            self.gui_use_crop.on_update(lambda _: self._on_use_crop())
-            self.gui_crop = gui.add_multi_slider(
-                "crop (s)",
-                min=0.0,
-                max=1.0,
-                step=0.001,
-                initial_value=(0.0, 1.0),
-                marks=((0.0, "0"), (1.0, "1")),
-                hint="[ and ] below the slider mark the accepted segments of these criteria",
-            )
-            self.gui_crop.on_update(lambda _: self._on_crop())
-            self.gui_crop_legend = gui.add_markdown("")
-            self.gui_crop_warning = gui.add_markdown("")
-        with gui.add_folder("Filter"):
-            self.gui_filter = gui.add_dropdown(
-                "filter",
-                list(compute.FILTER_KINDS),
-                initial_value=compute.GUI_DEFAULTS["filter_kind"],
-            )
-            self.gui_filter.on_update(lambda _: self.submit_analysis())
-            self.gui_periods = self._number(
-                gui, "window (wingbeats)", "filter_periods", min=0.1, max=20.0, step=0.1
-            )
-            self.gui_cutoff = self._number(
-                gui, "cutoff (Hz; 0 = f_wb/2)", "cutoff_hz", min=0.0, max=3000.0, step=1.0
-            )
-            self.gui_order = self._number(gui, "order", "order", min=1, max=10, step=1)
-        with gui.add_folder("Plant and inverse LQR"):
-            self.gui_plant = gui.add_dropdown(
-                "plant", list(PLANT_LABELS), initial_value="Eq 26 (paper)"
-            )
-            self.gui_plant.on_update(lambda _: self.submit_analysis())
-            self.gui_plant_path = gui.add_text("plant file", "")
-            self.gui_plant_path.on_update(lambda _: self._on_plant_path())
-            self.gui_plant_upload = gui.add_upload_button("upload plant file (.json/.toml)")
-            self.gui_plant_upload.on_upload(lambda _: self._on_upload())
-            self.gui_objective = gui.add_dropdown(
-                "objective", list(OBJECTIVES), initial_value=compute.GUI_DEFAULTS["objective"]
-            )
-            self.gui_objective.on_update(lambda _: self.submit_analysis())
-            routes = list(compute.ROUTES)
-            route0 = compute.GUI_DEFAULTS.get("route", routes[0])
-            self.gui_route = gui.add_dropdown(
-                "K̂ route", routes, initial_value=route0 if route0 in routes else routes[0]
-            )
-            self.gui_route.on_update(lambda _: self.submit_analysis())
-        with gui.add_folder("Status"):
-            self.gui_state = gui.add_markdown("")
-            self.gui_status = gui.add_markdown("pick a trial")
-        with gui.add_folder("Curation"):
-            self.gui_curated = gui.add_checkbox("curated (use in population)", False)
-            self.gui_curated.on_update(lambda _: self._draw_saved_state())
-            self.gui_save = gui.add_button("save curation")
-            self.gui_save.on_click(lambda _: self.submit_save())
-            self.gui_export = gui.add_button("export results (CSV + JSON)")
-            self.gui_export.on_click(lambda _: self.submit_export())
-            self.gui_curation_msg = gui.add_markdown("")
-        with gui.add_folder("3D scene"):
-            self.gui_time = gui.add_slider(
-                "time (s)", min=0.0, max=1.0, step=1 / 7500, initial_value=0.0
-            )
-            self.gui_time.on_update(lambda _: self.draw_scene())
-            self.gui_play = gui.add_checkbox("play (slow motion)", False)
-            self.gui_play.on_update(lambda _: self._on_play())
-
-    def _build_microquad(self, gui) -> None:
-        from oidviz.microquad import Q_DESIGN, R_DESIGN
-
-        gui.add_markdown("Design Q = diag(q1..q5), R, measurement noise → recovered Q̂/R̂ (Fig 14).")
-        self.gui_mq_q = [
-            gui.add_number(f"Q[{i},{i}]", float(Q_DESIGN[i, i]), min=0.0, max=1e4, step=0.1)
-            for i in range(5)
-        ]
-        self.gui_mq_r = gui.add_number("R", float(R_DESIGN[0, 0]), min=1e-3, max=1e4, step=0.1)
-        self.gui_mq_noise = gui.add_number("noise (frac of std)", 0.0, min=0.0, max=0.5, step=0.005)
-        self.gui_mq_seed = gui.add_number("seed", 0, min=0, max=10_000, step=1)
-        for h in (*self.gui_mq_q, self.gui_mq_r, self.gui_mq_noise, self.gui_mq_seed):
-            h.on_update(lambda _: self.submit_microquad())
-        self.gui_mq_status = gui.add_markdown("…")
+        self.microquad.submit()
 
     # -- the trial picker ------------------------------------------------------------------------
 
@@ -389,10 +267,6 @@ class ClientUI:
 
     def submit_export(self) -> None:
         self._submit("export", self._job_export, "export")
-
-    def submit_microquad(self) -> None:
-        self.gui_mq_status.content = "⏳ running …"
-        self._submit("microquad", self._job_microquad, "micro-quadrotor")
 
     def _on_use_crop(self) -> None:
         self._sync_scrubber()
@@ -738,25 +612,6 @@ class ClientUI:
         )
         self.client.send_file_download(cpath.name, cbytes)
         self.client.send_file_download(jpath.name, jbytes)
-
-    def _job_microquad(self) -> None:
-        # the page enforces the fields' ranges, a crafted message need not (noise 1e6 made
-        # the simulation run for 15 s and every tab wait): check them here too
-        try:
-            q = [checked_number(h.value, f"Q[{i},{i}]", h.min, h.max)
-                 for i, h in enumerate(self.gui_mq_q)]  # fmt: skip
-            r = checked_number(self.gui_mq_r.value, "R", self.gui_mq_r.min, self.gui_mq_r.max)
-            noise = checked_number(
-                self.gui_mq_noise.value, "noise", self.gui_mq_noise.min, self.gui_mq_noise.max
-            )
-            seed = checked_number(
-                self.gui_mq_seed.value, "seed", self.gui_mq_seed.min, self.gui_mq_seed.max
-            )
-        except ValueError as exc:
-            self.gui_mq_status.content = f"❌ not run: {md_escape(str(exc))}"
-            return
-        s = self.app.microquad(q, r, noise, int(seed))
-        self.gui_mq_status.content = md_table(microquad_rows(s))
 
     # -- plant file ------------------------------------------------------------------------------
 
