@@ -37,10 +37,16 @@ import csv
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 import scipy.linalg
+
+if TYPE_CHECKING:
+    from collections.abc import Iterable, Sequence
+
+    from numpy.typing import ArrayLike
 
 __all__ = [
     "CalibrationError",
@@ -151,13 +157,25 @@ class Camera:
     def has_distortion(self) -> bool:
         return bool(np.any(self.dist != 0))
 
-    def depth(self, X) -> np.ndarray:
-        """Depth ``z_c`` of world points along the optical axis, m; shape ``X.shape[:-1]``."""
+    def depth(self, X: ArrayLike) -> np.ndarray:
+        """Depth ``z_c`` of world points along the optical axis, m; shape ``X.shape[:-1]``.
+
+        Parameters
+        ----------
+        X : array_like, shape (..., 3)
+            World (lab) points, m.
+
+        Returns
+        -------
+        ndarray, shape (...)
+            Camera-frame ``z_c = R[2] . X + t[2]``, m: positive in front of the camera,
+            negative behind it (where :meth:`project` still returns pixels).
+        """
         X = np.asarray(X, dtype=float)
         return X @ self.R[2] + self.t[2]
 
     # ------------------------------------------------------------------ projection
-    def project(self, X) -> np.ndarray:
+    def project(self, X: ArrayLike) -> np.ndarray:
         """Pixel coordinates of world points.
 
         Parameters
@@ -170,6 +188,11 @@ class Camera:
         uv : ndarray, shape (..., 2)
             Pixel coordinates (OpenCV image convention). Points behind the camera are
             projected too (check :meth:`depth`).
+
+        Raises
+        ------
+        ValueError
+            If the last axis of ``X`` is not of length 3.
         """
         X = np.asarray(X, dtype=float)
         if X.shape[-1:] != (3,):
@@ -189,7 +212,7 @@ class Camera:
         v = K[1, 1] * xn[:, 1] + K[1, 2]
         return np.stack([u, v], axis=-1).reshape(lead + (2,))
 
-    def normalize(self, uv) -> np.ndarray:
+    def normalize(self, uv: ArrayLike) -> np.ndarray:
         """Undistorted normalised image coordinates ``(x_c / z_c, y_c / z_c)`` of pixels.
 
         Inverts ``K`` and the distortion (iteratively: ``cv2.undistortPoints`` with a 1e-15
@@ -198,10 +221,19 @@ class Camera:
         Parameters
         ----------
         uv : array_like, shape (..., 2)
+            Pixel coordinates ``(u, v)`` in the OpenCV image convention (origin at the centre
+            of the top-left pixel, ``u`` right, ``v`` down); NaN pixels give NaN.
 
         Returns
         -------
         ndarray, shape (..., 2)
+            Normalised camera coordinates ``(x_c / z_c, y_c / z_c)`` (unitless: the tangent of
+            the ray's angle from the optical axis, ``x`` right and ``y`` down).
+
+        Raises
+        ------
+        ValueError
+            If the last axis of ``uv`` is not of length 2.
         """
         uv = np.asarray(uv, dtype=float)
         if uv.shape[-1:] != (2,):
@@ -228,14 +260,44 @@ class Camera:
         return xy.reshape(lead + (2,))
 
     def with_name(self, name: str) -> Camera:
+        """A copy of this camera under another name (same intrinsics, distortion and pose).
+
+        Parameters
+        ----------
+        name : str
+            The new, non-empty camera name (used in the file names of rendered videos).
+
+        Returns
+        -------
+        Camera
+            A new camera; this one is unchanged (cameras are frozen).
+        """
         return Camera(name, self.width, self.height, self.K, self.dist, self.R, self.t)
 
 
 # ---------------------------------------------------------------------------------- rigs
-def look_at(eye, target, up) -> tuple[np.ndarray, np.ndarray]:
+def look_at(eye: ArrayLike, target: ArrayLike, up: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """World -> camera ``(R, t)`` of a camera at ``eye`` looking at ``target``.
 
     The image's up direction (``-y_c``) is ``up`` projected onto the image plane.
+
+    Parameters
+    ----------
+    eye : array_like, shape (3,)
+        Camera centre in the world (lab) frame, m.
+    target : array_like, shape (3,)
+        World point on the optical axis (it projects to the principal point), m.
+    up : array_like, shape (3,)
+        World direction that should appear up in the image (any length, not parallel to
+        ``target - eye``).
+
+    Returns
+    -------
+    R : ndarray, shape (3, 3)
+        World -> camera rotation, OpenCV camera axes (``x`` right, ``y`` down, ``z`` from
+        ``eye`` towards ``target``), rows ``x_c, y_c, z_c`` in world coordinates.
+    t : ndarray, shape (3,)
+        World -> camera translation ``-R eye``, m (``X_c = R X + t``).
 
     Raises
     ------
@@ -259,7 +321,7 @@ def look_at(eye, target, up) -> tuple[np.ndarray, np.ndarray]:
 
 
 def default_rig(
-    center=(0.0, 0.0, 0.0),
+    center: ArrayLike = (0.0, 0.0, 0.0),
     *,
     fov: float = 0.04,
     distance: float = 0.5,
@@ -283,7 +345,19 @@ def default_rig(
     distance : float
         Camera-to-centre distance, m (default 0.5; longer = closer to orthographic).
     size : int
-        Sensor width and height, pixels.
+        Sensor width and height, pixels (an integer >= 8; default 1024).
+
+    Returns
+    -------
+    list of Camera
+        ``[cam_x, cam_y, cam_z]``, each ``size`` x ``size`` pixels, focal length
+        ``size * distance / fov`` pixels, five zero distortion coefficients.
+
+    Raises
+    ------
+    ValueError
+        If ``center`` is not 3 finite numbers, ``fov`` or ``distance`` is not positive, or
+        ``size`` is not an integer >= 8.
     """
     c = np.asarray(center, dtype=float)
     if c.shape != (3,) or not np.all(np.isfinite(c)):
@@ -309,7 +383,7 @@ def default_rig(
 
 # ---------------------------------------------------------------------------------- DLT
 def camera_from_dlt(
-    coeffs, width: int, height: int, *, name: str = "cam", origin: str = "lower-left"
+    coeffs: ArrayLike, width: int, height: int, *, name: str = "cam", origin: str = "lower-left"
 ) -> Camera:
     """The camera of an 11-coefficient DLT (Abdel-Aziz & Karara 1971).
 
@@ -322,13 +396,23 @@ def camera_from_dlt(
     Parameters
     ----------
     coeffs : array_like, shape (11,)
+        DLT coefficients ``L1 .. L11`` (any shape with 11 elements; flattened), mapping world
+        points in m (scale file units first, see :func:`read_dlt_csv`) to pixels.
     width, height : int
         Image size, pixels.
+    name : str
+        Name of the returned camera (also used in error messages).
     origin : {"lower-left", "upper-left"}
         Image origin of the coefficients' ``v``: DLTdv and easyWand measure ``v`` from the
         bottom of the image (Hedrick 2008); ``"upper-left"`` for coefficients fitted in
         OpenCV image coordinates. Lower-left ``v`` is converted with ``v_cv = height - v``
         (as argus does, Jackson et al. 2016).
+
+    Returns
+    -------
+    Camera
+        The camera ``K [R | t]`` (skew kept in ``K[0, 1]``, no distortion) whose projection
+        reproduces the DLT in OpenCV image coordinates.
 
     Raises
     ------
@@ -363,6 +447,19 @@ def camera_from_dlt(
 def camera_to_dlt(camera: Camera, *, origin: str = "lower-left") -> np.ndarray:
     """The 11 DLT coefficients of a camera (inverse of :func:`camera_from_dlt`).
 
+    Parameters
+    ----------
+    camera : Camera
+        A camera without lens distortion; world points in m.
+    origin : {"lower-left", "upper-left"}
+        Image origin of the coefficients' ``v`` (see :func:`camera_from_dlt`): lower-left
+        for DLTdv / easyWand files (Hedrick 2008), upper-left for OpenCV coordinates.
+
+    Returns
+    -------
+    ndarray, shape (11,)
+        ``L1 .. L11`` of ``P / P[2, 3]`` for world points in m.
+
     Raises
     ------
     CalibrationError
@@ -388,10 +485,10 @@ def camera_to_dlt(camera: Camera, *, origin: str = "lower-left") -> np.ndarray:
 
 
 def read_dlt_csv(
-    path,
-    sizes,
+    path: str | os.PathLike[str],
+    sizes: Iterable[tuple[int, int]],
     *,
-    names=None,
+    names: Iterable[str] | None = None,
     origin: str = "lower-left",
     units_m: float = 1.0,
 ) -> list[Camera]:
@@ -403,13 +500,23 @@ def read_dlt_csv(
     Parameters
     ----------
     path : path-like
-    sizes : sequence of (width, height), one per camera (the file does not store them)
+        The coefficient file.
+    sizes : sequence of (int, int)
+        Image ``(width, height)`` in pixels, one per camera column (the file does not store
+        them).
     names : sequence of str, optional
         Camera names (default ``cam1``, ``cam2``, ...).
-    origin : see :func:`camera_from_dlt`
+    origin : {"lower-left", "upper-left"}
+        Image origin of the coefficients' ``v`` (see :func:`camera_from_dlt`; DLTdv and
+        easyWand files are lower-left).
     units_m : float
         Length of the file's world unit in metres (1e-3 for a calibration in mm), so the
         cameras work in oidviz's metres.
+
+    Returns
+    -------
+    list of Camera
+        One camera per column, in file order, without distortion, world in m.
 
     Raises
     ------
@@ -457,8 +564,35 @@ def read_dlt_csv(
     return cams
 
 
-def write_dlt_csv(path, cameras, *, origin: str = "lower-left", units_m: float = 1.0) -> None:
-    """Write the cameras' DLT coefficients in the DLTdv / easyWand layout (11 rows)."""
+def write_dlt_csv(
+    path: str | os.PathLike[str],
+    cameras: Iterable[Camera],
+    *,
+    origin: str = "lower-left",
+    units_m: float = 1.0,
+) -> None:
+    """Write the cameras' DLT coefficients in the DLTdv / easyWand layout (11 rows).
+
+    One column per camera, comma separated, no header, full ``repr`` precision; the inverse
+    of :func:`read_dlt_csv`.
+
+    Parameters
+    ----------
+    path : path-like
+        File to create or overwrite.
+    cameras : iterable of Camera
+        Cameras without lens distortion, world in m.
+    origin : {"lower-left", "upper-left"}
+        Image origin of the written ``v`` (see :func:`camera_from_dlt`); lower-left for DLTdv.
+    units_m : float
+        Length of the file's world unit in metres (1e-3 writes a calibration in mm).
+
+    Raises
+    ------
+    CalibrationError
+        If a camera has lens distortion or the world origin lies in its principal plane
+        (:func:`camera_to_dlt`).
+    """
     cols = []
     for cam in cameras:
         c = camera_to_dlt(cam, origin=origin)
@@ -472,12 +606,24 @@ def write_dlt_csv(path, cameras, *, origin: str = "lower-left", units_m: float =
 
 
 # ---------------------------------------------------------------------------------- YAML
-def write_opencv_yaml(path, cameras) -> None:
+def write_opencv_yaml(path: str | os.PathLike[str], cameras: Iterable[Camera]) -> None:
     """Write a rig as an OpenCV YAML file (``cv2.FileStorage``).
 
     Layout: a sequence ``cameras`` of maps with ``name``, ``image_width``, ``image_height``,
     ``camera_matrix``, ``distortion_coefficients`` (1 × k; omitted when k = 0),
     ``rotation_matrix`` (world -> camera) and ``translation_vector`` (m).
+
+    Parameters
+    ----------
+    path : path-like
+        File to create or overwrite; OpenCV picks YAML or XML from the extension.
+    cameras : iterable of Camera
+        The rig, written in order (distortion included).
+
+    Raises
+    ------
+    CalibrationError
+        If ``path`` cannot be opened for writing.
     """
     path = os.fspath(path)
     fs = cv2.FileStorage(path, cv2.FILE_STORAGE_WRITE)
@@ -520,7 +666,7 @@ def _node_int(path, node, key: str, where: str) -> int:
     return int(sub.real())
 
 
-def read_opencv_yaml(path) -> list[Camera]:
+def read_opencv_yaml(path: str | os.PathLike[str]) -> list[Camera]:
     """Cameras from an OpenCV YAML (or XML) file.
 
     Reads the layout of :func:`write_opencv_yaml`; a file without ``cameras`` is read as one
@@ -528,6 +674,16 @@ def read_opencv_yaml(path) -> list[Camera]:
     ``distortion_coefficients``, ``image_width``, ``image_height``), with optional
     ``rotation_matrix`` or ``rvec`` and ``translation_vector`` or ``tvec`` (identity pose
     otherwise).
+
+    Parameters
+    ----------
+    path : path-like
+        An existing OpenCV ``FileStorage`` file (YAML or XML).
+
+    Returns
+    -------
+    list of Camera
+        The cameras in file order; unnamed ones are called ``cam1``, ``cam2``, ...
 
     Raises
     ------
@@ -609,7 +765,7 @@ class Triangulation:
     n_views: np.ndarray
 
 
-def triangulate(cameras, uv) -> Triangulation:
+def triangulate(cameras: Sequence[Camera], uv: ArrayLike) -> Triangulation:
     """Linear (homogeneous DLT) triangulation from 2 or more views, vectorised over points.
 
     Each view's pixels are undistorted to normalised coordinates ``(x, y)``; the point ``X``
@@ -620,13 +776,23 @@ def triangulate(cameras, uv) -> Triangulation:
 
     Parameters
     ----------
-    cameras : sequence of Camera, length V >= 2
+    cameras : sequence of Camera
+        The V >= 2 views, in the order of the first axis of ``uv``.
     uv : array_like, shape (V, N, 2)
-        Pixel coordinates per view; NaN for a view that did not see a point.
+        Pixel coordinates per view (OpenCV image convention); NaN for a view that did not see
+        a point.
 
     Returns
     -------
     Triangulation
+        World points ``X`` (N, 3) in m (NaN where fewer than 2 views saw the point), the
+        per-view reprojection distance (V, N) and its RMS (N,) in pixels, and the number of
+        views used per point.
+
+    Raises
+    ------
+    ValueError
+        If fewer than 2 cameras are given or ``uv`` is not of shape (V, N, 2).
     """
     cams = list(cameras)
     uv = np.asarray(uv, dtype=float)

@@ -11,12 +11,17 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
 
 from oidviz.video.camera import read_opencv_yaml
 from oidviz.video.render import FlyModel, model_from_info
+
+if TYPE_CHECKING:
+    import os
+    from collections.abc import Iterator
 
 __all__ = ["RecordingError", "Recording", "open_recording"]
 
@@ -40,8 +45,36 @@ class Recording:
     def n_frames(self) -> int:
         return int(self.info["n_frames"])
 
-    def frames(self, start: int = 0, stop: int | None = None):
-        """Yield ``(i, [image per camera])`` for frames ``start:stop``, uint8 grey."""
+    def frames(
+        self, start: int = 0, stop: int | None = None
+    ) -> Iterator[tuple[int, list[np.ndarray]]]:
+        """Yield ``(i, [image per camera])`` for frames ``start:stop``, uint8 grey.
+
+        The videos are decoded in step, one frame of each camera per iteration; they are
+        released when the iteration ends or is abandoned.
+
+        Parameters
+        ----------
+        start : int
+            First frame index to yield (0-based; the videos are seeked there).
+        stop : int, optional
+            One past the last frame index; default ``n_frames`` (then the videos are also
+            checked to hold no extra frame).
+
+        Yields
+        ------
+        i : int
+            Frame index, ``start <= i < stop``.
+        images : list of ndarray, each shape (height, width), uint8
+            Grey image of each camera, in the order of :attr:`cameras`, pixels indexed
+            ``[v, u]`` (row down, column right; OpenCV image convention).
+
+        Raises
+        ------
+        RecordingError
+            If a video ends early, has more frames than ``render.json`` says, or a frame's
+            size differs from its camera's calibration.
+        """
         stop = self.n_frames if stop is None else stop
         caps = []
         for v in self.videos:
@@ -84,8 +117,21 @@ class Recording:
                 cap.release()
 
 
-def open_recording(path) -> Recording:
+def open_recording(path: str | os.PathLike[str]) -> Recording:
     """Open and check a folder written by :func:`oidviz.video.render.write_render`.
+
+    Parameters
+    ----------
+    path : path-like
+        The recording folder (holding ``render.json``, the calibration, videos and
+        backgrounds).
+
+    Returns
+    -------
+    Recording
+        Cameras in ``render.json`` order with their video paths, grey uint8 background
+        images (the per-pixel median of 25 frames spread over the video for a camera
+        without one), the ``render.json`` contents and the fly model it describes.
 
     Raises
     ------

@@ -49,6 +49,7 @@ import math
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -58,6 +59,10 @@ from oidviz.aero.morphology import Morphology
 from oidviz.kinematics import SPAN_SIGN, quat_to_matrix
 from oidviz.trials import GroundTruth, Trial
 from oidviz.video.camera import Camera, default_rig, write_opencv_yaml
+
+if TYPE_CHECKING:
+    import os
+    from collections.abc import Callable, Iterable
 
 __all__ = [
     "FlyModel",
@@ -106,9 +111,34 @@ class FlyModel:
     wing_grid: np.ndarray
 
     def outline(self, side: str) -> np.ndarray:
+        """Planform outline of one wing in its wing frame.
+
+        Parameters
+        ----------
+        side : {"left", "right"}
+            Which wing; the right wing's outline is the left one with ``y_w -> -y_w``
+            (:data:`oidviz.kinematics.SPAN_SIGN`), so its span is ``-y_w``.
+
+        Returns
+        -------
+        ndarray, shape (P, 3)
+            Closed polygon in the wing frame, m (relative to the hinge).
+        """
         return self.wing_outline * np.array([1.0, SPAN_SIGN[side], 1.0])
 
     def grid(self, side: str) -> np.ndarray:
+        """Points filling one wing's planform in its wing frame (the tracker fits them).
+
+        Parameters
+        ----------
+        side : {"left", "right"}
+            Which wing; the right wing's points are the left ones with ``y_w -> -y_w``.
+
+        Returns
+        -------
+        ndarray, shape (Q, 3)
+            Wing-frame points, m (relative to the hinge).
+        """
         return self.wing_grid * np.array([1.0, SPAN_SIGN[side], 1.0])
 
 
@@ -130,7 +160,22 @@ def fly_model(
     chord_axis_fraction : float
         Fraction of the local chord ahead of the span (rotation) axis (ASSUMPTION, 0.25).
     n_stations : int
-        Spanwise stations of the outline.
+        Spanwise stations of the outline, root to tip inclusive (>= 3); the interior ones
+        also carry 5 chordwise grid points each.
+
+    Returns
+    -------
+    FlyModel
+        Body semi-axes ``(L/2, w/2, w/2)``, the hinges of the morphology, and the left-wing
+        outline and grid in the wing frame (m), with Ellington's (1984) beta-distributed
+        chord matching the morphology's wing length, area and radii of the first and second
+        moments of area.
+
+    Raises
+    ------
+    ValueError
+        If ``body_width_ratio`` is outside [0.05, 1], ``chord_axis_fraction`` outside [0, 1],
+        or ``n_stations < 3``.
     """
     m = Morphology() if morphology is None else morphology
     if not 0.05 <= body_width_ratio <= 1.0:
@@ -236,7 +281,23 @@ class RenderConfig:
 
 # ---------------------------------------------------------------------------------- truth
 def slice_trial(trial: Trial, start: int, stop: int) -> Trial:
-    """Frames ``start:stop`` of a trial, ground truth included (segments clipped to the range)."""
+    """Frames ``start:stop`` of a trial, ground truth included (segments clipped to the range).
+
+    Parameters
+    ----------
+    trial : Trial
+        The trial to cut.
+    start, stop : int
+        Frame range, Python slice semantics (``stop`` excluded; not range-checked here).
+
+    Returns
+    -------
+    Trial
+        A new trial with every per-frame series (poses, ``valid``, ground-truth states,
+        inputs and series) cut to the range, straight-flight segments (times, s) clipped to
+        it and dropped when empty, and ``provenance["frames"] = [start, stop]``. Times are
+        kept, not shifted to start at 0.
+    """
     sl = slice(int(start), int(stop))
     gt = trial.ground_truth
     new_gt = None
@@ -288,10 +349,18 @@ def true_poses(trial: Trial) -> tuple[Trial, str]:
     other trial is returned as it is (its stored poses are rendered; invalid frames render
     empty).
 
+    Parameters
+    ----------
+    trial : Trial
+        A trial as loaded from a dataset; synthetic ones carry ``provenance`` with
+        ``generator``, ``config``, ``seed`` and ``index``.
+
     Returns
     -------
-    (trial, source) with ``source`` ``"regenerated without tracking noise"`` or
-    ``"stored poses"``.
+    trial : Trial
+        The trial whose poses are the truth (the regenerated one, or ``trial`` itself).
+    source : str
+        ``"regenerated without tracking noise"`` or ``"stored poses"``.
 
     Raises
     ------
@@ -323,6 +392,19 @@ def true_poses(trial: Trial) -> tuple[Trial, str]:
 
 
 def poses_of(trial: Trial) -> Poses:
+    """The poses of a trial as the renderer takes them (no copy, no check).
+
+    Parameters
+    ----------
+    trial : Trial
+        Usually the output of :func:`true_poses` (or a :func:`slice_trial` of it).
+
+    Returns
+    -------
+    Poses
+        Frame times (s), frame rate (Hz), centre-of-mass position (lab, m) and the body ->
+        lab and wing -> body quaternions of ``trial``, shared with it.
+    """
     return Poses(
         t=trial.t,
         frame_rate=trial.frame_rate,
@@ -341,11 +423,22 @@ def body_outline(
 
     Parameters
     ----------
-    center : (F, 3)  R_body : (F, 3, 3) body -> lab  axes : (3,) semi-axes  eye : (3,)
+    center : ndarray, shape (F, 3)
+        Ellipsoid centre (the centre of mass) per pose, lab frame, m.
+    R_body : ndarray, shape (F, 3, 3)
+        Body -> lab rotation matrices per pose.
+    axes : ndarray, shape (3,)
+        Semi-axes along ``x_b, y_b, z_b``, m (:attr:`FlyModel.body_axes`).
+    eye : ndarray, shape (3,)
+        Viewpoint (the camera centre, :attr:`Camera.center`), lab frame, m.
+    n : int
+        Number of contour points per pose.
 
     Returns
     -------
     ndarray, shape (F, n, 3)
+        Lab-frame contour points, m, in order around the contour (a closed polygon once
+        projected). An eye inside the ellipsoid gives a degenerate (zero-radius) contour.
 
     Notes
     -----
@@ -383,8 +476,32 @@ def wing_points(
     return position[:, None, :] + np.einsum("fij,fpj->fpi", R_body, pb)
 
 
-def wing_outlines(model: FlyModel, position, R_body, R_left, R_right) -> dict[str, np.ndarray]:
-    """World outlines of both wings, ``{"left": (F, P, 3), "right": (F, P, 3)}``."""
+def wing_outlines(
+    model: FlyModel,
+    position: np.ndarray,
+    R_body: np.ndarray,
+    R_left: np.ndarray,
+    R_right: np.ndarray,
+) -> dict[str, np.ndarray]:
+    """World outlines of both wings, ``{"left": (F, P, 3), "right": (F, P, 3)}``.
+
+    Parameters
+    ----------
+    model : FlyModel
+        Supplies the wing outlines (wing frame) and the hinge positions (body frame).
+    position : ndarray, shape (F, 3)
+        Centre of mass per pose, lab frame, m.
+    R_body : ndarray, shape (F, 3, 3)
+        Body -> lab rotation matrices.
+    R_left, R_right : ndarray, shape (F, 3, 3)
+        Wing -> body rotation matrices of the left and right wing
+        (:func:`oidviz.kinematics.quat_to_matrix` of ``q_left`` / ``q_right``).
+
+    Returns
+    -------
+    dict of str to ndarray
+        ``"left"`` and ``"right"``: lab-frame outline points, shape (F, P, 3), m.
+    """
     return {
         "left": wing_points(model.outline("left"), model.hinge[0], position, R_body, R_left),
         "right": wing_points(model.outline("right"), model.hinge[1], position, R_body, R_right),
@@ -420,7 +537,24 @@ def _sub_poses(poses: Poses, i: int, cfg: RenderConfig):
 
 
 def backlight(camera: Camera, cfg: RenderConfig) -> np.ndarray:
-    """Noise-free background of a camera, float32 (height, width)."""
+    """Noise-free background of a camera, float32 (height, width).
+
+    A quadratic vignette: ``background * (1 - vignette * r^2)`` with ``r^2`` the squared
+    distance from the image centre over twice the squared half-width (1 at the corners of a
+    square image).
+
+    Parameters
+    ----------
+    camera : Camera
+        Gives the image size, pixels.
+    cfg : RenderConfig
+        Backlight level (grey levels) and vignette fraction.
+
+    Returns
+    -------
+    ndarray, shape (height, width), float32
+        Grey levels (0-255 scale, not quantised), indexed ``[v, u]``.
+    """
     h, w = camera.height, camera.width
     yy, xx = np.mgrid[0:h, 0:w].astype(np.float32)
     r2 = ((xx - (w - 1) / 2) ** 2 + (yy - (h - 1) / 2) ** 2) / (((w - 1) / 2) ** 2 * 2 + 1e-9)
@@ -447,13 +581,39 @@ def _coverage(uv: np.ndarray, x0: int, y0: int, shape: tuple[int, int], edge: bo
 
 
 def render_frame(
-    cameras, poses: Poses, i: int, model: FlyModel, cfg: RenderConfig, bgs
+    cameras: Iterable[Camera],
+    poses: Poses,
+    i: int,
+    model: FlyModel,
+    cfg: RenderConfig,
+    bgs: Iterable[np.ndarray],
 ) -> list[np.ndarray]:
     """Frame ``i`` of every camera, uint8 images (height, width).
 
     ``bgs`` are the cameras' :func:`backlight` images. The sensor noise comes from OpenCV's
     global generator (``cv2.randn``; seeded by :func:`write_render`). A frame with a
     non-finite pose renders the empty arena.
+
+    Parameters
+    ----------
+    cameras : iterable of Camera
+        The views to render.
+    poses : Poses
+        All frames' poses; the neighbours of frame ``i`` are used for motion blur.
+    i : int
+        Frame index into ``poses`` (0-based).
+    model : FlyModel
+        The drawn fly.
+    cfg : RenderConfig
+        Transmissions, blur, noise and exposure.
+    bgs : iterable of ndarray, each shape (height, width), float32
+        Noise-free backlight of each camera, same order as ``cameras``; not modified.
+
+    Returns
+    -------
+    list of ndarray, each shape (height, width), uint8
+        One grey image per camera, indexed ``[v, u]``. The fly is drawn only where its whole
+        silhouette lies in front of the camera.
     """
     out = []
     pos, qb, ql, qr = _sub_poses(poses, i, cfg)
@@ -500,10 +660,10 @@ def render_frame(
 
 
 def write_render(
-    out_dir,
+    out_dir: str | os.PathLike[str],
     trial: Trial,
     *,
-    cameras=None,
+    cameras: Iterable[Camera] | None = None,
     frames: tuple[int, int] | None = None,
     model: FlyModel | None = None,
     config: RenderConfig | None = None,
@@ -511,7 +671,7 @@ def write_render(
     fov: float = 0.04,
     size: int = 1024,
     source: dict | None = None,
-    progress=None,
+    progress: Callable[[int, int], object] | None = None,
 ) -> dict:
     """Render a trial's true poses to a folder of videos and a calibration.
 
@@ -524,17 +684,38 @@ def write_render(
     cameras : list of Camera, optional
         Default :func:`oidviz.video.camera.default_rig` centred on the fly's position at the
         middle rendered frame, ``fov`` wide, ``size`` pixels square.
-    frames : (start, stop), optional
-        Frame range to render (default all).
+    frames : (int, int), optional
+        Frame range ``start:stop`` to render (``stop`` excluded; default all).
+    model : FlyModel, optional
+        The drawn fly; default :func:`fly_model` of the *D. hydei* morphology.
+    config : RenderConfig, optional
+        Image formation settings; default :class:`RenderConfig`.
     seed : int
         Seed of the sensor noise.
+    fov : float
+        Width of the default rig's field of view at the fly, m (ignored when ``cameras`` is
+        given).
+    size : int
+        Width and height of the default rig's images, pixels (ignored when ``cameras`` is
+        given).
     source : dict, optional
         Recorded in ``render.json`` (dataset file, trial id, where the truth came from).
+    progress : callable, optional
+        Called as ``progress(frames_done, n_frames)`` after each rendered frame.
 
     Returns
     -------
     dict
-        What ``render.json`` holds, plus timing (``seconds``, ``frames_per_s``) and file sizes.
+        What ``render.json`` holds, plus timing (``seconds``, ``frames_per_s``) and file sizes
+        (``video_bytes``: bytes per video file name).
+
+    Raises
+    ------
+    ValueError
+        If ``frames`` is not ``0 <= start < stop <= n_frames``, no rendered frame has a
+        finite position (default rig), or camera names repeat.
+    OSError
+        If OpenCV cannot open an FFV1 video writer.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -645,7 +826,24 @@ def _with_true_pose_series(trial: Trial) -> Trial:
 
 
 def model_from_info(info: dict) -> FlyModel:
-    """The :class:`FlyModel` recorded in a ``render.json``."""
+    """The :class:`FlyModel` recorded in a ``render.json``.
+
+    Parameters
+    ----------
+    info : dict
+        Parsed ``render.json`` (:func:`write_render`); its ``"model"`` entry holds
+        ``body_axes_m``, ``hinge_m``, ``wing_outline_m`` and ``wing_grid_m`` (lists, m).
+
+    Returns
+    -------
+    FlyModel
+        The drawn fly, to fit the tracker's model to the rendered one.
+
+    Raises
+    ------
+    KeyError
+        If ``info`` lacks the model or one of its entries.
+    """
     m = info["model"]
     return FlyModel(
         body_axes=np.asarray(m["body_axes_m"], float),

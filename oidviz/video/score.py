@@ -57,6 +57,24 @@ def tracking_errors(result: TrackResult) -> dict:
     stroke plane (deg) over the valid frames; each with the error's correlation time (s, the
     lag where its autocorrelation falls below 1/e), and the valid fractions.
 
+    Parameters
+    ----------
+    result : TrackResult
+        Output of :func:`oidviz.video.track.track_recording` on a rendered recording, whose
+        trial's ``ground_truth.series`` holds ``true_position`` (N, 3), ``true_q_body``,
+        ``true_q_left`` and ``true_q_right`` (N, 4).
+
+    Returns
+    -------
+    dict
+        ``n_frames``; ``body_measured_fraction`` and ``valid_fraction`` (0-1);
+        ``position_body_lengths`` (float); and, each a dict ``{"rms": float, "tau_s": float}``,
+        ``position_mm``, ``yaw_deg``, ``pitch_deg`` (nose-up positive), ``roll_deg`` and
+        ``{left,right}_{stroke,deviation,rotation}_deg`` (wing angles in the default
+        reference stroke plane, :data:`oidviz.kinematics.BETA_DEFAULT`). ``rms`` is NaN when
+        no frame was scored, ``tau_s`` NaN when the longest finite error run is shorter than
+        8 frames or never decorrelates.
+
     Raises
     ------
     ValueError

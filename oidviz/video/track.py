@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -71,6 +72,9 @@ from oidviz.video.wing_fit import (
     _resolve_rotation_mirror,
     _WingFit,
 )
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
 
 __all__ = [
     "RecordingError",
@@ -176,7 +180,7 @@ def track_recording(
     *,
     frames: tuple[int, int] | None = None,
     seed: int = 0,
-    progress=None,
+    progress: Callable[[int, int], object] | None = None,
 ) -> TrackResult:
     """Track every frame of a recording (see the module docstring).
 
@@ -184,10 +188,31 @@ def track_recording(
     ----------
     rec : Recording
         From :func:`open_recording`.
-    frames : (start, stop), optional
-        Frame range (default all).
+    config : TrackConfig, optional
+        Thresholds, fit and validity settings; default :class:`TrackConfig`.
+    frames : (int, int), optional
+        Frame range ``start:stop`` (``stop`` excluded; default all).
     seed : int
         Seed of the wing-pixel subsampling.
+    progress : callable, optional
+        Called as ``progress(frames_done, n_frames)`` after each frame.
+
+    Returns
+    -------
+    TrackResult
+        The tracked :class:`~oidviz.trials.Trial` (lab-frame position in m, body -> lab and
+        wing -> body quaternions; ``valid`` where the body and both wings were measured,
+        ground truth of a rendered trial attached), the body position and orientation
+        wherever the body alone was measured, per-frame fit and triangulation residuals
+        (pixels), wing visibility per view, and the wall-clock and CPU time (s).
+
+    Raises
+    ------
+    ValueError
+        If ``frames`` is not ``0 <= start < stop <= n_frames``.
+    RecordingError
+        If a video is shorter, longer or of another frame size than the recording says, or
+        the ``truth.h5`` that ``render.json`` names is missing or of another length.
     """
     cfg = TrackConfig() if config is None else config
     N = rec.n_frames
