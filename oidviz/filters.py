@@ -27,12 +27,15 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
 import numpy as np
 
 from oidviz.conventions import FILTER_KINDS
 from oidviz.series import mask_runs
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = [
     "FilterSpec",
@@ -109,19 +112,64 @@ class FilterSpec:
     def matched(
         cls, fs: float, f_wingbeat: float, periods: float = 1.0, edges: EdgeMode = "nan"
     ) -> FilterSpec:
-        """Matched filter spec: moving average over ``periods`` wingbeat periods (Sect 5.2.2)."""
+        """Matched filter spec: moving average over ``periods`` wingbeat periods (Sect 5.2.2).
+
+        Parameters
+        ----------
+        fs : float
+            Frame rate, Hz.
+        f_wingbeat : float
+            Wingbeat frequency, Hz (> 0); the window is ``periods / f_wingbeat`` s.
+        periods : float
+            Window length in wingbeat periods (> 0; 1 in the paper).
+        edges : {"nan", "shrink"}
+            Incomplete windows near the ends and gaps: undefined (NaN), or averaged over
+            the part inside the data.
+
+        Returns
+        -------
+        FilterSpec
+            A validated spec of kind ``"matched"``.
+        """
         return cls(
             "matched", float(fs), f_wingbeat=float(f_wingbeat), periods=float(periods), edges=edges
         )
 
     @classmethod
     def butterworth(cls, fs: float, cutoff_hz: float, order: int = 4) -> FilterSpec:
-        """Zero-phase Butterworth low-pass spec."""
+        """Zero-phase Butterworth low-pass spec.
+
+        Parameters
+        ----------
+        fs : float
+            Frame rate, Hz.
+        cutoff_hz : float
+            -3 dB frequency of one pass, Hz, with ``0 < cutoff_hz < fs / 2``.
+        order : int
+            Order of one pass (≥ 1); run forwards and backwards, the magnitude response
+            is its square.
+
+        Returns
+        -------
+        FilterSpec
+            A validated spec of kind ``"butterworth"``.
+        """
         return cls("butterworth", float(fs), cutoff_hz=float(cutoff_hz), order=int(order))
 
     @classmethod
     def none(cls, fs: float) -> FilterSpec:
-        """No filtering (the identity), recorded like the others."""
+        """No filtering (the identity), recorded like the others.
+
+        Parameters
+        ----------
+        fs : float
+            Frame rate of the signals, Hz.
+
+        Returns
+        -------
+        FilterSpec
+            A spec of kind ``"none"``.
+        """
         return cls("none", float(fs))
 
     @property
@@ -130,7 +178,15 @@ class FilterSpec:
         return None if self.f_wingbeat is None else self.periods / self.f_wingbeat
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain-dict form (JSON/TOML-ready; ``None`` fields omitted)."""
+        """Plain-dict form (JSON/TOML-ready; ``None`` fields omitted).
+
+        Returns
+        -------
+        dict
+            ``kind`` and ``fs``; for a matched filter also ``f_wingbeat``, ``periods``,
+            ``edges`` and the derived window ``period_s`` (s); for a Butterworth
+            ``cutoff_hz``, ``order`` and ``zero_phase=True``.
+        """
         d: dict[str, Any] = {"kind": self.kind, "fs": self.fs}
         if self.kind == "matched":
             d.update(
@@ -145,7 +201,25 @@ class FilterSpec:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> FilterSpec:
-        """Inverse of :meth:`to_dict` (derived keys such as ``period_s`` are ignored)."""
+        """Inverse of :meth:`to_dict` (derived keys such as ``period_s`` are ignored).
+
+        Parameters
+        ----------
+        d : dict
+            A mapping with at least ``kind`` and ``fs``; the keys ``f_wingbeat``,
+            ``periods``, ``edges``, ``cutoff_hz`` and ``order`` are used when present and
+            any other key is ignored.
+
+        Returns
+        -------
+        FilterSpec
+            The validated spec.
+
+        Raises
+        ------
+        ValueError
+            ``kind`` or ``fs`` missing, or a parameter out of range.
+        """
         known = {"kind", "fs", "f_wingbeat", "periods", "edges", "cutoff_hz", "order"}
         if "kind" not in d or "fs" not in d:
             raise ValueError("FilterSpec.from_dict: fields 'kind' and 'fs' are required")
@@ -175,7 +249,14 @@ class FilterResult:
     reason: str
 
     def to_dict(self) -> dict[str, Any]:
-        """Spec and summary (not the samples)."""
+        """Spec and summary (not the samples).
+
+        Returns
+        -------
+        dict
+            ``spec`` (:meth:`FilterSpec.to_dict`), ``n_frames``, ``n_defined`` (frames
+            where every channel is finite), ``status`` and ``reason``.
+        """
         return {
             "spec": self.spec.to_dict(),
             "n_frames": int(self.defined.size),
@@ -255,7 +336,21 @@ def centred_window_integral_rows(rows: np.ndarray, half: float) -> np.ndarray:
     """:func:`centred_window_integral` for channel-major data ``rows`` of shape (k, N).
 
     Channel-major, C-contiguous input keeps every pass over the data sequential in memory
-    (about twice as fast as (N, k) for the cumulative sum)."""
+    (about twice as fast as (N, k) for the cumulative sum).
+
+    Parameters
+    ----------
+    rows : ndarray, shape (k, N)
+        Finite samples, one channel per row (C-contiguous for speed).
+    half : float
+        Half-width of the window in samples (≥ 0; fractional allowed).
+
+    Returns
+    -------
+    ndarray, shape (k, N)
+        For each channel and sample ``i``, the integral in sample units of the linearly
+        joined samples over ``[i - half, i + half]`` clipped to ``[0, N - 1]``.
+    """
     k, n = rows.shape
     m = int(np.ceil(half))
     if n < 2 * m + 4 or half <= 0:
@@ -290,12 +385,13 @@ def centred_window_integral_rows(rows: np.ndarray, half: float) -> np.ndarray:
     return out
 
 
-def moving_average(x, fs: float, window_s: float, edges: EdgeMode = "nan") -> np.ndarray:
+def moving_average(x: ArrayLike, fs: float, window_s: float, edges: EdgeMode = "nan") -> np.ndarray:
     """Centred moving average over ``window_s`` seconds of the linearly joined samples.
 
     Parameters
     ----------
     x : array_like, shape (N,) or (N, k)
+        Signal(s) sampled at ``fs``, one channel per column; NaN marks missing samples.
     fs : float
         Frame rate, Hz.
     window_s : float
@@ -362,7 +458,7 @@ def _result(y: np.ndarray, spec: FilterSpec, note: str) -> FilterResult:
 
 
 def matched_filter(
-    x, fs: float, f_wingbeat: float, *, periods: float = 1.0, edges: EdgeMode = "nan"
+    x: ArrayLike, fs: float, f_wingbeat: float, *, periods: float = 1.0, edges: EdgeMode = "nan"
 ) -> FilterResult:
     """Matched filter of Sect 5.2.2: centred moving average over one wingbeat period.
 
@@ -382,6 +478,8 @@ def matched_filter(
     Returns
     -------
     FilterResult
+        The filtered signal (same shape and units as ``x``), its :class:`FilterSpec`
+        and the frames where it is defined.
 
     References
     ----------
@@ -405,12 +503,13 @@ def _sos_runs(x: np.ndarray, sos: np.ndarray, padlen: int) -> np.ndarray:
     return out.reshape(x.shape)
 
 
-def butterworth_filter(x, fs: float, cutoff_hz: float, order: int = 4) -> FilterResult:
+def butterworth_filter(x: ArrayLike, fs: float, cutoff_hz: float, order: int = 4) -> FilterResult:
     """Zero-phase Butterworth low-pass (forward-backward, :func:`scipy.signal.sosfiltfilt`).
 
     Parameters
     ----------
     x : array_like, shape (N,) or (N, k)
+        Signal(s) sampled at ``fs``, one channel per column; NaN marks missing samples.
     fs : float
         Frame rate, Hz.
     cutoff_hz : float
@@ -429,8 +528,28 @@ def butterworth_filter(x, fs: float, cutoff_hz: float, order: int = 4) -> Filter
     return apply_filter(spec, x)
 
 
-def apply_filter(spec: FilterSpec, x) -> FilterResult:
-    """Apply a :class:`FilterSpec` to signal(s) of shape (N,) or (N, k)."""
+def apply_filter(spec: FilterSpec, x: ArrayLike) -> FilterResult:
+    """Apply a :class:`FilterSpec` to signal(s) of shape (N,) or (N, k).
+
+    Parameters
+    ----------
+    spec : FilterSpec
+        The filter: ``"none"`` (a copy), ``"matched"`` (:func:`moving_average` over
+        ``spec.period_s``) or ``"butterworth"`` (zero-phase, per finite run).
+    x : array_like, shape (N,) or (N, k)
+        Signal(s) sampled at ``spec.fs``; NaN marks missing samples.
+
+    Returns
+    -------
+    FilterResult
+        The filtered signal, same shape and units as ``x``, with ``status`` ``"empty"``
+        when no frame is defined.
+
+    Raises
+    ------
+    ValueError
+        ``x`` not of shape (N,) or (N, k) with N > 0.
+    """
     x = _as_signal(x)
     if spec.kind == "none":
         return _result(x.copy(), spec, "unfiltered")
@@ -445,8 +564,34 @@ def apply_filter(spec: FilterSpec, x) -> FilterResult:
     return _result(y, spec, f"zero-phase Butterworth order {spec.order} at {spec.cutoff_hz} Hz")
 
 
-def filter_inputs_outputs(spec: FilterSpec, x, u) -> tuple[FilterResult, FilterResult]:
-    """Filter states/outputs ``x`` (N, n) and inputs ``u`` (N, p) identically (Sect 5.2.2)."""
+def filter_inputs_outputs(
+    spec: FilterSpec, x: ArrayLike, u: ArrayLike
+) -> tuple[FilterResult, FilterResult]:
+    """Filter states/outputs ``x`` (N, n) and inputs ``u`` (N, p) identically (Sect 5.2.2).
+
+    One filter on both keeps their relative timing, which the identified gains depend on.
+
+    Parameters
+    ----------
+    spec : FilterSpec
+        The filter applied to both.
+    x : array_like, shape (N,) or (N, n)
+        States or outputs (e.g. u, w in m/s, q in rad/s, θ in rad).
+    u : array_like, shape (N,) or (N, p)
+        Inputs at the same N frames (e.g. stroke angles, rad).
+
+    Returns
+    -------
+    x_filtered : FilterResult
+        The filtered states.
+    u_filtered : FilterResult
+        The filtered inputs.
+
+    Raises
+    ------
+    ValueError
+        ``x`` and ``u`` with different frame counts, or of a wrong shape.
+    """
     x = _as_signal(x, "x")
     u = _as_signal(u, "u")
     if x.shape[0] != u.shape[0]:

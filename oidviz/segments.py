@@ -22,12 +22,17 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from oidviz.conventions import MIN_WINGBEATS, PITCH_TOL_DEG, SPEED_TOL_FRAC, YAW_RATE_MAX_DEG_S
 from oidviz.series import mask_runs
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
+    from oidviz.kinematics import BodyKinematics
 
 __all__ = [
     "SegmentCriteria",
@@ -127,7 +132,29 @@ class SegmentCriteria:
         reference: str = "trial",
         **kw: float,
     ) -> SegmentCriteria:
-        """Build from degree-valued thresholds (CLI/UI edge); other fields via ``kw``."""
+        """Build from degree-valued thresholds (CLI/UI edge); other fields via ``kw``.
+
+        Parameters
+        ----------
+        pitch_tol_deg : float
+            Largest pitch deviation from the mean, deg (paper: 12).
+        speed_tol_frac : float
+            Largest ``|u - u0| / u0``, a fraction (paper: 0.10).
+        yaw_rate_max_deg_s : float
+            Yaw rate that ends the trial, deg/s (paper: 650).
+        min_wingbeats : float
+            Shortest accepted segment, wingbeats.
+        reference : {"trial", "segment"}
+            Where ``u0`` and the mean pitch come from.
+        **kw : float
+            Further fields in their own units: ``smooth_wingbeats``,
+            ``yaw_rate_smooth_wingbeats`` (wingbeats).
+
+        Returns
+        -------
+        SegmentCriteria
+            The thresholds converted to rad and rad/s.
+        """
         return cls(
             pitch_tol=math.radians(pitch_tol_deg),
             speed_tol_frac=speed_tol_frac,
@@ -138,7 +165,15 @@ class SegmentCriteria:
         )
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain dict (SI values, plus the degree equivalents for readers)."""
+        """Plain dict (SI values, plus the degree equivalents for readers).
+
+        Returns
+        -------
+        dict
+            Every field (``pitch_tol`` rad, ``yaw_rate_max`` rad/s, the fractions and
+            wingbeat counts, ``reference``) plus ``pitch_tol_deg`` (deg) and
+            ``yaw_rate_max_deg_s`` (deg/s).
+        """
         d = asdict(self)
         d["pitch_tol_deg"] = math.degrees(self.pitch_tol)
         d["yaw_rate_max_deg_s"] = math.degrees(self.yaw_rate_max)
@@ -191,6 +226,14 @@ class SegmentCandidate:
         return self.status == "accepted"
 
     def to_dict(self) -> dict[str, Any]:
+        """Plain dict of the candidate (JSON-ready).
+
+        Returns
+        -------
+        dict
+            Every field by name: frame indices, times (s), status, reason, causes, length
+            in wingbeats and the reference values and deviations (m/s, rad, fraction).
+        """
         return asdict(self)
 
 
@@ -245,6 +288,17 @@ class Segmentation:
         return max(acc, key=lambda c: c.stop - c.start) if acc else None
 
     def to_dict(self) -> dict[str, Any]:
+        """Plain dict of the segmentation, without the frame mask (JSON-ready).
+
+        Returns
+        -------
+        dict
+            ``status``, ``reason``, ``criteria`` (:meth:`SegmentCriteria.to_dict`), the
+            trial references ``u0`` (m/s) and ``theta_mean`` (rad), the yaw-rate cut-off
+            (``cutoff`` frame, ``t_cutoff`` s, ``r_cutoff`` rad/s, each None without
+            one), ``f_wingbeat`` (Hz) and ``candidates`` (:meth:`SegmentCandidate.to_dict`
+            of each, in time order).
+        """
         return {
             "status": self.status,
             "reason": self.reason,
@@ -341,12 +395,12 @@ def _greedy_segments(lo, hi, u, theta, crit, make, cause_at, describe, out) -> N
 
 
 def straight_segments(
-    t,
-    u,
-    theta,
-    r,
+    t: ArrayLike,
+    u: ArrayLike,
+    theta: ArrayLike,
+    r: ArrayLike,
     f_wingbeat: float,
-    defined=None,
+    defined: ArrayLike | None = None,
     criteria: SegmentCriteria | None = None,
 ) -> Segmentation:
     """Find the straight-flight segments of one trial (Sect 4.2).
@@ -368,7 +422,8 @@ def straight_segments(
         Frames with valid state estimates (e.g. ``BodyKinematics.defined``); NaN states are
         undefined in any case.
     criteria : SegmentCriteria, optional
-        Default: the paper's thresholds, trial reference, 5 wingbeats minimum.
+        Default: the paper's thresholds, trial reference, ``MIN_WINGBEATS`` (20) wingbeats
+        minimum.
 
     Returns
     -------
@@ -576,9 +631,25 @@ def straight_segments(
 
 
 def straight_segments_from_body(
-    body, f_wingbeat: float, criteria: SegmentCriteria | None = None
+    body: BodyKinematics, f_wingbeat: float, criteria: SegmentCriteria | None = None
 ) -> Segmentation:
-    """:func:`straight_segments` on a :class:`oidviz.kinematics.BodyKinematics` result."""
+    """:func:`straight_segments` on a :class:`oidviz.kinematics.BodyKinematics` result.
+
+    Parameters
+    ----------
+    body : BodyKinematics
+        Body states per frame: its ``t`` (s), ``u`` (m/s), ``theta`` (rad), ``r``
+        (rad/s) and ``defined`` mask are used.
+    f_wingbeat : float
+        Wingbeat frequency, Hz.
+    criteria : SegmentCriteria, optional
+        Thresholds; the paper's by default.
+
+    Returns
+    -------
+    Segmentation
+        As :func:`straight_segments`.
+    """
     return straight_segments(
         body.t, body.u, body.theta, body.r, f_wingbeat, defined=body.defined, criteria=criteria
     )

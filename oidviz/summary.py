@@ -27,12 +27,15 @@ import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 import oidviz
 from oidviz.conventions import INPUT_NAMES, STATE_NAMES
+
+if TYPE_CHECKING:
+    from oidviz.insect import TrialResult
 
 __all__ = [
     "FIELDS",
@@ -82,6 +85,19 @@ class Field:
     nullable: bool = True
 
     def names(self, axis: str) -> tuple[str, ...]:
+        """Labels of the entries along one array axis (column names in flat files).
+
+        Parameters
+        ----------
+        axis : {"states", "inputs", "bounds"}
+            An entry of :attr:`axes`.
+
+        Returns
+        -------
+        tuple of str
+            ``STATE_NAMES`` (u, w, q, θ), ``INPUT_NAMES`` (Φ, β_c, φ_off) or
+            ``("start", "stop")``.
+        """
         return {"states": STATE_NAMES, "inputs": INPUT_NAMES, "bounds": ("start", "stop")}[axis]
 
 
@@ -249,12 +265,36 @@ class TrialSummary:
         )  # fmt: skip
 
     def to_dict(self) -> dict[str, Any]:
-        """Strict-JSON dict (lists, None for NaN) with the keys of :data:`FIELDS` in order."""
+        """Strict-JSON dict (lists, None for NaN) with the keys of :data:`FIELDS` in order.
+
+        Returns
+        -------
+        dict
+            One entry per field: strings, numbers, booleans or None, arrays as nested
+            lists (NaN as None), ``timings`` and ``settings`` as plain dicts.
+        """
         return {f.name: _plain(getattr(self, f.name)) for f in FIELDS}
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> TrialSummary:
-        """Inverse of :meth:`to_dict` (None in an array becomes NaN)."""
+        """Inverse of :meth:`to_dict` (None in an array becomes NaN).
+
+        Parameters
+        ----------
+        d : dict
+            A row with keys of :data:`FIELDS` (missing keys become None, or empty dicts
+            for the JSON fields); arrays as nested lists of the field's shape.
+
+        Returns
+        -------
+        TrialSummary
+            The row with arrays as nested tuples of float.
+
+        Raises
+        ------
+        ValueError
+            A key that is not a field.
+        """
         unknown = sorted(set(d) - set(FIELD_BY_NAME))
         if unknown:
             raise ValueError(f"summary: unknown key(s) {unknown}")
@@ -270,12 +310,34 @@ class TrialSummary:
 
 
 def row_key(row: dict) -> tuple[str, str, str, str, str]:
-    """:attr:`TrialSummary.key` of a :meth:`TrialSummary.to_dict` row."""
+    """:attr:`TrialSummary.key` of a :meth:`TrialSummary.to_dict` row.
+
+    Parameters
+    ----------
+    row : dict
+        A summary row; must hold every key of ``KEY_FIELDS``.
+
+    Returns
+    -------
+    tuple of str
+        ``(file, file_sha256, trial_id, settings_hash, oidviz_version)``.
+    """
     return tuple(row[k] for k in KEY_FIELDS)
 
 
 def file_sha256(path: str | os.PathLike) -> str:
-    """SHA-256 hex digest of a file's bytes."""
+    """SHA-256 hex digest of a file's bytes.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file to hash (read in binary).
+
+    Returns
+    -------
+    str
+        64 lower-case hexadecimal characters.
+    """
     with open(path, "rb") as fh:
         return hashlib.file_digest(fh, "sha256").hexdigest()
 
@@ -285,6 +347,17 @@ def settings_hash(settings: dict) -> str:
 
     A plant given as a file path also hashes the file's bytes, so editing the plant file
     makes a different key (its name alone would not).
+
+    Parameters
+    ----------
+    settings : dict
+        ``AnalysisSettings.to_dict()``; its ``plant`` entry, when a path to an existing
+        file (not ``"eq26"`` or ``"quasi_steady"``), adds the file's SHA-256.
+
+    Returns
+    -------
+    str
+        64 lower-case hexadecimal characters.
     """
     doc = {"settings": settings}
     plant = settings.get("plant")
@@ -308,7 +381,7 @@ def _identity(trial_id, file, file_hash, settings, settings_source, curated) -> 
 
 
 def summarize(
-    result,
+    result: TrialResult,
     *,
     file: str | os.PathLike,
     file_hash: str,
@@ -323,15 +396,28 @@ def summarize(
     Parameters
     ----------
     result : TrialResult
-    file, file_hash : the dataset file and its :func:`file_sha256`
+        The analysed trial (:func:`oidviz.insect.analyze`).
+    file : str or os.PathLike
+        The dataset file the trial came from (stored as given, as a string).
+    file_hash : str
+        Its :func:`file_sha256`.
     settings : dict
         ``AnalysisSettings.to_dict()`` the result was computed with.
     settings_source : str
         Where the settings came from ("command line", "project", "crop").
     curated : bool or None
         The project record's curated flag, when the settings came from one.
-    time_prepare_s, time_analyze_s : float, optional
-        Wall time of ``prepare_trial`` and of ``analyze``, s.
+    time_prepare_s : float, optional
+        Wall time of ``prepare_trial``, s.
+    time_analyze_s : float, optional
+        Wall time of ``analyze``, s.
+
+    Returns
+    -------
+    TrialSummary
+        The flat row: identity keys, status, segment, gain K̂ (3, 4) with intervals,
+        weights Q̂ (4, 4), R̂ (3, 3) and their relative diagonals, errors against the
+        ground truth of synthetic trials, timings.
     """
     inv = result.inverse
     ci = dict(result.ci or {})
@@ -399,6 +485,29 @@ def error_summary(
     settings_source: str = "command line",
     curated: bool | None = None,
 ) -> TrialSummary:
-    """The row of a trial whose task raised (status ``"error"``, ``reason`` says what)."""
+    """The row of a trial whose task raised (status ``"error"``, ``reason`` says what).
+
+    Parameters
+    ----------
+    trial_id : str
+        The trial's id within its file.
+    file : str or os.PathLike
+        The dataset file.
+    file_hash : str
+        Its :func:`file_sha256`.
+    settings : dict
+        ``AnalysisSettings.to_dict()`` the task ran with.
+    reason : str
+        What went wrong (e.g. the exception's type and message).
+    settings_source : str
+        Where the settings came from ("command line", "project", "crop").
+    curated : bool or None
+        The project record's curated flag, when the settings came from one.
+
+    Returns
+    -------
+    TrialSummary
+        A row with the identity keys, ``status="error"`` and every result field None.
+    """
     ident = _identity(trial_id, file, file_hash, settings, settings_source, curated)
     return TrialSummary(**ident, status="error", reason=reason)

@@ -259,7 +259,20 @@ class GroundTruth:
         return self.x_true.shape[0]
 
     def equals(self, other: GroundTruth) -> bool:
-        """Exact equality of every array and field (for round-trip checks)."""
+        """Exact equality of every array and field (for round-trip checks).
+
+        Parameters
+        ----------
+        other : GroundTruth
+            The ground truth to compare with (any other type compares unequal).
+
+        Returns
+        -------
+        bool
+            True when every array has the same shape and values (NaN ≠ NaN here), the
+            ``series`` hold the same keys and arrays, the plants match and every other
+            field is equal.
+        """
         if not isinstance(other, GroundTruth):
             return False
         for f in fields(self):
@@ -430,6 +443,12 @@ class Trial:
         """Lab-frame velocity by central differences over the timestamps, m/s, shape (N, 3).
 
         NaN where a neighbouring frame is invalid.
+
+        Returns
+        -------
+        ndarray, shape (N, 3)
+            d(position)/dt, m/s (second-order differences in the interior, one-sided at
+            the ends, :func:`numpy.gradient` on the possibly uneven timestamps).
         """
         return np.gradient(self.position, self.t, axis=0)
 
@@ -439,6 +458,16 @@ class Trial:
         ``|p[i + k] - p[i]| / (t[i + k] - t[i])`` with ``k`` frames spanning ``baseline_s``
         (5 ms ≈ one wingbeat by default), averaged over pairs of valid frames. A chord rather
         than a frame-to-frame difference keeps white tracking jitter from inflating the speed.
+
+        Parameters
+        ----------
+        baseline_s : float
+            Chord duration, s; rounded to a whole number of frames between 1 and N − 1.
+
+        Returns
+        -------
+        float
+            Mean speed, m/s, or NaN when no chord joins two valid frames.
         """
         k = max(1, min(int(round(baseline_s * self.frame_rate)), self.n_frames - 1))
         d = np.linalg.norm(self.position[k:] - self.position[:-k], axis=1) / (
@@ -448,11 +477,27 @@ class Trial:
         return float(d.mean()) if d.size else float("nan")
 
     def dropout_runs(self) -> list[tuple[int, int]]:
-        """Runs of invalid frames as ``[(start, stop), ...]`` (stop exclusive)."""
+        """Runs of invalid frames as ``[(start, stop), ...]`` (stop exclusive).
+
+        Returns
+        -------
+        list of tuple of int
+            Frame-index ranges of consecutive invalid frames, in time order.
+        """
         return nan_runs(~self.valid)
 
     def summary(self) -> dict:
-        """Small JSON-able summary (what :func:`oidviz.io.read_summary` returns per trial)."""
+        """Small JSON-able summary (what :func:`oidviz.io.read_summary` returns per trial).
+
+        Returns
+        -------
+        dict
+            ``trial_id``, ``species``, ``n_frames``, ``duration_s`` (s),
+            ``frame_rate_hz`` (Hz), ``mean_speed_m_s`` (m/s, :meth:`mean_speed`),
+            ``valid_fraction``, ``notes``, ``has_ground_truth`` and, from the ground
+            truth, ``n_straight_segments`` (−1 without one) and ``u0_m_s`` (m/s, NaN
+            without one).
+        """
         gt = self.ground_truth
         return {
             "trial_id": self.trial_id,
@@ -469,7 +514,20 @@ class Trial:
         }
 
     def equals(self, other: Trial) -> bool:
-        """Exact equality of every array (NaN == NaN) and metadata field."""
+        """Exact equality of every array (NaN == NaN) and metadata field.
+
+        Parameters
+        ----------
+        other : Trial
+            The trial to compare with (any other type compares unequal).
+
+        Returns
+        -------
+        bool
+            True when every array has the same shape, dtype and values (NaN equal to
+            NaN), the provenance matches after lists and tuples are unified, the ground
+            truths are :meth:`GroundTruth.equals` and every other field is equal.
+        """
         if not isinstance(other, Trial):
             return False
         for f in fields(self):
