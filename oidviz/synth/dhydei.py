@@ -265,7 +265,24 @@ class SynthConfig:
 
 
 def straight_plan(n_trials: int, seed: int, fraction: float) -> np.ndarray:
-    """Boolean mask of which trials get a straight segment: ``round(fraction * n)`` of them."""
+    """Boolean mask of which trials get a straight segment: ``round(fraction * n)`` of them.
+
+    Parameters
+    ----------
+    n_trials : int
+        Number of trials in the dataset.
+    seed : int
+        Dataset seed; the same seed always picks the same trials (the draw is independent of
+        the trials' own random streams).
+    fraction : float
+        Share of trials to make straight, in [0, 1] (``SynthConfig.straight_fraction``).
+
+    Returns
+    -------
+    ndarray of bool, shape (n_trials,)
+        True for the ``round(fraction * n_trials)`` trials chosen at random, or for one trial
+        when that rounds to 0 but ``fraction > 0``.
+    """
     k = int(round(fraction * n_trials))
     if fraction > 0 and k == 0 and n_trials > 0:
         k = 1
@@ -438,7 +455,32 @@ def generate_trial(
 
 
 def generate_dataset(n_trials: int, seed: int, config: SynthConfig | None = None) -> list[Trial]:
-    """``n_trials`` trials for ``seed``; exactly ``round(straight_fraction * n)`` are straight."""
+    """``n_trials`` trials for ``seed``; exactly ``round(straight_fraction * n)`` are straight.
+
+    (At least one when ``straight_fraction > 0``: see :func:`straight_plan`.)
+
+    Parameters
+    ----------
+    n_trials : int
+        Number of trials (>= 1).
+    seed : int
+        Dataset seed (non-negative); trial ``i`` is :func:`generate_trial` ``(seed, i)``, so
+        a dataset is reproducible and any trial can be regenerated alone.
+    config : SynthConfig, optional
+        Generator parameters; default :class:`SynthConfig` (the paper's 7500 frames/s,
+        5588-frame trials).
+
+    Returns
+    -------
+    list of Trial
+        Trials ``0 .. n_trials - 1``, each with tracked (noisy) poses, ``valid`` mask and
+        ``ground_truth`` (true states, inputs, straight segments, generator parameters).
+
+    Raises
+    ------
+    ValueError
+        If ``n_trials < 1`` or ``seed`` is negative.
+    """
     cfg = SynthConfig() if config is None else config
     if int(n_trials) < 1:
         raise ValueError(f"n_trials: must be >= 1, got {n_trials}")

@@ -10,12 +10,16 @@ from __future__ import annotations
 
 import functools
 import threading
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import signal
 
 from oidviz.control import closed_loop, discretize, lqr
 from oidviz.plants import drosophila_hydei
+
+if TYPE_CHECKING:
+    from oidviz.plants import LinearPlant
 
 __all__ = ["Q_TRUE", "R_TRUE", "SynthError", "true_controller", "TrueLoop", "true_loop"]
 
@@ -27,8 +31,25 @@ class SynthError(RuntimeError):
     """The generator could not build a trial meeting its design (should not happen)."""
 
 
-def true_controller(plant=None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """``(K_true, Q_TRUE, R_TRUE)`` for the Eq 26 plant (or ``plant``), by :func:`lqr`."""
+def true_controller(plant: LinearPlant | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(K_true, Q_TRUE, R_TRUE)`` for the Eq 26 plant (or ``plant``), by :func:`lqr`.
+
+    Parameters
+    ----------
+    plant : LinearPlant, optional
+        Continuous-time plant with 4 states ``[u, w, q, theta]`` and 3 inputs
+        ``[Phi, beta_c, phi_off]`` (Eq 26 order and SI units); default
+        :func:`oidviz.plants.drosophila_hydei` (Faruque et al. 2018, Eq 26).
+
+    Returns
+    -------
+    K_true : ndarray, shape (3, 4)
+        The LQR gain of ``u = -K x`` (rad per state unit).
+    Q : ndarray, shape (4, 4)
+        A copy of :data:`Q_TRUE`, the state weight.
+    R : ndarray, shape (3, 3)
+        A copy of :data:`R_TRUE`, the input weight.
+    """
     plant = drosophila_hydei() if plant is None else plant
     K, _ = lqr(plant.A, plant.B, Q_TRUE, R_TRUE)
     return K, Q_TRUE.copy(), R_TRUE.copy()
@@ -64,6 +85,27 @@ class TrueLoop:
 
         Same maths as :func:`oidviz.control.simulate` (modal form of the discretised loop),
         with the matrix exponential and eigen-decomposition computed once per frame rate.
+
+        Parameters
+        ----------
+        which : {"in", "ref"}
+            ``"in"``: ``G = B_in = [B, I[:, :3]]``, ``u`` holds the 3 motor-noise inputs
+            ``[Phi, beta_c, phi_off]`` (rad) then 3 disturbance accelerations added to
+            ``du/dt, dw/dt, dq/dt`` (m/s², m/s², rad/s²). ``"ref"``: ``G = B K_true``,
+            ``u`` holds reference states ``[u, w, q, theta]`` the loop tracks
+            (``u_c = -K (x - x_ref)``), state units.
+        dt : float
+            Sample interval, s (one frame, ``1 / frame_rate``); the discretisation is cached
+            per distinct ``dt``.
+        u : ndarray, shape (n, 6) for "in" or (n, 4) for "ref"
+            Input samples, held constant over each interval (zero-order hold); the last row
+            is not used.
+
+        Returns
+        -------
+        ndarray, shape (n, 4)
+            States ``[u, w, q, theta]`` (m/s, m/s, rad/s, rad) at the sample times, starting
+            from ``x[0] = 0``.
         """
         lam, V, Vinv, gams = self._modal(dt)
         wz = u[:-1] @ (Vinv @ gams[which]).T

@@ -31,6 +31,30 @@ def band_limited(
     White Gaussian noise through a 2nd-order Butterworth low-pass at ``f_hi`` (and a 1st-order
     high-pass at ``f_lo`` when ``f_lo > 0``), run through a burn-in so the output is
     stationary from its first sample, then scaled to unit RMS per column.
+
+    Parameters
+    ----------
+    rng : numpy.random.Generator
+        Source of the white noise (advanced by ``(n + burn) * k`` normal draws).
+    n : int
+        Number of samples returned.
+    fs : float
+        Sample rate, Hz (the frame rate).
+    f_hi : float
+        Low-pass corner, Hz (clipped to ``0.45 fs``).
+    k : int
+        Number of independent columns.
+    f_lo : float
+        High-pass corner, Hz; 0 (default) for no high-pass.
+    burn : int, optional
+        Samples run through the filters and discarded; default ``4 fs / min(f_hi, f_lo)``
+        (``4 fs / f_hi`` without a high-pass), at most ``20 n + 1000``.
+
+    Returns
+    -------
+    ndarray, shape (n, k)
+        Unitless noise with an RMS of exactly 1 in each column (sample mean close to, but not
+        exactly, 0).
     """
     burn = int(4 * fs / max(min(f_hi, f_lo or f_hi), 1e-3)) if burn is None else burn
     burn = min(burn, 20 * n + 1000)
@@ -45,7 +69,26 @@ def band_limited(
 
 
 def raised_cosine_bump(t: np.ndarray, t0: float, duration: float) -> np.ndarray:
-    """``0.5 (1 - cos(2 pi (t - t0) / T))`` on ``[t0, t0 + T]`` (T = duration), else 0; peak 1."""
+    """``0.5 (1 - cos(2 pi (t - t0) / T))`` on ``[t0, t0 + T]`` (T = duration), else 0; peak 1.
+
+    A smooth (C1) pulse that starts and ends with zero value and slope: the shape of the
+    voluntary pitch excursions and doublets of the controller's set-point
+    (:mod:`oidviz.synth.flight`).
+
+    Parameters
+    ----------
+    t : array_like, shape (N,)
+        Times, s.
+    t0 : float
+        Start of the bump, s.
+    duration : float
+        Length ``T`` of the bump, s (positive); the peak is at ``t0 + T / 2``.
+
+    Returns
+    -------
+    ndarray, shape (N,)
+        Unitless weights in ``[0, 1]``.
+    """
     s = (np.asarray(t, float) - t0) / duration
     out = 0.5 * (1.0 - np.cos(2.0 * np.pi * s))
     out[(s < 0) | (s > 1)] = 0.0

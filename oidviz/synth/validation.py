@@ -20,12 +20,17 @@ for several wingbeats) and regresses their measured inputs on the true ones.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from oidviz.conventions import INPUT_NAMES
 from oidviz.filters import moving_average
 from oidviz.synth.criteria import first_escape_index
+
+if TYPE_CHECKING:
+    from oidviz.kinematics import WingKinematics
+    from oidviz.trials import Trial
 
 __all__ = ["INPUT_NAMES", "InputRegression", "input_regression", "steady_input_regression"]
 
@@ -79,7 +84,7 @@ class InputRegression:
         return float(np.max(np.abs(self.coef[~np.eye(3, dtype=bool)])))
 
 
-def input_regression(trial, wings=None) -> InputRegression:
+def input_regression(trial: Trial, wings: WingKinematics | None = None) -> InputRegression:
     """Regress the measured wing inputs of a synthetic trial on its true inputs.
 
     Parameters
@@ -92,6 +97,10 @@ def input_regression(trial, wings=None) -> InputRegression:
     Returns
     -------
     InputRegression
+        Coefficients (3, 3) of the measured ``[Phi, beta_c, phi_off]`` (Eq 26 sense, rad)
+        on the true ones, intercept, offset and residual RMS (rad), frames used and window
+        (s); ``status="failed"`` (NaN coefficients) without ground truth or with fewer than
+        10 wingbeats of usable frames before the escape.
     """
     from oidviz.kinematics import wing_kinematics
 
@@ -139,7 +148,7 @@ def input_regression(trial, wings=None) -> InputRegression:
 
 
 def steady_input_regression(
-    trial, n_points: int = 8, n_wingbeats: float = 8.0, seed: int = 0
+    trial: Trial, n_points: int = 8, n_wingbeats: float = 8.0, seed: int = 0
 ) -> InputRegression:
     """Regress the measured inputs of steady wingbeats on this trial's true inputs.
 
@@ -154,6 +163,8 @@ def steady_input_regression(
         differential inputs.
     n_wingbeats : float
         Length of each steady record (the measurement needs about 3.5 wingbeats of edges).
+    seed : int
+        Seed of the draw of the operating frames.
 
     Returns
     -------
