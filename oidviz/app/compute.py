@@ -22,9 +22,11 @@ import importlib
 import math
 import threading
 from collections import OrderedDict
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from types import ModuleType
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -45,6 +47,12 @@ from oidviz.kinematics import (
     wing_kinematics,
 )
 from oidviz.trials import Trial
+
+if TYPE_CHECKING:
+    from os import PathLike
+
+    from oidviz.insect import AnalysisSettings, FastStages, TrialResult
+    from oidviz.microquad import MicroquadCase
 
 __all__ = [
     "InsectUnavailable",
@@ -81,8 +89,20 @@ class InsectUnavailable(RuntimeError):
     """``oidviz.insect`` (the per-trial insect analysis) cannot be imported."""
 
 
-def insect():
-    """The ``oidviz.insect`` module, or raise :class:`InsectUnavailable` with the reason."""
+def insect() -> ModuleType:
+    """Import the per-trial insect analysis on first use.
+
+    Returns
+    -------
+    module
+        ``oidviz.insect``.
+
+    Raises
+    ------
+    InsectUnavailable
+        When it cannot be imported (the message says why); the app then shows kinematics,
+        the 3D scene and the micro-quadrotor page only.
+    """
     try:
         return importlib.import_module("oidviz.insect")
     except ImportError as exc:
@@ -90,7 +110,13 @@ def insect():
 
 
 def insect_status() -> str:
-    """ "" when the insect analysis is importable, else the reason it is not."""
+    """Whether the per-trial insect analysis (``oidviz.insect``) can be imported.
+
+    Returns
+    -------
+    str
+        ``""`` when it can, else the reason it cannot (shown in the Trials tab).
+    """
     try:
         insect()
     except InsectUnavailable as exc:
@@ -171,12 +197,47 @@ class TrialStore:
         self._loading: dict[str, threading.Lock] = {}
 
     def info(self, trial_id: str) -> dict:
+        """The dataset summary row of one trial (read at start, no trial data loaded).
+
+        Parameters
+        ----------
+        trial_id : str
+            Trial id as the dataset names it.
+
+        Returns
+        -------
+        dict
+            The row :func:`oidviz.io.read_summary` gave for it (``trial_id``, frame count,
+            ``mean_speed_m_s`` in m/s, ``notes``, ...).
+
+        Raises
+        ------
+        KeyError
+            When the dataset has no such trial.
+        """
         if trial_id not in self._by_id:
             raise KeyError(f"trial_id: {trial_id!r} is not in {self.path}")
         return self._by_id[trial_id]
 
     def get(self, trial_id: str) -> TrialData:
-        """Load and prepare a trial (cached); thread-safe, one load per trial at a time."""
+        """Load and prepare a trial (cached); thread-safe, one load per trial at a time.
+
+        Parameters
+        ----------
+        trial_id : str
+            Trial id as the dataset names it.
+
+        Returns
+        -------
+        TrialData
+            The trial, its body and wing kinematics and, when ``oidviz.insect`` imports,
+            the prepared analysis; the same object while it stays in the LRU cache.
+
+        Raises
+        ------
+        KeyError
+            When the dataset has no such trial.
+        """
         self.info(trial_id)
         with self._lock:
             if trial_id in self._cache:
@@ -195,6 +256,13 @@ class TrialStore:
             return data
 
     def cached_ids(self) -> list[str]:
+        """Trials held in the cache of prepared trials.
+
+        Returns
+        -------
+        list of str
+            Their ids, least recently used first.
+        """
         with self._lock:
             return list(self._cache)
 
@@ -203,8 +271,20 @@ class TrialStore:
 # Settings
 
 
-def default_settings(data: TrialData | None = None):
-    """``AnalysisSettings()`` with its defaults (the paper's criteria, matched filter)."""
+def default_settings(data: TrialData | None = None) -> AnalysisSettings:
+    """The library's default analysis settings (the paper's criteria, matched filter).
+
+    Parameters
+    ----------
+    data : TrialData or None, optional
+        The trial the settings are for; unused (the defaults do not depend on the trial),
+        kept so that callers name the trial they build settings for.
+
+    Returns
+    -------
+    AnalysisSettings
+        ``oidviz.insect.AnalysisSettings()``.
+    """
     return insect().AnalysisSettings()
 
 
@@ -227,13 +307,15 @@ GUI_DEFAULTS = {
 }
 
 
-def gui_default_settings(data: TrialData, crop: tuple[float, float] | None = None):
+def gui_default_settings(
+    data: TrialData, crop: tuple[float, float] | None = None
+) -> AnalysisSettings:
     """Settings as the GUI builds them from :data:`GUI_DEFAULTS`, with ``crop``."""
     return make_settings(default_settings(data), data, crop=crop, **GUI_DEFAULTS)
 
 
 def make_settings(
-    base,
+    base: AnalysisSettings,
     data: TrialData,
     *,
     pitch_tol_deg: float,
@@ -248,11 +330,59 @@ def make_settings(
     plant: str,
     objective: str,
     route: str = ROUTES[0],
-):
+) -> AnalysisSettings:
     """New settings from GUI values (degrees and Hz at this edge, SI inside).
 
-    Raises ``ValueError`` naming the field for bad values (zero-length crop, cutoff above
-    Nyquist, a plant file with wrong shapes, ...), which the GUI shows.
+    Parameters
+    ----------
+    base : AnalysisSettings
+        Settings the new ones start from (fields the GUI does not set, such as the
+        bootstrap count and seed, are kept).
+    data : TrialData
+        The trial they are for: its frame rate (Hz) and wingbeat frequency (Hz) check the
+        filter.
+    pitch_tol_deg : float
+        Straight-flight pitch tolerance about the mean pitch, degrees, > 0 (paper: 12°).
+    speed_tol_frac : float
+        Forward-speed tolerance as a fraction of the mean speed u0, > 0 (paper: 0.10).
+    yaw_rate_max_deg_s : float
+        Largest accepted yaw rate, deg/s, > 0 (paper: 650 deg/s).
+    min_wingbeats : float
+        Shortest accepted segment, wingbeats, >= 0.
+    crop : (float, float) or None
+        Manual segment ``(t_start, t_stop)``, s, with ``t_stop > t_start``; None uses the
+        longest accepted segment.
+    filter_kind : str
+        One of :data:`FILTER_KINDS` (``"matched"``: moving average over wingbeats,
+        ``"butterworth"``, ``"none"``).
+    filter_periods : float
+        Window of the matched filter, wingbeats, > 0.
+    cutoff_hz : float
+        Butterworth cut-off, Hz, below the Nyquist frequency; 0 means half the wingbeat
+        frequency.
+    order : int
+        Butterworth order, >= 1.
+    plant : str
+        ``"eq26"`` (Faruque et al. 2018, Eq 26), ``"quasi_steady"`` (Eq 23-25 at the
+        trial's u0) or the path of a JSON/TOML plant file with 4 states and 3 inputs.
+    objective : str
+        Inverse-LQR objective, a key of :data:`oidviz.inverse.OBJECTIVES`
+        (``"max_diagonal"``, ``"condition"``).
+    route : str, optional
+        Which K̂ is reported, one of :data:`ROUTES` (default the structured ML-LQR
+        estimate).
+
+    Returns
+    -------
+    AnalysisSettings
+        ``base`` with these fields replaced, criteria and angles in SI units (rad, rad/s),
+        the filter already checked for this trial.
+
+    Raises
+    ------
+    ValueError
+        Naming the field for bad values (zero-length crop, cutoff above Nyquist, a plant
+        file with wrong shapes, ...), which the GUI shows.
     """
     from oidviz.segments import SegmentCriteria
 
@@ -294,23 +424,75 @@ def validate_plant_file(path: str | Path) -> None:
     insect().resolve_plant(str(path))
 
 
-def settings_to_dict(settings) -> dict:
+def settings_to_dict(settings: AnalysisSettings) -> dict:
+    """Analysis settings as JSON-able data (what the project file and the reports store).
+
+    Parameters
+    ----------
+    settings : AnalysisSettings
+        The settings of one analysis.
+
+    Returns
+    -------
+    dict
+        ``AnalysisSettings.to_dict()``: angles in rad, times in s, frequencies in Hz.
+    """
     return settings.to_dict()
 
 
-def settings_from_dict(d: dict):
+def settings_from_dict(d: dict) -> AnalysisSettings:
+    """Analysis settings from the data :func:`settings_to_dict` wrote.
+
+    Parameters
+    ----------
+    d : dict
+        A stored settings object (project file, report, results table).
+
+    Returns
+    -------
+    AnalysisSettings
+        The settings it describes; raises (``ValueError``, ``TypeError``) when it would
+        not load, and :class:`InsectUnavailable` without the insect analysis.
+    """
     return insect().AnalysisSettings.from_dict(d)
 
 
-def settings_crop(settings) -> tuple[float, float] | None:
+def settings_crop(settings: AnalysisSettings) -> tuple[float, float] | None:
+    """The manual crop of analysis settings.
+
+    Parameters
+    ----------
+    settings : AnalysisSettings
+        The settings of one analysis.
+
+    Returns
+    -------
+    (float, float) or None
+        ``(t_start, t_stop)`` in s, or None when the longest accepted segment is analysed.
+    """
     return settings.crop
 
 
-def with_crop(settings, crop: tuple[float, float] | None):
+def with_crop(settings: AnalysisSettings, crop: tuple[float, float] | None) -> AnalysisSettings:
+    """The same settings with another manual crop.
+
+    Parameters
+    ----------
+    settings : AnalysisSettings
+        The settings to copy.
+    crop : (float, float) or None
+        ``(t_start, t_stop)`` in s with ``t_stop > t_start``, or None for the longest
+        accepted segment.
+
+    Returns
+    -------
+    AnalysisSettings
+        A new settings object (the original is unchanged).
+    """
     return settings.replace(crop=crop)
 
 
-def gui_values(settings) -> dict:
+def gui_values(settings: AnalysisSettings) -> dict:
     """Settings in GUI units (degrees, fractions, Hz)."""
     c = settings.criteria
     return {
@@ -352,7 +534,22 @@ class WarmStartCache:
         self.misses = 0
 
     @staticmethod
-    def key(trial_id: str, settings) -> tuple:
+    def key(trial_id: str, settings: AnalysisSettings) -> tuple:
+        """The cache key of a trial's analysis: what a warm start must share with it.
+
+        Parameters
+        ----------
+        trial_id : str
+            Trial id.
+        settings : AnalysisSettings
+            Its settings: the plant, the objective and the K̂ route enter the key (the
+            crop, criteria and filter do not: a crop drag reuses the entry).
+
+        Returns
+        -------
+        tuple
+            ``(trial_id, plant, objective, route)`` as strings.
+        """
         # route too: K̂ (and so the inverse's cost) differs between the two routes
         return (
             str(trial_id),
@@ -361,7 +558,20 @@ class WarmStartCache:
             str(getattr(settings, "route", "direct")),
         )
 
-    def get(self, key: tuple) -> tuple | None:
+    def get(self, key: tuple) -> tuple | np.ndarray | None:
+        """The warm start cached for ``key`` (counted as a hit or a miss).
+
+        Parameters
+        ----------
+        key : tuple
+            A key from :meth:`key`.
+
+        Returns
+        -------
+        tuple of ndarray, ndarray or None
+            ``(Q̂, R̂, K̂)`` of an approximate inverse LQR (read-only), or the parameter
+            vector of a structured ML-LQR estimate (read-only), or None.
+        """
         with self._lock:
             ws = self._d.get(key)
             if ws is None:
@@ -371,9 +581,18 @@ class WarmStartCache:
                 self._d.move_to_end(key)
             return ws
 
-    def update(self, key: tuple, result) -> None:
+    def update(self, key: tuple, result: TrialResult) -> None:
         """Remember ``result``'s weights when its inverse is approximate, or its structured
-        estimate's parameters (``ml_lqr`` route; else leave as is)."""
+        estimate's parameters (``ml_lqr`` route; else leave as is).
+
+        Parameters
+        ----------
+        key : tuple
+            A key from :meth:`key` (the trial and settings ``result`` was computed for).
+        result : TrialResult
+            A completed analysis; an ML-LQR estimate with status ``"ok"`` or
+            ``"flagged"``, or an inverse with status ``"approximate"``, is kept.
+        """
         ml = getattr(result, "ml", None)
         if ml is not None and ml.theta is not None and ml.status in ("ok", "flagged"):
             theta = np.array(ml.theta, dtype=float)
@@ -399,11 +618,26 @@ class WarmStartCache:
                 self._d.popitem(last=False)
 
     def discard(self, key: tuple) -> None:
+        """Forget the warm start of ``key`` (one the inverse rejected as malformed).
+
+        Parameters
+        ----------
+        key : tuple
+            A key from :meth:`key`; nothing happens when it is not cached.
+        """
         with self._lock:
             self._d.pop(key, None)
 
     def note_inverse_time(self, key: tuple, seconds: float | None) -> None:
-        """Record how long the last cold (not warm-started) inverse LQR of ``key`` took."""
+        """Record how long the last cold (not warm-started) inverse LQR of ``key`` took.
+
+        Parameters
+        ----------
+        key : tuple
+            A key from :meth:`key`.
+        seconds : float or None
+            Wall time of that inverse, s; None or a non-finite value records nothing.
+        """
         if seconds is None or not math.isfinite(seconds):
             return
         with self._lock:
@@ -415,7 +649,20 @@ class WarmStartCache:
     def expect_fast(self, key: tuple, limit_s: float = 0.05) -> bool:
         """True when the next inverse of ``key`` is expected to take < ``limit_s``: a warm
         start is cached, or the last inverse of ``key`` was that fast (e.g. it stopped at a
-        failed necessary condition). The app then skips its fast-stages preview."""
+        failed necessary condition). The app then skips its fast-stages preview.
+
+        Parameters
+        ----------
+        key : tuple
+            A key from :meth:`key`.
+        limit_s : float, optional
+            Wall time below which the inverse counts as fast, s (default 0.05 s).
+
+        Returns
+        -------
+        bool
+            Whether the preview can be skipped.
+        """
         with self._lock:
             if key in self._d and not isinstance(self._d[key], np.ndarray):
                 return True  # a warm approximate inverse (an ML-LQR refinement is slower)
@@ -429,19 +676,41 @@ class WarmStartCache:
 
 def analyze(
     data: TrialData,
-    settings,
+    settings: AnalysisSettings,
     warm_cache: WarmStartCache | None = None,
-    stages=None,
-    should_stop=None,
-):
+    stages: FastStages | None = None,
+    should_stop: Callable[[], bool] | None = None,
+) -> TrialResult:
     """:func:`oidviz.insect.analyze` on the cached prepared trial (never raises for a stage).
 
-    With ``stages`` (:func:`fast_stages` of the same trial and settings) only the slow stage
-    runs, on those fast stages: a preview and its result are one computation. With
-    ``warm_cache``, the slow stage is warm-started from the last solution of the same
-    (trial, plant, route, objective), and the cache is updated with the new one.
-    ``should_stop`` (callable) is polled by the slow stage: True ends it with status
-    ``"cancelled"`` (the cache is then left as it was).
+    Parameters
+    ----------
+    data : TrialData
+        The trial, prepared (:attr:`TrialData.prepared` not None).
+    settings : AnalysisSettings
+        What to compute.
+    warm_cache : WarmStartCache or None, optional
+        When given, the slow stage is warm-started from the last solution of the same
+        (trial, plant, route, objective), and the cache is updated with the new one; a
+        cached start the inverse rejects is dropped and the analysis solved cold.
+    stages : FastStages or None, optional
+        :func:`fast_stages` of the same trial and settings: only the slow stage runs, on
+        those fast stages, so a preview and its result are one computation.
+    should_stop : callable or None, optional
+        Polled by the slow stage; returning True ends it with status ``"cancelled"`` (the
+        cache is then left as it was).
+
+    Returns
+    -------
+    TrialResult
+        The analysis; a failed stage is a status (``"failed"`` with its reason).
+
+    Raises
+    ------
+    InsectUnavailable
+        When the trial is not prepared.
+    ValueError
+        When ``stages`` were computed for other settings.
     """
     if data.prepared is None:
         raise InsectUnavailable(data.prepare_error or "trial not prepared")
@@ -466,15 +735,28 @@ def analyze(
     return result
 
 
-def warm_started(result) -> bool:
+def warm_started(result: TrialResult) -> bool:
     """True when ``result``'s Q̂/R̂ came from a warm start (they then depend on the crops
     visited before; the app re-solves cold when the crop rests and before saving)."""
     return bool(warm_start_info(result).get("used"))
 
 
-def warm_start_info(result) -> dict:
-    """``solver_stats["warm_start"]`` of ``result``'s inverse ({} when none was given), or
-    ``{"used": True}`` for a structured (ML-LQR) estimate refined from the previous crop's."""
+def warm_start_info(result: TrialResult) -> dict:
+    """How the slow stage of an analysis was started.
+
+    Parameters
+    ----------
+    result : TrialResult
+        A completed analysis.
+
+    Returns
+    -------
+    dict
+        ``solver_stats["warm_start"]`` of its inverse LQR (``{}`` when no warm start was
+        given; ``"used"`` says whether the one given was accepted), or
+        ``{"used": True, "kind": "ml_lqr"}`` for a structured (ML-LQR) estimate refined from
+        the previous crop's.
+    """
     ml = getattr(result, "ml", None)
     if ml is not None:
         return {"used": True, "kind": "ml_lqr"} if ml.warm_started else {}
@@ -496,14 +778,25 @@ def _arr(x) -> list | None:
     return np.where(np.isfinite(a), a, np.nan).tolist() if a.size else []
 
 
-def result_summary(result) -> dict:
+def result_summary(result: TrialResult) -> dict:
     """The figures the GUI, the project file and the population view show, JSON-safe.
 
-    Keys: ``status, reason, segment, crop_warning, u0, fit_pct, route, K_hat, K_distance,
-    Q_hat, R_hat, QR_diag_rel`` (Fig 15 relative weights ``{"Q": diag Q̂ / sum, "R": diag R̂ /
-    sum}``, :meth:`oidviz.insect.TrialResult.relative_weights`), ``inverse_status,
-    inverse_reason, inverse_gain_error, gain_relative_residual, K_error, n_accepted,
-    timings``.
+    Parameters
+    ----------
+    result : TrialResult
+        An analysis (a preview or complete).
+
+    Returns
+    -------
+    dict
+        Keys ``status, reason, segment`` (``[t_start, t_stop]``, s), ``crop_warning, u0``
+        (mean forward speed, m/s), ``fit_pct`` (model fit per state, %), ``route, K_hat``
+        (3 × 4, Faruque et al. 2018, Eq 7), ``K_distance, Q_hat, R_hat`` (Eq 9-12),
+        ``QR_diag_rel`` (Fig 15 relative weights ``{"Q": diag Q̂ / sum, "R": diag R̂ /
+        sum}``, :meth:`oidviz.insect.TrialResult.relative_weights`), ``inverse_status,
+        inverse_reason, ci`` (intervals), ``route_checks, K_rel_sd, inverse_gain_error,
+        gain_relative_residual, K_error, n_accepted, warm_started, noise_budget, timings``
+        (s). Non-finite numbers become None.
     """
     inv = result.inverse
     rw = result.relative_weights()
@@ -537,13 +830,25 @@ def result_summary(result) -> dict:
     return json_safe(out)
 
 
-def result_dict(result) -> dict:
+def result_dict(result: TrialResult) -> dict:
     """The full JSON-able result (``TrialResult.to_dict``)."""
     return json_safe(result.to_dict())
 
 
-def population_summary(results: list) -> dict:
-    """:func:`oidviz.insect.population_summary` (Fig 15 relative weights vs u0)."""
+def population_summary(results: list[TrialResult]) -> dict:
+    """:func:`oidviz.insect.population_summary` (Fig 15 relative weights vs u0), JSON-safe.
+
+    Parameters
+    ----------
+    results : list of TrialResult
+        One analysis per trial of the population (those without weights are counted, not
+        drawn).
+
+    Returns
+    -------
+    dict
+        The population summary with non-finite numbers as None.
+    """
     return json_safe(insect().population_summary(results))
 
 
@@ -551,10 +856,41 @@ def population_summary(results: list) -> dict:
 # Micro-quadrotor
 
 
-def run_microquad_case(q_diag, r: float, noise: float, seed: int = 0, objective="max_diagonal"):
+def run_microquad_case(
+    q_diag: Sequence[float],
+    r: float,
+    noise: float,
+    seed: int = 0,
+    objective: str = "max_diagonal",
+) -> tuple[MicroquadCase, dict]:
     """Run :func:`oidviz.microquad.run_microquad` with design ``Q = diag(q_diag)``, ``R = r``.
 
-    Returns ``(case, summary_dict)``; ``summary_dict`` is ``MicroquadCase.to_dict()``.
+    Parameters
+    ----------
+    q_diag : sequence of float, shape (5,)
+        Diagonal of the design state weight Q, non-negative, in the Eq 18 state order
+        (Faruque et al. 2018, Eq 19: ``(10, 10, 5, 1, 1)``).
+    r : float
+        The design input weight R (one input), > 0 (Eq 19: 20).
+    noise : float
+        Measurement noise σ as a fraction of each state's standard deviation (0.01 = 1 %
+        RMS), >= 0.
+    seed : int, optional
+        Seed of the noise.
+    objective : str, optional
+        Inverse-LQR objective (a key of :data:`oidviz.inverse.OBJECTIVES`).
+
+    Returns
+    -------
+    case : MicroquadCase
+        The run: true and identified gains, recovered weights.
+    summary : dict
+        ``MicroquadCase.to_dict()``, JSON-safe (``QR_design``, ``QR_hat``: diag Q / R).
+
+    Raises
+    ------
+    ValueError
+        When ``q_diag`` is not 5 finite non-negative numbers or ``r`` is not positive.
     """
     from oidviz.microquad import run_microquad
 
@@ -573,7 +909,7 @@ def run_microquad_case(q_diag, r: float, noise: float, seed: int = 0, objective=
 # Fast stages first
 
 
-def fast_stages(data: TrialData, settings):
+def fast_stages(data: TrialData, settings: AnalysisSettings) -> FastStages | None:
     """:func:`oidviz.insect.fast_stages` on the cached prepared trial: segment, filter, the
     free-gain K̂ routes and the model simulation, to be completed by :func:`analyze`.
 
@@ -587,7 +923,7 @@ def fast_stages(data: TrialData, settings):
     return insect().fast_stages(prep, settings)
 
 
-def analyze_fast(data: TrialData, settings):
+def analyze_fast(data: TrialData, settings: AnalysisSettings) -> TrialResult | None:
     """The preview of :func:`fast_stages` (status ``"preview"``), or None when a stage ends
     the analysis early (then only the full analysis is shown)."""
     stages = fast_stages(data, settings)
@@ -655,7 +991,7 @@ def _leaves(d, prefix: str = "") -> dict:
     return out
 
 
-def population_from_table(path) -> list[dict]:
+def population_from_table(path: str | PathLike) -> list[dict]:
     """Fig 15 for each settings point of a results table (``oidviz analyze`` or ``oidviz
     sweep`` ``--out FILE``: Parquet, CSV or JSON rows of :mod:`oidviz.summary`).
 

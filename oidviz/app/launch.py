@@ -14,13 +14,21 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Iterable
+from os import PathLike
 from pathlib import Path
 
 __all__ = ["PortTaken", "ServeProcess", "choose_port", "free_port", "port_free", "serve_command"]
 
 
 def free_port() -> int:
-    """A TCP port free on 127.0.0.1 right now."""
+    """A TCP port free on 127.0.0.1 right now (the system picks it).
+
+    Returns
+    -------
+    int
+        The port number; another process may take it before it is used.
+    """
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -31,9 +39,24 @@ class PortTaken(OSError):
 
 
 def port_free(host: str, port: int, reuse: bool = True) -> bool:
-    """True when a server could listen on ``host:port`` now. With ``reuse`` the test binds
-    with ``SO_REUSEADDR`` as viser's server does (a port in TIME_WAIT after a restart is
-    free, a listening one is not); without, as the rerun session checks its ports."""
+    """Whether a server could listen on ``host:port`` now (a test bind, then closed).
+
+    Parameters
+    ----------
+    host : str
+        Address to bind, IPv4 or IPv6 (``"127.0.0.1"``, ``"::1"``).
+    port : int
+        TCP port, 1-65535.
+    reuse : bool, optional
+        Bind with ``SO_REUSEADDR`` as viser's server does (a port in TIME_WAIT after a
+        restart is free, a listening one is not); False binds as the rerun session checks
+        its ports.
+
+    Returns
+    -------
+    bool
+        True when the bind succeeded.
+    """
     family = socket.AF_INET6 if ":" in host else socket.AF_INET
     with socket.socket(family) as s:
         if reuse:
@@ -57,11 +80,35 @@ def choose_port(
 ) -> int:
     """The port to listen on for ``option``.
 
-    An ``explicit`` port (the user asked for it) is used as is, or :class:`PortTaken` is
-    raised naming the option; a default port that is taken is replaced by the next free
-    one above it (``tries`` of them), else by one the system picks. ``taken`` holds ports
-    already chosen for the other servers of the same start-up; ``reuse`` as in
-    :func:`port_free`.
+    Parameters
+    ----------
+    host : str
+        Address the server will bind.
+    port : int
+        The port asked for, or the option's default.
+    option : str
+        The command-line option that sets it (``"--port"``, ``"--rerun-port"``, ...),
+        named in the error.
+    explicit : bool
+        True when the user asked for ``port``: it is used as is, or :class:`PortTaken` is
+        raised. False: a taken default is replaced by the next free port above it, else
+        by one the system picks.
+    taken : set of int, optional
+        Ports already chosen for the other servers of the same start-up (never returned).
+    reuse : bool, optional
+        How the port is tested, as in :func:`port_free`.
+    tries : int, optional
+        How many ports above a taken default are tried before the system picks one.
+
+    Returns
+    -------
+    int
+        The port to listen on.
+
+    Raises
+    ------
+    PortTaken
+        When an explicit port cannot be listened on.
     """
     if explicit:
         if port in taken or not port_free(host, port, reuse):
@@ -82,8 +129,32 @@ def choose_port(
             return p
 
 
-def serve_command(dataset, sessions, *, viewer: bool = True, extra=()) -> list[str]:
-    """``python -m oidviz.cli serve DATASET`` on free ports with its sessions folder."""
+def serve_command(
+    dataset: str | PathLike,
+    sessions: str | PathLike,
+    *,
+    viewer: bool = True,
+    extra: Iterable[object] = (),
+) -> list[str]:
+    """``python -m oidviz.cli serve DATASET`` on free ports with its sessions folder.
+
+    Parameters
+    ----------
+    dataset : path-like
+        HDF5 dataset to serve.
+    sessions : path-like
+        Folder of the rerun session files (``--sessions``).
+    viewer : bool, optional
+        False adds ``--no-rerun-viewer`` (no web viewer process).
+    extra : iterable, optional
+        Further command-line arguments, appended as strings.
+
+    Returns
+    -------
+    list of str
+        The command, with ``--port``, ``--rerun-port`` and ``--rerun-web-port`` set to
+        ports free on 127.0.0.1 now.
+    """
     cmd = [sys.executable, "-m", "oidviz.cli", "serve", str(dataset),
            "--port", str(free_port()), "--rerun-port", str(free_port()),
            "--rerun-web-port", str(free_port()), "--sessions", str(sessions)]  # fmt: skip
@@ -139,8 +210,21 @@ class ServeProcess:
     def session_path(self) -> Path:
         return Path(self.info["session"])
 
-    def stop(self, sig=None, timeout: float = 30.0) -> int:
-        """Send ``sig`` (default SIGTERM), wait, kill after ``timeout``; the exit code."""
+    def stop(self, sig: signal.Signals | int | None = None, timeout: float = 30.0) -> int:
+        """Stop the server: send ``sig``, wait, kill it after ``timeout``.
+
+        Parameters
+        ----------
+        sig : signal.Signals or int or None, optional
+            Signal to send (default SIGTERM, which finalises the session file).
+        timeout : float, optional
+            Seconds to wait for the exit before SIGKILL.
+
+        Returns
+        -------
+        int
+            The server's exit code (negative: the signal that ended it).
+        """
         if self.proc.poll() is None:
             self.proc.send_signal(sig or signal.SIGTERM)
             try:
