@@ -91,7 +91,18 @@ class ProjectError(ValueError):
 
 
 def project_path_for(dataset: str | os.PathLike) -> Path:
-    """``<dataset>.oidviz.json`` in the dataset's folder."""
+    """Where the project file of a dataset lives.
+
+    Parameters
+    ----------
+    dataset : path-like
+        The HDF5 dataset (need not exist).
+
+    Returns
+    -------
+    Path
+        ``<dataset>.oidviz.json`` in the dataset's folder.
+    """
     dataset = Path(dataset)
     return dataset.with_name(dataset.name + ".oidviz.json")
 
@@ -215,11 +226,28 @@ def _check_settings(where: str, settings: Any, validate) -> None:
             raise ProjectError(f"{where}: {exc}") from None
 
 
-def check_entry(where: str, entry: Any, validate_settings=None) -> None:
+def check_entry(
+    where: str, entry: Any, validate_settings: Callable[[dict], Any] | None = None
+) -> None:
     """Raise :class:`ProjectError` naming the first invalid field of a trial's entry.
 
-    ``where`` prefixes the field names (``"<file>: trials.<id>"``); ``validate_settings`` is
-    called on every settings object and may raise anything.
+    Parameters
+    ----------
+    where : str
+        Prefix of the field names in the message (``"<file>: trials.<id>"``).
+    entry : object
+        The trial's entry as read from JSON: an object with only the known fields
+        (``curated`` bool, ``segment`` ``[t_start, t_stop]`` in s, ``settings`` object,
+        ``last`` summary, ``saved``/``modified`` Unix times in s, ``migrated`` text,
+        ``draft`` object with ``settings``, ``last``, ``modified``).
+    validate_settings : callable or None, optional
+        Called on every settings object (curated and draft); any exception it raises is
+        reported as that field's problem.
+
+    Raises
+    ------
+    ProjectError
+        On the first invalid field.
     """
     if not isinstance(entry, dict):
         raise ProjectError(f"{where}: expected an object")
@@ -298,13 +326,27 @@ def _probe_writable(path: Path) -> str | None:
 STALE_TEMP_S = 60.0
 
 
-def remove_stale_temporaries(path: str | os.PathLike, older_than_s: float = STALE_TEMP_S):
+def remove_stale_temporaries(
+    path: str | os.PathLike, older_than_s: float = STALE_TEMP_S
+) -> list[Path]:
     """Delete temporary files that an interrupted atomic write of ``path`` left behind.
 
     :func:`oidviz.atomic.atomic_path` writes ``.<name>.<random>.tmp`` beside the target and
     renames it; a ``kill -9`` between the two leaves the temporary (the target is intact).
-    Only files older than ``older_than_s`` are removed, so a write in progress in another
-    process is never touched (a write takes milliseconds). Returns the removed paths.
+
+    Parameters
+    ----------
+    path : path-like
+        The file whose temporaries are looked for (in its folder).
+    older_than_s : float, optional
+        Only temporaries last modified more than this many seconds ago are removed, so a
+        write in progress in another process is never touched (a write takes
+        milliseconds); default 60 s.
+
+    Returns
+    -------
+    list of Path
+        The removed files (empty when the folder does not exist).
     """
     path = Path(path)
     removed = []
@@ -322,8 +364,26 @@ def remove_stale_temporaries(path: str | os.PathLike, older_than_s: float = STAL
 
 
 def same_settings(a: Any, b: Any, rel_tol: float = 1e-9, abs_tol: float = 1e-12) -> bool:
-    """True when two settings dicts are equal up to float round-off (a GUI round trip of
-    degrees ↔ radians changes the last bits); lists and dicts compare element-wise."""
+    """Whether two settings objects are equal up to float round-off.
+
+    A GUI round trip of degrees ↔ radians changes the last bits of an angle, which must not
+    count as an unsaved change.
+
+    Parameters
+    ----------
+    a, b : object
+        Settings as JSON data (dicts, lists, numbers, strings, None); dicts must have the
+        same keys and lists the same length, compared element-wise.
+    rel_tol : float, optional
+        Relative tolerance of two numbers (:func:`math.isclose`).
+    abs_tol : float, optional
+        Absolute tolerance of two numbers, in their own units (rad, s, Hz, ...).
+
+    Returns
+    -------
+    bool
+        True when equal; booleans compare by identity (``True`` is not ``1``).
+    """
     if isinstance(a, dict) and isinstance(b, dict):
         return a.keys() == b.keys() and all(same_settings(a[k], b[k], rel_tol, abs_tol) for k in a)
     if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
@@ -338,7 +398,19 @@ def same_settings(a: Any, b: Any, rel_tol: float = 1e-9, abs_tol: float = 1e-12)
 
 
 def is_saved(entry: dict) -> bool:
-    """True when a trial's entry holds a curated record (it was saved at least once)."""
+    """Whether a trial's entry holds a curated record (it was saved at least once).
+
+    Parameters
+    ----------
+    entry : dict
+        The trial's entry (:meth:`Project.trial`).
+
+    Returns
+    -------
+    bool
+        True when it has a ``saved`` time or a ``curated`` flag (a migrated version 1
+        record).
+    """
     return entry.get("saved") is not None or "curated" in entry
 
 
@@ -417,21 +489,57 @@ class Project:
     # -- reading -------------------------------------------------------------------------------
 
     def trial(self, trial_id: str) -> dict:
-        """A deep copy of one trial's entry (empty dict if never edited)."""
+        """A deep copy of one trial's entry.
+
+        Parameters
+        ----------
+        trial_id : str
+            Trial id.
+
+        Returns
+        -------
+        dict
+            Its curated record fields and draft (empty dict if never edited or set aside).
+        """
         with self._lock:
             return copy.deepcopy(self._doc["trials"].get(trial_id, {}))
 
     def trials(self) -> dict[str, dict]:
-        """A deep copy of all entries."""
+        """A deep copy of all entries.
+
+        Returns
+        -------
+        dict of str to dict
+            Entry per trial id (set-aside entries excluded).
+        """
         with self._lock:
             return copy.deepcopy(self._doc["trials"])
 
     def curated_ids(self) -> list[str]:
+        """Trials whose curated record marks them curated (used in the population view).
+
+        Returns
+        -------
+        list of str
+            Their ids, in the file's order.
+        """
         with self._lock:
             return [k for k, v in self._doc["trials"].items() if v.get("curated")]
 
     def saved(self, trial_id: str) -> dict | None:
-        """The trial's curated record (the fields :meth:`save_curated` wrote), or None."""
+        """The trial's curated record (the fields :meth:`save_curated` wrote).
+
+        Parameters
+        ----------
+        trial_id : str
+            Trial id.
+
+        Returns
+        -------
+        dict or None
+            A copy of ``curated``, ``segment``, ``settings``, ``last``, ``saved`` and
+            ``migrated`` (those present), or None when it was never saved.
+        """
         with self._lock:
             entry = self._doc["trials"].get(trial_id, {})
             if not is_saved(entry):
@@ -439,11 +547,29 @@ class Project:
             return copy.deepcopy({k: entry[k] for k in CURATED_FIELDS if k in entry})
 
     def draft(self, trial_id: str) -> dict | None:
-        """The trial's unsaved draft (``settings``, ``last``, ``modified``), or None."""
+        """The trial's unsaved draft.
+
+        Parameters
+        ----------
+        trial_id : str
+            Trial id.
+
+        Returns
+        -------
+        dict or None
+            A copy of ``settings``, ``last`` and ``modified`` (Unix time, s), or None.
+        """
         with self._lock:
             return copy.deepcopy(self._doc["trials"].get(trial_id, {}).get("draft"))
 
     def saved_ids(self) -> list[str]:
+        """Trials that have a curated record, curated or not.
+
+        Returns
+        -------
+        list of str
+            Their ids, in the file's order.
+        """
         with self._lock:
             return [k for k, v in self._doc["trials"].items() if is_saved(v)]
 
@@ -454,13 +580,37 @@ class Project:
         trial_id: str,
         *,
         curated: bool,
-        segment,
+        segment: list[float] | tuple[float, float] | None,
         settings: dict | None,
         last: dict | None,
     ) -> dict:
         """Write the trial's curated record (what "save curation" keeps) and drop its draft.
 
-        Returns a copy of the new entry.
+        The new record replaces the old one whole; the file is written at once.
+
+        Parameters
+        ----------
+        trial_id : str
+            Trial id.
+        curated : bool
+            Whether the trial is used in the population view.
+        segment : (float, float) or None
+            The analysed segment ``[t_start, t_stop]``, s, ``t_start < t_stop``; None when
+            the analysis found none.
+        settings : dict or None
+            The analysis settings (``settings_to_dict`` form); None leaves them out.
+        last : dict or None
+            The summary of that analysis (``result_summary``); None leaves it out.
+
+        Returns
+        -------
+        dict
+            A copy of the new entry.
+
+        Raises
+        ------
+        ProjectError
+            When a field is invalid or the file cannot be written (the message says why).
         """
         fields = {"curated": curated, "segment": segment, "settings": settings, "last": last}
         fields = {k: v for k, v in fields.items() if v is not None or k == "segment"}
@@ -473,7 +623,23 @@ class Project:
         """Record the latest unsaved analysis of a trial as its draft; the curated record is
         left as it is. Settings equal to the curated record's are no draft (nothing is
         unsaved): nothing is written, and an earlier draft stays (reopening the curated crop
-        must not erase the draft it offers). Returns True when these settings are a draft."""
+        must not erase the draft it offers).
+
+        Parameters
+        ----------
+        trial_id : str
+            Trial id.
+        settings : dict
+            The analysis settings (``settings_to_dict`` form), strict JSON.
+        last : dict or None, optional
+            The summary of that analysis, strict JSON.
+
+        Returns
+        -------
+        bool
+            True when these settings are a draft (recorded; kept in memory only when the
+            file cannot be written).
+        """
         json.dumps({"settings": settings, "last": last}, allow_nan=False)
         with self._lock:
             entry = self._doc["trials"].get(trial_id, {})
@@ -487,7 +653,13 @@ class Project:
             return True
 
     def discard_draft(self, trial_id: str) -> None:
-        """Forget a trial's unsaved draft (no write when there is none)."""
+        """Forget a trial's unsaved draft (no write when there is none).
+
+        Parameters
+        ----------
+        trial_id : str
+            Trial id.
+        """
         with self._lock:
             if "draft" in self._doc["trials"].get(trial_id, {}):
                 self._edit(trial_id, {}, drop=["draft"], required=False)
@@ -498,12 +670,36 @@ class Project:
         A low-level edit of the record (the app saves with :meth:`save_curated` and keeps
         working state with :meth:`set_draft`); e.g. replacing a stored warm-started ``last`` by
         its cold re-solve. ``segment`` is validated (``[t_start, t_stop]`` with ``t_start <
-        t_stop``, or None); every value must be JSON-serialisable. Returns a copy of the entry.
+        t_stop``, or None); every value must be JSON-serialisable.
+
+        Parameters
+        ----------
+        trial_id : str
+            Trial id.
+        save : bool, optional
+            Write the file now (default); False changes the state in memory only.
+        **fields : object
+            Fields of the curated record to set (names from the module docstring).
+
+        Returns
+        -------
+        dict
+            A copy of the entry.
         """
         with self._lock:
             return self._edit(trial_id, fields, write=save)
 
     def save(self) -> None:
+        """Write the project file now (atomically).
+
+        Set-aside entries are written back as they were read (those of a version 1 file go
+        to :attr:`bad_path` instead).
+
+        Raises
+        ------
+        ProjectError
+            When the file cannot be written (:attr:`write_problem` says why).
+        """
         with self._lock:
             self._save_locked()
 
