@@ -60,12 +60,39 @@ class AeroCoefficients:
     )
 
     def C_L(self, alpha: np.ndarray) -> np.ndarray:
-        """Lift coefficient at angle of attack ``alpha`` (rad)."""
+        """Lift coefficient at angle of attack ``alpha`` (rad).
+
+        Parameters
+        ----------
+        alpha : array_like
+            Angle of attack, rad, any shape; the fit was measured over 0 to pi/2
+            (Dickinson, Lehmann & Sane 1999), so values outside are an extrapolation (the
+            blade-element model folds the angle into that range, Eq 25).
+
+        Returns
+        -------
+        ndarray
+            Dimensionless ``l0 + l1 sin(l2 a - l3)`` with ``a`` in degrees, same shape as
+            ``alpha`` (about 0.03 at 0, 1.8 near 45 deg, 0.10 at 90 deg for :data:`DLS1999`).
+        """
         a = np.rad2deg(alpha)
         return self.l0 + self.l1 * np.sin(np.deg2rad(self.l2 * a - self.l3))
 
     def C_D(self, alpha: np.ndarray) -> np.ndarray:
-        """Drag coefficient at angle of attack ``alpha`` (rad)."""
+        """Drag coefficient at angle of attack ``alpha`` (rad).
+
+        Parameters
+        ----------
+        alpha : array_like
+            Angle of attack, rad, any shape; fitted over 0 to pi/2 (Dickinson, Lehmann &
+            Sane 1999).
+
+        Returns
+        -------
+        ndarray
+            Dimensionless ``d0 - d1 cos(d2 a - d3)`` with ``a`` in degrees, same shape as
+            ``alpha`` (about 0.39 at 0, 1.7 at 45 deg and 3.5 at 90 deg for :data:`DLS1999`).
+        """
         a = np.rad2deg(alpha)
         return self.d0 - self.d1 * np.cos(np.deg2rad(self.d2 * a - self.d3))
 

@@ -16,12 +16,16 @@ chord angle above the stroke plane.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from oidviz.aero.blade import blade_element_forces
 from oidviz.aero.model import QSModel
 from oidviz.aero.morphology import wing_strips
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = ["InstrokeForces", "instroke_forces", "longitudinal_body_state", "longitudinal_loads"]
 
@@ -52,7 +56,9 @@ class InstrokeForces:
     force_right: np.ndarray
 
 
-def longitudinal_body_state(u, w, q, pitch) -> tuple[np.ndarray, np.ndarray]:
+def longitudinal_body_state(
+    u: ArrayLike, w: ArrayLike, q: ArrayLike, pitch: ArrayLike
+) -> tuple[np.ndarray, np.ndarray]:
     """Body-frame air velocity and angular velocity from longitudinal states.
 
     Parameters
@@ -67,7 +73,12 @@ def longitudinal_body_state(u, w, q, pitch) -> tuple[np.ndarray, np.ndarray]:
 
     Returns
     -------
-    v_body, omega_body : ndarray, shape (n, 3)
+    v_body : ndarray, shape (n, 3)
+        Air-relative centre-of-mass velocity in the body frame (x_b forward, y_b left, z_b
+        dorsal), m/s; the y component is 0 (longitudinal motion only).
+    omega_body : ndarray, shape (n, 3)
+        Body angular velocity in the body frame, rad/s: ``(0, -q, 0)`` (nose-up is a
+        negative rotation about the left-pointing y_b).
     """
     u, w, q, pitch = np.broadcast_arrays(*(np.asarray(a, dtype=float) for a in (u, w, q, pitch)))
     c, s = np.cos(pitch), np.sin(pitch)
@@ -77,8 +88,32 @@ def longitudinal_body_state(u, w, q, pitch) -> tuple[np.ndarray, np.ndarray]:
     return np.atleast_2d(v_body), np.atleast_2d(omega_body)
 
 
-def longitudinal_loads(forces: InstrokeForces, pitch) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(X, Z, M): force along x_s (forward) and z_s (down), N, and nose-up moment, N m."""
+def longitudinal_loads(
+    forces: InstrokeForces, pitch: ArrayLike
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(X, Z, M): force along x_s (forward) and z_s (down), N, and nose-up moment, N m.
+
+    The body-frame force is rotated by the body pitch into the stability axes of Fig 4 of
+    Faruque et al. 2018 (x_s horizontal along the heading, z_s down), the inverse of the
+    rotation in :func:`longitudinal_body_state`.
+
+    Parameters
+    ----------
+    forces : InstrokeForces
+        Output of :func:`instroke_forces` (n frames).
+    pitch : float or array_like, shape (n,)
+        Total body pitch per frame (elevation of x_b above the horizontal), rad, nose-up
+        positive, as passed to :func:`longitudinal_body_state`.
+
+    Returns
+    -------
+    X : ndarray, shape (n,)
+        Aerodynamic force along x_s (forward), N.
+    Z : ndarray, shape (n,)
+        Aerodynamic force along z_s (positive down; the weight support is negative), N.
+    M : ndarray, shape (n,)
+        Nose-up pitch moment about the centre of mass, N m (``forces.pitch_moment``).
+    """
     pitch = np.asarray(pitch, dtype=float)
     c, s = np.cos(pitch), np.sin(pitch)
     F = forces.force_body
@@ -104,10 +139,10 @@ def _angles_per_wing(name: str, value, n: int) -> np.ndarray:
 def instroke_forces(
     t: np.ndarray,
     body_state: tuple[np.ndarray, np.ndarray],
-    wing_angles,
+    wing_angles: ArrayLike,
     *,
-    wing_rates=None,
-    beta=None,
+    wing_rates: ArrayLike | None = None,
+    beta: ArrayLike | None = None,
     model: QSModel | None = None,
 ) -> InstrokeForces:
     """Quasi-steady aerodynamic force and moment on the body at every frame.
@@ -134,6 +169,8 @@ def instroke_forces(
     Returns
     -------
     InstrokeForces
+        Per-frame total force (N) and moment about the centre of mass (N m) in the body
+        frame, the nose-up pitch moment, and each wing's force.
 
     Raises
     ------

@@ -190,11 +190,41 @@ class QSModel:
                     raise ValueError(f"QSModel.wingbeat: needs '{k}' with keys a0, a, b")
 
     def coefficients_of(self, name: str) -> tuple[float, np.ndarray, np.ndarray]:
+        """Fourier coefficients of one wing angle of the model's reference wingbeat.
+
+        Parameters
+        ----------
+        name : {"phi", "theta", "alpha"}
+            Stroke, deviation or rotation angle (:mod:`oidviz.kinematics.conventions`).
+
+        Returns
+        -------
+        a0 : float
+            Mean of the angle over the wingbeat, rad.
+        a, b : ndarray, shape (n_harmonics,)
+            Cosine and sine coefficients of harmonics 1..n, rad, in the phase (0 to 1 per
+            wingbeat) of :func:`oidviz.wingbeat_reference.fourier_eval`. From
+            :attr:`wingbeat`, or :data:`oidviz.wingbeat_reference.COEFFICIENTS` when None.
+
+        Raises
+        ------
+        KeyError
+            If ``name`` is not one of the three angles.
+        """
         c = (self.wingbeat or wb.COEFFICIENTS)[name]
         return float(c["a0"]), np.asarray(c["a"], float), np.asarray(c["b"], float)
 
     def parameters(self) -> dict:
-        """Every parameter of the model as plain numbers (for ``LinearPlant.source``)."""
+        """Every parameter of the model as plain numbers (for ``LinearPlant.source``).
+
+        Returns
+        -------
+        dict
+            JSON-serialisable: the morphology (:meth:`Morphology.to_dict`), the aerodynamic
+            coefficients, ``rho`` (kg/m^3), ``f_hz`` (Hz), ``body_pitch_deg`` and
+            ``beta0_deg`` (degrees, for reading), the blade-element options, and a
+            ``*_source`` note for each default.
+        """
         return {
             "morphology": self.morphology.to_dict(),
             "coefficients": asdict(self.coefficients),
@@ -233,6 +263,14 @@ class WingbeatParams:
     phi_off: float
 
     def as_array(self) -> np.ndarray:
+        """The parameters as a vector.
+
+        Returns
+        -------
+        ndarray, shape (3,)
+            ``[Phi, beta, phi_off]``, rad, with ``beta`` in the kinematics convention
+            (relative to the body axis, positive nose-up), not Eq 26's ``beta_c``.
+        """
         return np.array([self.Phi, self.beta, self.phi_off])
 
 
@@ -244,7 +282,21 @@ def _stroke_summary(model: QSModel) -> tuple[float, float]:
 
 
 def reference_params(model: QSModel) -> WingbeatParams:
-    """The reference (measured) Phi and phi_off of the model's wingbeat, with ``beta0``."""
+    """The reference (measured) Phi and phi_off of the model's wingbeat, with ``beta0``.
+
+    Parameters
+    ----------
+    model : QSModel
+        Supplies the reference wingbeat (:meth:`QSModel.coefficients_of`) and ``beta0``.
+
+    Returns
+    -------
+    WingbeatParams
+        ``Phi``: half the peak-to-peak of the stroke angle over the wingbeat (sampled at 4096
+        phases), rad; ``phi_off``: the mid-point of its extremes, rad; ``beta``:
+        ``model.beta0``, rad (kinematics convention). These are the stroke-angle extremes in
+        the reference stroke plane, not the in-plane values of the least-squares plane.
+    """
     amp, off = _stroke_summary(model)
     return WingbeatParams(Phi=amp, beta=model.beta0, phi_off=off)
 
@@ -365,7 +417,22 @@ def stroke_averaged(
 
 
 def weight_support_ratio(model: QSModel, u0: float = 0.368) -> float:
-    """Mean vertical force over body weight at the reference kinematics, level flight at u0."""
+    """Mean vertical force over body weight at the reference kinematics, level flight at u0.
+
+    Parameters
+    ----------
+    model : QSModel
+        The quasi-steady model; its reference wingbeat (:func:`reference_params`) and body
+        pitch are used, untrimmed.
+    u0 : float
+        Forward air speed along x_s, m/s (default 0.368), with ``w = q = 0``.
+
+    Returns
+    -------
+    float
+        Stroke-averaged upward force divided by ``m g`` (1 = the weight is supported;
+        about 0.85 at the *D. hydei* defaults).
+    """
     return stroke_averaged(model, u0).vertical_over_weight
 
 
@@ -517,9 +584,31 @@ def linearise(
     The Jacobian is evaluated once per factor in ``steps`` (default a decade, 0.1x to 1x the
     base steps); ``A``/``B`` are those at the middle factor.
 
+    Parameters
+    ----------
+    model : QSModel
+        The quasi-steady model (mass and ``I_yy`` scale the forces and moment).
+    u0 : float
+        Forward air speed of the linearisation point, m/s (``w = q = 0`` there).
+    params : WingbeatParams
+        Wing parameters of the linearisation point (usually ``trim(...).params``), rad,
+        ``beta`` in the kinematics convention.
+    steps : tuple of float
+        Factors on ``base_steps``, one Jacobian per factor; the middle one (by index) gives
+        ``A`` and ``B``, the spread across them the step sensitivity.
+    base_steps : array_like, shape (6,)
+        Finite-difference half-steps for ``(u, w, q, Phi, beta, phi_off)``: m/s, m/s,
+        rad/s, rad, rad, rad (default ``1e-4, 1e-4, 1e-2, 1e-5, 1e-5, 1e-5``).
+
     Returns
     -------
     Linearisation
+        ``A`` (4, 4) with states ``[u, w, q, theta]`` and the structural entries
+        ``A[0, 3] = -g``, ``A[3, 2] = 1`` (plus ``u0`` in ``A[1, 2]`` with
+        ``kinematic_coupling``); ``B`` (4, 3) with inputs ``[Phi, beta_c, phi_off]``, the
+        beta column sign-flipped to Eq 26's forward-tilt ``beta_c``
+        (:data:`oidviz.conventions.BETA_C_SIGN`); the matrices at every step and their
+        relative spread.
     """
     ev = _Evaluator(model)
     m, Iyy = model.morphology.mass, model.morphology.I_yy
@@ -605,10 +694,28 @@ def build_qs_plant(
 ) -> QSPlantResult:
     """Trim at ``u0`` (:func:`trim`, ``trim_mode``) and linearise: the counterpart of Eq 26.
 
+    Parameters
+    ----------
+    model : QSModel, optional
+        The quasi-steady model; default :class:`QSModel` (*D. hydei*).
+    u0 : float
+        Trim forward speed, m/s (default 0.368).
+    trim_mode : {"full", "forces"}
+        "full": trim X, Z and M with Phi, beta, phi_off; "forces": trim X and Z with Phi and
+        beta, phi_off held at the measured value (see :func:`trim`).
+
+    Returns
+    -------
+    QSPlantResult
+        ``A`` (4, 4) and ``B`` (4, 3) in Eq 26's states, inputs, units and signs, their
+        eigenvalues (1/s), the trim and linearisation details, the untrimmed weight support
+        ratio at ``u0``, every parameter with its source, and ``status`` "failed" (with the
+        matrices still computed about the unconverged point) when the trim fails.
+
     Raises
     ------
     ValueError
-        Invalid ``u0``.
+        Invalid ``u0`` or ``trim_mode``.
     """
     t0 = time.perf_counter()
     model = model or QSModel()

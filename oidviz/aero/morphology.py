@@ -132,12 +132,32 @@ class Morphology:
         return self.mass * 9.81
 
     def hinge_position(self, side: int) -> np.ndarray:
-        """Hinge position in the body frame, m; ``side`` +1 left, -1 right."""
+        """Hinge position in the body frame, m; ``side`` +1 left, -1 right.
+
+        Parameters
+        ----------
+        side : {1, -1}
+            +1 for the left wing, -1 for the right wing (multiplies the lateral coordinate).
+
+        Returns
+        -------
+        ndarray, shape (3,)
+            Hinge position relative to the centre of mass, body frame (x_b forward, y_b left,
+            z_b dorsal), m: :attr:`hinge` (body lengths) times :attr:`body_length`.
+        """
         x, y, z = self.hinge
         return np.array([x, side * y, z]) * self.body_length
 
     def to_dict(self) -> dict:
-        """Parameters as plain numbers (SI), with derived values and sources."""
+        """Parameters as plain numbers (SI), with derived values and sources.
+
+        Returns
+        -------
+        dict
+            Every field (``hinge`` as a list; ``r1_hat`` as a note when it is derived), plus
+            ``r1_hat_used``, ``mean_chord`` (m), ``wing_area`` (m^2) and ``sources``
+            (a copy of :data:`MORPHOLOGY_SOURCES`); JSON-serialisable.
+        """
         d = {f.name: getattr(self, f.name) for f in fields(self)}
         d["hinge"] = list(self.hinge)
         if self.r1_hat is None:
@@ -174,6 +194,21 @@ class WingStrips:
 
 def wing_strips(morph: Morphology, n_strips: int = 20) -> WingStrips:
     """Cut the wing into ``n_strips`` equal-width spanwise strips (beta chord distribution).
+
+    Parameters
+    ----------
+    morph : Morphology
+        Gives the wing length R, area S and the radii ``r1_hat``, ``r2_hat`` of Ellington's
+        (1984) beta-distributed chord.
+    n_strips : int
+        Number of strips of width ``R / n_strips`` from hinge to tip (>= 1).
+
+    Returns
+    -------
+    WingStrips
+        Strip radii (m, preserving each strip's second moment of area, so the strips
+        reproduce ``S R^2 r2_hat^2`` exactly), areas (m^2, summing to S), mean chords (m) and
+        the strip width (m).
 
     Raises
     ------
