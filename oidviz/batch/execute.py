@@ -20,10 +20,14 @@ from __future__ import annotations
 
 import contextlib
 import logging
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
+from typing import TYPE_CHECKING, Any
 
 from oidviz.batch.tasks import run_task
 from oidviz.summary import error_summary
+
+if TYPE_CHECKING:
+    from distributed import Client
 
 __all__ = ["dask_client", "iter_dask", "iter_in_process", "warm_up", "CLUSTER_EXTRA"]
 
@@ -31,15 +35,52 @@ CLUSTER_EXTRA = 'pip install "oidviz[cluster]"'
 
 
 def iter_in_process(tasks: Iterable[dict], keep: bool = False) -> Iterator[tuple[dict, object]]:
-    """``(task, rows or TaskOutput)`` for each task, run here, in order."""
+    """``(task, rows or TaskOutput)`` for each task, run here, in order.
+
+    Parameters
+    ----------
+    tasks : iterable of dict
+        Batch tasks (:mod:`oidviz.batch.plan`), consumed lazily.
+    keep : bool
+        Yield a :class:`~oidviz.batch.tasks.TaskOutput` (rows, full results and the
+        prepared trial) instead of the rows alone.
+
+    Yields
+    ------
+    task : dict
+        The task just run.
+    output : list of dict or TaskOutput
+        Its summary rows (one per run), or the :class:`~oidviz.batch.tasks.TaskOutput`
+        with ``keep=True``.
+    """
     for task in tasks:
         yield task, run_task(task, keep=keep)
 
 
 @contextlib.contextmanager
-def dask_client(workers: int | None = None, scheduler: str | None = None, timeout_s=10.0):
+def dask_client(
+    workers: int | None = None, scheduler: str | None = None, timeout_s: float = 10.0
+) -> Iterator[Client]:
     """A ``distributed.Client``: a new ``LocalCluster`` of ``workers`` processes (one thread
     each), or connected to ``scheduler`` (``tcp://host:port``) within ``timeout_s``.
+
+    A context manager: the client (and a cluster it started) is closed on exit.
+
+    Parameters
+    ----------
+    workers : int, optional
+        Number of local worker processes, one thread each (≥ 1); used when ``scheduler``
+        is not given.
+    scheduler : str, optional
+        Address of a running scheduler (``tcp://host:port``); takes precedence over
+        ``workers``.
+    timeout_s : float
+        How long to try to connect to ``scheduler``, s.
+
+    Yields
+    ------
+    Client
+        The connected ``distributed.Client``.
 
     Raises
     ------
@@ -85,9 +126,16 @@ def dask_client(workers: int | None = None, scheduler: str | None = None, timeou
         cluster.close()
 
 
-def warm_up(client) -> None:
+def warm_up(client: Client) -> None:
     """Import the analysis on every worker now (cvxpy, scipy, oidviz: seconds per process),
-    so that the first task's time is the analysis, not imports."""
+    so that the first task's time is the analysis, not imports.
+
+    Parameters
+    ----------
+    client : distributed.Client
+        Client of the cluster whose workers import ``oidviz.insect`` and
+        ``oidviz.batch.tasks``; returns when every worker has.
+    """
     import importlib
 
     client.run(importlib.import_module, "oidviz.insect")
@@ -107,19 +155,44 @@ def _failed_rows(task: dict, exc: BaseException) -> list[dict]:
 
 
 def iter_dask(
-    client,
+    client: Client,
     tasks: Iterable[dict],
     max_in_flight: int | None = None,
     retries: int = 2,
     *,
-    fn=run_task,
-    on_error=None,
+    fn: Callable[[dict], Any] = run_task,
+    on_error: Callable[[dict, BaseException], Any] | None = None,
 ) -> Iterator[tuple[dict, list[dict]]]:
     """``(task, rows)`` as tasks finish on ``client``'s cluster (any order).
 
     ``max_in_flight`` defaults to four tasks per worker thread. ``fn(task)`` is what runs
     (default :func:`~oidviz.batch.tasks.run_task`); a task that still fails after
     ``retries`` yields ``on_error(task, exc)`` instead (default: its ``"error"`` rows).
+
+    Parameters
+    ----------
+    client : distributed.Client
+        Client of the cluster that runs the tasks.
+    tasks : iterable of dict
+        The tasks, consumed lazily as slots free up (plain, picklable dicts).
+    max_in_flight : int, optional
+        Most tasks submitted and not yet collected at once; default four per worker
+        thread of the cluster.
+    retries : int
+        Times the scheduler re-runs a task whose worker failed or died.
+    fn : callable
+        ``fn(task)`` runs on a worker and returns what is yielded for the task.
+    on_error : callable, optional
+        ``on_error(task, exc)`` builds what is yielded for a task that failed after its
+        retries; default: one ``"error"`` summary row per run of the task.
+
+    Yields
+    ------
+    task : dict
+        A finished task.
+    rows : list of dict
+        ``fn(task)``'s result (summary rows with the default ``fn``), or
+        ``on_error(task, exc)``'s.
     """
     on_error = _failed_rows if on_error is None else on_error
     from distributed import as_completed

@@ -38,6 +38,21 @@ def expand_paths(paths: list[str]) -> tuple[list[Path], list[str]]:
 
     Returns ``(files, problems)``: a path that names nothing is a problem (a message naming
     it), not an exception, so the other inputs are still analysed.
+
+    Parameters
+    ----------
+    paths : list of str
+        Command-line arguments: dataset files (any name), directories (their ``.h5`` and
+        ``.hdf5`` files below, hidden files excluded) and glob patterns (``**``
+        recursive).
+
+    Returns
+    -------
+    files : list of Path
+        The dataset files, resolved to absolute paths, duplicates removed, in argument
+        order (sorted within a directory or pattern).
+    problems : list of str
+        One message per argument that named no dataset file.
     """
     files: list[Path] = []
     problems: list[str] = []
@@ -156,8 +171,18 @@ def make_plan(
     use_projects : bool
         False: ignore project files.
     project_settings : {"all", "crop"}
+        What a saved project record contributes: its settings whole (``"all"``, the
+        app's curated result), or only its crop on the command-line settings
+        (``"crop"``).
     done : set, optional
         Row keys (:func:`oidviz.summary.row_key`) already computed; their runs are skipped.
+
+    Returns
+    -------
+    Plan
+        The tasks (one per file and trial with runs left), the skipped inputs with
+        reasons, the counts of runs to compute and already done, the files read and
+        the project files used.
 
     Raises
     ------

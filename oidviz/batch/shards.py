@@ -22,21 +22,57 @@ from __future__ import annotations
 import re
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from oidviz.blas import single_threaded
+
+if TYPE_CHECKING:
+    from oidviz.synth import SynthConfig
 
 __all__ = ["shard_paths", "shard_ranges", "shard_tasks", "stale_shards", "write_shard"]
 
 
 def shard_ranges(n_trials: int, n_shards: int) -> list[tuple[int, int]]:
-    """``[(lo, hi), ...]``: the dataset indices ``lo <= i < hi`` of each shard."""
+    """``[(lo, hi), ...]``: the dataset indices ``lo <= i < hi`` of each shard.
+
+    Parameters
+    ----------
+    n_trials : int
+        Trials in the whole dataset (N).
+    n_shards : int
+        Number of shards (K), 1 ≤ K ≤ N.
+
+    Returns
+    -------
+    list of tuple of int
+        K contiguous ranges ``(s N // K, (s + 1) N // K)`` covering 0 … N − 1, their
+        sizes differing by at most one.
+
+    Raises
+    ------
+    ValueError
+        ``n_shards`` outside 1 … ``n_trials`` (named as ``--shards``).
+    """
     if not 1 <= n_shards <= n_trials:
         raise ValueError(f"--shards: expected 1 to {n_trials} (--trials), got {n_shards}")
     return [(s * n_trials // n_shards, (s + 1) * n_trials // n_shards) for s in range(n_shards)]
 
 
 def shard_paths(out: str | Path, n_shards: int) -> list[Path]:
-    """``<stem>-000<suffix>`` ... beside ``out``; ``[out]`` itself for one shard."""
+    """``<stem>-000<suffix>`` ... beside ``out``; ``[out]`` itself for one shard.
+
+    Parameters
+    ----------
+    out : str or Path
+        The ``--out`` path of the whole archive (e.g. ``archive.h5``).
+    n_shards : int
+        Number of shards; the index has three digits, more above 1000 shards.
+
+    Returns
+    -------
+    list of Path
+        One path per shard, in shard order, in ``out``'s directory.
+    """
     out = Path(out)
     if n_shards == 1:
         return [out]
@@ -45,7 +81,21 @@ def shard_paths(out: str | Path, n_shards: int) -> list[Path]:
 
 
 def stale_shards(out: str | Path, paths: list[Path]) -> list[Path]:
-    """Files named like shards of ``out`` that are not in ``paths`` (an earlier run's)."""
+    """Files named like shards of ``out`` that are not in ``paths`` (an earlier run's).
+
+    Parameters
+    ----------
+    out : str or Path
+        The ``--out`` path of the archive.
+    paths : list of Path
+        The shard files of this run (:func:`shard_paths`).
+
+    Returns
+    -------
+    list of Path
+        Existing files ``<stem>-<3 or more digits><suffix>`` beside ``out`` that are not
+        in ``paths``, sorted.
+    """
     out = Path(out)
     pat = re.compile(rf"{re.escape(out.stem)}-\d{{3,}}{re.escape(out.suffix)}")
     keep = {p.resolve() for p in paths}
@@ -57,9 +107,39 @@ def stale_shards(out: str | Path, paths: list[Path]) -> list[Path]:
 
 
 def shard_tasks(
-    n_trials: int, seed: int, n_shards: int, out: str | Path, config, description: str = ""
+    n_trials: int,
+    seed: int,
+    n_shards: int,
+    out: str | Path,
+    config: SynthConfig,
+    description: str = "",
 ) -> list[dict]:
-    """One task per shard (plain, picklable: no arrays), for :func:`write_shard`."""
+    """One task per shard (plain, picklable: no arrays), for :func:`write_shard`.
+
+    Parameters
+    ----------
+    n_trials : int
+        Trials in the whole dataset.
+    seed : int
+        Dataset seed; trial ``i`` is generated from ``(seed, i)``.
+    n_shards : int
+        Number of shards, 1 … ``n_trials``.
+    out : str or Path
+        The ``--out`` path; shard files are named by :func:`shard_paths`.
+    config : SynthConfig
+        Generator configuration; its ``straight_fraction`` sets the dataset's
+        straight/not-straight plan (:func:`oidviz.synth.straight_plan`).
+    description : str
+        Dataset description written into each file; with several shards it is
+        followed by which shard and trial range the file holds.
+
+    Returns
+    -------
+    list of dict
+        Per shard: ``path``, ``seed``, ``shard``, ``lo``, ``hi`` (index range, hi
+        exclusive), ``straight`` (list of bool, one per trial), ``config`` and
+        ``description``.
+    """
     from oidviz.synth import straight_plan
 
     plan = straight_plan(int(n_trials), int(seed), config.straight_fraction)
@@ -87,7 +167,20 @@ def shard_tasks(
 @single_threaded  # a Dask worker's task: parallel across shards, one BLAS thread inside
 def write_shard(task: dict) -> dict:
     """Generate and write one shard; returns ``{path, shard, n_trials, n_straight, bytes,
-    seconds}``."""
+    seconds}``.
+
+    Parameters
+    ----------
+    task : dict
+        One entry of :func:`shard_tasks`.
+
+    Returns
+    -------
+    dict
+        ``path`` (str) of the written HDF5 file, ``shard`` index, ``n_trials`` in it,
+        ``n_straight`` (trials with at least one straight segment), ``bytes`` (file
+        size) and ``seconds`` (wall time of generating and writing).
+    """
     from oidviz.io import save_dataset
     from oidviz.synth import generate_trial
 

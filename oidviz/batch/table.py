@@ -30,6 +30,7 @@ import json
 import os
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import oidviz
 from oidviz.atomic import atomic_path, atomic_write_text
@@ -43,6 +44,9 @@ from oidviz.summary import (
     SUMMARY_SCHEMA_VERSION,
     row_key,
 )
+
+if TYPE_CHECKING:
+    import pyarrow as pa
 
 __all__ = [
     "FORMATS",
@@ -61,7 +65,24 @@ PART_SCHEMA = "oidviz-batch-part"
 
 
 def check_out_path(path: str | os.PathLike) -> Path:
-    """The output path, or ``ValueError`` naming ``--out`` (format, folder, pyarrow)."""
+    """The output path, or ``ValueError`` naming ``--out`` (format, folder, pyarrow).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The ``--out`` argument: a ``.parquet``, ``.csv`` or ``.json`` file name (any
+        case) in an existing folder; Parquet needs pyarrow installed.
+
+    Returns
+    -------
+    Path
+        ``path`` as a :class:`pathlib.Path` (not resolved).
+
+    Raises
+    ------
+    ValueError
+        Unknown suffix, missing folder, or Parquet without pyarrow.
+    """
     p = Path(path)
     if p.suffix.lower() not in FORMATS:
         raise ValueError(f"--out: expected a .parquet, .csv or .json file name, got {p}")
@@ -108,7 +129,19 @@ def _settings_leaves() -> list[tuple[str, str, tuple]]:
 
 
 def settings_columns(settings: dict) -> dict:
-    """The ``settings.<name>`` values of one row's settings (missing leaves → None)."""
+    """The ``settings.<name>`` values of one row's settings (missing leaves → None).
+
+    Parameters
+    ----------
+    settings : dict
+        ``AnalysisSettings.to_dict()`` of the row (nested dicts, e.g. ``criteria``).
+
+    Returns
+    -------
+    dict
+        One entry per leaf of the default ``AnalysisSettings().to_dict()``, named by its
+        dotted path (``settings.criteria.pitch_tol``), with the row's value or None.
+    """
     vals = {}
     for name, _, _ in _settings_leaves():
         v = settings
@@ -132,8 +165,18 @@ def _arrow_type(kind: str, shape: tuple):
     return t
 
 
-def arrow_schema():
-    """The Parquet schema: :data:`oidviz.summary.FIELDS`, then the settings columns."""
+def arrow_schema() -> pa.Schema:
+    """The Parquet schema: :data:`oidviz.summary.FIELDS`, then the settings columns.
+
+    Returns
+    -------
+    pyarrow.Schema
+        One field per summary key (fixed-size list types for arrays, with ``kind``,
+        ``unit``, ``doc``, ``axes`` and axis ``names`` metadata), then the
+        ``settings.<name>`` columns; the schema metadata ``oidviz`` is JSON naming the
+        summary schema and version, the oidviz version, the state and input names and
+        the key fields.
+    """
     import pyarrow as pa
 
     cols = []
@@ -168,8 +211,20 @@ def _cell(f_kind: str, v):
     return v
 
 
-def to_arrow(rows: list[dict]):
-    """A ``pyarrow.Table`` of summary rows (:meth:`oidviz.summary.TrialSummary.to_dict`)."""
+def to_arrow(rows: list[dict]) -> pa.Table:
+    """A ``pyarrow.Table`` of summary rows (:meth:`oidviz.summary.TrialSummary.to_dict`).
+
+    Parameters
+    ----------
+    rows : list of dict
+        Summary rows; a missing key is a null cell, JSON fields become JSON text.
+
+    Returns
+    -------
+    pyarrow.Table
+        One row per input row, in :func:`arrow_schema`, the settings flattened into
+        their columns.
+    """
     import pyarrow as pa
 
     schema = arrow_schema()
@@ -303,7 +358,20 @@ def _reshape(it, shape):
 
 
 def write_rows(path: str | os.PathLike, rows: list[dict]) -> None:
-    """Write ``rows`` to ``path`` (format from its suffix), atomically."""
+    """Write ``rows`` to ``path`` (format from its suffix), atomically.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        Output file: ``.parquet`` (pyarrow), ``.csv`` or ``.json``.
+    rows : list of dict
+        Summary rows (:meth:`oidviz.summary.TrialSummary.to_dict`), written in order.
+
+    Raises
+    ------
+    ValueError
+        Unknown suffix.
+    """
     path = Path(path)
     fmt = path.suffix.lower()
     if fmt == ".parquet":
@@ -324,6 +392,17 @@ def read_rows(path: str | os.PathLike) -> list[dict]:
     """Summary rows of an output written by :func:`write_rows` (any format).
 
     Raises ``ValueError`` naming the file when it is not such a table.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        A ``.parquet``, ``.csv`` or ``.json`` table.
+
+    Returns
+    -------
+    list of dict
+        The rows with the keys of :data:`oidviz.summary.FIELDS` (arrays as nested
+        lists, JSON fields as dicts; the flattened settings columns are dropped).
     """
     path = Path(path)
     fmt = path.suffix.lower()
@@ -355,7 +434,18 @@ def _sort_key(row: dict):
 
 def merge_rows(*groups: list[dict]) -> list[dict]:
     """Rows of all groups, one per :func:`oidviz.summary.row_key` (later groups win), sorted
-    by file, trial id and settings hash (the same table whatever order tasks finished in)."""
+    by file, trial id and settings hash (the same table whatever order tasks finished in).
+
+    Parameters
+    ----------
+    *groups : list of dict
+        Lists of summary rows, oldest first (e.g. the previous output, then the parts).
+
+    Returns
+    -------
+    list of dict
+        The deduplicated, sorted rows.
+    """
     by_key = {}
     for g in groups:
         for r in g:
@@ -384,12 +474,31 @@ class PartStore:
         self.n_written = 0
 
     def part_files(self) -> list[Path]:
+        """The finished part files, oldest first.
+
+        Returns
+        -------
+        list of Path
+            ``part-*.json`` files in the parts folder, sorted by name (the name starts
+            with the write time in ns); empty when the folder does not exist.
+        """
         if not self.dir.is_dir():
             return []
         return sorted(p for p in self.dir.glob("part-*.json"))
 
     def read(self) -> list[dict]:
-        """Rows of every finished part (temporaries of interrupted writes are ignored)."""
+        """Rows of every finished part (temporaries of interrupted writes are ignored).
+
+        Returns
+        -------
+        list of dict
+            The rows of all parts, in part order.
+
+        Raises
+        ------
+        ValueError
+            A part that cannot be read or is not a batch part (the message names it).
+        """
         rows = []
         for p in self.part_files():
             try:
@@ -402,7 +511,13 @@ class PartStore:
         return rows
 
     def clear(self) -> int:
-        """Remove every part (and leftover temporaries); returns how many parts there were."""
+        """Remove every part (and leftover temporaries); returns how many parts there were.
+
+        Returns
+        -------
+        int
+            Number of finished part files removed (0 when there was no parts folder).
+        """
         n = len(self.part_files())
         if self.dir.is_dir():
             for p in self.dir.iterdir():
@@ -411,6 +526,13 @@ class PartStore:
         return n
 
     def add(self, rows: list[dict]) -> None:
+        """Buffer finished rows; write a part once the oldest buffered row is ``flush_s`` old.
+
+        Parameters
+        ----------
+        rows : list of dict
+            Summary rows of one finished task (nothing happens for an empty list).
+        """
         if not rows:
             return
         if not self._buf:
@@ -420,6 +542,7 @@ class PartStore:
             self.flush()
 
     def flush(self) -> None:
+        """Write the buffered rows as one part file, atomically (nothing when empty)."""
         if not self._buf:
             return
         self.dir.mkdir(exist_ok=True)
@@ -432,7 +555,19 @@ class PartStore:
 
     def compact(self, prior: list[dict] | None = None) -> list[dict]:
         """Write ``prior`` rows + every part's rows to the output (deduplicated, sorted),
-        then remove the parts. Returns the rows written."""
+        then remove the parts. Returns the rows written.
+
+        Parameters
+        ----------
+        prior : list of dict, optional
+            Rows already in the output (``--resume``); rows of the parts with the same
+            :func:`~oidviz.summary.row_key` replace them.
+
+        Returns
+        -------
+        list of dict
+            The rows written to :attr:`out`.
+        """
         self.flush()
         rows = merge_rows(prior or [], self.read())
         write_rows(self.out, rows)

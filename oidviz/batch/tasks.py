@@ -10,10 +10,13 @@ from __future__ import annotations
 
 import time
 import traceback
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from oidviz.blas import single_threaded
 from oidviz.summary import error_summary, summarize
+
+if TYPE_CHECKING:
+    from oidviz.insect import PreparedTrial, TrialResult
 
 __all__ = ["run_task", "TaskOutput"]
 
@@ -31,7 +34,12 @@ class TaskOutput:
 
     __slots__ = ("rows", "results", "prepared")
 
-    def __init__(self, rows, results=None, prepared=None):
+    def __init__(
+        self,
+        rows: list[dict],
+        results: list[TrialResult | None] | None = None,
+        prepared: PreparedTrial | None = None,
+    ) -> None:
         self.rows, self.results, self.prepared = rows, results, prepared
 
 
@@ -43,7 +51,7 @@ def _describe(exc: BaseException) -> str:
 
 
 @single_threaded  # a Dask worker's task: parallel across trials, one BLAS thread inside
-def run_task(task: dict[str, Any], keep: bool = False):
+def run_task(task: dict[str, Any], keep: bool = False) -> list[dict] | TaskOutput:
     """Run one task; returns its rows (list of dict), or a :class:`TaskOutput` with
     ``keep=True`` (the full results and the prepared trial, for in-process callers).
 
@@ -53,6 +61,15 @@ def run_task(task: dict[str, Any], keep: bool = False):
         ``file, file_sha256, trial_id, runs`` (:mod:`oidviz.batch.plan`).
     keep : bool
         Also return the :class:`oidviz.insect.TrialResult` objects and the prepared trial.
+
+    Returns
+    -------
+    list of dict or TaskOutput
+        One :meth:`~oidviz.summary.TrialSummary.to_dict` row per run (status
+        ``"error"`` with the exception in ``reason`` for a run that raised; every run's
+        row is an error row when the trial could not be loaded), or with ``keep=True`` a
+        :class:`TaskOutput` holding those rows, the results (None for a run that raised)
+        and the prepared trial (None when preparing it failed).
     """
     from oidviz.insect import AnalysisSettings, analyze, analyze_trial, prepare_trial
     from oidviz.io import load_trial
