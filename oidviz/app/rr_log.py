@@ -74,6 +74,8 @@ from __future__ import annotations
 
 import json
 import math
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 import rerun as rr
@@ -94,6 +96,12 @@ from oidviz.app.rr_text import (
     trial_report,
     values_markdown,
 )
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
+    from oidviz.app.compute import TrialData
+    from oidviz.insect import TrialResult
 
 __all__ = [
     "weight_bars",
@@ -221,10 +229,19 @@ def criteria_labels(crit) -> dict[str, str]:
     }
 
 
-def log_trial_kinematics(session: RerunSession, data) -> None:
+def log_trial_kinematics(session: RerunSession, data: TrialData) -> None:
     """Wing kinematics, inputs and body states of a trial (once per trial), ``send_columns``.
 
-    Focuses the viewer on the trial.
+    Angles are logged in degrees, speeds in mm/s and rates in deg/s (the series names say
+    so), on the ``time`` timeline (s); then the viewer is focused on the trial.
+
+    Parameters
+    ----------
+    session : RerunSession
+        The app's recording.
+    data : TrialData
+        The loaded trial: its wing kinematics (the six angles of each wing), the three
+        model inputs Φ, β_c, φ_off and the body states u, w, q, θ, r.
     """
     rec = session.rec
     tid = data.trial.trial_id
@@ -363,7 +380,13 @@ def _intervals(summary: dict, result=None) -> dict:
     return dict(ci) if isinstance(ci, dict) else {}
 
 
-def weight_bars(values, lo=None, hi=None, labels=STATE_LABELS, colors=_STATE_COLORS) -> dict:
+def weight_bars(
+    values: ArrayLike,
+    lo: ArrayLike | None = None,
+    hi: ArrayLike | None = None,
+    labels: Sequence[str] = STATE_LABELS,
+    colors: Sequence[Sequence[int]] = _STATE_COLORS,
+) -> dict:
     """Bar charts of named weights: one entity per name, interval ends as two thin series.
 
     Parameters
@@ -373,7 +396,9 @@ def weight_bars(values, lo=None, hi=None, labels=STATE_LABELS, colors=_STATE_COL
     lo, hi : sequence of float, shape (n,), optional
         Interval ends; both or neither.
     labels : sequence of str
-        Entity names (the legend shows them).
+        Entity names (the legend shows them), one per value.
+    colors : sequence of (int, int, int)
+        RGB colour (0-255) of each bar, at least one per label.
 
     Returns
     -------
@@ -428,8 +453,8 @@ def _log_inverse_cleared(session, oid: str) -> None:
 
 def log_trial_result(
     session: RerunSession,
-    data,
-    result,
+    data: TrialData,
+    result: TrialResult,
     summary: dict,
     settings_dict: dict,
     version: int,
@@ -438,12 +463,33 @@ def log_trial_result(
 ) -> None:
     """Log analysis ``version`` of a trial (paths in the module docstring); focus the viewer.
 
-    ``stage="fast"`` logs segment, criteria, filtered signals, model fit and K̂, and clears
-    Q̂/R̂ until the inverse arrives; ``"inverse"`` adds Q̂/R̂, their bars and intervals, the
-    values, the report and the settings record; ``"all"`` both. ``"complete"`` completes a
-    ``"fast"`` version whose slow stage changed K̂ (the ML-LQR fit): K̂, the model fit and
-    the analysed signals are logged again (to leaves ``.../fit/v<k>``, which retire the
-    preview's ``.../v<k>``), then everything ``"inverse"`` logs.
+    Parameters
+    ----------
+    session : RerunSession
+        The app's recording.
+    data : TrialData
+        The trial analysed (its body states are drawn under the segments).
+    result : TrialResult
+        The analysis: a preview (fast stages) or complete.
+    summary : dict
+        ``oidviz.app.compute.result_summary(result)`` (what the values and the report show).
+    settings_dict : dict
+        The settings of the analysis (``settings_to_dict``); its ``crop`` (s) is recorded.
+    version : int
+        Analysis number of the trial in the session (``session.next_version(trial_id)``).
+    stage : {"fast", "inverse", "all", "complete"}, optional
+        ``"fast"`` logs segment, criteria, filtered signals, model fit and K̂ (Faruque et
+        al. 2018, Eq 7), and clears Q̂/R̂ until the inverse arrives; ``"inverse"`` adds Q̂/R̂
+        (Eq 9-12), their bars and intervals, the values, the report and the settings
+        record; ``"all"`` both. ``"complete"`` completes a ``"fast"`` version whose slow
+        stage changed K̂ (the ML-LQR fit): K̂, the model fit and the analysed signals are
+        logged again (to leaves ``.../fit/v<k>``, which retire the preview's
+        ``.../v<k>``), then everything ``"inverse"`` logs.
+
+    Raises
+    ------
+    ValueError
+        For another ``stage``.
     """
     if stage not in ("fast", "inverse", "all", "complete"):
         raise ValueError(f"stage: expected fast, inverse, all or complete, got {stage!r}")
@@ -537,7 +583,22 @@ def _log_values(rec, oid, tid, version, summary, ci, running: bool) -> None:
 
 
 def log_trial_failure(session: RerunSession, trial_id: str, version: int, message: str) -> None:
-    """A failed recompute: its report says why; nothing of the previous analysis stays."""
+    """A failed recompute: its report says why; nothing of the previous analysis stays.
+
+    The previous analysis' series are retired, K̂, Q̂, R̂ and the weight bars hidden, and the
+    report and the values tab show ``message``; then the viewer is focused on the trial.
+
+    Parameters
+    ----------
+    session : RerunSession
+        The app's recording.
+    trial_id : str
+        The trial whose recompute failed.
+    version : int
+        The analysis number the failure takes.
+    message : str
+        Why it failed (markdown, shown as is).
+    """
     rec = session.rec
     base = f"trial/{trial_id}"
     with session._lock:
@@ -558,7 +619,24 @@ def _microquad_labels() -> tuple[str, ...]:
 
 
 def log_microquad(session: RerunSession, summary: dict, version: int) -> None:
-    """Fig 14: design Q/R (grey) vs recovered Q̂/R̂ per state (static), and a text report."""
+    """Fig 14: design Q/R (grey) vs recovered Q̂/R̂ per state (static), and a text report.
+
+    Parameters
+    ----------
+    session : RerunSession
+        The app's recording.
+    summary : dict
+        ``MicroquadCase.to_dict()`` of the run (``oidviz.app.compute.run_microquad_case``):
+        ``QR_design`` and ``QR_hat`` (diag Q / R, design and recovered; ``QR_hat`` None
+        when the inverse LQR failed, then its bars are hidden) and the report's fields.
+    version : int
+        Run number in the session (``session.next_version("microquad")``); the run's
+        design and recovered weights are recorded under ``microquad/v<k>/QR_design``.
+
+    References
+    ----------
+    Faruque et al. 2018, Eq 19 (design weights), Fig 14.
+    """
     rec = session.rec
     design = np.asarray(summary["QR_design"], float)
     n = len(design)
@@ -599,17 +677,34 @@ def log_population(
     session: RerunSession,
     rows: list[dict],
     version: int,
-    without: list[tuple[str, str]] = (),
+    without: Sequence[tuple[str, str]] = (),
     source: str | None = None,
 ) -> None:
     """Fig 15: relative Q̂ and R̂ diagonal weights of each curated trial, bars at its u0.
 
-    ``rows``: ``{"trial_id", "u0" (m/s), "Q" (4,), "R" (3,)}`` (relative weights), optionally
-    ``"ci"`` with ``Q_rel_lo/hi`` and ``R_rel_lo/hi`` (drawn as thin bars either side);
-    ``without``: ``(trial_id, why)`` of curated trials that have no weights (listed in the
-    report so the count is not misread); ``source``: where the rows come from when they are
-    not the curated trials (a results table and its settings point; named in the report).
-    Static: the charts show only this call's rows.
+    Static: the charts show only this call's rows, each weight's bar at the trial's u0 in
+    mm/s.
+
+    Parameters
+    ----------
+    session : RerunSession
+        The app's recording.
+    rows : list of dict
+        ``{"trial_id", "u0" (m/s), "Q" (4,), "R" (3,)}`` (diagonal weights relative to
+        their sum), optionally ``"ci"`` with ``Q_rel_lo/hi`` and ``R_rel_lo/hi`` (drawn as
+        thin bars either side); rows without ``Q`` or ``u0`` are left out.
+    version : int
+        Population figure number in the session (``session.next_version("population")``).
+    without : list of (str, str), optional
+        ``(trial_id, why)`` of curated trials that have no weights (listed in the report
+        so the count is not misread).
+    source : str or None, optional
+        Where the rows come from when they are not the curated trials (a results table
+        and its settings point; named in the report).
+
+    References
+    ----------
+    Faruque et al. 2018, Fig 15.
     """
     rec = session.rec
     rows = [r for r in rows if r.get("Q") is not None and r.get("u0") is not None]

@@ -17,6 +17,7 @@ import threading
 import time
 import urllib.parse
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import rerun as rr
@@ -24,6 +25,10 @@ import rerun.blueprint as rrb
 
 from oidviz.app.blueprint import session_blueprint
 from oidviz.app.compute import criteria_signals
+
+if TYPE_CHECKING:
+    from oidviz.app.compute import TrialData
+    from oidviz.segments import Segmentation
 
 __all__ = ["RerunSession", "rerun_cli_binary", "send_blueprint"]
 
@@ -34,7 +39,18 @@ _CLEAR = rr.Clear(recursive=False)
 
 
 def rerun_cli_binary() -> str:
-    """Path of the rerun viewer binary shipped in the ``rerun-sdk`` wheel."""
+    """Path of the rerun viewer binary shipped in the ``rerun-sdk`` wheel.
+
+    Returns
+    -------
+    str
+        The ``rerun`` executable beside the ``rerun_cli`` package.
+
+    Raises
+    ------
+    FileNotFoundError
+        When the wheel has no such binary.
+    """
     import rerun_cli
 
     exe = Path(rerun_cli.__file__).with_name("rerun")
@@ -81,6 +97,13 @@ def send_blueprint(rec: rr.RecordingStream, blueprint: rrb.Blueprint) -> None:
     ``rerun.sinks.send_blueprint``), then the blueprint stream is disconnected (its memory
     sink is swapped out, which breaks the cycle) and rerun's sweep of orphaned recordings
     (``flush_and_cleanup_orphaned_recordings``, what ``rr.init`` runs) frees it.
+
+    Parameters
+    ----------
+    rec : rerun.RecordingStream
+        The recording whose viewers get the blueprint.
+    blueprint : rerun.blueprint.Blueprint
+        The layout to send (made the active and the default blueprint).
     """
     from rerun_bindings import rerun_bindings as bindings
 
@@ -214,7 +237,15 @@ class RerunSession:
     def focus(self, trial_id: str) -> bool:
         """Show ``trial_id`` in the viewer; sends a blueprint only when the trial changes.
 
-        Returns True when a blueprint was sent.
+        Parameters
+        ----------
+        trial_id : str
+            The trial the blueprint's trial tabs show.
+
+        Returns
+        -------
+        bool
+            True when a blueprint was sent (the focused trial changed).
         """
         with self._lock:
             if trial_id == self.focused:
@@ -223,19 +254,44 @@ class RerunSession:
             self._send_blueprint()
             return True
 
-    def show(self, path: str, archetype) -> None:
-        """Log ``archetype`` static on ``path``: it replaces what the entity showed."""
+    def show(self, path: str, archetype: rr.AsComponents) -> None:
+        """Log ``archetype`` static on ``path``: it replaces what the entity showed.
+
+        Parameters
+        ----------
+        path : str
+            Entity path (e.g. ``trial/<id>/oid/K_hat``).
+        archetype : rerun.AsComponents
+            What it shows now (a ``BarChart``, ``Tensor``, ``TextDocument``, ...).
+        """
         self.rec.log(path, archetype, static=True)
         self._shown.add(path)
 
     def hide(self, path: str) -> None:
-        """Clear a static entity (a static ``rr.Clear``); nothing is sent if it shows nothing."""
+        """Clear a static entity (a static ``rr.Clear``); nothing is sent if it shows nothing.
+
+        Parameters
+        ----------
+        path : str
+            Entity path shown with :meth:`show`.
+        """
         if path in self._shown:
             self.rec.log(path, _CLEAR, static=True)
             self._shown.discard(path)
 
     def next_version(self, key: str) -> int:
-        """1, 2, ... per key (a trial id, "microquad", "population")."""
+        """The next version number of ``key``: 1, 2, ... (one counter per key).
+
+        Parameters
+        ----------
+        key : str
+            A trial id, ``"microquad"`` or ``"population"``.
+
+        Returns
+        -------
+        int
+            The new number (the first call per key gives 1).
+        """
         with self._lock:
             self.versions[key] = self.versions.get(key, 0) + 1
             return self.versions[key]
@@ -243,13 +299,40 @@ class RerunSession:
     # -- temporal leaves -------------------------------------------------------------------
 
     def live_token(self, trial_id: str, group: str) -> str | None:
-        """Token of what the live leaves of ``group`` show (None: nothing drawn yet)."""
+        """Token of what the live leaves of ``group`` show.
+
+        Parameters
+        ----------
+        trial_id : str
+            Trial id.
+        group : str
+            Group of leaves: ``"criteria"`` or ``"analysis"``.
+
+        Returns
+        -------
+        str or None
+            The token given to :meth:`replace_leaves` (the criteria as JSON, or the
+            analysis' leaf suffix), or None when nothing was drawn yet.
+        """
         with self._lock:
             hit = self._leaves.get((trial_id, group))
             return None if hit is None else hit[0]
 
     def live_leaves(self, trial_id: str, group: str) -> list[str]:
-        """Entity paths of the live temporal leaves of ``group`` for a trial."""
+        """Entity paths of the live temporal leaves of ``group`` for a trial.
+
+        Parameters
+        ----------
+        trial_id : str
+            Trial id.
+        group : str
+            Group of leaves: ``"criteria"`` or ``"analysis"``.
+
+        Returns
+        -------
+        list of str
+            The paths (empty when nothing was drawn yet).
+        """
         with self._lock:
             hit = self._leaves.get((trial_id, group))
             return [] if hit is None else list(hit[1])
@@ -262,6 +345,17 @@ class RerunSession:
         It goes out with ``send_columns``, as the new leaves do, so the viewer gets the two in
         the order they are sent (rows of ``log`` wait in the SDK's batcher, whose flush does
         not keep the order across entities).
+
+        Parameters
+        ----------
+        trial_id : str
+            Trial id.
+        group : str
+            Group of leaves: ``"criteria"`` or ``"analysis"``.
+        token : str
+            What the new leaves show (returned by :meth:`live_token`).
+        paths : list of str
+            The new live leaves; previous leaves not among them are retired.
         """
         with self._lock:
             old = self._leaves.get((trial_id, group), ("", []))[1]
@@ -273,8 +367,24 @@ class RerunSession:
                     )
             self._leaves[(trial_id, group)] = (token, list(paths))
 
-    def signals(self, data, seg, token: str) -> dict[str, np.ndarray]:
-        """:func:`criteria_signals` of a trial for a segmentation, cached per criteria."""
+    def signals(self, data: TrialData, seg: Segmentation, token: str) -> dict[str, np.ndarray]:
+        """:func:`criteria_signals` of a trial for a segmentation, cached per criteria.
+
+        Parameters
+        ----------
+        data : TrialData
+            The trial (its body states).
+        seg : Segmentation
+            The segmentation whose wingbeat frequency (Hz) and criteria set the smoothing.
+        token : str
+            Cache key of the criteria (their JSON): equal tokens share the signals.
+
+        Returns
+        -------
+        dict of str to ndarray
+            ``{"u": m/s, "theta": rad, "r": rad/s}``, smoothed as the criteria test them
+            (the eight most recent are kept).
+        """
         key = (data.trial.trial_id, token)
         with self._lock:
             hit = self._signals.get(key)
