@@ -48,8 +48,12 @@ from __future__ import annotations
 import functools
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = [
     "N_HARMONICS",
@@ -221,6 +225,27 @@ def fit_wingbeat(
 
     Returns a mapping of the form of :data:`COEFFICIENTS` (``{"phi": {"a0", "a", "b"}, ...}``),
     accepted by ``oidviz.aero.QSModel(wingbeat=...)``.
+
+    Parameters
+    ----------
+    phase : array_like, shape (m,)
+        Sample phases in cycles (0 to 1 per wingbeat; need not be uniform).
+    phi, theta, alpha : array_like, shape (m,)
+        Stroke, deviation and rotation at those phases, rad, in the convention of
+        :mod:`oidviz.kinematics.conventions` (left wing).
+    n_harmonics : int
+        Harmonics per angle (default :data:`N_HARMONICS` = 8); needs ``m >= 2 n + 1``.
+
+    Returns
+    -------
+    dict
+        ``{"phi" | "theta" | "alpha": {"a0": float, "a": tuple, "b": tuple}}``: constant term
+        and cosine / sine coefficients of harmonics 1..n, rad, as :func:`fit_fourier` gives.
+
+    Raises
+    ------
+    ValueError
+        As :func:`fit_fourier`, the message prefixed with the angle's name.
     """
     out: dict[str, dict[str, object]] = {}
     for name, values in (("phi", phi), ("theta", theta), ("alpha", alpha)):
@@ -236,6 +261,21 @@ def fourier_eval(phase: np.ndarray, a0: float, a: np.ndarray, b: np.ndarray) -> 
     """Evaluate ``a0 + sum_k a_k cos(2 pi k p) + b_k sin(2 pi k p)`` at phases ``p`` (cycles).
 
     Returns an array of the shape of ``phase``.
+
+    Parameters
+    ----------
+    phase : array_like
+        Phases ``p`` in cycles (periodic with period 1), any shape.
+    a0 : float
+        Constant term (the cycle mean), in the unit of the signal (rad for wing angles).
+    a, b : array_like, shape (N,)
+        Cosine and sine coefficients of harmonics 1..N, same unit (e.g. from
+        :func:`fit_fourier` or :data:`COEFFICIENTS`).
+
+    Returns
+    -------
+    ndarray
+        The series at each phase, shape of ``phase``, in the unit of the coefficients.
     """
     phase = np.asarray(phase, dtype=float)
     a = np.asarray(a, dtype=float)
@@ -251,6 +291,29 @@ def fourier_derivative(
     """``order``-th derivative of the series with respect to phase (per cycle**order).
 
     Multiply by ``f_hz**order`` for the time derivative.
+
+    Parameters
+    ----------
+    phase : array_like
+        Phases in cycles, any shape.
+    a0 : float
+        Constant term; accepted so a coefficient tuple can be splatted, and ignored (it has
+        no derivative, also for ``order = 0``).
+    a, b : array_like, shape (N,)
+        Cosine and sine coefficients of harmonics 1..N (unit U, e.g. rad).
+    order : int
+        Derivative order (>= 0); 0 gives the series without ``a0``.
+
+    Returns
+    -------
+    ndarray
+        ``d^order / dp^order`` of the series, shape of ``phase``, unit U per cycle**order
+        (e.g. rad/cycle; times ``f_hz`` gives rad/s).
+
+    Raises
+    ------
+    ValueError
+        If ``order < 0``.
     """
     del a0  # the constant term has no derivative
     phase = np.asarray(phase, dtype=float)
@@ -333,7 +396,21 @@ def reference_wingbeat_rates(
 
 
 def stroke_extremes(n: int = 4096) -> tuple[float, float]:
-    """(min, max) of the reference stroke angle, rad, on a grid of ``n`` phases."""
+    """(min, max) of the reference stroke angle, rad, on a grid of ``n`` phases.
+
+    Parameters
+    ----------
+    n : int
+        Number of uniformly spaced phases in [0, 1) sampled (no sub-sample refinement, so
+        the extremes are underestimated by at most about ``(pi / n)^2 / 2`` of the
+        amplitude).
+
+    Returns
+    -------
+    lo, hi : float
+        Smallest and largest stroke angle ``phi`` of :data:`COEFFICIENTS`, rad (the back and
+        front stroke reversals in the reference frame).
+    """
     p = np.arange(n) / n
     phi = fourier_eval(p, *_coeff_arrays("phi"))
     return float(phi.min()), float(phi.max())
@@ -421,7 +498,7 @@ STROKE_PLANE_PITCH, STROKE_PLANE_ROLL = _reference_stroke_plane()
 
 
 def reference_wingbeat_in_stroke_plane(
-    phase: np.ndarray, *, Phi=None, phi_off=None
+    phase: np.ndarray, *, Phi: ArrayLike | None = None, phi_off: ArrayLike | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Reference wing angles measured in the reference wingbeat's own stroke plane, rad.
 
@@ -447,7 +524,8 @@ def reference_wingbeat_in_stroke_plane(
     Returns
     -------
     gamma, xi, alpha : ndarray
-        Each of the shape of ``phase``.
+        In-plane stroke, out-of-plane deviation and rotation, rad, each of the shape of
+        ``phase`` (``gamma`` broadcast with ``Phi`` and ``phi_off`` when given).
     """
     from oidviz.kinematics import quat_to_wing_angles, wing_angles_to_quat
 
@@ -496,7 +574,9 @@ def _modulation_tables():
     return tuple(RectBivariateSpline(ax_A, ax_O, v, kx=3, ky=3) for v in (pitch, Phi, off))
 
 
-def stroke_modulation(Phi, phi_off, iterations: int = 4):
+def stroke_modulation(
+    Phi: ArrayLike, phi_off: ArrayLike, iterations: int = 4
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Scale and shift of the reference in-plane stroke that give prescribed Sect 4.2 measures.
 
     Scaling the reference stroke (:func:`reference_wingbeat_in_stroke_plane`) with its
@@ -541,6 +621,19 @@ def stroke_modulation(Phi, phi_off, iterations: int = 4):
 
 def load_steady_wingbeat_csv(path: str | Path) -> dict[str, np.ndarray]:
     """Read ``steady-wingbeat.csv``: returns ``phase`` and the mean ``phi, theta, alpha`` in rad.
+
+    Parameters
+    ----------
+    path : str or Path
+        The CSV (comma separated, one header row) with columns ``phase`` (cycles),
+        ``stroke_deg``, ``deviation_deg`` and ``rotation_deg`` (degrees); other columns are
+        ignored.
+
+    Returns
+    -------
+    dict of str to ndarray
+        ``phase`` (cycles, as in the file) and ``phi``, ``theta``, ``alpha`` (converted to
+        rad), each shape (m,) for m data rows.
 
     Raises
     ------
