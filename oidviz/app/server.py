@@ -35,7 +35,9 @@ import io
 import json
 import threading
 import time
+from collections.abc import Iterable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import viser
@@ -56,6 +58,10 @@ from oidviz.atomic import atomic_write_text
 from oidviz.blas import limit_process
 from oidviz.conventions import INPUT_NAMES, STATE_NAMES
 from oidviz.io import load_trial
+
+if TYPE_CHECKING:
+    from oidviz.app.compute import TrialData
+    from oidviz.insect import TrialResult
 
 __all__ = ["App"]
 
@@ -151,19 +157,38 @@ class App:
         if ui is not None:
             ui.sched.close()
 
-    def interrupt_resolves(self, requester=None) -> None:
+    def interrupt_resolves(self, requester: ClientUI | None = None) -> None:
         """Abandon the at-rest cold re-solves running for other tabs (each reschedules
-        itself), so one tab's re-solve never delays another tab's drag."""
+        itself), so one tab's re-solve never delays another tab's drag.
+
+        Parameters
+        ----------
+        requester : ClientUI or None, optional
+            The tab whose request this is (its own re-solve is left alone); None
+            interrupts every tab's.
+        """
         with self._clients_lock:
             uis = [ui for ui in self.clients.values() if ui is not requester]
         for ui in uis:
             ui.sched.cancel_event.set()
 
-    def settle_warm(self, trial_ids) -> int:
+    def settle_warm(self, trial_ids: Iterable[str]) -> int:
         """Re-solve cold every listed trial whose stored result is warm-started (path-
         dependent), from the settings stored with it, so exports and the population hold
         what `oidviz analyze` reproduces (curated records only: drafts are not exported).
-        Returns how many were re-solved."""
+
+        Parameters
+        ----------
+        trial_ids : iterable of str
+            Trials to check; those without a curated record, or whose result was solved
+            cold, are skipped. Each re-solved summary replaces ``last`` in the project file.
+
+        Returns
+        -------
+        int
+            How many were re-solved (a failed re-solve is printed and keeps the stored
+            result).
+        """
         n = 0
         entries = self.project.trials()
         for tid in trial_ids:
@@ -208,7 +233,27 @@ class App:
         """The file a tab typed (a plant file, a results table), resolved, if it lies in the
         dataset's folder or the sessions folder (uploads land there); otherwise ValueError.
         The server reads only where it was told to: a path typed into the page must not
-        reach any file the server's user can read."""
+        reach any file the server's user can read.
+
+        Parameters
+        ----------
+        text : str
+            The path as typed; ``~`` is expanded, a relative path is taken from the
+            dataset's folder, and symbolic links are resolved before the check.
+        what : str, optional
+            What the file is for, named in the error (``"plant file"`` also suggests an
+            upload).
+
+        Returns
+        -------
+        Path
+            The resolved absolute path (it need not exist).
+
+        Raises
+        ------
+        ValueError
+            When the path lies outside the dataset's folder and the sessions folder.
+        """
         path = Path(text).expanduser()
         if not path.is_absolute():
             path = self.dataset.parent / path
@@ -222,7 +267,15 @@ class App:
             )
         return path
 
-    def ensure_kinematics_logged(self, data) -> None:
+    def ensure_kinematics_logged(self, data: TrialData) -> None:
+        """Log a trial's kinematics to the rerun session once per session (the first tab
+        that opens the trial logs them; the others find them there).
+
+        Parameters
+        ----------
+        data : TrialData
+            The loaded trial.
+        """
         tid = data.trial.trial_id
         with self._kin_lock:
             if tid in self._kin_logged:
@@ -230,8 +283,16 @@ class App:
             self._kin_logged.add(tid)
         log_trial_kinematics(self.session, data)
 
-    def remember_result(self, trial_id: str, result) -> None:
-        """Keep the result of a trial's curated record (None: forget it)."""
+    def remember_result(self, trial_id: str, result: TrialResult | None) -> None:
+        """Keep the result of a trial's curated record for the population view.
+
+        Parameters
+        ----------
+        trial_id : str
+            Trial id.
+        result : TrialResult or None
+            The analysis its curated record was saved from; None forgets it.
+        """
         with self._results_lock:
             if result is None:
                 self.results.pop(trial_id, None)
@@ -247,6 +308,18 @@ class App:
         in the project file (the same ``relative_weights`` numbers). With ``settle`` (on
         save), warm-started results left in the file are first re-solved cold
         (:meth:`settle_warm`).
+
+        Parameters
+        ----------
+        settle : bool, optional
+            Re-solve warm-started curated results cold first (slow: a cold fit takes
+            seconds per trial).
+
+        Returns
+        -------
+        list of dict
+            The rows drawn (:func:`oidviz.app.rr_log.log_population`): ``trial_id``,
+            ``u0`` (m/s), the relative diagonals ``Q`` and ``R`` and their intervals ``ci``.
         """
         curated = [tid for tid, e in self.project.trials().items() if e.get("curated")]
         if settle:
@@ -281,13 +354,46 @@ class App:
         log_population(self.session, rows, self.session.next_version("population"), without)
         return rows
 
-    def show_population(self, rows: list[dict], without, source: str) -> None:
+    def show_population(
+        self, rows: list[dict], without: Sequence[tuple[str, str]], source: str
+    ) -> None:
         """Fig 15 from other rows than the curated trials' (a results table's settings
-        point); the next curation save shows the curated trials again."""
+        point); the next curation save shows the curated trials again.
+
+        Parameters
+        ----------
+        rows : list of dict
+            Rows as :func:`oidviz.app.rr_log.log_population` takes them (``trial_id``,
+            ``u0`` in m/s, relative ``Q`` and ``R`` diagonals, optional ``ci``).
+        without : sequence of (str, str)
+            ``(trial_id, why)`` of the table's trials without weights.
+        source : str
+            The table and settings point the rows come from (named in the report).
+        """
         log_population(self.session, rows, self.session.next_version("population"), without, source)
 
-    def microquad(self, q, r, noise, seed) -> dict:
-        """Micro-quadrotor summary, cached per parameter set (each tab starts with Eq 19)."""
+    def microquad(self, q: Sequence[float], r: float, noise: float, seed: int) -> dict:
+        """Micro-quadrotor summary, cached per parameter set (each tab starts with Eq 19).
+
+        A run not in the cache is simulated, identified and inverted, and logged as Fig 14
+        (:func:`oidviz.app.rr_log.log_microquad`); the 32 most recent runs are kept.
+
+        Parameters
+        ----------
+        q : sequence of float, shape (5,)
+            Diagonal of the design Q, non-negative (Faruque et al. 2018, Eq 19).
+        r : float
+            The design R, > 0.
+        noise : float
+            Measurement noise σ as a fraction of each state's standard deviation, >= 0.
+        seed : int
+            Seed of the noise.
+
+        Returns
+        -------
+        dict
+            ``MicroquadCase.to_dict()`` of the run (the same object for a cached run).
+        """
         key = (tuple(q), r, noise, seed)
         with self._results_lock:
             hit = self._mq_cache.get(key)
@@ -306,7 +412,19 @@ class App:
 
         The curated records (what "save curation" kept, curated or not) are exported;
         trials with unsaved drafts only are listed under ``unsaved`` in the JSON, not as
-        results. Warm-started (path-dependent) results are re-solved cold first."""
+        results. Warm-started (path-dependent) results are re-solved cold first.
+
+        Returns
+        -------
+        json_path, csv_path : Path
+            ``<dataset>.oidviz-results.json`` and ``.csv`` beside the dataset (when one
+            cannot be written, :attr:`export_problem` says why and the bytes still hold
+            the results).
+        json_bytes, csv_bytes : bytes
+            Their contents, UTF-8 (sent to the browser as downloads). The CSV has one row
+            per curated record: status, segment (s), u0 (m/s), fit (%), K̂ entries,
+            relative Q̂ and R̂ diagonals and the inverse status.
+        """
         self.settle_warm(self.project.saved_ids())
         entries = self.project.trials()
         trials = {
