@@ -179,6 +179,20 @@ def _grid_file(path: str) -> list[tuple[str, list]]:
 def parse_grid(grid_args: list[str] | None, grid_file: str | None) -> list[tuple[str, list]]:
     """``[(axis, values), ...]`` of ``--grid-file`` then the ``--grid`` arguments.
 
+    Parameters
+    ----------
+    grid_args : list of str or None
+        The ``--grid`` arguments, each ``AXIS=V1,V2,...`` (an axis of :data:`AXES`, its
+        values in the option's units, e.g. ``pitch_tol_deg=8,12``).
+    grid_file : str or None
+        Path of a ``--grid-file``: a ``.toml`` or ``.json`` table ``axis = [values]``
+        (optionally under a ``grid`` key).
+
+    Returns
+    -------
+    list of tuple (str, list)
+        Each axis with its parsed, checked values, the file's axes first.
+
     Raises
     ------
     ValueError
@@ -199,19 +213,55 @@ def parse_grid(grid_args: list[str] | None, grid_file: str | None) -> list[tuple
     return axes
 
 
-def point_settings(args, point: dict) -> dict:
+def point_settings(args: argparse.Namespace, point: dict) -> dict:
     """``AnalysisSettings.to_dict()`` of the command-line options with ``point``'s axis
-    values put in (the builder of ``oidviz analyze``)."""
+    values put in (the builder of ``oidviz analyze``).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed ``oidviz sweep`` options (the settings options of ``oidviz
+        analyze``); not modified.
+    point : dict
+        One grid point: axis name → value, in the option's units.
+
+    Returns
+    -------
+    dict
+        The point's ``AnalysisSettings.to_dict()``.
+
+    Raises
+    ------
+    ValueError
+        The settings reject the combination of values.
+    """
     ns = argparse.Namespace(**vars(args))
     for axis, v in point.items():
         setattr(ns, AXES[axis][0], v)
     return settings_from_args(ns).to_dict()
 
 
-def expand_grid(args, axes: list[tuple[str, list]]) -> tuple[list[dict], list[dict]]:
+def expand_grid(
+    args: argparse.Namespace, axes: list[tuple[str, list]]
+) -> tuple[list[dict], list[dict]]:
     """``(points, settings)``: the cartesian product of the axes, and each point's settings.
 
     Raises ``ValueError`` naming the point when its settings are rejected as a whole.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed ``oidviz sweep`` options; values not on the grid come from here.
+    axes : list of tuple (str, list)
+        The axes and their values (:func:`parse_grid`), in order; the last varies
+        fastest.
+
+    Returns
+    -------
+    points : list of dict
+        Each grid point as axis name → value.
+    settings : list of dict
+        The ``AnalysisSettings.to_dict()`` of each point, in the same order.
     """
     names = [a for a, _ in axes]
     combos = itertools.product(*(v for _, v in axes))
@@ -226,7 +276,14 @@ def expand_grid(args, axes: list[tuple[str, list]]) -> tuple[list[dict], list[di
     return points, settings
 
 
-def register(sub) -> None:
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``sweep`` subcommand and its options to the ``oidviz`` command line.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        The ``oidviz`` parser's subcommand action (``add_subparsers()``).
+    """
     p = sub.add_parser(
         "sweep",
         help="oidviz analyze over a grid of settings: one row per trial x settings point",

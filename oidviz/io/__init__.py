@@ -61,6 +61,11 @@ def default_dataset_path() -> Path:
     ``$OIDVIZ_DATASET`` if set, else ``<repo>/datasets/dhydei-synthetic.h5`` (the shipped
     12-trial synthetic set; see ``datasets/README.md``). The path is returned even if the
     file is missing, so callers can say where they looked.
+
+    Returns
+    -------
+    Path
+        The dataset file's path (not checked for existence).
     """
     env = os.environ.get("OIDVIZ_DATASET")
     if env:

@@ -95,6 +95,13 @@ def import_csv(
     frame_rate : float, optional
         Hz; defaults to ``1 / median(diff(t))``.
     species, notes : str
+        Stored on the trial as given (species name, free text).
+
+    Returns
+    -------
+    Trial
+        The trial: times (s), position (m), body and wing quaternions (scalar first) and
+        the validity mask, with ``provenance`` naming the file.
 
     Raises
     ------
@@ -206,7 +213,20 @@ def _import_csv(path: Path, trial_id, frame_rate, species, notes) -> Trial:
 
 
 def export_csv(trial: Trial, path: str | os.PathLike) -> Path:
-    """Write ``trial`` in the format :func:`import_csv` reads (atomically); full float precision."""
+    """Write ``trial`` in the format :func:`import_csv` reads (atomically); full float precision.
+
+    Parameters
+    ----------
+    trial : Trial
+        The trial to write (ground truth and provenance are not part of the format).
+    path : str or os.PathLike
+        Destination CSV file.
+
+    Returns
+    -------
+    Path
+        ``path`` as a :class:`pathlib.Path`.
+    """
     buf = io.StringIO()
     buf.write(f"# oidviz trial {trial.trial_id}; frame_rate_hz={trial.frame_rate!r}\n")
     w = csv.writer(buf, lineterminator="\n")

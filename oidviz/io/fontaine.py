@@ -66,6 +66,21 @@ def _check_member(path, z, key: str) -> None:
 def import_fontaine_npz(path: str | os.PathLike, *, trial_id: str | None = None) -> Trial:
     """Read one ``fontaine-tracks`` sequence into a :class:`Trial` (species D. melanogaster).
 
+    Parameters
+    ----------
+    path : str or os.PathLike
+        An ``.npz`` archive with ``fps``, ``frame``, ``position_mm`` (N, 3) and the
+        scalar-last quaternions ``quat_body``, ``quat_left``, ``quat_right`` (N, 4)
+        (Fontaine et al. 2009 tracker output).
+    trial_id : str, optional
+        Trial id; default the file stem.
+
+    Returns
+    -------
+    Trial
+        Times from the first frame (s), position in m and scalar-first quaternions; the
+        wing quaternions stay in the tracker's wing frame (see ``notes``).
+
     Raises
     ------
     DatasetError

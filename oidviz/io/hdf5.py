@@ -416,7 +416,24 @@ def _check_header(path, f: h5py.File) -> dict:
 
 
 def read_header(path: str | os.PathLike) -> dict:
-    """Root attributes (schema, schema_version, n_trials, description, created_by)."""
+    """Root attributes (schema, schema_version, n_trials, description, created_by).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        An oidviz HDF5 dataset file.
+
+    Returns
+    -------
+    dict
+        ``schema`` (str), ``schema_version`` (int), ``n_trials`` (int),
+        ``description`` and ``created_by`` (str).
+
+    Raises
+    ------
+    DatasetError
+        Not a readable HDF5 file, or not of the oidviz schema and a supported version.
+    """
     with _field(path, "file"), _open(path) as f:
         return _check_header(path, f)
 
@@ -444,7 +461,23 @@ def _summary_of(path, g) -> dict:
 
 
 def list_trials(path: str | os.PathLike) -> list[str]:
-    """Trial ids in file order (reads only group names)."""
+    """Trial ids in file order (reads only group names).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        An oidviz HDF5 dataset file.
+
+    Returns
+    -------
+    list of str
+        The names of the groups under ``/trials``, in file order.
+
+    Raises
+    ------
+    DatasetError
+        Not a readable dataset file (the message names the file and the field).
+    """
     with _field(path, "/trials"), _open(path) as f:
         _check_header(path, f)
         return list(f["trials"].keys())
@@ -455,6 +488,22 @@ def read_summary(path: str | os.PathLike) -> list[dict]:
 
     Each entry has ``trial_id, species, frame_rate_hz, notes, n_frames, duration_s,
     mean_speed_m_s, valid_fraction, has_ground_truth, n_straight_segments, u0_m_s``.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        An oidviz HDF5 dataset file.
+
+    Returns
+    -------
+    list of dict
+        One entry per trial in file order, as :meth:`oidviz.trials.Trial.summary`
+        (durations s, rates Hz, speeds m/s).
+
+    Raises
+    ------
+    DatasetError
+        Not a readable dataset file, or a malformed trial attribute.
     """
     with _field(path, "/trials"), _open(path) as f:
         _check_header(path, f)
@@ -532,14 +581,48 @@ def _read_ground_truth(path, h, n_frames: int) -> GroundTruth:
 
 
 def load_trial(path: str | os.PathLike, trial_id: str) -> Trial:
-    """Read one trial (only its own group) from a dataset file."""
+    """Read one trial (only its own group) from a dataset file.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        An oidviz HDF5 dataset file.
+    trial_id : str
+        The trial's id (its group name under ``/trials``).
+
+    Returns
+    -------
+    Trial
+        The trial with its ground truth when the file has one.
+
+    Raises
+    ------
+    DatasetError
+        No such trial, or a missing or malformed member (the message names it).
+    """
     with _field(path, f"/trials/{trial_id}"), _open(path) as f:
         _check_header(path, f)
         return _read_trial(path, _trial_group(path, f, trial_id))
 
 
 def load_dataset(path: str | os.PathLike) -> list[Trial]:
-    """Read every trial of a dataset file, in file order."""
+    """Read every trial of a dataset file, in file order.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        An oidviz HDF5 dataset file.
+
+    Returns
+    -------
+    list of Trial
+        All trials, in file order (each with its ground truth when stored).
+
+    Raises
+    ------
+    DatasetError
+        Not a readable dataset file, or any trial malformed.
+    """
     with _field(path, "/trials"), _open(path) as f:
         _check_header(path, f)
         return [_read_trial(path, g) for g in f["trials"].values()]
@@ -568,11 +651,28 @@ class DatasetFile:
             yield self.load(tid)
 
     def summary(self) -> list[dict]:
-        """See :func:`read_summary`."""
+        """Per-trial summary from group attributes only (:func:`read_summary`).
+
+        Returns
+        -------
+        list of dict
+            One summary per trial, in file order.
+        """
         return read_summary(self.path)
 
     def load(self, trial_id: str) -> Trial:
-        """See :func:`load_trial`."""
+        """Read one trial of the file (:func:`load_trial`).
+
+        Parameters
+        ----------
+        trial_id : str
+            One of :attr:`trial_ids`.
+
+        Returns
+        -------
+        Trial
+            The trial, read from the file now (not cached).
+        """
         return load_trial(self.path, trial_id)
 
     def __repr__(self) -> str:

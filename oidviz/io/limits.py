@@ -47,6 +47,23 @@ def check_regular_file(path: str | os.PathLike, max_bytes: int) -> int:
 
     A symlink is followed (its target must be a regular file): ``/dev/zero``, a FIFO or a
     directory is refused before it is opened. Returns the size in bytes.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file about to be read.
+    max_bytes : int
+        Largest size accepted, bytes (e.g. :data:`MAX_CSV_BYTES`).
+
+    Returns
+    -------
+    int
+        The file's size, bytes.
+
+    Raises
+    ------
+    DatasetError
+        Missing or unreadable, not a regular file, or larger than ``max_bytes``.
     """
     path = Path(path)
     try:
@@ -66,9 +83,33 @@ def check_regular_file(path: str | os.PathLike, max_bytes: int) -> int:
 
 
 def check_array_size(
-    path, field: str, shape: tuple[int, ...], itemsize: int, max_bytes: int = MAX_ARRAY_BYTES
+    path: str | os.PathLike,
+    field: str,
+    shape: tuple[int, ...],
+    itemsize: int,
+    max_bytes: int = MAX_ARRAY_BYTES,
 ) -> None:
-    """Raise :class:`DatasetError` if an array of the declared ``shape`` exceeds ``max_bytes``."""
+    """Raise :class:`DatasetError` if an array of the declared ``shape`` exceeds ``max_bytes``.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file declaring the array, named in the error.
+    field : str
+        The array's name in the file (an HDF5 dataset, a ``.mat`` variable), named in
+        the error.
+    shape : tuple of int
+        The declared shape, read from the file's header before any data.
+    itemsize : int
+        Bytes per element (8 for float64).
+    max_bytes : int
+        Largest array accepted, bytes.
+
+    Raises
+    ------
+    DatasetError
+        The array would need more than ``max_bytes``.
+    """
     n = 1
     for s in shape:
         n *= int(s)
@@ -81,6 +122,19 @@ def check_array_size(
         )
 
 
-def memory_error(path, field: str) -> DatasetError:
-    """The error for a read that ran out of memory (the same one-line form as bad input)."""
+def memory_error(path: str | os.PathLike, field: str) -> DatasetError:
+    """The error for a read that ran out of memory (the same one-line form as bad input).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The file being read.
+    field : str
+        What was being read (``"file"`` or an array's name).
+
+    Returns
+    -------
+    DatasetError
+        The error to raise in place of the :class:`MemoryError`.
+    """
     return DatasetError(path, field, "out of memory while reading (too large for this machine)")

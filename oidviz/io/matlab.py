@@ -82,6 +82,12 @@ def import_mat(
     position_scale : float
         Factor from file units to metres (1e-3: the tracker stores mm).
     species, notes : str
+        Stored on the trial as given (species name, free text).
+
+    Returns
+    -------
+    Trial
+        The trial with positions scaled to m and ``provenance`` naming the file.
 
     Raises
     ------
