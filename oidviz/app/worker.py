@@ -62,10 +62,31 @@ class LatestWorker:
         self._thread = threading.Thread(target=self._loop, name=name, daemon=True)
         self._thread.start()
 
-    def submit(self, channel: str, fn: Callable[[], object], label: str = "", **meta) -> int:
+    def submit(
+        self, channel: str, fn: Callable[[], object], label: str = "", **meta: object
+    ) -> int:
         """Queue ``fn`` on ``channel``, replacing any job of that channel not yet started.
 
-        Returns the job's sequence number. Never blocks on running work.
+        Never blocks on running work.
+
+        Parameters
+        ----------
+        channel : str
+            Coalescing key (e.g. ``"c3/analysis"``: one tab's analyses): a newer job of the
+            same channel replaces a pending one.
+        fn : callable
+            The job, called without arguments on the worker thread; its return value is
+            ignored and an exception goes to ``on_error``.
+        label : str, optional
+            What the job does, in words (named in error messages).
+        **meta : object
+            Kept on the :class:`Job` for ``on_error`` (the app passes ``ui`` and
+            ``trial_id``).
+
+        Returns
+        -------
+        int
+            The job's sequence number (1, 2, ... in submission order).
         """
         with self._cond:
             self._seq += 1
@@ -99,12 +120,30 @@ class LatestWorker:
                     self._cond.notify_all()
 
     def wait_idle(self, timeout: float | None = None) -> bool:
-        """Block until nothing is pending or running; True if idle before ``timeout``."""
+        """Block until nothing is pending or running.
+
+        Parameters
+        ----------
+        timeout : float or None, optional
+            Longest wait, s; None waits as long as it takes.
+
+        Returns
+        -------
+        bool
+            True when the worker became idle before ``timeout``.
+        """
         with self._cond:
             return self._cond.wait_for(lambda: not self._pending and not self._busy, timeout)
 
     def stop(self, timeout: float = 10.0) -> None:
-        """Finish the running job (pending ones are dropped) and end the thread."""
+        """Finish the running job (pending ones are dropped) and end the thread.
+
+        Parameters
+        ----------
+        timeout : float, optional
+            Longest wait for the running job, s; the thread is a daemon, so a job still
+            running then does not keep the process alive.
+        """
         with self._cond:
             self._stop = True
             self._pending.clear()
@@ -162,7 +201,13 @@ class TabScheduler:
         return self.answered < self.requests
 
     def request(self) -> int:
-        """Count a new analysis request and cancel any re-solve; returns its number."""
+        """Count a new analysis request, abandon the running analysis and cancel any re-solve.
+
+        Returns
+        -------
+        int
+            The request's number (1, 2, ...).
+        """
         with self._lock:
             self.requests += 1
             self.analysis_cancel.set()
@@ -171,7 +216,13 @@ class TabScheduler:
             return self.requests
 
     def begin(self) -> int:
-        """An analysis job starts: the number of the newest request it answers."""
+        """An analysis job starts (it reads the tab's settings now).
+
+        Returns
+        -------
+        int
+            The number of the newest request it answers (pass it to :meth:`finish`).
+        """
         with self._lock:
             return self.requests
 
@@ -179,7 +230,18 @@ class TabScheduler:
         """An analysis job that began at ``n`` starts: an event that the tab's next request
         sets (already set if one came after ``n``), so a fit of seconds never delays a newer
         pick or crop. Other tabs' requests and re-solve scheduling never set it: the job is
-        abandoned only when a newer job of this tab will answer."""
+        abandoned only when a newer job of this tab will answer.
+
+        Parameters
+        ----------
+        n : int
+            What :meth:`begin` returned for this job.
+
+        Returns
+        -------
+        threading.Event
+            Polled by the analysis (``should_stop=event.is_set``).
+        """
         with self._lock:
             self.analysis_cancel = threading.Event()
             if n != self.requests or self.closed:
@@ -187,15 +249,36 @@ class TabScheduler:
             return self.analysis_cancel
 
     def finish(self, n: int) -> bool:
-        """The job that began at ``n`` has shown its result (or found nothing to do); True
-        when no newer request waits."""
+        """The job that began at ``n`` has shown its result (or found nothing to do).
+
+        Parameters
+        ----------
+        n : int
+            What :meth:`begin` returned for this job.
+
+        Returns
+        -------
+        bool
+            True when no newer request waits (the tab is up to date).
+        """
         with self._lock:
             self.answered = max(self.answered, n)
             self._notify()
             return not self.pending
 
     def is_current(self, n: int) -> bool:
-        """True when no request came after request ``n``."""
+        """Whether request ``n`` is still the newest.
+
+        Parameters
+        ----------
+        n : int
+            A request number (:meth:`request`, :meth:`begin`).
+
+        Returns
+        -------
+        bool
+            True when no request came after it.
+        """
         with self._lock:
             return n == self.requests
 
@@ -208,7 +291,19 @@ class TabScheduler:
     def schedule_resolve(self, fn: Callable[[int], object], label: str = "") -> bool:
         """Submit ``fn(requests)`` on channel ``"final"`` once no request has come for
         :attr:`rest_s` (``requests`` = the count when scheduled; ``fn`` drops itself if it is no
-        longer current). Replaces any earlier schedule; nothing once closed. True if scheduled.
+        longer current). Replaces any earlier schedule; nothing once closed.
+
+        Parameters
+        ----------
+        fn : callable(int)
+            The re-solve, given the request count when it was scheduled.
+        label : str, optional
+            What it does, in words (the worker job's label).
+
+        Returns
+        -------
+        bool
+            True if scheduled (False once the tab is closed).
         """
         with self._lock:
             self.cancel_resolve()
@@ -229,8 +324,20 @@ class TabScheduler:
             return True
 
     def start_resolve(self, requests: int | None = None) -> threading.Event | None:
-        """A re-solve starts: a fresh cancel event for it, or None when a request came after
-        ``requests`` (its analysis comes first) or the tab is closed."""
+        """A re-solve starts: a fresh cancel event for it.
+
+        Parameters
+        ----------
+        requests : int or None, optional
+            The request count when the re-solve was scheduled; None (a save or an export,
+            which must re-solve) skips the check.
+
+        Returns
+        -------
+        threading.Event or None
+            The event a newer request sets (see :attr:`cancel_event`), or None when a
+            request came after ``requests`` (its analysis comes first) or the tab is closed.
+        """
         with self._lock:
             if self.closed or (requests is not None and requests != self.requests):
                 return None
