@@ -1,7 +1,8 @@
 """Every public function documents itself: numpydoc sections and complete type hints.
 
-"Public" is what a module lists in ``__all__``: its functions, and the methods its
-classes define (not inherited, not underscored, not properties). For each one
+"Public" is what any module lists in ``__all__`` (a package re-exporting a name counts
+for the module that defines it): its functions, and the methods its classes define (not
+inherited, not underscored, not properties). For each one
 numpydoc's own validator (``numpydoc.validate``) must not report a missing
 docstring (GL08), an undocumented or unknown parameter (PR01, PR02), or a missing
 Returns/Yields section (RT01, YD01); and every parameter and the return value
@@ -10,6 +11,7 @@ carry a type annotation.
 
 from __future__ import annotations
 
+import functools
 import importlib
 import inspect
 import pkgutil
@@ -30,21 +32,34 @@ def _modules() -> list[str]:
     return sorted(n for n in names if not n.rsplit(".", 1)[-1].startswith("_"))
 
 
+@functools.cache
+def _exported() -> dict[str, list[tuple[str, object]]]:
+    """Every function and class listed in any module's ``__all__``, by defining module."""
+    by_module: dict[str, dict[str, object]] = {}
+    for module_name in _modules():
+        module = importlib.import_module(module_name)
+        for name in getattr(module, "__all__", ()):
+            obj = getattr(module, name, None)
+            if (inspect.isfunction(obj) or inspect.isclass(obj)) and obj.__module__.startswith(
+                "oidviz"
+            ):
+                by_module.setdefault(obj.__module__, {})[obj.__qualname__] = obj
+    return {m: sorted(objs.items()) for m, objs in by_module.items()}
+
+
 def _public_functions(module_name: str) -> list[tuple[str, object]]:
-    module = importlib.import_module(module_name)
     found = []
-    for name in getattr(module, "__all__", ()):
-        obj = getattr(module, name, None)
-        if inspect.isfunction(obj) and obj.__module__ == module_name:
+    for _, obj in _exported().get(module_name, []):
+        if inspect.isfunction(obj):
             found.append((f"{module_name}.{obj.__qualname__}", obj))
-        elif inspect.isclass(obj) and obj.__module__ == module_name:
-            for attr, value in vars(obj).items():
-                if attr.startswith("_"):
-                    continue
-                if isinstance(value, (staticmethod, classmethod)):
-                    value = value.__func__
-                if inspect.isfunction(value) and value.__qualname__.startswith(obj.__qualname__):
-                    found.append((f"{module_name}.{value.__qualname__}", value))
+            continue
+        for attr, value in vars(obj).items():
+            if attr.startswith("_"):
+                continue
+            if isinstance(value, (staticmethod, classmethod)):
+                value = value.__func__
+            if inspect.isfunction(value) and value.__qualname__.startswith(obj.__qualname__):
+                found.append((f"{module_name}.{value.__qualname__}", value))
     return found
 
 

@@ -53,6 +53,7 @@ from oidviz.ml_lqr.model import (
     nearest_lqr_theta,
     weights_from_theta,
 )
+from oidviz.ml_lqr.pooled import fit_pooled, population_spread, shrink_to_population
 
 __all__ = [
     "NoiseShape",
@@ -63,6 +64,9 @@ __all__ = [
     "StructuredModel",
     "loglik_batch",
     "fit_ml_lqr",
+    "fit_pooled",
+    "shrink_to_population",
+    "population_spread",
     "nearest_lqr_theta",
     "default_noise_theta",
     "segment_measurements",

@@ -63,6 +63,10 @@ class MLLQRResult:
     starts : list of dict
         Log-likelihood reached from each start.
     timings : dict
+        Wall-clock seconds of the fit (``fit_s``) and of the intervals (``uncertainty_s``).
+    segment_noise_sd : list of dict
+        Pooled fits with per-segment noise (:func:`oidviz.ml_lqr.pooled.fit_pooled`): each
+        segment's fitted noise SDs by name; empty otherwise.
     """
 
     status: str
@@ -83,10 +87,20 @@ class MLLQRResult:
     n_evals: int = 0
     starts: list = field(default_factory=list)
     timings: dict = field(default_factory=dict)
+    segment_noise_sd: list = field(default_factory=list)
 
     def to_dict(self) -> dict:
-        """JSON-able summary (arrays as lists)."""
+        """JSON-able summary of the fit.
+
+        Returns
+        -------
+        dict
+            Status, reason, noise SDs, corners, log-likelihood, K's SDs, θ (lists for
+            arrays), starts and timings; ``segment_noise_sd`` for per-segment pooled fits.
+        """
+        extra = {"segment_noise_sd": self.segment_noise_sd} if self.segment_noise_sd else {}
         return {
+            **extra,
             "status": self.status,
             "reason": self.reason,
             "noise_sd": self.noise_sd,
@@ -102,6 +116,13 @@ class MLLQRResult:
         }
 
     def relative_weights(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """Relative weights ``diag Q / Σ diag Q`` and ``diag R / Σ diag R``.
+
+        Returns
+        -------
+        tuple of ndarray, shapes (4,) and (3,), or None
+            None when the fit has no estimate.
+        """
         if self.Q is None or self.R is None:
             return None
         q, r = np.diag(self.Q), np.diag(self.R)
@@ -128,6 +149,7 @@ class _Objective:
         h_n: float = 1e-5,
         prior: tuple[np.ndarray, float] | None = None,
         should_stop: Callable[[], bool] | None = None,
+        segment_sd: list[np.ndarray] | None = None,
     ):
         self.model = model
         self.meas_list = meas_list
@@ -135,6 +157,13 @@ class _Objective:
         self.prior = prior
         self.should_stop = should_stop
         self.n_evals = 0
+        if segment_sd is not None and len(segment_sd) != len(meas_list):
+            raise ValueError(
+                f"segment_sd: one noise vector per segment, got {len(segment_sd)} for "
+                f"{len(meas_list)} segments"
+            )
+        # per-segment noise SDs (pooled fits): θ's noise entries are then ignored
+        self.segment_sd = None if segment_sd is None else [np.asarray(s, float) for s in segment_sd]
 
     def _check_stop(self) -> None:
         if self.should_stop is not None and self.should_stop():
@@ -152,28 +181,39 @@ class _Objective:
         return self.model.with_corners(np.exp(th[N_WEIGHTS + N_NOISE :]))
 
     def _batch(self, th: np.ndarray, free: np.ndarray):
+        """``(entries, steps)``: ``(model, modal basis, noise SDs)`` of the base point and
+        of each free direction, and the directions' steps."""
         th_w, th_n = th[:N_WEIGHTS], th[N_WEIGHTS : N_WEIGHTS + N_NOISE]
         K, dK = lqr_gain_gradient(self.model.A, self.model.B, th_w)
         sd = np.exp(th_n)
         model = self._model(th)
         base = model.basis(K)
-        mods = [model.combine(base, sd)]
+        entries = [(model, base, sd)]
         steps = []
         for i in np.flatnonzero(free):
             if i < N_WEIGHTS:
-                mods.append(model.combine(model.basis(K + self.h_w * dK[i]), sd))
+                entries.append((model, model.basis(K + self.h_w * dK[i]), sd))
                 steps.append(self.h_w)
             elif i < N_WEIGHTS + N_NOISE:
+                if self.segment_sd is not None:
+                    raise ValueError("free: the noise levels are per segment here, not in θ")
                 sd_i = sd.copy()
                 sd_i[i - N_WEIGHTS] = sd[i - N_WEIGHTS] * math.exp(self.h_n)
-                mods.append(model.combine(base, sd_i))
+                entries.append((model, base, sd_i))
                 steps.append(self.h_n)
             else:  # a spectral corner: another model's basis
                 th_c = th.copy()
                 th_c[i] += self.h_w
-                mods.append(self._model(th_c).combine(self._model(th_c).basis(K), sd))
+                model_c = self._model(th_c)
+                entries.append((model_c, model_c.basis(K), sd))
                 steps.append(self.h_w)
-        return mods, np.array(steps)
+        return entries, np.array(steps)
+
+    def _models(self, entries, j: int) -> list:
+        """The sampled models of ``entries`` for segment ``j`` (its own noise if pooled)."""
+        if self.segment_sd is None:
+            return [m.combine(b, sd) for m, b, sd in entries]
+        return [m.combine(b, self.segment_sd[j]) for m, b, _ in entries]
 
     def score(self, th: np.ndarray, free=None) -> tuple[float, np.ndarray, np.ndarray]:
         """``(f, g, I)``: −log-likelihood, its gradient and the Fisher information.
@@ -184,11 +224,13 @@ class _Objective:
         self._check_stop()
         self.n_evals += 1
         free = np.ones(th.size, bool) if free is None else np.asarray(free, bool)
-        mods, steps = self._batch(th, free)
+        entries, steps = self._batch(th, free)
+        shared = None if self.segment_sd is not None else self._models(entries, 0)
         nf = int(free.sum())
         f, g = 0.0, np.zeros(nf)
         info = np.zeros((nf, nf))
-        for meas in self.meas_list:
+        for j, meas in enumerate(self.meas_list):
+            mods = shared if shared is not None else self._models(entries, j)
             ll, e, S, ED = loglik_batch(mods, meas, innovations=True)
             f -= float(ll[0])
             g -= (ll[1:] - ll[0]) / steps
@@ -220,19 +262,24 @@ class _Objective:
     def value(self, th_list) -> np.ndarray:
         """−log-likelihood at several θ in one batch (inf where no LQR gain exists)."""
         self._check_stop()
-        mods, okmask = [], []
+        entries, okmask = [], []
         for th in th_list:
             try:
                 K = lqr_gain(self.model.A, self.model.B, *weights_from_theta(th[:N_WEIGHTS]))
                 sd = np.exp(th[N_WEIGHTS : N_WEIGHTS + N_NOISE])
-                mods.append(self._model(th).discrete(K, sd))
+                model = self._model(th)
+                entries.append((model, model.basis(K), sd))
                 okmask.append(True)
             except (LQRError, np.linalg.LinAlgError, ValueError):
                 okmask.append(False)
         out = np.full(len(th_list), np.inf)
-        if mods:
+        if entries:
             try:
-                ll = sum(loglik_batch(mods, m) for m in self.meas_list)
+                shared = None if self.segment_sd is not None else self._models(entries, 0)
+                ll = sum(
+                    loglik_batch(shared if shared is not None else self._models(entries, j), m)
+                    for j, m in enumerate(self.meas_list)
+                )
             except np.linalg.LinAlgError:
                 return out
             pen = [self._penalty(th) for th, k in zip(th_list, okmask, strict=True) if k]
@@ -443,16 +490,7 @@ def _fit(
         cand = [c if c.size > N_WEIGHTS + N_NOISE else np.concatenate([c, c0]) for c in cand]
     else:
         cand = [c[: N_WEIGHTS + N_NOISE] for c in cand]
-    lo = np.concatenate([np.full(N_WEIGHTS, -40.0), np.log(_NOISE_LO)])
-    hi = np.concatenate([np.full(N_WEIGHTS, 40.0), np.log(_NOISE_HI)])
-    # Motor noise and input error cannot exceed (twice) what the inputs vary by: larger ones
-    # are optima of a misfit in which high-gain feedback hides them (found on a noise-free
-    # trial: 0.32 rad of motor noise on an input of 0.054 rad SD).
-    u_sd = np.max([np.nanstd(m.y[:, 3:], axis=0) for m in meas_list], axis=0)
-    hi[N_WEIGHTS : N_WEIGHTS + 3] = np.log(np.clip(2.0 * u_sd, 2e-5, _NOISE_HI[:3]))
-    hi[N_WEIGHTS + 8 : N_WEIGHTS + 11] = np.log(np.clip(u_sd, 2e-5, _NOISE_HI[8:]))
-    if fit_spectrum:
-        lo, hi = np.concatenate([lo, np.log(_CORNER_LO)]), np.concatenate([hi, np.log(_CORNER_HI)])
+    lo, hi = _bounds(meas_list, fit_spectrum)
     # Noise levels first at each start's weights (cheap: one modal basis per start), then
     # the joint refinement from the best start, and from the runner-up only when its
     # likelihood is within `rival_gap` of the best (a second optimum worth checking).
@@ -574,11 +612,37 @@ _CORNER_LO = np.array([25.0, 2.0, 1.0])  # Hz: motor low-pass, motor high-pass, 
 _CORNER_HI = np.array([120.0, 25.0, 20.0])
 
 
+def _bounds(meas_list: list[Measurements], fit_spectrum: bool) -> tuple[np.ndarray, np.ndarray]:
+    """Box bounds ``(lo, hi)`` of θ (log-weights, log noise SDs, log corners if fitted)."""
+    lo = np.concatenate([np.full(N_WEIGHTS, -40.0), np.log(_NOISE_LO)])
+    hi = np.concatenate([np.full(N_WEIGHTS, 40.0), np.log(_NOISE_HI)])
+    # Motor noise and input error cannot exceed (twice) what the inputs vary by: larger ones
+    # are optima of a misfit in which high-gain feedback hides them (found on a noise-free
+    # trial: 0.32 rad of motor noise on an input of 0.054 rad SD).
+    u_sd = np.max([np.nanstd(m.y[:, 3:], axis=0) for m in meas_list], axis=0)
+    hi[N_WEIGHTS : N_WEIGHTS + 3] = np.log(np.clip(2.0 * u_sd, 2e-5, _NOISE_HI[:3]))
+    hi[N_WEIGHTS + 8 : N_WEIGHTS + 11] = np.log(np.clip(u_sd, 2e-5, _NOISE_HI[8:]))
+    if fit_spectrum:
+        lo, hi = np.concatenate([lo, np.log(_CORNER_LO)]), np.concatenate([hi, np.log(_CORNER_HI)])
+    return lo, hi
+
+
+def _inverse_information(info: np.ndarray) -> np.ndarray:
+    """Inverse of a Fisher information, its tiny eigenvalues floored (unidentified
+    directions get a huge, finite variance)."""
+    w, V = np.linalg.eigh(0.5 * (info + info.T))
+    w = np.maximum(w, 1e-12 * max(w.max(), 1e-30))
+    return (V / w) @ V.T
+
+
 def _uncertainty(info: np.ndarray, model: StructuredModel, th: np.ndarray, K: np.ndarray):
     """Cramér–Rao covariance from the Fisher information; delta-method K and weights."""
-    w, V = np.linalg.eigh(info)
-    w = np.maximum(w, 1e-12 * max(w.max(), 1e-30))
-    cov = (V / w) @ V.T
+    return _uncertainty_from_cov(_inverse_information(info), model, th, K)
+
+
+def _uncertainty_from_cov(cov: np.ndarray, model: StructuredModel, th: np.ndarray, K: np.ndarray):
+    """Delta-method SDs and 90 % intervals of K and the relative weights from the
+    covariance ``cov`` of θ (its leading 6 × 6 block, the log-weights, is used)."""
     _, dK = lqr_gain_gradient(model.A, model.B, th[:N_WEIGHTS])
     J = dK.reshape(N_WEIGHTS, -1).T  # (12, 6)
     cov_w = cov[:N_WEIGHTS, :N_WEIGHTS]
@@ -598,6 +662,8 @@ def _uncertainty(info: np.ndarray, model: StructuredModel, th: np.ndarray, K: np
     Jb[:, 4:] = Jr_b @ dlogr
     sq = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", Jq, cov_w, Jq), 0))
     sr = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", Jb, cov_w, Jb), 0))
+    # a weight the data do not determine has a huge SD: its log-scale interval is (0, 1]
+    sq, sr = np.minimum(sq / qrel, 400.0) * qrel, np.minimum(sr / rrel, 400.0) * rrel
     # intervals on the log scale of the relative weights (they are positive)
     intervals = {
         "level": 0.90,
