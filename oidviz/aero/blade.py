@@ -176,6 +176,9 @@ def blade_element_forces(
     Returns
     -------
     WingForces
+        Per-sample force (n, 3) in N and moment about the centre of mass (n, 3) in N m, both
+        in the body frame (x_b forward, y_b left, z_b dorsal), and each strip's angle of
+        attack (n, N_strips), rad.
     """
     if strips is None:
         strips = wing_strips(morph)

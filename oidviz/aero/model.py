@@ -396,6 +396,7 @@ def stroke_averaged(
     Parameters
     ----------
     model : QSModel
+        Morphology, coefficients, body pitch and reference wingbeat of the model.
     u, w : float
         Air-relative velocity of the centre of mass along x_s (forward) and z_s (down), m/s.
     q : float
@@ -409,6 +410,8 @@ def stroke_averaged(
     Returns
     -------
     StrokeAverage
+        Wingbeat-averaged X (forward) and Z (down) forces along the stability axes, N, the
+        nose-up pitch moment about ``about``, N m, and the body weight, N.
     """
     ev = _Evaluator(model)
     wp = (params or reference_params(model)).as_array()
@@ -482,6 +485,8 @@ def trim(
     Parameters
     ----------
     model : QSModel
+        The quasi-steady model; its reference wingbeat gives the starting point and the
+        held phi_off of mode "forces".
     u0 : float
         Forward speed, m/s (>= 0).
     mode : {"full", "forces"}

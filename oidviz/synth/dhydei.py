@@ -304,13 +304,18 @@ def generate_trial(
     index : int
         Trial number within the dataset (non-negative).
     config : SynthConfig, optional
+        Generator parameters; default :class:`SynthConfig`.
     straight : bool, optional
         Build a straight segment. Default: a Bernoulli draw with ``config.straight_fraction``
         (use :func:`generate_dataset` for an exact share).
 
     Returns
     -------
-    Trial with ``ground_truth`` set.
+    Trial
+        Tracked (noisy) poses with dropouts in ``valid``, and ``ground_truth`` set: the
+        controller (``K_true``, ``Q_true``, ``R_true``), the true states ``[u, w, q, theta]``
+        and input perturbations ``u_true`` about ``u_ref``, the straight segments (s) and the
+        generator's parameters; ``provenance`` (seed, index, config) regenerates it.
     """
     cfg = SynthConfig() if config is None else config
     if int(seed) < 0 or int(index) < 0:
