@@ -40,6 +40,17 @@ def session_blueprint(trial_id: str | None) -> rrb.Blueprint:
 
     Every path it names is stable (see the module docstring), so the same blueprint serves
     every recompute of the trial; the first tab is active when it is sent.
+
+    Parameters
+    ----------
+    trial_id : str or None
+        The trial whose tabs (body states and criteria, wing kinematics, identified model,
+        K̂ Q̂ R̂) are shown; None shows the welcome text instead.
+
+    Returns
+    -------
+    rerun.blueprint.Blueprint
+        The tabs, and the time panel on the ``time`` timeline (s), collapsed.
     """
     tabs = (
         [rrb.TextDocumentView(origin="/welcome", name="trial")]
@@ -116,7 +127,14 @@ def _trial_tabs(trial_id: str) -> list:
 
 
 def microquad_container() -> rrb.Container:
-    """Fig 14: design Q/R against the recovered Q̂/R̂, and the report."""
+    """Fig 14: design Q/R against the recovered Q̂/R̂, and the report.
+
+    Returns
+    -------
+    rerun.blueprint.Container
+        The micro-quadrotor tab: the bar chart of ``/microquad/QR`` above the text of
+        ``/microquad/report``.
+    """
     return rrb.Vertical(
         rrb.BarChartView(origin="/microquad/QR", name="Fig 14: Q/R design (grey) vs Q̂/R̂"),
         rrb.TextDocumentView(origin="/microquad/report", name="micro-quadrotor report"),
@@ -128,7 +146,14 @@ POPULATION_WEIGHTS = tuple(f"Q_{s}" for s in STATE_NAMES) + tuple(f"R_{s}" for s
 
 
 def population_container() -> rrb.Container:
-    """Fig 15: one bar chart per relative weight, bars at each curated trial's u0."""
+    """Fig 15: one bar chart per relative weight, bars at each curated trial's u0.
+
+    Returns
+    -------
+    rerun.blueprint.Container
+        The population tab: a grid of bar charts ``/population/<weight>`` (abscissa u0 in
+        mm/s) above the text of ``/population/report``.
+    """
     return rrb.Vertical(
         rrb.Grid(
             *[

@@ -66,6 +66,13 @@ class ClientUI:
     of the at-rest cold re-solve and its cancellation -- is :attr:`sched`, a
     :class:`~oidviz.app.worker.TabScheduler` (no viser, tested on its own); this class draws
     what it reports. Job bodies (``_job_*``) run on the worker thread.
+
+    Parameters
+    ----------
+    app : App
+        The server: worker, rerun session, project file, trial store.
+    client : viser.ClientHandle
+        The browser tab's viser client (its ``gui``, ``scene`` and ``camera``).
     """
 
     def __init__(self, app: App, client):
@@ -124,6 +131,8 @@ class ClientUI:
         return labels
 
     def refresh_trial_labels(self) -> None:
+        """Rebuild the trial picker's lines (curated mark, draft mark, accepted segments,
+        last status) and keep the tab's trial selected."""
         current = self.data.trial.trial_id if self.data is not None else None
         labels = self._trial_labels()
         opts = ["(pick a trial)", *labels]
@@ -146,11 +155,25 @@ class ClientUI:
             self.refresh_trial_labels()
 
     def selected_trial_id(self) -> str | None:
+        """The trial the picker shows.
+
+        Returns
+        -------
+        str or None
+            Its id, or None while the picker shows "(pick a trial)".
+        """
         return self._label_to_id.get(self.gui_trial.value)
 
     # -- drawing ---------------------------------------------------------------------------------
 
     def show_error(self, msg: str) -> None:
+        """Show an error in the Status panel and as a notification of 8 s.
+
+        Parameters
+        ----------
+        msg : str
+            The message (markdown); the next unchanged request redraws the result over it.
+        """
         self._error_shown = True  # the next unchanged request redraws the result
         self.gui_status.content = f"❌ **error**: {msg}"
         try:
@@ -230,6 +253,7 @@ class ClientUI:
         self.app.worker.submit(f"c{self.cid}/{kind}", fn, label=label, ui=self, **meta)
 
     def submit_pick(self) -> None:
+        """Load and analyse the trial the picker shows (nothing when it is already open)."""
         tid = self.selected_trial_id()
         if tid is None or (self.data is not None and self.data.trial.trial_id == tid):
             return
@@ -238,6 +262,7 @@ class ClientUI:
         self._submit("trial", lambda: self._job_pick(tid), f"load {tid}", trial_id=tid)
 
     def submit_analysis(self) -> None:
+        """Analyse the open trial with the settings the widgets show (latest edit wins)."""
         if self.data is None:
             return
         self.sched.request()
@@ -252,6 +277,7 @@ class ClientUI:
         )
 
     def submit_save(self) -> None:
+        """Save the open trial's curated record (re-solved cold first if warm-started)."""
         if self.data is None:
             self.gui_curation_msg.content = "pick a trial first"
             return
@@ -260,12 +286,14 @@ class ClientUI:
         self._submit("save", lambda: self._job_save(tid, curated), f"save {tid}", trial_id=tid)
 
     def submit_open_draft(self) -> None:
+        """Put the open trial's unsaved draft settings on the widgets and analyse them."""
         if self.data is None:
             return
         tid = self.data.trial.trial_id
         self._submit("draft", lambda: self._job_open_draft(tid), f"open draft {tid}", trial_id=tid)
 
     def submit_export(self) -> None:
+        """Export the curated records as JSON and CSV beside the dataset and as downloads."""
         self._submit("export", self._job_export, "export")
 
     def _on_use_crop(self) -> None:
@@ -668,6 +696,7 @@ class ClientUI:
     # -- 3D ----------------------------------------------------------------------------------------
 
     def draw_scene(self) -> None:
+        """Draw the 3D fly at the time slider's time (nothing before a trial is open)."""
         if self.scene is not None:
             self.scene.draw_frame(self.scene.frame_at(float(self.gui_time.value)))
 

@@ -54,6 +54,10 @@ class FlyScene:
     scene : viser SceneApi
         ``client.scene`` (per browser tab) or ``server.scene``.
     data : oidviz.app.compute.TrialData
+        The trial: body and wing orientations per frame, positions (m), stroke-plane
+        angle β_c (rad) and wingbeat frequency (Hz). The scene is drawn in millimetres.
+    root : str, optional
+        Scene path under which the fly's nodes are added.
     """
 
     def __init__(self, scene, data, root: str = "/fly"):
@@ -141,7 +145,17 @@ class FlyScene:
         self.tip_lines = {}
 
     def draw_frame(self, k: int) -> None:
-        """Pose the fly at frame ``k`` and redraw the tip paths around it."""
+        """Pose the fly at frame ``k`` and redraw the tip paths around it.
+
+        The body and both wings take the frame's tracked orientations (an untracked frame
+        keeps the identity), the stroke plane its fitted angle β_c, the marker its place on
+        the flight-path inset, and each wing tip's path spans one wingbeat either side.
+
+        Parameters
+        ----------
+        k : int
+            Frame index, clipped to ``[0, n_frames - 1]``.
+        """
         k = int(np.clip(k, 0, self.n - 1))
         self.body_frame.wxyz = _finite_quat(self.q_body[k])
         self.wing_frames["left"].wxyz = _finite_quat(self.q_left[k])
@@ -166,9 +180,22 @@ class FlyScene:
             )
 
     def frame_at(self, t: float) -> int:
+        """The frame shown at time ``t``.
+
+        Parameters
+        ----------
+        t : float
+            Time on the trial's clock, s.
+
+        Returns
+        -------
+        int
+            Index of the first frame at or after ``t``, clipped to the trial's frames.
+        """
         return int(np.clip(np.searchsorted(self.t, t), 0, self.n - 1))
 
     def remove(self) -> None:
+        """Remove the fly, the stroke plane, the paths and the grid from the scene."""
         for h in [*self._handles, *self.tip_lines.values()]:
             try:
                 h.remove()
