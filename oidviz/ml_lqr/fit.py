@@ -8,6 +8,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from oidviz.blas import one_blas_thread
 from oidviz.control import LQRError
@@ -371,8 +372,27 @@ def _bryson_theta(meas: Measurements, x_var: np.ndarray) -> np.ndarray:
     return np.concatenate([a - shift, (b - shift)[:2]])
 
 
-def default_noise_theta(meas: Measurements, track_pos_m: float, track_theta_rad: float):
-    """Start values of the log noise SDs from the measurements and the tracker's spec."""
+def default_noise_theta(
+    meas: Measurements, track_pos_m: float, track_theta_rad: float
+) -> np.ndarray:
+    """Start values of the log noise SDs from the measurements and the tracker's spec.
+
+    Parameters
+    ----------
+    meas : Measurements
+        The segment; the SDs of its three input channels (rad) scale the motor-noise and
+        input-error starts (half and 0.3 of them, at least 1e-4 rad).
+    track_pos_m : float
+        Position-tracking error SD per axis, m (e.g. Fontaine et al. 2009's RMS / √3).
+    track_theta_rad : float
+        Pitch-tracking error SD, rad.
+
+    Returns
+    -------
+    ndarray, shape (11,)
+        Natural logs of the noise SDs in :data:`NOISE_NAMES` order (gusts start at
+        0.2 m/s², 1.5 m/s², 1000 rad/s²: orders of magnitude only).
+    """
     u_sd = np.nanstd(meas.y[:, 3:], axis=0)
     motor = np.maximum(0.5 * u_sd, 1e-4)
     gust = np.array([0.2, 1.5, 1000.0])  # m/s², m/s², rad/s²: order of magnitude only
@@ -381,8 +401,8 @@ def default_noise_theta(meas: Measurements, track_pos_m: float, track_theta_rad:
 
 
 def fit_ml_lqr(
-    A,
-    B,
+    A: ArrayLike,
+    B: ArrayLike,
     meas: Measurements | list[Measurements],
     *,
     starts: list[np.ndarray] | None = None,
@@ -415,6 +435,12 @@ def fit_ml_lqr(
         Starting log-weights (e.g. Bryson's rule, the LQR gain nearest a regression).
     noise_start : ndarray, shape (11,)
         Starting log noise SDs.
+    shape : NoiseShape, optional
+        Spectral shapes of motor noise and gusts and the tracking-error correlation time
+        (default :class:`NoiseShape`); the corners are the start when ``fit_spectrum``.
+    maxiter : int
+        Fisher-scoring iterations of the joint refinement from each refined start (a
+        warm-started crop drag passes a few).
     warm : ndarray, shape (17,), optional
         A previous solution (e.g. the previous crop's): refined from there alone.
     prior_mean, prior_sd : ndarray, shape (6,), and float
@@ -441,6 +467,9 @@ def fit_ml_lqr(
         not determine the controller).
     gain_ratio_flag : float
         Flag an estimate whose ‖K‖ exceeds ``gain_ratio_flag`` × ‖K_reference‖.
+    K_reference : ndarray, shape (3, 4), optional
+        A free-gain estimate of the same segment (the direct regression's K̂): an estimate
+        whose ‖K‖ exceeds ``gain_ratio_flag`` times its norm is flagged.
     uncertainty : bool
         Compute the observed information, the Cramér–Rao SDs and the 90 % intervals.
     should_stop : callable, optional

@@ -61,7 +61,9 @@ class Measurements:
         return D
 
 
-def loglik_batch(models, meas: Measurements, innovations: bool = False):
+def loglik_batch(
+    models: list[tuple], meas: Measurements, innovations: bool = False
+) -> np.ndarray | tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Restricted log-likelihood of ``meas`` under each model ``(F, Qd, H, Rm, P0)``.
 
     All models are filtered together (stacked arrays), so a finite-difference gradient costs

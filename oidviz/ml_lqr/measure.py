@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from oidviz.filters import moving_average
 from oidviz.kinematics import quat_rotate
@@ -11,11 +12,11 @@ from oidviz.ml_lqr.likelihood import Measurements
 
 def segment_measurements(
     fs: float,
-    position,
-    q_body,
-    valid,
-    velocity,
-    inputs,
+    position: ArrayLike,
+    q_body: ArrayLike,
+    valid: ArrayLike,
+    velocity: ArrayLike,
+    inputs: ArrayLike,
     f_wingbeat: float,
     i0: int,
     i1: int,

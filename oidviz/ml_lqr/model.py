@@ -14,6 +14,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.linalg as sla
+from numpy.typing import ArrayLike
 from scipy import optimize
 
 from oidviz.control import LQRError, lqr
@@ -79,10 +80,23 @@ class NoiseShape:
 # -------------------------------------------------------------------------------------------
 
 
-def weights_from_theta(theta_w) -> tuple[np.ndarray, np.ndarray]:
+def weights_from_theta(theta_w: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """``(Q, R)`` from the six log-weights ``[log Q_11..Q_44, log R_11, log R_22]``.
 
     ``log R_33 = −log R_11 − log R_22`` fixes the scale (LQR gains are scale-free).
+
+    Parameters
+    ----------
+    theta_w : array_like, shape (6,)
+        Natural logs of the diagonal state weights (u, w, q, θ) and of the first two input
+        weights (Φ, β_c).
+
+    Returns
+    -------
+    Q : ndarray, shape (4, 4)
+        Diagonal state weight.
+    R : ndarray, shape (3, 3)
+        Diagonal input weight with ``det R = 1``.
     """
     a = np.asarray(theta_w, float)
     if a.shape != (N_WEIGHTS,):
@@ -96,19 +110,24 @@ def _dR_basis() -> np.ndarray:
     return np.array([[1.0, 0.0, -1.0], [0.0, 1.0, -1.0]])
 
 
-def lqr_gain_gradient(A, B, theta_w) -> tuple[np.ndarray, np.ndarray]:
+def lqr_gain_gradient(
+    A: ArrayLike, B: ArrayLike, theta_w: ArrayLike
+) -> tuple[np.ndarray, np.ndarray]:
     """LQR gain ``K(θ)`` and its exact derivatives with respect to the log-weights.
 
     Parameters
     ----------
     A : array_like, shape (n, n)
+        Open-loop state matrix (SI units, Eq 26 layout).
     B : array_like, shape (n, p)
+        Input matrix.
     theta_w : array_like, shape (6,)
         Log-weights (:func:`weights_from_theta`); the plant must have n = 4, p = 3.
 
     Returns
     -------
     K : ndarray, shape (p, n)
+        The LQR gain, ``u = −K x``.
     dK : ndarray, shape (6, p, n)
         ``∂K/∂θ_i``.
 
@@ -175,11 +194,29 @@ def lqr_gain(A, B, Q, R) -> np.ndarray:
     return lqr(A, B, Q, R)[0]
 
 
-def nearest_lqr_theta(A, B, K_target, theta0, max_nfev: int = 60) -> np.ndarray:
+def nearest_lqr_theta(
+    A: ArrayLike, B: ArrayLike, K_target: ArrayLike, theta0: ArrayLike, max_nfev: int = 60
+) -> np.ndarray:
     """Log-weights whose LQR gain is nearest ``K_target`` (column-balanced Frobenius norm).
 
     Gauss–Newton (trust region) with the exact Jacobian of :func:`lqr_gain_gradient`; a
     starting point for the likelihood, not an estimate.
+
+    Parameters
+    ----------
+    A, B : array_like, shapes (4, 4) and (4, 3)
+        Open-loop plant.
+    K_target : array_like, shape (3, 4)
+        The gain to approach, e.g. a direct regression's K̂ (need not be an LQR gain).
+    theta0 : array_like, shape (6,)
+        Starting log-weights; each may move at most 25 (natural-log units) from it.
+    max_nfev : int
+        Residual evaluations of the least-squares search.
+
+    Returns
+    -------
+    ndarray, shape (6,)
+        The log-weights found (:func:`weights_from_theta` layout).
     """
     K_target = np.asarray(K_target, float)
     col = np.linalg.norm(K_target, axis=0)
@@ -308,10 +345,18 @@ class StructuredModel:
         self._H0 = H0
         self._stat = np.array([i for i in range(NZ) if i not in (_S, _H)])
 
-    def with_corners(self, corners_hz) -> StructuredModel:
+    def with_corners(self, corners_hz: ArrayLike) -> StructuredModel:
         """The same plant and sample interval with other spectral corners (cached).
 
-        ``corners_hz``: motor low-pass, motor high-pass and gust low-pass corners, Hz.
+        Parameters
+        ----------
+        corners_hz : array_like, shape (3,)
+            Motor low-pass, motor high-pass and gust low-pass corners, Hz.
+
+        Returns
+        -------
+        StructuredModel
+            A sibling model (at most 65 are kept per model).
         """
         c = tuple(float(v) for v in corners_hz)
         cache = self.__dict__.setdefault("_siblings", {})
@@ -330,7 +375,19 @@ class StructuredModel:
         return np.array([sh.motor_lowpass_hz, sh.motor_highpass_hz, sh.gust_lowpass_hz])
 
     def continuous(self, K: np.ndarray) -> np.ndarray:
-        """Continuous augmented dynamics for gain ``K``, shape (24, 24)."""
+        """Continuous augmented dynamics for gain ``K``.
+
+        Parameters
+        ----------
+        K : ndarray, shape (3, 4)
+            Feedback gain, ``u = −K x + n``.
+
+        Returns
+        -------
+        ndarray, shape (24, 24)
+            The state matrix of body states, motor-noise and gust filters, arc length,
+            height and tracking errors.
+        """
         Ac = self._Ac0.copy()
         Ac[_X, _X] = self.A - self.B @ K
         return Ac
@@ -343,6 +400,21 @@ class StructuredModel:
         (shape (9, 24, 24)) and combined by :meth:`combine`. Computed from one eigen-
         decomposition of the continuous dynamics (the modal form of Van Loan's integral);
         Van Loan's block exponential when the eigenvectors are ill-conditioned.
+
+        Parameters
+        ----------
+        K : ndarray, shape (3, 4)
+            Feedback gain.
+
+        Returns
+        -------
+        F : ndarray, shape (24, 24)
+            State transition over one sample interval.
+        Qd_i, P0_i : ndarray, shape (9, 24, 24)
+            Process-noise covariance and stationary initial covariance per unit channel
+            variance.
+        H : ndarray, shape (6, 24)
+            Measurement matrix (arc length, height, pitch, three inputs).
         """
         Ac = self.continuous(K)
         H = self._H0.copy()
@@ -382,8 +454,25 @@ class StructuredModel:
         P0 = 0.5 * (P0 + np.swapaxes(P0, 1, 2))
         return F, Qd, P0, H
 
-    def combine(self, basis, noise_sd: np.ndarray):
-        """``(F, Qd, H, Rm, P0)`` from :meth:`basis` and the 11 noise SDs."""
+    def combine(
+        self, basis: tuple, noise_sd: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(F, Qd, H, Rm, P0)`` from :meth:`basis` and the 11 noise SDs.
+
+        Parameters
+        ----------
+        basis : tuple
+            ``(F, Qd_i, P0_i, H)`` of :meth:`basis`.
+        noise_sd : ndarray, shape (11,)
+            Noise SDs in :data:`NOISE_NAMES` order (rad, m/s², rad/s², m).
+
+        Returns
+        -------
+        tuple of ndarray
+            Transition, process-noise covariance, measurement matrix, measurement-noise
+            covariance and initial covariance, in balanced state coordinates (the
+            likelihood does not depend on them).
+        """
         F, Qd_i, P0_i, H = basis
         sd = np.asarray(noise_sd, float)
         ch = np.concatenate([sd[0:3], sd[3:6], [sd[6], sd[6], sd[7]]]) ** 2
@@ -409,8 +498,23 @@ class StructuredModel:
         d[[_S, _H]] = 10.0 * _NOISE_REF[6]
         return np.where(d > 1e-300, d, 1.0)
 
-    def discrete(self, K: np.ndarray, noise_sd: np.ndarray):
-        """``(F, Qd, H, Rm, P0)`` of the sampled model for gain ``K`` and noise SDs (11,)."""
+    def discrete(
+        self, K: np.ndarray, noise_sd: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """``(F, Qd, H, Rm, P0)`` of the sampled model for gain ``K`` and noise SDs.
+
+        Parameters
+        ----------
+        K : ndarray, shape (3, 4)
+            Feedback gain.
+        noise_sd : ndarray, shape (11,)
+            Noise SDs in :data:`NOISE_NAMES` order.
+
+        Returns
+        -------
+        tuple of ndarray
+            As :meth:`combine`.
+        """
         return self.combine(self.basis(K), noise_sd)
 
 

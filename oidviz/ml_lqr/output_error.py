@@ -26,6 +26,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import ArrayLike
 from scipy import optimize
 
 from oidviz.control import LQRError, simulate
@@ -82,7 +83,14 @@ class OutputErrorLQRResult:
     timings: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
-        """JSON-ready summary."""
+        """JSON-ready summary of the fit.
+
+        Returns
+        -------
+        dict
+            Status, reason, K̂, Q̂, R̂ and their intervals as nested lists, the initial
+            state, the per-state noise SDs, the residual RMS and timings.
+        """
 
         def lst(a):
             return None if a is None else np.asarray(a).tolist()
@@ -112,12 +120,12 @@ def _weights(theta, n: int, p: int):
 
 
 def fit_lqr_output_error(
-    A,
-    B,
-    E,
-    t,
-    x,
-    r,
+    A: ArrayLike,
+    B: ArrayLike,
+    E: ArrayLike,
+    t: ArrayLike,
+    x: ArrayLike,
+    r: ArrayLike,
     *,
     starts: list[np.ndarray] | None = None,
     max_nfev: int = 200,

@@ -245,7 +245,9 @@ def _shared_covariance(singles, th, noise, prior) -> np.ndarray:
     return _inverse_information(eff)
 
 
-def population_spread(theta_pop: np.ndarray, individual: list[MLLQRResult], floor: float = 0.05):
+def population_spread(
+    theta_pop: np.ndarray, individual: list[MLLQRResult], floor: float = 0.05
+) -> float:
     """Between-fly SD ``τ`` of the log-weights around the population (method of moments).
 
     Parameters
