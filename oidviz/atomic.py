@@ -23,6 +23,17 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     file system) and gets the mode of the file it replaces, or the mode a normally created
     file would have (``mkstemp`` makes it 0600). Use it for writers that need a file name
     (h5py); :func:`atomic_write_bytes` covers in-memory data.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The target file; its folder must exist. An existing file keeps its mode.
+
+    Yields
+    ------
+    Path
+        A temporary file ``.<name>.<random>.tmp`` in the same folder for the caller to
+        write; removed if the block raises.
     """
     path = Path(path)
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
@@ -42,11 +53,27 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
 
 
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (see :func:`atomic_path`)."""
+    """Write ``data`` to ``path`` atomically (see :func:`atomic_path`).
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The target file; replaced whole, never left torn.
+    data : bytes
+        The new contents.
+    """
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:
         fh.write(data)
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    """UTF-8 text form of :func:`atomic_write_bytes`."""
+    """UTF-8 text form of :func:`atomic_write_bytes`.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The target file; replaced whole, never left torn.
+    text : str
+        The new contents, encoded as UTF-8 (newlines written as given).
+    """
     atomic_write_bytes(path, text.encode("utf-8"))

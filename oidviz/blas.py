@@ -21,8 +21,13 @@ from __future__ import annotations
 import contextlib
 import functools
 import threading
+from collections.abc import Callable, Iterator
+from typing import TYPE_CHECKING, Any, TypeVar
 
 from threadpoolctl import ThreadpoolController
+
+if TYPE_CHECKING:
+    F = TypeVar("F", bound=Callable[..., Any])
 
 __all__ = ["limit_process", "one_blas_thread", "single_threaded"]
 
@@ -45,8 +50,14 @@ def _get() -> ThreadpoolController:
 
 
 @contextlib.contextmanager
-def one_blas_thread():
+def one_blas_thread() -> Iterator[None]:
     """Run the block with one BLAS thread, then restore the previous thread counts.
+
+    Yields
+    ------
+    None
+        Control to the ``with`` block, with every loaded BLAS library (OpenBLAS, MKL,
+        BLIS) limited to one thread.
 
     Examples
     --------
@@ -60,8 +71,20 @@ def one_blas_thread():
         yield
 
 
-def single_threaded(fn):
-    """Decorator: ``fn`` runs inside :func:`one_blas_thread`."""
+def single_threaded(fn: F) -> F:
+    """Decorator: ``fn`` runs inside :func:`one_blas_thread`.
+
+    Parameters
+    ----------
+    fn : callable
+        The function to wrap (e.g. a Dask task: parallel across tasks, serial inside).
+
+    Returns
+    -------
+    callable
+        A wrapper with ``fn``'s name, docstring and signature that calls ``fn`` with one
+        BLAS thread and restores the thread counts afterwards.
+    """
 
     @functools.wraps(fn)
     def wrapper(*args, **kwargs):

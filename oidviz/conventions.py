@@ -37,6 +37,11 @@ Straight-flight criteria (Sect 4.2)
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import numpy as np
+
 __all__ = [
     "STATE_NAMES",
     "STATE_LABELS",
@@ -68,9 +73,21 @@ INPUT_UNITS = ("rad", "rad", "rad")
 BETA_C_SIGN = -1.0
 
 
-def beta_c_from_stroke_plane(dbeta):
+def beta_c_from_stroke_plane(dbeta: float | np.ndarray) -> float | np.ndarray:
     """Eq 26's β_c from a kinematic stroke-plane angle perturbation (and back: the map is its
-    own inverse), rad. ``dbeta`` is nose-up positive (:mod:`oidviz.kinematics`)."""
+    own inverse), rad. ``dbeta`` is nose-up positive (:mod:`oidviz.kinematics`).
+
+    Parameters
+    ----------
+    dbeta : float or ndarray
+        Stroke-plane angle perturbation from the kinematics, rad, nose-up positive; any
+        shape.
+
+    Returns
+    -------
+    float or ndarray
+        ``BETA_C_SIGN * dbeta``: the Eq 26 input β_c, rad, same shape.
+    """
     return BETA_C_SIGN * dbeta
 
 

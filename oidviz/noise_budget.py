@@ -61,6 +61,16 @@ class TrackingNoise:
     )
 
     def to_dict(self) -> dict:
+        """Plain dict of the model (JSON-ready; tuples stay tuples).
+
+        Returns
+        -------
+        dict
+            ``position_rms_m`` (m, 3-D RMS), ``body_rpy_deg`` and ``wing_deg`` (deg
+            RMS of roll/pitch/yaw and of stroke/deviation/rotation), ``tau_body_s`` and
+            ``tau_wing_s`` (correlation times, s), ``white_fraction`` (share of the
+            variance that is white) and ``source``.
+        """
         return asdict(self)
 
 
@@ -148,7 +158,40 @@ def noise_sd(
     ``theta`` (rad) and wingbeat ``f_wingbeat`` (Hz). With ``segment_frames``, about the
     means of windows of that length, as the analysis demeans each segment (this matters for
     θ, whose error is correlated over 25 ms). Realisations are cached (deterministic for
-    ``seed``)."""
+    ``seed``).
+
+    Parameters
+    ----------
+    fs : float
+        Frame rate, Hz.
+    n_frames : int
+        Length of each simulated realisation, frames.
+    f_wingbeat : float
+        Wingbeat frequency of the nominal flight, Hz (rounded to 0.1 Hz for the cache).
+    u0 : float
+        Forward speed of the nominal flight, m/s (rounded to 1 mm/s).
+    theta : float
+        Body pitch of the nominal flight, rad (rounded to 1 mrad).
+    spec : FilterSpec
+        The analysis filter, applied to the noisy and the noise-free kinematics alike.
+    noise : TrackingNoise, optional
+        The tracking-noise model; :class:`TrackingNoise` defaults (Fontaine et al. 2009
+        RMS errors) when None.
+    n_real : int
+        Number of noise realisations.
+    seed : int
+        Seed of the NumPy random generator drawing them.
+    segment_frames : int, optional
+        Analysis segment length, frames: the SD is taken about the means of half-
+        overlapping windows of this length; of the whole realisation when None.
+
+    Returns
+    -------
+    x_sd : ndarray, shape (4,)
+        Noise SD of the filtered states u, w (m/s), q (rad/s), θ (rad).
+    u_sd : ndarray, shape (3,)
+        Noise SD of the filtered inputs Φ, β_c, φ_off (rad).
+    """
     noise = noise or TrackingNoise()
     key = tuple(sorted((k, _hashable(v)) for k, v in spec.to_dict().items()))
     x, u = _noise_realisations(
@@ -178,6 +221,18 @@ def reliability(measured: np.ndarray, noise_sd_: np.ndarray) -> np.ndarray:
 
     The share of a measured signal's variance that is not tracking noise: the factor by
     which errors in variables shrink a regression slope on it (for one regressor).
+
+    Parameters
+    ----------
+    measured : ndarray, shape (N, k)
+        The measured (filtered) signals over the analysed segment; NaN frames ignored.
+    noise_sd_ : ndarray, shape (k,)
+        Noise SD per column in the same units (:func:`noise_sd`).
+
+    Returns
+    -------
+    ndarray, shape (k,)
+        Reliability per column, in [0, 1].
     """
     measured = np.asarray(measured, float)
     var = np.nanvar(measured, axis=0)

@@ -477,7 +477,7 @@ def save_plant(plant: LinearPlant, path: str | os.PathLike) -> Path:
     return path
 
 
-def from_quasi_steady(u0: float = 0.368, **kwargs) -> LinearPlant:
+def from_quasi_steady(u0: float = 0.368, **kwargs: Any) -> LinearPlant:
     """Open-loop *D. hydei*-type model from the quasi-steady wing model (Sect 5.1.2, Eq 23-26).
 
     Trims level flight at ``u0`` and linearises the stroke-averaged blade-element model
@@ -489,7 +489,7 @@ def from_quasi_steady(u0: float = 0.368, **kwargs) -> LinearPlant:
     ----------
     u0 : float
         Forward speed, m/s (default 0.368, the trial of Fig 13).
-    **kwargs
+    **kwargs : Any
         ``trim_mode`` ("full" or "forces", see :func:`oidviz.aero.trim`); any other keyword is
         a field of :class:`oidviz.aero.QSModel` (e.g. ``rotational=True``, ``n_phases=400``,
         ``morphology=Morphology(mass=2.3e-6)``).

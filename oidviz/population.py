@@ -8,21 +8,40 @@ levels, each segment its own offsets), as a population study assumes one control
 
 from __future__ import annotations
 
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from oidviz.blas import single_threaded
 from oidviz.conventions import INPUT_NAMES, STATE_NAMES
 
+if TYPE_CHECKING:
+    from collections.abc import Iterable
+
+    from oidviz.insect import PreparedTrial, TrialResult
+
 __all__ = ["population_summary", "pooled_estimate"]
 
 
-def population_summary(results) -> dict[str, Any]:
+def population_summary(results: Iterable[TrialResult]) -> dict[str, Any]:
     """Fig 15: relative Q̂ and R̂ diagonal weights per trial against u0, and the tally.
 
     Only trials with weights (status "ok" or "approximate") enter the table; the rest
     are counted with their statuses.
+
+    Parameters
+    ----------
+    results : iterable of TrialResult
+        Analysed trials (:func:`oidviz.insect.analyze`), any status.
+
+    Returns
+    -------
+    dict
+        ``rows``: per trial with weights, sorted by u0 (m/s), its ``trial``, ``u0``,
+        ``status``, ``route``, ``inverse_status``, ``Q_rel`` (4) and ``R_rel`` (3) (each
+        diagonal normalised to sum 1), ``ci`` and the ``largest_state`` of Q_rel;
+        ``status_counts`` and ``n_trials`` over all results; ``largest_state_counts``;
+        ``states`` and ``inputs`` (the names, in array order).
     """
     rows = []
     counts: dict[str, int] = {}
@@ -57,7 +76,9 @@ def population_summary(results) -> dict[str, Any]:
 
 
 @single_threaded
-def pooled_estimate(pairs, plant_spec: str = "eq26") -> dict[str, Any]:
+def pooled_estimate(
+    pairs: Iterable[tuple[PreparedTrial, TrialResult]], plant_spec: str = "eq26"
+) -> dict[str, Any]:
     """One controller for all analysed segments (structured OID, pooled).
 
     Parameters

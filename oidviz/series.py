@@ -2,12 +2,17 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = ["mask_runs"]
 
 
-def mask_runs(mask) -> tuple[np.ndarray, np.ndarray]:
+def mask_runs(mask: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
     """Start and stop indices of the runs of True in a 1-D boolean mask.
 
     Parameters

@@ -64,11 +64,30 @@ class InverseLQRResult:
     S: np.ndarray | None = None
 
 
-def necessary_conditions(A, B, K) -> dict[str, tuple[bool, str]]:
+def necessary_conditions(
+    A: np.ndarray, B: np.ndarray, K: np.ndarray
+) -> dict[str, tuple[bool, str]]:
     """Check the necessary conditions for K to be an LQR gain of (A, B), in order.
 
     Returns ``{name: (holds, detail)}`` for ``"stabilisable"``, ``"closed_loop_hurwitz"``
     and ``"KB_real_nonnegative"``.
+
+    Parameters
+    ----------
+    A : ndarray, shape (n, n)
+        Open-loop state matrix.
+    B : ndarray, shape (n, p)
+        Input matrix.
+    K : ndarray, shape (p, n)
+        The gain of ``u = −K x`` to test.
+
+    Returns
+    -------
+    dict of str to (bool, str)
+        In order: ``"stabilisable"`` ((A, B) passes the PBH test), ``"closed_loop_hurwitz"``
+        (every eigenvalue of A − BK has a negative real part) and
+        ``"KB_real_nonnegative"`` (the eigenvalues of K B are real and ≥ 0, as
+        ``K B = R⁻¹BᵀPB`` requires of any LQR gain); each with a sentence saying why.
     """
     out: dict[str, tuple[bool, str]] = {}
     bad = uncontrollable_unstable_modes(A, B)
@@ -104,8 +123,28 @@ def necessary_conditions(A, B, K) -> dict[str, tuple[bool, str]]:
     return out
 
 
-def normalise_weights(Q, R):
-    """Scale (Q, R) by one factor so that ``tr R = p``; returns (Q, R, factor)."""
+def normalise_weights(Q: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+    """Scale (Q, R) by one factor so that ``tr R = p``; returns (Q, R, factor).
+
+    LQR weights are defined up to a common positive factor (the gain is unchanged), so
+    this fixes the scale.
+
+    Parameters
+    ----------
+    Q : ndarray, shape (n, n)
+        State weight.
+    R : ndarray, shape (p, p)
+        Input weight, with a positive trace.
+
+    Returns
+    -------
+    Q : ndarray, shape (n, n)
+        ``Q / s``.
+    R : ndarray, shape (p, p)
+        ``R / s``, with trace p.
+    s : float
+        The factor divided out, ``tr R / p``.
+    """
     s = float(np.trace(R)) / R.shape[0]
     return Q / s, R / s, s
 

@@ -63,8 +63,33 @@ class InverseLQRProblem:
         assert self.problem.is_dpp()
         self.lock = threading.Lock()
 
-    def solve(self, A, B, K) -> tuple[str, dict, tuple | None]:
-        """Solve for (A, B, K); returns (cvxpy status, stats, (P, Q, R) or None)."""
+    def solve(self, A: np.ndarray, B: np.ndarray, K: np.ndarray) -> tuple[str, dict, tuple | None]:
+        """Solve for (A, B, K); returns (cvxpy status, stats, (P, Q, R) or None).
+
+        Each solve is cold (no warm start from the previous parameters), so the answer
+        does not depend on what was solved before; thread-safe.
+
+        Parameters
+        ----------
+        A : ndarray, shape (n, n)
+            Open-loop state matrix.
+        B : ndarray, shape (n, p)
+            Input matrix.
+        K : ndarray, shape (p, n)
+            The gain of ``u = −K x`` whose weights are sought.
+
+        Returns
+        -------
+        status : str
+            cvxpy's status (``"optimal"``, ``"optimal_inaccurate"``, ``"infeasible"``,
+            ...) or ``"solver_error: <message>"``.
+        stats : dict
+            ``solver``, ``status``, ``wall_time_s``, ``solve_time_s``, ``setup_time_s``
+            (s) and ``iterations``.
+        solution : tuple of ndarray or None
+            Copies of (P (n, n), Q (n, n), R (p, p)) when the status is optimal or
+            optimal-inaccurate, else None.
+        """
         return _solve_dpp(self, A, B, K, (self.P, self.Q, self.R))
 
 
@@ -145,8 +170,32 @@ class ProblemCache:
         self._problems: dict[tuple, object] = {}
         self._lock = threading.Lock()
 
-    def get(self, kind: str, n: int, p: int, objective: str = "", detectability: bool = True):
-        """The problem for these shapes, built on first use (``kind``: exact or cross)."""
+    def get(
+        self, kind: str, n: int, p: int, objective: str = "", detectability: bool = True
+    ) -> InverseLQRProblem | _CrossTermProblem:
+        """The problem for these shapes, built on first use (``kind``: exact or cross).
+
+        Parameters
+        ----------
+        kind : {"exact", "cross"}
+            ``"exact"``: the LMIs of Faruque et al. 2018 Eq 9–12
+            (:class:`InverseLQRProblem`); any other value: Priess et al. 2015's
+            relaxation with a cross term S.
+        n : int
+            Number of states.
+        p : int
+            Number of inputs.
+        objective : {"max_diagonal", "condition"}
+            Objective of the exact problem (ignored for the cross-term problem, but part
+            of the cache key).
+        detectability : bool
+            Include Eq 11 in the exact problem.
+
+        Returns
+        -------
+        InverseLQRProblem or _CrossTermProblem
+            The built problem, shared by every caller asking for the same key.
+        """
         key = (kind, n, p, objective, detectability)
         with self._lock:
             prob = self._problems.get(key)
