@@ -326,6 +326,8 @@ def centred_window_integral(x: np.ndarray, half: float) -> np.ndarray:
     Returns
     -------
     ndarray, shape like ``x``
+        The integral of each window in sample units (divide by the clipped window length
+        for a mean).
     """
     n = x.shape[0]
     rows = np.ascontiguousarray(np.reshape(x, (n, -1)).T)
@@ -403,7 +405,9 @@ def moving_average(x: ArrayLike, fs: float, window_s: float, edges: EdgeMode = "
 
     Returns
     -------
-    ndarray, same shape as ``x``.
+    ndarray, same shape as ``x``
+        The average in the units of ``x``; NaN where the window is incomplete
+        (``edges="nan"``) or touches a NaN sample.
     """
     x = _as_signal(x)
     if not (fs > 0 and window_s > 0):

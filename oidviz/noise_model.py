@@ -78,6 +78,8 @@ def correlated_error(
     Returns
     -------
     ndarray, shape (n, k)
+        The error per frame and column, in the units of ``rms`` (zero mean; the
+        correlated part carries ``1 − white_fraction`` of the variance).
     """
     rms = np.atleast_1d(np.asarray(rms, float))
     k = rms.size

@@ -101,6 +101,7 @@ def nan_runs(mask: np.ndarray) -> list[tuple[int, int]]:
     Parameters
     ----------
     mask : array_like of bool, shape (N,)
+        Per-frame flags (e.g. ``~trial.valid`` for the dropouts).
 
     Returns
     -------

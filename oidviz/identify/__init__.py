@@ -186,6 +186,9 @@ def identify(
     structure : Structure, optional
         Free and fixed entries of ``[A_cl | E]``; all free by default.
     method : {"output_error", "equation_error", "discrete"}
+        Estimator (module docstring): simulated-state fit from the equation-error start,
+        least squares on estimated derivatives, or one-step least squares converted with
+        the matrix logarithm (exact for zero-order-hold data; structure imposed after).
     derivative : {"savgol", "central", "exact"}
         Derivative estimate for equation error (and for the output-error start).
     xdot : array_like, shape (N, n), or list of such arrays, optional

@@ -90,6 +90,7 @@ def import_csv(
     Parameters
     ----------
     path : path-like
+        The CSV file (UTF-8; ``#`` lines are comments), at most ``MAX_CSV_BYTES``.
     trial_id : str, optional
         Defaults to the file stem.
     frame_rate : float, optional

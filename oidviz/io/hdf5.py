@@ -341,7 +341,8 @@ def save_dataset(
 
     Returns
     -------
-    Path of the written file.
+    Path
+        The written file (``path`` as a :class:`pathlib.Path`).
 
     Raises
     ------

@@ -75,6 +75,8 @@ def import_mat(
     Parameters
     ----------
     path : path-like
+        The MATLAB file, read by :func:`scipy.io.loadmat` (formats up to v7, not the
+        HDF5-based v7.3), at most ``MAX_MAT_BYTES``.
     trial_id : str, optional
         Defaults to the file stem.
     frame_rate : float, optional
