@@ -507,7 +507,8 @@ def error_summary(
     Returns
     -------
     TrialSummary
-        A row with the identity keys, ``status="error"`` and every result field None.
+        A row with the identity keys, ``status="error"`` and every result field at its
+        default (None; an empty ``crop_warning`` and ``timings``).
     """
     ident = _identity(trial_id, file, file_hash, settings, settings_source, curated)
     return TrialSummary(**ident, status="error", reason=reason)
