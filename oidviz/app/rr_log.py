@@ -1,4 +1,7 @@
-"""All rerun logging of the app: one recording per session, ``log_*`` functions, the blueprint.
+"""All rerun logging of the app: the ``log_*`` functions, on one recording per session.
+
+The recording is :mod:`oidviz.app.rr_session`'s, the layout :mod:`oidviz.app.blueprint`'s and
+the markdown of the reports and the values tab :mod:`oidviz.app.rr_text`'s.
 
 Session
     :class:`RerunSession` owns one :class:`rerun.RecordingStream` written to two sinks at once:
