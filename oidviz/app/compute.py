@@ -207,8 +207,9 @@ class TrialStore:
         Returns
         -------
         dict
-            The row :func:`oidviz.io.read_summary` gave for it (``trial_id``, frame count,
-            ``mean_speed_m_s`` in m/s, ``notes``, ...).
+            The row :func:`oidviz.io.read_summary` gave for it (``trial_id``,
+            ``frame_rate_hz``, ``n_frames``, ``duration_s``, ``mean_speed_m_s`` in m/s,
+            ``notes``, ...).
 
         Raises
         ------
@@ -451,8 +452,14 @@ def settings_from_dict(d: dict) -> AnalysisSettings:
     Returns
     -------
     AnalysisSettings
-        The settings it describes; raises (``ValueError``, ``TypeError``) when it would
-        not load, and :class:`InsectUnavailable` without the insect analysis.
+        The settings it describes.
+
+    Raises
+    ------
+    ValueError
+        For a key that is not a settings field or an invalid value.
+    InsectUnavailable
+        Without the per-trial insect analysis.
     """
     return insect().AnalysisSettings.from_dict(d)
 

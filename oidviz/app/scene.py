@@ -147,9 +147,10 @@ class FlyScene:
     def draw_frame(self, k: int) -> None:
         """Pose the fly at frame ``k`` and redraw the tip paths around it.
 
-        The body and both wings take the frame's tracked orientations (an untracked frame
-        keeps the identity), the stroke plane its fitted angle β_c, the marker its place on
-        the flight-path inset, and each wing tip's path spans one wingbeat either side.
+        The body and both wings take the frame's tracked orientations (an untracked
+        orientation is drawn as the identity), the stroke plane its fitted angle β_c, the
+        marker its place on the flight-path inset, and each wing tip's path spans one
+        wingbeat either side of the frame.
 
         Parameters
         ----------
