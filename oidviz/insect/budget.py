@@ -3,16 +3,52 @@
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
 from oidviz.conventions import INPUT_NAMES, STATE_NAMES
 from oidviz.noise_budget import TrackingNoise, noise_sd, reliability
 
+if TYPE_CHECKING:
+    from oidviz.filters import FilterSpec
+    from oidviz.insect.prepare import PreparedTrial
 
-def trial_noise_sd(prep, spec, segment_frames=None, model=None):
+
+def trial_noise_sd(
+    prep: PreparedTrial,
+    spec: FilterSpec,
+    segment_frames: int | None = None,
+    model: TrackingNoise | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """:func:`oidviz.noise_budget.noise_sd` for a prepared trial: the nominal flight uses
     the whole trial's mean speed and pitch, so it is computed once per trial and filter
-    (then cached) and only the window length varies."""
+    (then cached) and only the window length varies.
+
+    Parameters
+    ----------
+    prep : PreparedTrial
+        The trial: its frame rate (Hz), number of frames, wingbeat frequency (Hz) and the
+        NaN-ignoring means of its forward speed ``u`` (m/s) and body pitch θ (rad) set the
+        nominal straight, level flight the noise is simulated on.
+    spec : FilterSpec
+        The analysis filter (:meth:`oidviz.insect.AnalysisSettings.filter_spec`), applied
+        to the simulated kinematics as the analysis applies it to the measured ones.
+    segment_frames : int, optional
+        Length of the analysed segment, frames: the SD is then taken about the means of
+        windows of that length, as the analysis de-means each segment; None = about the
+        whole trial's mean.
+    model : TrackingNoise, optional
+        The tracking-noise model; None = the :class:`~oidviz.noise_budget.TrackingNoise`
+        defaults (Fontaine et al. 2009 RMS errors).
+
+    Returns
+    -------
+    x_sd : ndarray, shape (4,)
+        Noise SD of the filtered states u, w (m/s), q (rad/s), θ (rad).
+    u_sd : ndarray, shape (3,)
+        Noise SD of the filtered inputs Φ, β_c, φ_off (rad).
+    """
     return noise_sd(
         prep.fs,
         prep.t.size,

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -20,16 +21,58 @@ from oidviz.ml_lqr import (
 )
 from oidviz.noise_budget import TrackingNoise
 
+if TYPE_CHECKING:
+    from oidviz.insect.prepare import PreparedTrial
+    from oidviz.ml_lqr import Measurements
+
 #: Scoring iterations of a warm-started ML-LQR fit (from the previous crop's estimate).
 ML_WARM_MAXITER = 3
 
 
-def ml_inputs(prep, i0: int, i1: int, xs, sample_hz: float | None = None) -> tuple:
+def ml_inputs(
+    prep: PreparedTrial,
+    i0: int,
+    i1: int,
+    xs: np.ndarray,
+    sample_hz: float | None = None,
+) -> tuple[Measurements, np.ndarray, np.ndarray, NoiseShape]:
     """``(measurements, Bryson log-weights, noise start, noise shape)`` for frames
     ``[i0, i1)`` of a prepared trial, for :func:`oidviz.ml_lqr.fit_ml_lqr`.
 
     Sampled once a wingbeat of this trial, or at ``sample_hz`` (pooled segments share
-    one sample interval)."""
+    one sample interval).
+
+    Parameters
+    ----------
+    prep : PreparedTrial
+        The trial: its raw tracked pose (``prep.trial``), smoothed velocity and model inputs.
+    i0, i1 : int
+        First and one-past-last frame of the segment, indices into the trial's frames.
+    xs : ndarray, shape (n, 4)
+        The segment's filtered, de-meaned states u, w (m/s), q (rad/s), θ (rad); only
+        their variances are used (the Q of Bryson's rule).
+    sample_hz : float, optional
+        Sample rate of the measurements, Hz: one sample every ``round(fs / sample_hz)``
+        frames, counted from the trial's frame 0. None = the trial's wingbeat frequency.
+
+    Returns
+    -------
+    meas : Measurements
+        Arc length (m), height (m), pitch (rad) and the inputs Φ, β_c, φ_off (rad) at the
+        sample times (:func:`oidviz.ml_lqr.segment_measurements`).
+    bryson : ndarray, shape (6,)
+        Bryson's-rule log-weights, the start and prior mean of the fit: ``log Q_ii =
+        −log var(x_i)`` for the four states and ``log R_jj = −log var(u_j)`` for Φ and β_c
+        (the sampled raw inputs' variances), all shifted so that ``Σ log R = 0`` (φ_off's
+        weight follows).
+    noise0 : ndarray, shape (11,)
+        Starting natural-log noise SDs (:func:`oidviz.ml_lqr.default_noise_theta`), with
+        the default :class:`~oidviz.noise_budget.TrackingNoise` position error per axis
+        (3-D RMS / √3, m) and pitch error (rad).
+    shape : NoiseShape
+        Default spectral shapes with the tracking-error correlation time of that model
+        (``tau_body_s``, s).
+    """
     track = TrackingNoise()
     t = prep.trial
     meas = segment_measurements(

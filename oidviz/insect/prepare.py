@@ -4,13 +4,17 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from oidviz.blas import single_threaded
 from oidviz.kinematics import body_kinematics, wing_kinematics
 from oidviz.segments import Segmentation, SegmentCriteria, straight_segments_from_body
+
+if TYPE_CHECKING:
+    from oidviz.kinematics import WingKinematics
+    from oidviz.trials import Trial
 
 
 @dataclass(frozen=True)
@@ -20,8 +24,11 @@ class PreparedTrial:
     Attributes
     ----------
     trial : Trial
+        The tracked trial itself (raw pose, ``trial_id``, ground truth when synthetic).
     body : BodyKinematics
+        Body kinematics of the whole trial (:func:`oidviz.kinematics.body_kinematics`).
     wings : WingKinematics
+        Wing kinematics of the whole trial (:func:`oidviz.kinematics.wing_kinematics`).
     x : ndarray, shape (N, 4)
         ``[u, w, q, θ]`` absolute (m/s, m/s, rad/s, rad); de-meaned later per segment.
     u : ndarray, shape (N, 3)
@@ -52,18 +59,55 @@ class PreparedTrial:
         return float(self.body.fs)
 
 
-def model_inputs(wings) -> np.ndarray:
+def model_inputs(wings: WingKinematics) -> np.ndarray:
     """Model inputs ``[Φ, β_c, φ_off]`` (Eq 26 order and sign) from wing kinematics, (N, 3), rad.
 
     :attr:`oidviz.kinematics.WingKinematics.inputs` (β_c sign:
     :data:`oidviz.conventions.BETA_C_SIGN`).
+
+    Parameters
+    ----------
+    wings : WingKinematics
+        Wing kinematics of a trial (:func:`oidviz.kinematics.wing_kinematics`).
+
+    Returns
+    -------
+    ndarray, shape (N, 3)
+        Collective stroke amplitude Φ, stroke-plane angle β_c (Eq 26 sense: positive tilted
+        forward) and stroke offset φ_off, rad, as perturbations from the trial's means; one
+        row per frame, NaN where the wing kinematics are undefined.
     """
     return wings.inputs
 
 
 @single_threaded
-def prepare_trial(trial) -> PreparedTrial:
-    """Body and wing kinematics, model states and inputs, default segmentation."""
+def prepare_trial(trial: Trial) -> PreparedTrial:
+    """Body and wing kinematics, model states and inputs, default segmentation.
+
+    The part of an analysis that no :class:`~oidviz.insect.AnalysisSettings` changes, so
+    it runs once per trial (single-threaded BLAS, :func:`oidviz.blas.single_threaded`) and
+    every :func:`~oidviz.insect.analyze` of the trial reuses it.
+
+    Parameters
+    ----------
+    trial : Trial
+        One tracked flight (:class:`oidviz.trials.Trial`): body position (m) and body and
+        wing orientations at ``trial.frame_rate`` (Hz).
+
+    Returns
+    -------
+    PreparedTrial
+        The kinematics, the states ``x`` (N, 4) ``[u, w, q, θ]`` and inputs ``u`` (N, 3)
+        ``[Φ, β_c, φ_off]`` per frame, the detected wingbeat frequency (Hz), the
+        segmentation under the default :class:`~oidviz.segments.SegmentCriteria` (Sect 4.2)
+        and the time this took (s).
+
+    Raises
+    ------
+    ValueError
+        From the kinematics, on arrays of the wrong shape or a valid frame with a non-finite
+        or zero quaternion (:func:`~oidviz.insect.analyze_trial` reports it as a status).
+    """
     t0 = time.perf_counter()
     fs = float(trial.frame_rate)
     body = body_kinematics(trial.position, trial.q_body, fs, trial.valid)

@@ -42,17 +42,22 @@ class TrialResult:
     route : str
         Which route gave ``K_hat``.
     K_hat, K_direct, K_closed_loop : ndarray, shape (3, 4) or None
+        Gains ``u = −K x``, rad per (m/s, m/s, rad/s, rad): the reported one (of
+        ``route``), the direct regression's and the closed-loop route's (Eq 7; None when
+        that route failed).
     K_distance : float
         ‖K_direct − K_closed_loop‖_F / ‖K_direct‖_F (open-loop model consistency check).
     Q_hat, R_hat : ndarray or None
         Normalised weights (tr R̂ = 3) for ``K_hat``.
     inverse : InverseLQRResult or None
+        The inverse-LQR SDP on ``K_hat`` (routes ``direct`` and ``closed_loop``).
     gain_relative_residual : float
         Eq 8 residual of the closed-loop route's extraction, relative.
     t_seg, x_seg, u_seg, x_sim : ndarray or None
         Segment times, filtered de-meaned states and inputs, and the simulation.
-    K_true, K_error, K_error_direct, K_error_closed_loop :
-        For synthetic trials: ‖K̂ − K_true‖_F / ‖K_true‖_F.
+    K_true, K_error, K_error_direct, K_error_closed_loop : ndarray or float or None
+        For synthetic trials: the true gain (3, 4) and ‖K̂ − K_true‖_F / ‖K_true‖_F of
+        ``K_hat``, ``K_direct`` and ``K_closed_loop``; None otherwise.
     ci : dict
         Intervals of K̂ and of the relative Q̂ and R̂ diagonal weights: 90 % Cramér–Rao
         intervals of the ``ml_lqr`` route, or the direct route's 95 % bootstrap when
@@ -62,10 +67,15 @@ class TrialResult:
     route_checks : dict
         The inverse-LQR SDP's verdict on the free-gain routes' K̂ (``direct``,
         ``closed_loop``) when the ``ml_lqr`` route is reported.
+    noise_budget : dict
+        The tracking-noise share of the segment's filtered states and inputs
+        (:mod:`oidviz.noise_budget`) when :attr:`AnalysisSettings.noise_budget` is set.
     filter : dict
         The filter spec applied.
     plant : dict
         Plant description and source.
+    settings : dict
+        The :class:`~oidviz.insect.AnalysisSettings` used (:meth:`AnalysisSettings.to_dict`).
     timings : dict
         Seconds per stage.
     """
@@ -109,14 +119,34 @@ class TrialResult:
         return None if self.inverse is None else self.inverse.status
 
     def relative_weights(self) -> tuple[np.ndarray, np.ndarray] | None:
-        """diag(Q̂)/Σ diag(Q̂) and diag(R̂)/Σ diag(R̂) (Fig 15), or None."""
+        """diag(Q̂)/Σ diag(Q̂) and diag(R̂)/Σ diag(R̂) (Fig 15), or None.
+
+        Returns
+        -------
+        tuple of ndarray, or None
+            The relative state weights, shape (4,), for u, w, q, θ and the relative input
+            weights, shape (3,), for Φ, β_c, φ_off, each summing to 1 (of the weights in
+            SI units); None when the result has no weights.
+        """
         if self.Q_hat is None or self.R_hat is None:
             return None
         q, r = np.diag(self.Q_hat), np.diag(self.R_hat)
         return q / q.sum(), r / r.sum()
 
     def to_dict(self) -> dict[str, Any]:
-        """JSON-ready form (strict JSON: NaN and ±inf become None)."""
+        """JSON-ready form (strict JSON: NaN and ±inf become None).
+
+        Returns
+        -------
+        dict
+            The scalar, gain and weight fields and the dicts under their own names
+            (``trial_id`` as ``trial``, ``ml`` as ``ml_lqr``, arrays as nested lists),
+            the segmentation as ``segment_candidates``, the inverse result as
+            ``inverse_status``, ``inverse_reason`` and ``inverse_gain_error``, plus
+            ``Q_rel`` and ``R_rel`` (:meth:`relative_weights`), ``methods`` (how each
+            route works, when there is a K̂) and ``units``. The time series (``t_seg``,
+            ``x_seg``, ``u_seg``, ``x_sim``) are left out.
+        """
 
         def arr(a):
             return None if a is None else np.asarray(a).tolist()

@@ -22,15 +22,20 @@ class AnalysisSettings:
     Attributes
     ----------
     criteria : SegmentCriteria
-        Straight-flight thresholds (paper: 12°, 10%, 650°/s).
+        Straight-flight thresholds in SI units (rad, rad/s; paper: 12°, 10 %, 650°/s). The
+        CLI options and the app's fields give the pitch tolerance and the yaw-rate limit
+        in degrees and degrees per second and convert them.
     crop : (float, float) or None
-        Manual segment [t_start, t_stop], s; None = the longest accepted segment.
+        Manual segment [t_start, t_stop], s (trial time); None = the longest accepted
+        segment.
     filter_kind : {"matched", "butterworth", "none"}
         Matched = moving average over ``filter_periods`` wingbeats (Sect 5.2.2).
     filter_periods : float
+        Window of the matched filter in wingbeat periods (1 in the paper).
     cutoff_hz : float or None
-        Butterworth cut-off; default half the wingbeat frequency.
+        Butterworth cut-off, Hz; None (or 0) = half the trial's wingbeat frequency.
     filter_order : int
+        Order of one pass of the Butterworth filter (run forwards and backwards).
     plant : str
         ``"eq26"`` (paper Eq 26), ``"quasi_steady"`` (:func:`oidviz.plants.from_quasi_steady`
         at the trial's u0) or a path to a JSON/TOML plant file.
@@ -38,6 +43,8 @@ class AnalysisSettings:
         Which K̂ is reported: the structured estimate (weights directly) or a free gain
         inverted by the SDP.
     objective : {"max_diagonal", "condition"}
+        Objective of the inverse-LQR SDP (:func:`oidviz.inverse.inverse_lqr`): Eq 12's
+        maximally diagonal weights, or the condition number of Priess et al. 2015.
     bootstrap : int
         Bootstrap resamples (wingbeat blocks) for intervals of the direct route; 0 = none
         (the ``ml_lqr`` route has its own Cramér–Rao intervals and skips it).
@@ -79,10 +86,49 @@ class AnalysisSettings:
         if int(self.bootstrap) != self.bootstrap or self.bootstrap < 0:
             raise ValueError(f"bootstrap: expected a non-negative integer, got {self.bootstrap!r}")
 
-    def replace(self, **changes) -> AnalysisSettings:
+    def replace(self, **changes: Any) -> AnalysisSettings:
+        """A copy with some fields changed, validated like a new instance.
+
+        Parameters
+        ----------
+        **changes : Any
+            New values by field name (``route="direct"``, ``crop=(0.1, 0.4)``, ...), in the
+            units of the attributes above (crop in s, ``cutoff_hz`` in Hz, ``criteria`` a
+            :class:`~oidviz.segments.SegmentCriteria` in SI units).
+
+        Returns
+        -------
+        AnalysisSettings
+            A new instance; ``self`` is unchanged (the settings are frozen).
+
+        Raises
+        ------
+        ValueError
+            An invalid value (crop, filter kind, route or bootstrap count).
+        TypeError
+            A name that is not a field.
+        """
         return replace(self, **changes)
 
     def filter_spec(self, fs: float, f_wingbeat: float) -> FilterSpec:
+        """The filter these settings name, for a trial's frame rate and wingbeat frequency.
+
+        Parameters
+        ----------
+        fs : float
+            Frame rate of the trial, Hz.
+        f_wingbeat : float
+            Wingbeat frequency of the trial, Hz: the matched window is
+            ``filter_periods / f_wingbeat`` s, and the Butterworth cut-off defaults to half
+            of it.
+
+        Returns
+        -------
+        FilterSpec
+            ``FilterSpec.matched(fs, f_wingbeat, filter_periods)``,
+            ``FilterSpec.butterworth(fs, cutoff_hz or f_wingbeat / 2, filter_order)`` or
+            ``FilterSpec.none(fs)``, by ``filter_kind``.
+        """
         if self.filter_kind == "matched":
             return FilterSpec.matched(fs, f_wingbeat, self.filter_periods)
         if self.filter_kind == "butterworth":
@@ -90,6 +136,16 @@ class AnalysisSettings:
         return FilterSpec.none(fs)
 
     def to_dict(self) -> dict[str, Any]:
+        """Plain-dict form (JSON-ready), the inverse of :meth:`from_dict`.
+
+        Returns
+        -------
+        dict
+            Every field by name; ``criteria`` as a dict of the
+            :class:`~oidviz.segments.SegmentCriteria` fields in SI units (``pitch_tol`` in
+            rad, ``yaw_rate_max`` in rad/s, not the degrees of the CLI and the app), and
+            ``crop`` as a list ``[t_start, t_stop]`` (s) or None.
+        """
         d = asdict(self)
         d["criteria"] = asdict(self.criteria)
         d["crop"] = None if self.crop is None else list(self.crop)
@@ -97,6 +153,27 @@ class AnalysisSettings:
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> AnalysisSettings:
+        """Settings from the form :meth:`to_dict` writes.
+
+        Parameters
+        ----------
+        d : dict
+            Field values by name, as :meth:`to_dict` gives them; missing fields take their
+            defaults. ``criteria`` may be a dict of
+            :class:`~oidviz.segments.SegmentCriteria` fields in SI units (keys that are not
+            fields are ignored, missing ones take their defaults) or a ``SegmentCriteria``;
+            ``crop`` a two-element sequence (s). ``d`` itself is not modified.
+
+        Returns
+        -------
+        AnalysisSettings
+            The validated settings.
+
+        Raises
+        ------
+        ValueError
+            A top-level key that is not a field, or an invalid value.
+        """
         d = dict(d)
         crit = d.pop("criteria", None)
         if isinstance(crit, dict):
@@ -126,7 +203,31 @@ METHODS = {
 
 
 def resolve_plant(spec: str, u0: float | None = None) -> LinearPlant:
-    """``"eq26"``, ``"quasi_steady"`` (at ``u0``) or a plant file path → LinearPlant."""
+    """The insect plant an :attr:`AnalysisSettings.plant` string names.
+
+    Parameters
+    ----------
+    spec : str
+        ``"eq26"`` (:func:`oidviz.plants.drosophila_hydei`, Faruque et al. 2018, Eq 26),
+        ``"quasi_steady"`` (:func:`oidviz.plants.from_quasi_steady`, linearised at ``u0``),
+        or anything else as the path of a ``.json`` or ``.toml`` plant file
+        (:func:`oidviz.plants.load_plant`).
+    u0 : float, optional
+        Forward trim speed for ``"quasi_steady"``, m/s, usually the segment's mean ``u``;
+        None or non-finite = 0.368 m/s (the trial of Fig 13). Ignored by the other specs.
+
+    Returns
+    -------
+    LinearPlant
+        The open-loop model with 4 states ``[u, w, q, θ]`` and 3 inputs
+        ``[Φ, β_c, φ_off]`` (SI units, β_c in the Eq 26 sense).
+
+    Raises
+    ------
+    ValueError
+        A plant file that cannot be read (:class:`oidviz.plants.PlantFileError`) or whose A
+        is not (4, 4) or B not (4, 3), or a quasi-steady trim that fails.
+    """
     if spec == "eq26":
         return drosophila_hydei()
     if spec == "quasi_steady":

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -21,6 +22,11 @@ from oidviz.insect.settings import AnalysisSettings, resolve_plant
 from oidviz.inverse import inverse_lqr
 from oidviz.segments import Segmentation, SegmentCriteria, straight_segments_from_body
 from oidviz.series import mask_runs
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from oidviz.trials import Trial
 
 
 def _rel_err(K, K_true) -> float:
@@ -73,15 +79,37 @@ def analyze(
     settings: AnalysisSettings | None = None,
     *,
     inverse: bool = True,
-    warm_start: tuple | None = None,
+    warm_start: tuple | np.ndarray | None = None,
 ) -> TrialResult:
     """Analyse one prepared trial; never raises for a failed stage (status + reason).
 
     ``fast_stages(prep, settings).complete(warm_start)``. With ``inverse=False`` only the
     fast stages run (segment, filter, both K̂ routes, simulation) and the status is
-    ``"preview"``. ``warm_start`` is passed to the slow stage: a previous approximate
-    inverse-LQR solution ``(Q, R, K_ref)`` (:func:`oidviz.inverse.inverse_lqr`), or the
-    previous crop's ML-LQR parameter vector (:func:`oidviz.ml_lqr.fit_ml_lqr`).
+    ``"preview"`` (or that of a fast stage that ended the analysis). ``warm_start`` is
+    passed to the slow stage: a previous approximate inverse-LQR solution
+    ``(Q, R, K_ref)`` (:func:`oidviz.inverse.inverse_lqr`), or the previous crop's ML-LQR
+    parameter vector (:func:`oidviz.ml_lqr.fit_ml_lqr`).
+
+    Parameters
+    ----------
+    prep : PreparedTrial
+        The trial's settings-independent work (:func:`prepare_trial`).
+    settings : AnalysisSettings, optional
+        What to compute (segment criteria, crop, filter, plant, route, ...); None = the
+        defaults (the paper's straight-flight thresholds, matched filter, Eq 26 plant,
+        route ``"ml_lqr"``).
+    inverse : bool
+        Run the slow stage (the ML-LQR fit or the inverse-LQR SDP); False = the fast
+        stages' preview only.
+    warm_start : tuple or ndarray, optional
+        Start of the slow stage from a neighbouring solution, see
+        :meth:`FastStages.complete`; None = a cold start.
+
+    Returns
+    -------
+    TrialResult
+        The analysis; a stage that failed or ended it early is its ``status`` and
+        ``reason`` (:class:`TrialResult` lists them).
     """
     stages = fast_stages(prep, settings)
     return stages.complete(warm_start) if inverse else stages.result
@@ -115,11 +143,44 @@ class FastStages:
         return self.context is None
 
     @single_threaded
-    def complete(self, warm_start=None, should_stop=None) -> TrialResult:
+    def complete(
+        self,
+        warm_start: tuple | np.ndarray | None = None,
+        should_stop: Callable[[], bool] | None = None,
+    ) -> TrialResult:
         """The full result: the slow stage run on these fast stages (never raises).
 
         ``should_stop`` (a callable) is polled by the slow stage's iterations; when it
         returns True the result has status ``"cancelled"`` and no weights.
+
+        Parameters
+        ----------
+        warm_start : tuple or ndarray, optional
+            A start from a neighbouring solution (e.g. the previous crop of the same
+            trial). An ndarray is an ML-LQR parameter vector (``theta`` of
+            :class:`oidviz.ml_lqr.MLLQRResult`: log-weights, then log noise SDs): with route
+            ``"ml_lqr"`` the fit is refined from it alone for
+            :data:`~oidviz.insect.ML_WARM_MAXITER` scoring iterations; the other routes
+            ignore it. A tuple ``(Q, R, K_ref)`` is a previous approximate inverse-LQR
+            solution and the gain it was fitted to (the ``warm_start`` of
+            :func:`oidviz.inverse.inverse_lqr`), used by the inverse-LQR SDP of the
+            ``direct`` and ``closed_loop`` routes, and of the ``ml_lqr`` route when its fit
+            fails and the direct route is reported; a malformed tuple gives status
+            ``"failed"``. None = a cold start.
+        should_stop : callable, optional
+            ``should_stop() -> bool``, called by the ML-LQR fit before every likelihood
+            evaluation and by the approximate inverse LQR at every residual evaluation;
+            when it returns True that stage is abandoned. None = never stop.
+
+        Returns
+        -------
+        TrialResult
+            ``result`` itself when a fast stage ended the analysis (:attr:`final`);
+            otherwise the preview's fields with the slow stage's weights and status (and,
+            for route ``ml_lqr``, its K̂ and simulation):
+            ``"ok"`` or ``"flagged"`` (route ``ml_lqr``), ``"ok"``, ``"approximate"`` or
+            ``"infeasible"`` (the inverse-LQR SDP), ``"cancelled"`` (stopped; no weights)
+            or ``"failed"`` (an exception, named in ``reason``).
         """
         if self.context is None:
             return self.result
@@ -143,6 +204,23 @@ def fast_stages(prep: PreparedTrial, settings: AnalysisSettings | None = None) -
 
     These take milliseconds to a few tenths of a second; the slow stage that completes them
     (:meth:`FastStages.complete`) can take seconds, so the app shows them first.
+
+    Parameters
+    ----------
+    prep : PreparedTrial
+        The trial's settings-independent work (:func:`prepare_trial`).
+    settings : AnalysisSettings, optional
+        What to compute; None = the defaults.
+
+    Returns
+    -------
+    FastStages
+        Its ``result`` is the preview (status ``"preview"``: segment, filtered de-meaned
+        states and inputs, ``K_direct``, ``K_closed_loop``, the K̂ of the direct or
+        closed-loop route and its simulation when that closed loop is stable, the noise
+        budget), or the final result when a stage ended the analysis: status
+        ``"no_segment"``, ``"too_short"`` (fewer than two wingbeats, or no clean run of
+        two) or ``"failed"``.
     """
     settings = settings or AnalysisSettings()
     tid = prep.trial.trial_id
@@ -441,8 +519,22 @@ def _odd(n: float) -> int:
     return k if k % 2 else k + 1
 
 
-def analyze_trial(trial, settings: AnalysisSettings | None = None) -> TrialResult:
-    """:func:`prepare_trial` then :func:`analyze`; a failed preparation is a status."""
+def analyze_trial(trial: Trial, settings: AnalysisSettings | None = None) -> TrialResult:
+    """:func:`prepare_trial` then :func:`analyze`; a failed preparation is a status.
+
+    Parameters
+    ----------
+    trial : Trial
+        One tracked flight (:class:`oidviz.trials.Trial`).
+    settings : AnalysisSettings, optional
+        What to compute; None = the defaults.
+
+    Returns
+    -------
+    TrialResult
+        The full analysis (slow stage included, cold start); status ``"failed"`` with a
+        ``"kinematics failed: ..."`` reason when the preparation raised.
+    """
     try:
         prep = prepare_trial(trial)
     except Exception as exc:
