@@ -140,7 +140,8 @@ def test_compute_analyze_threads_the_warm_start(monkeypatch):
         def complete(self, warm_start=None, should_stop=None):
             return fake_analyze(self.prep, self.settings, warm_start)
 
-    monkeypatch.setattr(compute, "insect", lambda: types.SimpleNamespace(fast_stages=FakeStages))
+    fake = types.SimpleNamespace(fast_stages=FakeStages)
+    monkeypatch.setattr(compute.analysis, "insect", lambda: fake)  # where analyze looks it up
     data = types.SimpleNamespace(prepared="ok", trial=types.SimpleNamespace(trial_id="t"))
     cache = compute.WarmStartCache()
     compute.analyze(data, _settings(), warm_cache=cache)
