@@ -17,9 +17,8 @@ from hypothesis import strategies as st  # noqa: E402
 from oidviz.app import compute  # noqa: E402
 from oidviz.app.blueprint import INPUT_LABELS, STATE_LABELS  # noqa: E402
 from oidviz.app.compute import criteria_signals  # noqa: E402
+from oidviz.app.rr_figures import log_microquad, log_population  # noqa: E402
 from oidviz.app.rr_log import (  # noqa: E402
-    log_microquad,
-    log_population,
     log_trial_failure,
     log_trial_kinematics,
     log_trial_result,

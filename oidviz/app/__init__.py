@@ -8,6 +8,7 @@ The only package of oidviz that imports viser or rerun. Modules:
 * :mod:`oidviz.app.rr_session` -- the rerun recording (``.rrd`` + loopback gRPC, web viewer).
 * :mod:`oidviz.app.blueprint` -- the viewer's layout and the entity names it queries.
 * :mod:`oidviz.app.rr_log` -- every ``log_*`` function: what is logged where, and why.
+* :mod:`oidviz.app.rr_figures` -- the Fig 14 (micro-quadrotor) and Fig 15 (population) pages.
 * :mod:`oidviz.app.rr_text` -- the markdown those views show (values tab, reports).
 * :mod:`oidviz.app.scene` -- the viser 3D fly (body, wings, stroke plane, tip paths).
 * :mod:`oidviz.app.server` -- :class:`~oidviz.app.server.App`, one GUI per browser tab.

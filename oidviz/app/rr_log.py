@@ -1,7 +1,8 @@
-"""All rerun logging of the app: the ``log_*`` functions, on one recording per session.
+"""The rerun logging of the app: a trial's ``log_*`` functions, and how the viewer keeps its place.
 
-The recording is :mod:`oidviz.app.rr_session`'s, the layout :mod:`oidviz.app.blueprint`'s and
-the markdown of the reports and the values tab :mod:`oidviz.app.rr_text`'s.
+The recording is :mod:`oidviz.app.rr_session`'s, the layout :mod:`oidviz.app.blueprint`'s, the
+markdown of the reports and the values tab :mod:`oidviz.app.rr_text`'s; the Fig 14 and Fig 15
+pages are logged by :mod:`oidviz.app.rr_figures` on the paths listed here.
 
 Session
     :class:`RerunSession` owns one :class:`rerun.RecordingStream` written to two sinks at once:
@@ -86,15 +87,12 @@ import rerun as rr
 from oidviz.app.blueprint import (
     INPUT_LABELS,
     INPUT_NAMES,
-    POPULATION_WEIGHTS,
     STATE_LABELS,
     STATE_NAMES,
     TIME,
 )
 from oidviz.app.rr_session import RerunSession
 from oidviz.app.rr_text import (
-    microquad_report,
-    population_report,
     symmetric_range,
     trial_report,
     values_markdown,
@@ -111,16 +109,14 @@ __all__ = [
     "log_trial_kinematics",
     "log_trial_result",
     "log_trial_failure",
-    "log_microquad",
-    "log_population",
 ]
 
 DEG = 180.0 / math.pi
 
-_STATE_COLORS = ([31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40], [23, 190, 207])
-_INPUT_COLORS = ([148, 103, 189], [140, 86, 75], [227, 119, 194])
-_CI_LO_COLOR = [170, 170, 170]
-_CI_HI_COLOR = [90, 90, 90]
+STATE_COLORS = ([31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40], [23, 190, 207])
+INPUT_COLORS = ([148, 103, 189], [140, 86, 75], [227, 119, 194])
+CI_LO_COLOR = [170, 170, 170]
+CI_HI_COLOR = [90, 90, 90]
 _GREY = [128, 128, 128]
 _SMOOTH_COLOR = [20, 20, 20]
 _ACCEPTED_COLOR = [255, 140, 0]
@@ -365,7 +361,7 @@ def _log_analysis(leaves: _Leaves, base: str, data, result, sig: dict | None) ->
                 ts,
                 DEG * np.asarray(result.u_seg, float),
                 [f"{s} filtered (deg)" for s in INPUT_NAMES],
-                list(_INPUT_COLORS),
+                list(INPUT_COLORS),
             )
 
 
@@ -388,7 +384,7 @@ def weight_bars(
     lo: ArrayLike | None = None,
     hi: ArrayLike | None = None,
     labels: Sequence[str] = STATE_LABELS,
-    colors: Sequence[Sequence[int]] = _STATE_COLORS,
+    colors: Sequence[Sequence[int]] = STATE_COLORS,
 ) -> dict:
     """Bar charts of named weights: one entity per name, interval ends as two thin series.
 
@@ -421,10 +417,10 @@ def weight_bars(
         if lo_a.shape == v.shape and hi_a.shape == v.shape:
             x = np.arange(v.size, dtype=float)
             out["ci_lo"] = rr.BarChart(
-                lo_a, abscissa=x - 0.33, widths=[0.12] * v.size, color=_CI_LO_COLOR
+                lo_a, abscissa=x - 0.33, widths=[0.12] * v.size, color=CI_LO_COLOR
             )
             out["ci_hi"] = rr.BarChart(
-                hi_a, abscissa=x + 0.33, widths=[0.12] * v.size, color=_CI_HI_COLOR
+                hi_a, abscissa=x + 0.33, widths=[0.12] * v.size, color=CI_HI_COLOR
             )
     return out
 
@@ -540,8 +536,8 @@ def log_trial_result(
             _log_tensor(session, f"{oid}/Q_hat", result.Q_hat, ["state u w q θ", "state u w q θ"])
             _log_tensor(session, f"{oid}/R_hat", result.R_hat, ["input Φ β_c φ_off"] * 2)
             for key, labels, colors in (
-                ("Q", STATE_LABELS, _STATE_COLORS),
-                ("R", INPUT_LABELS, _INPUT_COLORS),
+                ("Q", STATE_LABELS, STATE_COLORS),
+                ("R", INPUT_LABELS, INPUT_COLORS),
             ):
                 bars = None
                 if rel is not None:
@@ -613,143 +609,3 @@ def log_trial_failure(session: RerunSession, trial_id: str, version: int, messag
         for path in (f"{base}/report", f"{base}/oid/values"):
             rec.log(path, rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
     session.focus(trial_id)
-
-
-def _microquad_labels() -> tuple[str, ...]:
-    from oidviz.plants import microquad_position
-
-    return tuple(microquad_position().state_names)
-
-
-def log_microquad(session: RerunSession, summary: dict, version: int) -> None:
-    """Fig 14: design Q/R (grey) vs recovered Q̂/R̂ per state (static), and a text report.
-
-    Parameters
-    ----------
-    session : RerunSession
-        The app's recording.
-    summary : dict
-        ``MicroquadCase.to_dict()`` of the run (``oidviz.app.compute.run_microquad_case``):
-        ``QR_design`` and ``QR_hat`` (diag Q / R, design and recovered; ``QR_hat`` None
-        when the inverse LQR failed, then its bars are hidden) and the report's fields.
-    version : int
-        Run number in the session (``session.next_version("microquad")``); the run's
-        design and recovered weights are recorded under ``microquad/v<k>/QR_design``.
-
-    References
-    ----------
-    Faruque et al. 2018, Eq 19 (design weights), Fig 14.
-    """
-    rec = session.rec
-    design = np.asarray(summary["QR_design"], float)
-    n = len(design)
-    labels = _microquad_labels()
-    if len(labels) != n:
-        labels = tuple(f"x{i}" for i in range(n))
-    x = np.arange(n, dtype=float)
-    with session._lock:
-        rec.log(
-            "microquad/QR/design",
-            rr.BarChart(design, color=[150, 150, 150], abscissa=x - 0.2, widths=[0.38] * n),
-            static=True,
-        )
-        hat = summary.get("QR_hat")
-        for i, name in enumerate(labels):
-            path = f"microquad/QR/hat/{name}"
-            if hat is None:
-                session.hide(path)
-            else:
-                color = _STATE_COLORS[i % len(_STATE_COLORS)]
-                session.show(
-                    path,
-                    rr.BarChart([float(hat[i])], color=color, abscissa=[i + 0.2], widths=[0.38]),
-                )
-        text = microquad_report(summary, version, labels)
-        rec.log(
-            "microquad/report", rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True
-        )
-        # what run k was, as the trial records: the session file keeps every run
-        rec.log(
-            f"microquad/v{version}/QR_design",
-            rr.AnyValues(QR_design_json=json.dumps(design.tolist()), QR_hat_json=json.dumps(hat)),
-            static=True,
-        )
-
-
-def log_population(
-    session: RerunSession,
-    rows: list[dict],
-    version: int,
-    without: Sequence[tuple[str, str]] = (),
-    source: str | None = None,
-) -> None:
-    """Fig 15: relative Q̂ and R̂ diagonal weights of each curated trial, bars at its u0.
-
-    Static: the charts show only this call's rows, each weight's bar at the trial's u0 in
-    mm/s.
-
-    Parameters
-    ----------
-    session : RerunSession
-        The app's recording.
-    rows : list of dict
-        ``{"trial_id", "u0" (m/s), "Q" (4,), "R" (3,)}`` (diagonal weights relative to
-        their sum), optionally ``"ci"`` with ``Q_rel_lo/hi`` and ``R_rel_lo/hi`` (drawn as
-        thin bars either side); rows without ``Q`` or ``u0`` are left out.
-    version : int
-        Population figure number in the session (``session.next_version("population")``).
-    without : list of (str, str), optional
-        ``(trial_id, why)`` of curated trials that have no weights (listed in the report
-        so the count is not misread).
-    source : str or None, optional
-        Where the rows come from when they are not the curated trials (a results table
-        and its settings point; named in the report).
-
-    References
-    ----------
-    Faruque et al. 2018, Fig 15.
-    """
-    rec = session.rec
-    rows = [r for r in rows if r.get("Q") is not None and r.get("u0") is not None]
-    without = list(without)
-    rows.sort(key=lambda r: r["u0"])
-    u0 = np.array([1e3 * r["u0"] for r in rows])
-    names = list(POPULATION_WEIGHTS)
-    width = 8.0
-    with session._lock:
-        vals = np.array([list(r["Q"]) + list(r["R"]) for r in rows], float).reshape(-1, len(names))
-        for j, name in enumerate(names):
-            p = f"population/{name}"
-            if rows:
-                session.show(p, rr.BarChart(vals[:, j], abscissa=u0, widths=[width] * len(rows)))
-            else:
-                session.hide(p)
-            lo, hi = [], []
-            for r in rows:
-                ci = r.get("ci") if isinstance(r.get("ci"), dict) else {}
-                key, k = ("Q", j) if j < len(STATE_NAMES) else ("R", j - len(STATE_NAMES))
-                a, b = ci.get(f"{key}_rel_lo"), ci.get(f"{key}_rel_hi")
-                lo.append(np.nan if a is None else a[k])
-                hi.append(np.nan if b is None else b[k])
-            has = np.isfinite(lo) & np.isfinite(hi)
-            for end, v, dx, color in (
-                ("ci_lo", lo, -0.4, _CI_LO_COLOR),
-                ("ci_hi", hi, 0.4, _CI_HI_COLOR),
-            ):
-                if has.any():
-                    v = np.asarray(v, float)[has]
-                    bar = rr.BarChart(
-                        v,
-                        abscissa=u0[has] + dx * width,
-                        widths=[0.15 * width] * v.size,
-                        color=color,
-                    )
-                    session.show(f"{p}/{end}", bar)
-                else:
-                    session.hide(f"{p}/{end}")
-        text = population_report(rows, version, without, source)
-        rec.log(
-            "population/report",
-            rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN),
-            static=True,
-        )

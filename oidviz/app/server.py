@@ -45,9 +45,8 @@ import viser
 from oidviz.app import compute
 from oidviz.app.client import ClientUI
 from oidviz.app.project import Project, is_saved, project_path_for
+from oidviz.app.rr_figures import log_microquad, log_population
 from oidviz.app.rr_log import (
-    log_microquad,
-    log_population,
     log_trial_failure,
     log_trial_kinematics,
 )
@@ -318,7 +317,7 @@ class App:
         Returns
         -------
         list of dict
-            The rows drawn (:func:`oidviz.app.rr_log.log_population`): ``trial_id``,
+            The rows drawn (:func:`oidviz.app.rr_figures.log_population`): ``trial_id``,
             ``u0`` (m/s), the relative diagonals ``Q`` and ``R`` and their intervals ``ci``.
         """
         curated = [tid for tid, e in self.project.trials().items() if e.get("curated")]
@@ -363,7 +362,7 @@ class App:
         Parameters
         ----------
         rows : list of dict
-            Rows as :func:`oidviz.app.rr_log.log_population` takes them (``trial_id``,
+            Rows as :func:`oidviz.app.rr_figures.log_population` takes them (``trial_id``,
             ``u0`` in m/s, relative ``Q`` and ``R`` diagonals, optional ``ci``).
         without : sequence of (str, str)
             ``(trial_id, why)`` of the table's trials without weights.
@@ -376,7 +375,7 @@ class App:
         """Micro-quadrotor summary, cached per parameter set (each tab starts with Eq 19).
 
         A run not in the cache is simulated, identified and inverted, and logged as Fig 14
-        (:func:`oidviz.app.rr_log.log_microquad`); the 32 most recent runs are kept.
+        (:func:`oidviz.app.rr_figures.log_microquad`); the 32 most recent runs are kept.
 
         Parameters
         ----------

@@ -42,7 +42,7 @@ def population_from_table(path: str | PathLike) -> list[dict]:
         One dict per settings point, in the table's order: ``hash`` (the rows'
         ``settings_hash``), ``settings``, ``label`` (the settings in which the points
         differ, angles in degrees, and how many trials have weights), ``rows``
-        (:func:`oidviz.app.rr_log.log_population` rows: trial, u0 in m/s, relative Q̂/R̂
+        (:func:`oidviz.app.rr_figures.log_population` rows: trial, u0 in m/s, relative Q̂/R̂
         diagonals and their intervals) and ``without`` ((trial, status) of the rows
         without weights). Trial ids are prefixed with their file's stem when the table
         holds several files.
