@@ -27,16 +27,15 @@ from oidviz.app.rr_log import (
 )
 from oidviz.app.scene import FlyScene
 from oidviz.app.status import (
-    MAX_UPLOAD_NAME,
     PLANT_LABELS,
     clamp_crop,
     crop_marks,
     describe_record,
     gui_numbers,
+    keep_plant_upload,
     md_escape,
     md_table,
     model_note,
-    safe_upload_name,
     segmentation_text,
     short_text,
     speed_text,
@@ -45,9 +44,7 @@ from oidviz.app.status import (
 )
 from oidviz.app.trials_tab import build_trials_tab
 from oidviz.app.worker import TabScheduler
-from oidviz.atomic import atomic_write_bytes
 from oidviz.inverse import OBJECTIVES
-from oidviz.plants import MAX_PLANT_BYTES
 
 if TYPE_CHECKING:  # the app owns its tabs; a tab only refers back to it
     from oidviz.app.server import App
@@ -661,32 +658,13 @@ class ClientUI:
 
     def _on_upload(self) -> None:
         up = self.gui_plant_upload.value
-        name = safe_upload_name(str(getattr(up, "name", "")))
-        if name is None:
-            self.show_error(
-                f"plant upload {short_text(getattr(up, 'name', ''))}: expected a file name of at "
-                f"most {MAX_UPLOAD_NAME} printable characters ending in .json or .toml"
-            )
-            return
-        content = getattr(up, "content", b"")
-        if not isinstance(content, bytes) or len(content) > MAX_PLANT_BYTES:
-            size = len(content) if isinstance(content, bytes) else "?"
-            self.show_error(
-                f"plant upload {name!r}: {size} bytes exceeds the plant-file limit of "
-                f"{MAX_PLANT_BYTES} bytes (not kept)"
-            )
-            return
-        dest = self.app.session.sessions_dir / "uploads" / f"c{self.cid}-{name}"
+        folder = self.app.session.sessions_dir / "uploads"
         try:
-            dest.parent.mkdir(parents=True, exist_ok=True)
-            atomic_write_bytes(dest, content)
-        except OSError as exc:
-            self.show_error(f"plant upload {name!r}: cannot keep it in {dest.parent} ({exc})")
-            return
-        try:
-            compute.validate_plant_file(dest)
-        except Exception as exc:  # noqa: BLE001 - show any malformed-file error
-            self.show_error(f"plant upload {name!r} rejected: {exc}")
+            dest = keep_plant_upload(
+                getattr(up, "name", ""), getattr(up, "content", b""), folder, f"c{self.cid}-"
+            )
+        except ValueError as exc:
+            self.show_error(str(exc))
             return
         self._plant_file = str(dest)
         self.gui_plant_path.value = str(dest)

@@ -14,6 +14,8 @@ import numpy as np
 
 from oidviz.app import compute
 from oidviz.app.project import is_saved
+from oidviz.atomic import atomic_write_bytes
+from oidviz.plants import MAX_PLANT_BYTES
 
 #: the plant menu: label shown → ``AnalysisSettings.plant``
 PLANT_LABELS = {
@@ -397,6 +399,61 @@ def safe_upload_name(name: str) -> str | None:
     if base.startswith(".") or not base.lower().endswith((".json", ".toml")):
         return None
     return base
+
+
+def keep_plant_upload(name: object, content: object, folder: Path, prefix: str) -> Path:
+    """Check a plant file uploaded from the page and keep it where the server may read it.
+
+    Parameters
+    ----------
+    name : object
+        The file name the browser sent (anything: it is checked with
+        :func:`safe_upload_name`).
+    content : object
+        The bytes it sent; at most :data:`oidviz.plants.MAX_PLANT_BYTES`.
+    folder : Path
+        Where uploads are kept (the sessions folder's ``uploads``; created).
+    prefix : str
+        Put before the name so that two tabs' uploads never overwrite each other
+        (``"c<client id>-"``).
+
+    Returns
+    -------
+    Path
+        The kept file, ``folder / (prefix + name)``, written atomically and validated as a
+        4-state, 3-input plant (:func:`oidviz.app.compute.validate_plant_file`).
+
+    Raises
+    ------
+    ValueError
+        With the message the tab shows: an unsafe name, too many bytes, a folder that
+        cannot be written, or a malformed plant (the file then stays in ``folder``).
+    """
+    safe = safe_upload_name(str(name))
+    if safe is None:
+        raise ValueError(
+            f"plant upload {short_text(name)}: expected a file name of at "
+            f"most {MAX_UPLOAD_NAME} printable characters ending in .json or .toml"
+        )
+    if not isinstance(content, bytes) or len(content) > MAX_PLANT_BYTES:
+        size = len(content) if isinstance(content, bytes) else "?"
+        raise ValueError(
+            f"plant upload {safe!r}: {size} bytes exceeds the plant-file limit of "
+            f"{MAX_PLANT_BYTES} bytes (not kept)"
+        )
+    dest = folder / f"{prefix}{safe}"
+    try:
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        atomic_write_bytes(dest, content)
+    except OSError as exc:
+        raise ValueError(
+            f"plant upload {safe!r}: cannot keep it in {dest.parent} ({exc})"
+        ) from None
+    try:
+        compute.validate_plant_file(dest)
+    except Exception as exc:  # noqa: BLE001 - show any malformed-file error
+        raise ValueError(f"plant upload {safe!r} rejected: {exc}") from None
+    return dest
 
 
 def md_escape(text: str) -> str:
