@@ -10,8 +10,9 @@ median error over its own Cramér–Rao floor (the fitted model's relative SD of
 of the weight shares — the u/w split ``Q_u / (Q_u + Q_w)`` and the largest |R̂_rel − R_rel|;
 how many fits were flagged and how many unflagged ones lie beyond twice their floor
 ("bad ok"); the coverage of the 90 % intervals (relative Q̂, R̂ diagonals
-and K̂ entries, all pooled); the median fit time. Then one pooled fit over the first
-``--pool`` segments of the ×0.5 and ×1 cells.
+and K̂ entries, all pooled); the median fit time. Then pooled fits over the first
+``--pool`` segments of the ×0.5 and ×1 cells: shared noise levels, per-segment noise levels,
+and the hierarchical per-trial estimates against the individual fits.
 """
 
 from __future__ import annotations
@@ -111,23 +112,39 @@ def main(argv=None) -> int:
             flush=True,
         )
     if args.pool > 0:
-        print(f"\npooled over the first {args.pool} segments (one controller, shared noise)")
+        print(f"\npooled over the first {args.pool} segments (one controller)")
         for scale in (0.5, 1.0):
             if (scale, 0.025) not in keep:
                 continue
             rows = keep[(scale, 0.025)][: args.pool]
-            tic = time.perf_counter()
-            pooled = pooled_estimate([(p, r) for p, r, _ in rows])
-            dt = time.perf_counter() - tic
-            q, r = np.array(pooled["Q_rel"]), np.array(pooled["R_rel"])
-            split = abs(q[0] / (q[0] + q[1]) - QT[0] / (QT[0] + QT[1]))
-            print(
-                f"×{scale:g}: {pooled['n_segments']} segments, {pooled['duration_s']:.2f} s; "
-                f"K̂ error {pooled.get('K_error', float('nan')):.3f} (CRB relative SD "
-                f"{pooled['K_rel_sd']:.3f}); u/w split error {split:.3f}; R̂ rel error "
-                f"{np.max(np.abs(r - RT / RT.sum())):.3f}; {pooled['status']}; {dt:.1f} s",
-                flush=True,
-            )
+            indiv = [r.K_error for _, r, _ in rows if r.K_error is not None]
+            for mode in ("shared", "per_segment"):
+                tic = time.perf_counter()
+                pooled = pooled_estimate(
+                    [(p, r) for p, r, _ in rows], noise=mode, hierarchical=mode == "per_segment"
+                )
+                dt = time.perf_counter() - tic
+                q, r = np.array(pooled["Q_rel"]), np.array(pooled["R_rel"])
+                split = abs(q[0] / (q[0] + q[1]) - QT[0] / (QT[0] + QT[1]))
+                ke = pooled.get("K_error", float("nan"))
+                extra = " (with the hierarchical refits)" if mode == "per_segment" else ""
+                print(
+                    f"×{scale:g}, {mode} noise: {pooled['n_segments']} segments, "
+                    f"{pooled['duration_s']:.2f} s; K̂ error {ke:.3f} "
+                    f"(CRB relative SD {pooled['K_rel_sd']:.3f}); u/w split error {split:.3f}; "
+                    f"R̂ rel error {np.max(np.abs(r - RT / RT.sum())):.3f}; {pooled['status']}; "
+                    f"{dt:.1f} s{extra}",
+                    flush=True,
+                )
+                hier = pooled.get("hierarchical", {})
+                if hier.get("trials"):
+                    errs = [t["K_error"] for t in hier["trials"] if "K_error" in t]
+                    print(
+                        f"    hierarchical (tau {hier['tau']:.2f}): per-trial K̂ error median "
+                        f"{med(errs):.3f} (worst {worst(errs):.2f}) vs individual fits "
+                        f"{med(indiv):.3f} ({worst(indiv):.2f})",
+                        flush=True,
+                    )
     print(f"\n{args.trials} trials per row, seed {args.seed}; {time.perf_counter() - t0:.0f} s")
     return 0
 

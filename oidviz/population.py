@@ -2,8 +2,9 @@
 
 :func:`population_summary` tabulates each trial's relative diagonal weights against u0;
 :func:`pooled_estimate` fits one controller to all accepted segments at once
-(:func:`oidviz.ml_lqr.fit_ml_lqr` over a list of segments: shared weights and shared noise
-levels, each segment its own offsets), as a population study assumes one controller.
+(shared LQR weights; each segment its own noise levels, initial state and offsets, or
+one set of noise levels for all), as a population study assumes one controller, and
+optionally each trial's weights shrunk toward it (hierarchical mode).
 """
 
 from __future__ import annotations
@@ -75,9 +76,16 @@ def population_summary(results: Iterable[TrialResult]) -> dict[str, Any]:
     }
 
 
+#: How the pooled fit treats the segments' noise levels.
+POOL_NOISE = ("per_segment", "shared")
+
+
 @single_threaded
 def pooled_estimate(
-    pairs: Iterable[tuple[PreparedTrial, TrialResult]], plant_spec: str = "eq26"
+    pairs: Iterable[tuple[PreparedTrial, TrialResult]],
+    plant_spec: str = "eq26",
+    noise: str = "per_segment",
+    hierarchical: bool = False,
 ) -> dict[str, Any]:
     """One controller for all analysed segments (structured OID, pooled).
 
@@ -88,24 +96,44 @@ def pooled_estimate(
         results without one are skipped.
     plant_spec : str
         ``"eq26"``, ``"quasi_steady"`` (at the mean u0) or a plant file.
+    noise : {"per_segment", "shared"}
+        ``"per_segment"`` (default): each segment has its own noise levels (motor noise,
+        gusts, tracking and input errors), fitted by block-coordinate sweeps
+        (:func:`oidviz.ml_lqr.fit_pooled`); ``"shared"``: one set of levels for all
+        (:func:`oidviz.ml_lqr.fit_ml_lqr` over the list).
+    hierarchical : bool
+        Also refit each trial with its log-weights shrunk toward the pooled ones
+        (:func:`oidviz.ml_lqr.shrink_to_population`; needs the trials' own ``ml_lqr``
+        fits, trials without one are skipped).
 
     Returns
     -------
     dict
         ``status, reason, K_hat, Q_rel, R_rel, ci`` (90 % Cramér–Rao intervals),
-        ``K_rel_sd, noise_sd, n_segments, duration_s, trials``, and ``K_true, K_error``
-        when every trial carries the same true gain.
+        ``K_rel_sd, noise_sd, noise_mode, n_segments, duration_s, trials``, and
+        ``K_true, K_error`` when every trial carries the same true gain; with
+        ``noise="per_segment"`` also ``segment_noise_sd`` (one dict per segment); with
+        ``hierarchical`` a ``hierarchical`` dict: ``tau`` (between-trial SD of the
+        log-weights, natural-log units) and ``trials``, each with ``trial_id, status,
+        K_hat, Q_rel, R_rel, ci`` (and ``K_error`` when the truth is known).
+
+    Raises
+    ------
+    ValueError
+        ``noise`` is not one of :data:`POOL_NOISE`.
 
     Notes
     -----
-    Weights and noise levels are shared by all segments; each segment keeps its own offsets
-    (trim speed, pitch and inputs; restricted likelihood). The start is the median of the
-    per-trial estimates (when the trials were analysed by the ``ml_lqr`` route), else the
-    mean of the segments' Bryson-rule weights, which also centres the weak prior.
+    Each segment keeps its own initial state and offsets (trim speed, pitch and inputs;
+    restricted likelihood). The start is the median of the per-trial estimates (when the
+    trials were analysed by the ``ml_lqr`` route), else the mean of the segments'
+    Bryson-rule weights, which also centres the weak prior.
     """
     from oidviz.insect import ml_inputs, resolve_plant
-    from oidviz.ml_lqr import fit_ml_lqr
+    from oidviz.ml_lqr import fit_ml_lqr, fit_pooled, shrink_to_population
 
+    if noise not in POOL_NOISE:
+        raise ValueError(f"noise: expected one of {POOL_NOISE}, got {noise!r}")
     pairs = [
         (p, r) for p, r in pairs if r.t_seg is not None and r.x_seg is not None and len(r.t_seg) > 1
     ]
@@ -121,18 +149,40 @@ def pooled_estimate(
         trials.append(res.trial_id)
         dur += float(res.t_seg[-1] - res.t_seg[0])
         K_trues.append(res.K_true)
-    out: dict[str, Any] = {"n_segments": len(segs), "duration_s": dur, "trials": trials}
+    out: dict[str, Any] = {
+        "n_segments": len(segs), "duration_s": dur, "trials": trials, "noise_mode": noise,
+    }  # fmt: skip
     if not segs:
         return {**out, "status": "no_segment", "reason": "no analysed segment to pool"}
     plant = resolve_plant(plant_spec, float(np.mean(u0s)))
     bryson = np.mean([s[1] for s in segs], axis=0)
     noise0 = np.median([s[2] for s in segs], axis=0)
-    start = np.median(thetas, axis=0) if thetas else np.concatenate([bryson, noise0])
+    if thetas and len({t.size for t in thetas}) == 1:
+        start = np.median(thetas, axis=0)
+    else:
+        start = np.concatenate([bryson, noise0])
+    meas_list = [s[0] for s in segs]
     try:
-        ml = fit_ml_lqr(
-            plant.A, plant.B, [s[0] for s in segs], warm=start, shape=segs[0][3],
-            prior_mean=bryson,
-        )  # fmt: skip
+        if noise == "shared":
+            ml = fit_ml_lqr(
+                plant.A, plant.B, meas_list, warm=start, shape=segs[0][3], prior_mean=bryson
+            )
+        else:
+            # two stages: the shared-noise fit, then every segment's noise levels released
+            # from it (a direct start from the per-trial median stopped on the likelihood's
+            # flat ridge up to 0.09 of ‖K‖ away on synthetic ×0.5 data)
+            first = fit_ml_lqr(
+                plant.A, plant.B, meas_list, warm=start, shape=segs[0][3], prior_mean=bryson
+            )
+            if first.theta is not None:
+                start = first.theta
+            if start.size == bryson.size + noise0.size:
+                sh = segs[0][3]  # the noise shape: its corners start the spectral fit
+                corners = [sh.motor_lowpass_hz, sh.motor_highpass_hz, sh.gust_lowpass_hz]
+                start = np.concatenate([start, np.log(corners)])
+            ml = fit_pooled(
+                plant.A, plant.B, meas_list, warm=start, shape=segs[0][3], prior_mean=bryson
+            )
     except ValueError as exc:  # e.g. segments recorded at different frame rates
         return {**out, "status": "failed", "reason": f"pooled fit: {exc}"}
     out.update(status=ml.status, reason=ml.reason, ml=ml.to_dict())
@@ -144,9 +194,48 @@ def pooled_estimate(
         K_rel_sd=ml.K_rel_sd, noise_sd=ml.noise_sd, plant=plant.description,
         states=list(STATE_NAMES), inputs=list(INPUT_NAMES),
     )  # fmt: skip
+    if ml.segment_noise_sd:
+        out["segment_noise_sd"] = ml.segment_noise_sd
+    K_ref = None
     if K_trues and all(k is not None for k in K_trues):
         ref = np.asarray(K_trues[0])
         if all(np.allclose(k, ref) for k in K_trues):
+            K_ref = ref
             out["K_true"] = ref.tolist()
             out["K_error"] = float(np.linalg.norm(ml.K - ref) / np.linalg.norm(ref))
+    if hierarchical:
+        out["hierarchical"] = _hierarchical(plant, pairs, segs, ml, K_ref, shrink_to_population)
     return out
+
+
+def _hierarchical(plant, pairs, segs, pooled, K_ref, shrink) -> dict[str, Any]:
+    """Per-trial estimates shrunk toward the pooled controller (empirical Bayes)."""
+    keep = [
+        (res, seg) for (_, res), seg in zip(pairs, segs, strict=True)
+        if res.ml is not None and res.ml.theta is not None and res.ml.theta_cov is not None
+    ]  # fmt: skip
+    if not keep:
+        return {"status": "no_estimate", "reason": "no trial has its own ml_lqr fit"}
+    shrunk, tau = shrink(
+        plant.A, plant.B, [seg[0] for _, seg in keep], pooled, [res.ml for res, _ in keep],
+        shape=keep[0][1][3],
+    )  # fmt: skip
+    rows = []
+    for (res, _), fit in zip(keep, shrunk, strict=True):
+        row: dict[str, Any] = {"trial_id": res.trial_id, "status": fit.status}
+        if fit.K is not None:
+            rw = fit.relative_weights()
+            row.update(
+                K_hat=fit.K.tolist(), Q_rel=rw[0].tolist(), R_rel=rw[1].tolist(),
+                ci=fit.intervals, K_rel_sd=fit.K_rel_sd,
+            )  # fmt: skip
+            if K_ref is not None:
+                row["K_error"] = float(np.linalg.norm(fit.K - K_ref) / np.linalg.norm(K_ref))
+        rows.append(row)
+    return {
+        "status": "ok",
+        "tau": tau,
+        "method": "each trial refitted under N(pooled log-weights, tau^2) (empirical Bayes; "
+        "tau by the method of moments, DerSimonian & Laird 1986)",
+        "trials": rows,
+    }

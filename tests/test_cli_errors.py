@@ -22,6 +22,7 @@ from oidviz.io import default_dataset_path
         ),
         (["--min-wingbeats", "-1"], "--min-wingbeats: expected a positive number (wingbeats)"),
         (["--trials", "nomatch*"], "--trials: ['nomatch*'] match no trial id"),
+        (["--hierarchical"], "--hierarchical: needs --pool"),
     ],
 )
 def test_analyze_refuses_a_failed_request(args, message, capsys):

@@ -146,3 +146,37 @@ def test_bad_measurements_are_refused():
         Measurements(t=np.arange(10.0), y=np.zeros((10, 5)), dt=0.01)
     with pytest.raises(ValueError, match="at least 8"):
         Measurements(t=np.arange(4.0), y=np.zeros((4, 6)), dt=0.01)
+
+
+def test_batched_lqr_gains_equal_one_at_a_time():
+    # Property over random log-weights (SD 3, i.e. weights over ~8 decades): the batched
+    # Hamiltonian solve gives lqr_gain's K for every row.
+    from oidviz.ml_lqr.model import lqr_gain, lqr_gains_batch
+
+    th = np.random.default_rng(4).normal(0.0, 3.0, (200, N_WEIGHTS))
+    K, ok = lqr_gains_batch(PLANT.A, PLANT.B, th)
+    assert ok.all()
+    for k, t in zip(K, th, strict=True):
+        want = lqr_gain(PLANT.A, PLANT.B, *weights_from_theta(t))
+        np.testing.assert_allclose(k, want, rtol=1e-6, atol=1e-9 * np.abs(want).max())
+
+
+def test_sampled_intervals_collapse_contain_and_repeat():
+    # The intervals push draws of θ ~ N(θ̂, cov) through K(θ): with a vanishing covariance
+    # they collapse onto K̂ and θ̂'s relative weights; with a wide one they contain them;
+    # the fixed seed makes them a function of (θ̂, cov).
+    from oidviz.ml_lqr.fit import _uncertainty_from_cov
+
+    th = np.concatenate([true_theta(), np.zeros(11)])
+    model = StructuredModel(PLANT.A, PLANT.B, 1 / 190)
+    K = lqr(PLANT.A, PLANT.B, *weights_from_theta(th[:N_WEIGHTS]))[0]
+    q = np.diag(Q_TRUE) / np.diag(Q_TRUE).sum()
+    _, _, _, tiny = _uncertainty_from_cov(1e-14 * np.eye(17), model, th, K)
+    np.testing.assert_allclose(tiny["K_lo"], K, rtol=1e-5, atol=1e-6 * np.abs(K).max())
+    np.testing.assert_allclose(tiny["K_hi"], K, rtol=1e-5, atol=1e-6 * np.abs(K).max())
+    np.testing.assert_allclose(tiny["Q_rel_lo"], q, rtol=1e-5)
+    _, K_sd, K_rel, wide = _uncertainty_from_cov(0.2 * np.eye(17), model, th, K)
+    assert np.all(np.asarray(wide["K_lo"]) <= K) and np.all(K <= np.asarray(wide["K_hi"]))
+    assert np.all(np.asarray(wide["Q_rel_lo"]) < q) and np.all(q < np.asarray(wide["Q_rel_hi"]))
+    assert wide["level"] == 0.90 and K_rel > 0 and np.all(K_sd >= 0)
+    assert _uncertainty_from_cov(0.2 * np.eye(17), model, th, K)[3] == wide

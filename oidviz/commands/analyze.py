@@ -26,7 +26,7 @@ from oidviz.insect import (
 )
 from oidviz.inverse import OBJECTIVES
 from oidviz.jsonsafe import json_safe
-from oidviz.population import pooled_estimate
+from oidviz.population import POOL_NOISE, pooled_estimate
 from oidviz.segments import SegmentCriteria
 
 
@@ -85,7 +85,20 @@ def register(sub) -> None:
         "--pool",
         action="store_true",
         help="also fit one controller to all analysed segments (structured OID, shared "
-        "weights and noise levels); with --json the output is {trials, pooled}",
+        "weights; see --pool-noise); with --json the output is {trials, pooled}",
+    )
+    p.add_argument(
+        "--pool-noise",
+        choices=POOL_NOISE,
+        default="per_segment",
+        help="with --pool: each segment its own noise levels (per_segment, default) or one "
+        "set for all (shared)",
+    )
+    p.add_argument(
+        "--hierarchical",
+        action="store_true",
+        help="with --pool: also each trial's weights shrunk toward the pooled ones "
+        "(empirical Bayes; the pooled output gains a 'hierarchical' object)",
     )
     add_batch_arguments(p)
     p.set_defaults(func=run)
@@ -306,6 +319,8 @@ def run(args) -> int:
         print(f"oidviz analyze: {msg}", file=sys.stderr)
     distributed = args.workers is not None or bool(args.scheduler)
     legacy = not distributed and out is None and len(plan.files) == 1
+    if args.hierarchical and not args.pool:
+        raise ValueError("--hierarchical: needs --pool (it shrinks toward the pooled fit)")
     if args.pool and not legacy:
         raise ValueError(
             "--pool: needs one dataset file analysed in-process without --out (the pooled "
@@ -391,7 +406,10 @@ def _report(args, path, preps, results) -> int:
     if args.pool:
         by_id = {p.trial.trial_id: p for p in preps}
         pooled = pooled_estimate(
-            [(by_id[r.trial_id], r) for r in results if r.trial_id in by_id], args.plant
+            [(by_id[r.trial_id], r) for r in results if r.trial_id in by_id],
+            args.plant,
+            noise=args.pool_noise,
+            hierarchical=args.hierarchical,
         )
     if args.json:
         rows = [r.to_dict() for r in results]
@@ -611,3 +629,20 @@ def _print_pooled(pooled: dict) -> None:
     print(f"  K̂ relative SD (Cramér–Rao): {_fmt(pooled.get('K_rel_sd'))}")
     if "K_error" in pooled:
         print(f"  ‖K̂−K_true‖/‖K_true‖: {_fmt(pooled['K_error'])}")
+    hier = pooled.get("hierarchical")
+    if hier:
+        if hier.get("status") != "ok":
+            print(f"  hierarchical: {hier.get('status')} — {hier.get('reason', '')}")
+            return
+        print(
+            f"  hierarchical (each trial shrunk toward the pool; between-trial SD of the "
+            f"log-weights τ = {hier['tau']:.3f}):"
+        )
+        for row in hier["trials"]:
+            if "Q_rel" not in row:
+                print(f"    {row['trial_id']}: {row['status']}")
+                continue
+            q = ", ".join(f"{n} {v:.3f}" for n, v in zip(STATE_NAMES, row["Q_rel"], strict=True))
+            r = ", ".join(f"{n} {v:.3f}" for n, v in zip(INPUT_NAMES, row["R_rel"], strict=True))
+            err = f"; ‖K̂−K_true‖/‖K_true‖ {_fmt(row['K_error'])}" if "K_error" in row else ""
+            print(f"    {row['trial_id']}: Q̂ rel {q}; R̂ rel {r}{err}")

@@ -22,6 +22,7 @@ from oidviz.ml_lqr.model import (
     StructuredModel,
     lqr_gain,
     lqr_gain_gradient,
+    lqr_gains_batch,
     weights_from_theta,
 )
 
@@ -130,7 +131,10 @@ class MLLQRResult:
         return q / q.sum(), r / r.sum()
 
 
-_Z90 = 1.6448536269514722
+_LEVEL = 0.90
+#: Draws of θ behind each interval (:func:`_uncertainty_from_cov`), and their seed.
+N_INTERVAL_DRAWS = 500
+_INTERVAL_SEED = 20180101
 
 
 class _Objective:
@@ -669,40 +673,52 @@ def _uncertainty(info: np.ndarray, model: StructuredModel, th: np.ndarray, K: np
     return _uncertainty_from_cov(_inverse_information(info), model, th, K)
 
 
-def _uncertainty_from_cov(cov: np.ndarray, model: StructuredModel, th: np.ndarray, K: np.ndarray):
-    """Delta-method SDs and 90 % intervals of K and the relative weights from the
-    covariance ``cov`` of θ (its leading 6 × 6 block, the log-weights, is used)."""
+def _uncertainty_from_cov(
+    cov: np.ndarray, model: StructuredModel, th: np.ndarray, K: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, float, dict]:
+    """SDs and 90 % intervals of K and the relative weights from the covariance ``cov`` of θ.
+
+    The log-weights' estimate is asymptotically normal, ``N(θ̂, cov)`` (its leading 6 × 6
+    block); K(θ) and the relative weights are strongly nonlinear in θ where a segment
+    determines them poorly, so the intervals are the 5th and 95th percentiles of
+    :data:`N_INTERVAL_DRAWS` draws of θ pushed through K(θ) (:func:`lqr_gains_batch`)
+    and the normalisation, with a fixed seed (the same θ̂ and ``cov`` give the same
+    intervals). The delta-method SD of K (``K_sd``, ``K_rel``) states the floor. Their
+    coverage on synthetic trials is measured by ``benchmarks/bench_ml_lqr.py``.
+    """
     _, dK = lqr_gain_gradient(model.A, model.B, th[:N_WEIGHTS])
     J = dK.reshape(N_WEIGHTS, -1).T  # (12, 6)
     cov_w = cov[:N_WEIGHTS, :N_WEIGHTS]
     varK = np.einsum("ij,jk,ik->i", J, cov_w, J).reshape(K.shape)
     K_sd = np.sqrt(np.maximum(varK, 0))
     K_rel = float(np.sqrt(np.sum(varK)) / np.linalg.norm(K))
-    # relative weights: q_i / Σq, r_j / Σr, delta method in the log-weights
-    q = np.exp(th[:4])
-    b = np.array([th[4], th[5], -th[4] - th[5]])
-    r = np.exp(b)
-    qrel, rrel = q / q.sum(), r / r.sum()
-    Jq = np.zeros((4, N_WEIGHTS))
-    Jq[:, :4] = np.diag(qrel) - np.outer(qrel, qrel)
-    Jb = np.zeros((3, N_WEIGHTS))
-    dlogr = np.array([[1, 0], [0, 1], [-1, -1]], float)  # d b / d θ[4:6]
-    Jr_b = np.diag(rrel) - np.outer(rrel, rrel)
-    Jb[:, 4:] = Jr_b @ dlogr
-    sq = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", Jq, cov_w, Jq), 0))
-    sr = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", Jb, cov_w, Jb), 0))
-    # a weight the data do not determine has a huge SD: its log-scale interval is (0, 1]
-    sq, sr = np.minimum(sq / qrel, 400.0) * qrel, np.minimum(sr / rrel, 400.0) * rrel
-    # intervals on the log scale of the relative weights (they are positive)
+    w, V = np.linalg.eigh(0.5 * (cov_w + cov_w.T))
+    root = V * np.sqrt(np.maximum(w, 0.0))
+    z = np.random.default_rng(_INTERVAL_SEED).standard_normal((N_INTERVAL_DRAWS, N_WEIGHTS))
+    # within the fit's box (±40 natural-log units): an undetermined weight's huge variance
+    # piles its draws at the bounds, where its relative weight is 0 or 1
+    draws = np.clip(th[:N_WEIGHTS] + z @ root.T, -40.0, 40.0)
+    Ks, ok = lqr_gains_batch(model.A, model.B, draws)
+    draws, Ks = draws[ok], Ks[ok]
+    q = np.exp(draws[:, :4])
+    r = np.exp(np.column_stack([draws[:, 4], draws[:, 5], -draws[:, 4] - draws[:, 5]]))
+    qrel, rrel = q / q.sum(1, keepdims=True), r / r.sum(1, keepdims=True)
+    pct = (50.0 * (1 - _LEVEL), 50.0 * (1 + _LEVEL))
+    K_lo, K_hi = np.percentile(Ks, pct, axis=0) if len(Ks) else (K, K)
+    q_lo, q_hi = np.percentile(qrel, pct, axis=0)
+    r_lo, r_hi = np.percentile(rrel, pct, axis=0)
     intervals = {
-        "level": 0.90,
-        "method": "Wald: inverse Fisher information (Gupta–Mehra form; Cramér–Rao under the "
-        "fitted model), delta method; relative weights on the log scale, capped at 1",
-        "K_lo": (K - _Z90 * K_sd).tolist(),
-        "K_hi": (K + _Z90 * K_sd).tolist(),
-        "Q_rel_lo": (qrel * np.exp(-_Z90 * sq / qrel)).tolist(),
-        "Q_rel_hi": np.minimum(qrel * np.exp(_Z90 * sq / qrel), 1.0).tolist(),
-        "R_rel_lo": (rrel * np.exp(-_Z90 * sr / rrel)).tolist(),
-        "R_rel_hi": np.minimum(rrel * np.exp(_Z90 * sr / rrel), 1.0).tolist(),
+        "level": _LEVEL,
+        "method": "θ̂ ~ N(θ, inverse Fisher information) (Gupta–Mehra form; Cramér–Rao under "
+        f"the fitted model): percentiles of {len(Ks)} draws pushed through K(θ) and the "
+        "relative weights",
+        "K_lo": np.minimum(K_lo, K).tolist(),
+        "K_hi": np.maximum(K_hi, K).tolist(),
+        "Q_rel_lo": q_lo.tolist(),
+        "Q_rel_hi": q_hi.tolist(),
+        "R_rel_lo": r_lo.tolist(),
+        "R_rel_hi": r_hi.tolist(),
     }
+    if not np.all(ok):
+        intervals["draws_without_gain"] = int(np.count_nonzero(~ok))
     return cov, K_sd, K_rel, intervals

@@ -194,6 +194,67 @@ def lqr_gain(A, B, Q, R) -> np.ndarray:
     return lqr(A, B, Q, R)[0]
 
 
+def lqr_gains_batch(A: ArrayLike, B: ArrayLike, thetas: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
+    """LQR gains for many log-weight vectors at once (stable subspace of the Hamiltonian).
+
+    One batched eigendecomposition of the ``2n × 2n`` Hamiltonians (Laub 1979) instead of a
+    Riccati solve per vector; used to push samples of θ through ``K(θ)``.
+
+    Parameters
+    ----------
+    A, B : array_like, shapes (4, 4) and (4, 3)
+        Open-loop plant.
+    thetas : array_like, shape (m, 6)
+        Log-weights (:func:`weights_from_theta` layout), one row per gain.
+
+    Returns
+    -------
+    K : ndarray, shape (m, 3, 4)
+        Gains (NaN where no stabilising gain was found).
+    ok : ndarray of bool, shape (m,)
+        Rows with a finite, stabilising gain.
+    """
+    A = np.asarray(A, float)
+    B = np.asarray(B, float)
+    th = np.atleast_2d(np.asarray(thetas, float))
+    n, p = B.shape
+    m = th.shape[0]
+    with np.errstate(over="ignore"):
+        q = np.exp(th[:, :4])
+        r = np.exp(np.column_stack([th[:, 4], th[:, 5], -th[:, 4] - th[:, 5]]))
+    H = np.zeros((m, 2 * n, 2 * n))
+    H[:, :n, :n] = A
+    H[:, :n, n:] = -np.einsum("ij,mj,kj->mik", B, 1.0 / r, B)
+    H[:, n:, :n][:, np.arange(n), np.arange(n)] = -q
+    H[:, n:, n:] = -A.T
+    finite = np.all(np.isfinite(H), axis=(1, 2))
+    H[~finite] = np.diag(np.r_[-np.ones(n), np.ones(n)])  # placeholder, reported not ok
+    w, V = np.linalg.eig(H)
+    order = np.argsort(w.real, axis=1)[:, :n]
+    stable_count = np.sum(w.real < 0, axis=1)
+    U = np.take_along_axis(V, order[:, None, :], axis=2)  # (m, 2n, n)
+    with np.errstate(all="ignore"):
+        try:
+            P = np.linalg.solve(np.swapaxes(U[:, :n], 1, 2), np.swapaxes(U[:, n:], 1, 2))
+        except np.linalg.LinAlgError:
+            P = np.stack([_solve_or_nan(U[i, :n], U[i, n:]) for i in range(m)])
+        P = np.swapaxes(P, 1, 2).real
+        P = 0.5 * (P + np.swapaxes(P, 1, 2))
+        K = (B.T @ P) / r[:, :, None]
+        ok = finite & (stable_count == n) & np.all(np.isfinite(K), axis=(1, 2))
+        eig_cl = np.linalg.eigvals(np.where(ok[:, None, None], A - B @ K, -np.eye(n)))
+    ok &= np.all(eig_cl.real < 0, axis=1)
+    K[~ok] = np.nan
+    return K, ok
+
+
+def _solve_or_nan(U1: np.ndarray, U2: np.ndarray) -> np.ndarray:
+    try:
+        return np.linalg.solve(U1.T, U2.T)
+    except np.linalg.LinAlgError:
+        return np.full((U1.shape[1], U1.shape[1]), np.nan)
+
+
 def nearest_lqr_theta(
     A: ArrayLike, B: ArrayLike, K_target: ArrayLike, theta0: ArrayLike, max_nfev: int = 60
 ) -> np.ndarray:
