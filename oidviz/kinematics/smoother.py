@@ -226,30 +226,24 @@ def _kalman(Phi, Bu, Qd, H, R, y, m0, P0, keep):
         mf, Pf = np.empty((m_s, _N)), np.empty((m_s, _N, _N))
         mp, Pp = np.empty((m_s, _N)), np.empty((m_s, _N, _N))
     log2pi = math.log(2.0 * math.pi)
-    I = np.eye(_N)
     fin = np.isfinite(y)
-    full = np.all(fin, axis=1)
+    hrows = [np.flatnonzero(h) for h in H]
     for k in range(m_s):
         if keep:
             mp[k], Pp[k] = m, P
-        if full[k]:
-            Hk, Rk, yk = H, R, y[k]
-        else:
-            obs = fin[k]
-            Hk, Rk, yk = H[obs], R[obs], y[k, obs]
-        if yk.size:
-            PHt = P @ Hk.T
-            S = Hk @ PHt + np.diag(Rk)
-            sign, logdet = np.linalg.slogdet(S)
-            if sign <= 0:
+        # R is diagonal: the channels are processed one at a time (exact, no inverses)
+        for i in np.flatnonzero(fin[k]):
+            h = H[i]
+            nz = hrows[i]
+            PHt = P[:, nz] @ h[nz]
+            S = h[nz] @ PHt[nz] + R[i]
+            if not S > 0:
                 return -np.inf, None
-            Si = np.linalg.inv(S)
-            nu = yk - Hk @ m
-            Kg = PHt @ Si
-            m = m + Kg @ nu
-            IKH = I - Kg @ Hk
-            P = IKH @ P @ IKH.T + (Kg * Rk) @ Kg.T  # Joseph form
-            ll -= 0.5 * (nu @ Si @ nu + logdet + yk.size * log2pi)
+            nu = y[k, i] - h[nz] @ m[nz]
+            Kg = PHt / S
+            m = m + Kg * nu
+            P = P - np.outer(Kg, PHt)
+            ll -= 0.5 * (nu * nu / S + math.log(S) + log2pi)
         if keep:
             mf[k], Pf[k] = m, P
         m = Phi @ m + Bu[k]
@@ -258,6 +252,39 @@ def _kalman(Phi, Bu, Qd, H, R, y, m0, P0, keep):
     if not keep:
         return ll, None
     return ll, (mf, Pf, mp, Pp)
+
+
+def _loglik_batch(Phi, Bu, Qd, H, R, y, m0, P0):
+    """Innovations log-likelihood of ``b`` noise settings at once.
+
+    ``Qd`` (b, N, N), ``R`` (b, 3), ``P0`` (b, N, N): the same filter as :func:`_kalman`
+    with a leading batch axis, so that a finite-difference gradient costs one pass.
+    """
+    b = Qd.shape[0]
+    m = np.broadcast_to(m0, (b, _N)).copy()
+    P = P0.copy()
+    ll = np.zeros(b)
+    log2pi = math.log(2.0 * math.pi)
+    fin = np.isfinite(y)
+    hrows = [np.flatnonzero(h) for h in H]
+    PhiT = Phi.T
+    for k in range(y.shape[0]):
+        for i in np.flatnonzero(fin[k]):
+            nz = hrows[i]
+            hv = H[i, nz]
+            PHt = P[:, :, nz] @ hv  # (b, N)
+            S = PHt[:, nz] @ hv + R[:, i]
+            if not np.all(S > 0):
+                return np.full(b, -np.inf)
+            nu = y[k, i] - m[:, nz] @ hv
+            Kg = PHt / S[:, None]
+            m += Kg * nu[:, None]
+            P -= Kg[:, :, None] * PHt[:, None, :]
+            ll -= 0.5 * (nu * nu / S + np.log(S) + log2pi)
+        m = m @ PhiT + Bu[k]
+        P = Phi @ P @ PhiT + Qd
+        P = 0.5 * (P + P.swapaxes(1, 2))
+    return ll
 
 
 def smooth_body_states(
@@ -500,21 +527,30 @@ def smooth_body_states(
     n_eval = 0
     notes: list[str] = []
     if np.any(free):
+        nf = int(free.sum())
+        step = 1e-4
 
         def nll(lg):
+            """−log-likelihood and its forward-difference gradient, in one batched pass."""
             nonlocal n_eval
             n_eval += 1
-            th = theta.copy()
-            th[free] = np.exp(lg)
-            Qd, R, P0 = model_of(th)
-            ll, _ = _kalman(Phi, Bu, Qd, H, R, y, m0, P0, keep=False)
-            return -ll if np.isfinite(ll) else 1e300
+            pts = np.vstack([lg, lg + step * np.eye(nf)])
+            mods = []
+            for q in pts:
+                th = theta.copy()
+                th[free] = np.exp(q)
+                mods.append(model_of(th))
+            Qd, R, P0 = (np.array(v) for v in zip(*mods, strict=True))
+            ll = _loglik_batch(Phi, Bu, Qd, H, R, y, m0, P0)
+            if not np.all(np.isfinite(ll)):
+                return 1e300, np.zeros(nf)
+            return -ll[0], -(ll[1:] - ll[0]) / step
 
         lo = np.concatenate([start[:4] - 6.0, [math.log(1e-3)]])[free]
         hi = np.concatenate([start[:4] + 6.0, [math.log(10.0)]])[free]
         opt = optimize.minimize(
-            nll, np.log(theta[free]), method="L-BFGS-B", bounds=list(zip(lo, hi, strict=True)),
-            options={"maxiter": 60},
+            nll, np.log(theta[free]), jac=True, method="L-BFGS-B",
+            bounds=list(zip(lo, hi, strict=True)), options={"maxiter": 60},
         )  # fmt: skip
         theta[free] = np.exp(opt.x)
         if not opt.success:
@@ -530,7 +566,7 @@ def smooth_body_states(
     Jk = np.empty((m_s, _N, _N))
     for k in range(m_s - 2, -1, -1):
         C = Pf[k] @ Phi.T
-        J = linalg.solve(Pp[k + 1], C.T, assume_a="pos").T
+        J = np.linalg.solve(Pp[k + 1], C.T).T
         Jk[k] = J
         ms[k] = mf[k] + J @ (ms[k + 1] - mp[k + 1])
         Ps[k] = Pf[k] + J @ (Ps[k + 1] - Pp[k + 1]) @ J.T
@@ -543,7 +579,8 @@ def smooth_body_states(
     M = M * Dg[None, :]
 
     def absolute(mm, PP):
-        return mm @ M.T, np.sqrt(np.maximum(np.einsum("ij,...jk,ik->...i", M, PP, M), 0.0))
+        var = np.sum((M @ PP) * M, axis=-1)  # diag(M P Mᵀ)
+        return mm @ M.T, np.sqrt(np.maximum(var, 0.0))
 
     xs, sds = absolute(ms, Ps)
     _, sdf = absolute(mf, Pf)
@@ -564,17 +601,18 @@ def smooth_body_states(
     j_of = np.arange(n) % dec
     inner = k_of < m_s - 1
     kk, jj = k_of[inner], j_of[inner]
-    mt = np.einsum("fij,fj->fi", Phis[jj], mf[kk]) + np.einsum("fij,fj->fi", Gams[jj], u_hold[kk])
-    Pt = np.einsum("fij,fjk,flk->fil", Phis[jj], Pf[kk], Phis[jj]) + Qs[jj]
-    Cn = np.einsum("fij,fkj->fik", Pt, Phis[dec - jj])  # Cov(z_t, z_{k+1}) under the filter
-    Jt = np.linalg.solve(Pp[kk + 1], np.swapaxes(Cn, 1, 2)).swapaxes(1, 2)
-    mst = mt + np.einsum("fij,fj->fi", Jt, ms[kk + 1] - mp[kk + 1])
-    Pst = Pt + np.einsum("fij,fjk,flk->fil", Jt, Ps[kk + 1] - Pp[kk + 1], Jt)
+    Ph = Phis[jj]
+    mt = (Ph @ mf[kk][..., None] + Gams[jj] @ u_hold[kk][..., None])[..., 0]
+    Pt = Ph @ Pf[kk] @ Ph.swapaxes(1, 2) + Qs[jj]
+    Cn = Pt @ Phis[dec - jj].swapaxes(1, 2)  # Cov(z_t, z_{k+1}) under the filter
+    Jt = np.linalg.solve(Pp[kk + 1], Cn.swapaxes(1, 2)).swapaxes(1, 2)
+    mst = mt + (Jt @ (ms[kk + 1] - mp[kk + 1])[..., None])[..., 0]
+    Pst = Pt + Jt @ (Ps[kk + 1] - Pp[kk + 1]) @ Jt.swapaxes(1, 2)
     x_fr[inner], sd_fr[inner] = absolute(mst, Pst)
     last = ~inner  # from the last sample on: the model's prediction from it
     jj = j_of[last]
     mt = Phis[jj] @ ms[-1] + Gams[jj] @ u_hold[-1]
-    Pt = np.einsum("fij,jk,flk->fil", Phis[jj], Ps[-1], Phis[jj]) + Qs[jj]
+    Pt = Phis[jj] @ Ps[-1] @ Phis[jj].swapaxes(1, 2) + Qs[jj]
     x_fr[last], sd_fr[last] = absolute(mt, Pt)
     x_fr[idx], sd_fr[idx] = xs, sds  # exact at the samples
 
