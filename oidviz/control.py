@@ -133,7 +133,24 @@ def is_hurwitz(A: np.ndarray, margin: float = 0.0) -> bool:
 
 
 def uncontrollable_unstable_modes(A: np.ndarray, B: np.ndarray, tol: float = 1e-9) -> list[complex]:
-    """Eigenvalues λ of ``A`` with Re λ ≥ 0 that fail the PBH rank test ``rank[A − λI, B] = n``."""
+    """Eigenvalues λ of ``A`` with Re λ ≥ 0 that fail the PBH rank test ``rank[A − λI, B] = n``.
+
+    Parameters
+    ----------
+    A : ndarray, shape (n, n)
+        State matrix.
+    B : ndarray, shape (n, m)
+        Input matrix.
+    tol : float
+        Smallest singular value of ``[A − λI, B]``, relative to the largest of ‖A‖₂, ‖B‖₂
+        and 1, below which the rank counts as deficient.
+
+    Returns
+    -------
+    list of complex
+        The unstable or marginal modes no input reaches (empty: the pair is stabilisable;
+        Hautus 1969).
+    """
     n = A.shape[0]
     bad = []
     scale = max(np.linalg.norm(A, 2), np.linalg.norm(B, 2), 1.0)

@@ -61,8 +61,33 @@ def trial_noise_sd(
     )
 
 
-def segment_noise_budget(prep, spec, xs, us) -> tuple[dict, str]:
-    """Noise share of the segment's filtered states and inputs (:mod:`oidviz.noise_budget`)."""
+def segment_noise_budget(
+    prep: PreparedTrial, spec: FilterSpec, xs: np.ndarray, us: np.ndarray
+) -> tuple[dict, str]:
+    """Noise share of the segment's filtered states and inputs (:mod:`oidviz.noise_budget`).
+
+    Parameters
+    ----------
+    prep : PreparedTrial
+        The trial (frame rate, wingbeat frequency, trim speed and pitch of the noise model).
+    spec : FilterSpec
+        The filter the segment's signals went through (the noise goes through it too).
+    xs : ndarray, shape (M, 4)
+        The segment's filtered, de-meaned states u, w, q, θ (m/s, m/s, rad/s, rad).
+    us : ndarray, shape (M, 3)
+        The segment's filtered, de-meaned inputs Φ, β_c, φ_off (rad).
+
+    Returns
+    -------
+    budget : dict
+        ``status`` and, when ``"ok"``, the modelled noise SDs and reliabilities
+        (1 − var(noise)/var(measured)) per state and input, with the noise model's source;
+        ``{"status": "failed", "reason": ...}`` when the noise model cannot be evaluated
+        (a diagnostic never fails the analysis).
+    note : str
+        A sentence for the result's reason when the regression routes' states are mostly
+        noise (errors in variables), else ``""``.
+    """
     model = TrackingNoise()
     try:
         nx, nu = trial_noise_sd(prep, spec, len(xs), model)

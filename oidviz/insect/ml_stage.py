@@ -22,8 +22,12 @@ from oidviz.ml_lqr import (
 from oidviz.noise_budget import TrackingNoise
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     from oidviz.insect.prepare import PreparedTrial
+    from oidviz.insect.settings import AnalysisSettings
     from oidviz.ml_lqr import Measurements
+    from oidviz.plants import LinearPlant
 
 #: Scoring iterations of a warm-started ML-LQR fit (from the previous crop's estimate).
 ML_WARM_MAXITER = 3
@@ -87,8 +91,42 @@ def ml_inputs(
     return meas, bryson, noise0, NoiseShape(tau_track_s=track.tau_body_s)
 
 
-def ml_estimate(prep, plant, i0, i1, xs, K_direct, warm=None, should_stop=None) -> MLLQRResult:
-    """The ``ml_lqr`` stage on frames ``[i0, i1)`` (:func:`oidviz.ml_lqr.fit_ml_lqr`)."""
+def ml_estimate(
+    prep: PreparedTrial,
+    plant: LinearPlant,
+    i0: int,
+    i1: int,
+    xs: np.ndarray,
+    K_direct: np.ndarray | None,
+    warm: np.ndarray | None = None,
+    should_stop: Callable[[], bool] | None = None,
+) -> MLLQRResult:
+    """The ``ml_lqr`` stage on frames ``[i0, i1)`` (:func:`oidviz.ml_lqr.fit_ml_lqr`).
+
+    Parameters
+    ----------
+    prep : PreparedTrial
+        The trial's kinematics and inputs.
+    plant : LinearPlant
+        Open-loop plant (Eq 26 layout).
+    i0, i1 : int
+        Frame range of the analysed segment.
+    xs : ndarray, shape (i1 − i0, 4)
+        The segment's filtered states (their variances give Bryson's-rule start weights).
+    K_direct : ndarray, shape (3, 4), or None
+        The direct regression's K̂: the nearest LQR gain to it is a start (cold fits), and
+        an estimate 20× its norm is flagged.
+    warm : ndarray, optional
+        The previous crop's θ (a crop drag): refined from there for
+        :data:`ML_WARM_MAXITER` scoring steps, a provisional answer.
+    should_stop : callable, optional
+        Polled before every likelihood evaluation; True abandons the fit.
+
+    Returns
+    -------
+    MLLQRResult
+        The fit (status ``"cancelled"`` when stopped).
+    """
     meas, bryson, noise0, shape = ml_inputs(prep, i0, i1, xs)
     starts = [bryson]
     if warm is None:
@@ -105,8 +143,49 @@ def ml_estimate(prep, plant, i0, i1, xs, K_direct, warm=None, should_stop=None) 
     )  # fmt: skip
 
 
-def ml_trial_result(tid, prep, plant, settings, ml, K_direct, K_cl, fast, timings, notes):
-    """The final TrialResult of the ``ml_lqr`` route, with the SDP verdict on the others."""
+def ml_trial_result(
+    tid: str,
+    prep: PreparedTrial,
+    plant: LinearPlant,
+    settings: AnalysisSettings,
+    ml: MLLQRResult,
+    K_direct: np.ndarray | None,
+    K_cl: np.ndarray | None,
+    fast: dict,
+    timings: dict,
+    notes: tuple[str, ...],
+) -> TrialResult:
+    """The final TrialResult of the ``ml_lqr`` route, with the SDP verdict on the others.
+
+    Parameters
+    ----------
+    tid : str
+        Trial id.
+    prep : PreparedTrial
+        The trial (its wingbeat frequency turns the Cramér–Rao SD into wingbeats needed).
+    plant : LinearPlant
+        Open-loop plant.
+    settings : AnalysisSettings
+        The analysis settings (the inverse-LQR objective of the route checks).
+    ml : MLLQRResult
+        The fit, with an estimate.
+    K_direct, K_cl : ndarray, shape (3, 4), or None
+        The direct regression's and the paper's route's (Eq 7) K̂: each gets the exact
+        inverse-LQR SDP's verdict (``route_checks``).
+    fast : dict
+        The fast stages' TrialResult fields (segment, filtered signals, K̂ fit).
+    timings : dict
+        Stage timings so far, s (the route checks' time is added).
+    notes : tuple of str
+        Crop warning, shrink note, noise-budget note, closed-loop error: appended to the
+        reason when not empty.
+
+    Returns
+    -------
+    TrialResult
+        Status ``"ok"`` or ``"flagged"`` (any ML flag), Q̂/R̂ and their intervals from the
+        fit, and a reason saying how well the segment determines K.
+    """
     tic = time.perf_counter()
     checks = {}
     for name, K in (("direct", K_direct), ("closed_loop", K_cl)):

@@ -178,12 +178,29 @@ def lqr_gain_gradient(
     return K, dK
 
 
-def lqr_gain(A, B, Q, R) -> np.ndarray:
+def lqr_gain(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
     """LQR gain from the stable invariant subspace of the Hamiltonian (Laub 1979).
 
     An eigendecomposition instead of scipy's QZ-based Riccati solver: the same gain for
     these small systems at a fraction of the cost (the estimator solves thousands). Falls
     back to :func:`oidviz.control.lqr` (with its checks) when the subspace is ill-posed.
+
+    Parameters
+    ----------
+    A, B : ndarray, shapes (n, n) and (n, p)
+        Open-loop plant.
+    Q, R : ndarray, shapes (n, n) and (p, p)
+        State weight (Q ⪰ 0) and input weight (R ≻ 0).
+
+    Returns
+    -------
+    ndarray, shape (p, n)
+        The stabilising gain, ``u = −K x``.
+
+    Raises
+    ------
+    oidviz.control.LQRError
+        No stabilising solution (from the fallback's checks).
     """
     try:
         K = _lqr_fast(A, B, Q, R)
