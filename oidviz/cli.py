@@ -24,6 +24,14 @@ COMMAND_MODULES = (
 
 
 def build_parser() -> argparse.ArgumentParser:
+    """The ``oidviz`` argument parser with every subcommand of :data:`COMMAND_MODULES`.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        The parser; each subcommand's parser sets ``func`` (its ``run``), and the chosen
+        subcommand's name is stored as ``command``.
+    """
     parser = argparse.ArgumentParser(
         prog="oidviz",
         description="Optimal identification: what a feedback controller optimises "
@@ -36,6 +44,25 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Run the ``oidviz`` command line and return its exit code.
+
+    Bad input does not raise: a ``ValueError`` or ``OSError`` from the command (which names
+    the option or file) is printed as ``oidviz <command>: error: <message>`` on stderr, and
+    the exit code is 2, without a traceback.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        The arguments after the program name; None reads ``sys.argv[1:]``.
+
+    Returns
+    -------
+    int
+        The exit code: the command's own (0 on success, 1 when it finished but reported a
+        failure, such as a trial or shard that failed), 2 for bad input or when no command
+        is given (the help is printed). Unparseable arguments exit 2, and ``--help`` 0,
+        through argparse's ``SystemExit``.
+    """
     parser = build_parser()
     args = parser.parse_args(argv)
     if not getattr(args, "func", None):

@@ -3,16 +3,28 @@
 from __future__ import annotations
 
 import time
+from typing import TYPE_CHECKING
 
 from oidviz.app import compute
 from oidviz.app.rr_log import log_trial_result
 from oidviz.app.rr_session import RerunSession
 from oidviz.app.status import model_note
 
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from oidviz.app.compute import TrialData, WarmStartCache
+    from oidviz.insect import AnalysisSettings, TrialResult
+
 
 def run_analysis(
-    session: RerunSession, data, settings, on_preview=None, warm_cache=None, should_stop=None
-):
+    session: RerunSession,
+    data: TrialData,
+    settings: AnalysisSettings,
+    on_preview: Callable[[TrialResult, dict, int, float], None] | None = None,
+    warm_cache: WarmStartCache | None = None,
+    should_stop: Callable[[], bool] | None = None,
+) -> tuple[int, TrialResult, dict | None, dict]:
     """One recompute, fast stages first: what a settings change runs on the worker.
 
     1. :func:`compute.fast_stages` (segment, filter, K̂, model simulation; a few ms) is logged
@@ -34,8 +46,35 @@ def run_analysis(
     ``should_stop`` (callable) is polled by the slow stage; when it ends it (status
     ``"cancelled"``) nothing more is logged and ``summary`` is None.
 
-    Returns ``(version, result, summary, times)``; ``times`` has ``fast_s`` (until the preview
-    was logged; NaN without one), ``analyze_s``, ``log_s`` (s) and ``preview`` (bool).
+    Parameters
+    ----------
+    session : RerunSession
+        The tab's rerun session the results are logged to (and whose version counter
+        numbers them).
+    data : TrialData
+        The trial, prepared.
+    settings : AnalysisSettings
+        The settings to analyse it with.
+    on_preview : callable, optional
+        ``on_preview(preview, summary, version, seconds)``, called on this thread once the
+        fast stages' preview is logged (not called without a preview); ``seconds`` since the
+        start of this recompute.
+    warm_cache : WarmStartCache, optional
+        The tab's warm-start cache; None: every inverse is solved cold, with a preview.
+    should_stop : callable, optional
+        ``should_stop() -> bool``, polled by the slow stage: True cancels it.
+
+    Returns
+    -------
+    version : int
+        The rerun version the final result is logged to (the preview's, or a new one).
+    result : TrialResult
+        The complete analysis (status ``"cancelled"`` when stopped).
+    summary : dict or None
+        Its :func:`compute.result_summary` with ``model_note``; None when cancelled.
+    times : dict
+        ``fast_s`` (until the preview was logged; NaN without one), ``analyze_s``,
+        ``log_s`` (s) and ``preview`` (bool: the fast stages were run first).
     """
     tid = data.trial.trial_id
     sdict = compute.settings_to_dict(settings)

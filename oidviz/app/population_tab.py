@@ -29,11 +29,22 @@ class PopulationTab:
         self._source = ""
 
     def submit_table(self) -> None:
+        """Open the results table whose path is typed in the tab, on the tab's worker.
+
+        Shows "reading …" at once; the job then fills the settings-point menu from the
+        table and shows its first point in Fig 15, or shows why the table cannot be used
+        (an empty path, a path outside the allowed folders, not a results table).
+        """
         text = str(self.gui_path.value or "").strip()
         self.gui_status.content = f"⏳ reading {md_escape(short_text(text))} …"
         self.ui._submit("population", lambda: self._job_table(text), "results table")
 
     def submit_point(self) -> None:
+        """Show the settings point picked in the menu in Fig 15, on the tab's worker.
+
+        Fig 15 then shows that point's rows of the open table (a label no longer in the
+        table is ignored).
+        """
         label = self.gui_point.value
         self.ui._submit("population", lambda: self._job_point(label), "Fig 15 point")
 

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -16,6 +17,12 @@ from oidviz.app import compute
 from oidviz.app.project import is_saved
 from oidviz.atomic import atomic_write_bytes
 from oidviz.plants import MAX_PLANT_BYTES
+
+if TYPE_CHECKING:
+    from collections.abc import Sequence
+
+    from oidviz.app.compute.trials import TrialData
+    from oidviz.insect import AnalysisSettings, TrialResult
 
 #: the plant menu: label shown → ``AnalysisSettings.plant``
 PLANT_LABELS = {
@@ -25,20 +32,47 @@ PLANT_LABELS = {
 }
 
 
-def join_text(head, tail) -> str:
-    """``head — tail``, or ``head`` alone when there is no tail (no dangling dash)."""
+def join_text(head: object, tail: object) -> str:
+    """``head — tail``, or ``head`` alone when there is no tail (no dangling dash).
+
+    Parameters
+    ----------
+    head : object
+        The first part, usually a status; None or blank counts as missing.
+    tail : object
+        The second part, usually a reason; None or blank counts as missing.
+
+    Returns
+    -------
+    str
+        Both parts (as stripped ``str``) joined by an em dash, else the one that is there,
+        else "".
+    """
     head, tail = str(head or "").strip(), str(tail or "").strip()
     return f"{head} — {tail}" if head and tail else head or tail
 
 
-def speed_text(v) -> str:
+def speed_text(v: float | None) -> str:
+    """A speed for the trial panel, in whole mm/s (``368 mm/s``).
+
+    Parameters
+    ----------
+    v : float or None
+        The speed, m/s; None or not finite when unknown.
+
+    Returns
+    -------
+    str
+        ``"<mm/s> mm/s"``, or ``"unknown"``.
+    """
     return "unknown" if v is None or not math.isfinite(v) else f"{1e3 * v:.0f} mm/s"
 
 
 def trial_label(info: dict, entry: dict, scan: dict | None = None) -> str:
-    """The picker's line for one trial, short enough to show whole when selected
-    (``✔ ● dhydei-s2018-003 · 2 seg · approximate``, 41 characters; the speeds are in the
-    trial panel once picked):
+    """The picker's line for one trial, short enough to show whole when selected.
+
+    E.g. ``✔ ● dhydei-s2018-003 · 2 seg · approximate`` (41 characters; the speeds are in
+    the trial panel once picked):
 
     * ``✔`` curated (saved and in the population); ``●`` an unsaved draft exists;
     * accepted segments of the latest analysis (the saved one, else the draft) with its
@@ -55,6 +89,11 @@ def trial_label(info: dict, entry: dict, scan: dict | None = None) -> str:
         The trial's project entry (curated record and draft; empty if never edited).
     scan : dict, optional
         :attr:`App.scan` entry (``n_accepted``, ``status``).
+
+    Returns
+    -------
+    str
+        The marks, then ``<trial id> · <n> seg · <status>``.
     """
     draft = entry.get("draft") or {}
     last = (entry.get("last") if is_saved(entry) else None) or draft.get("last") or {}
@@ -68,7 +107,22 @@ def trial_label(info: dict, entry: dict, scan: dict | None = None) -> str:
 
 
 def describe_record(rec: dict) -> str:
-    """A curated record or a draft in a few words: crop, curated flag, when."""
+    """A curated record or a draft in a few words: crop, curated flag, when.
+
+    Parameters
+    ----------
+    rec : dict
+        A project entry's curated record or draft: ``settings`` (its ``crop``, s),
+        ``segment`` (the automatic segment, s), ``curated`` (bool), ``saved`` or
+        ``modified`` (Unix time, s) and ``migrated`` (read from a version 1 project file);
+        any of them may be missing.
+
+    Returns
+    -------
+    str
+        E.g. ``"crop 0.059–0.210 s, curated, <YYYY-MM-DD HH:MM>"`` (the time saved or
+        modified, local).
+    """
     crop = (rec.get("settings") or {}).get("crop")
     seg = rec.get("segment")
     if crop:
@@ -96,11 +150,28 @@ def _ms(t: float) -> str:
 def crop_marks(
     t_first: float, t_last: float, spans: list[tuple[float, float]], min_gap: float = 0.12
 ) -> tuple[tuple[float, str | None], ...]:
-    """Marks of the crop slider: each accepted segment's start ``[0.059`` and stop
-    ``0.21]`` and the trial's ends, rounded to 1 ms.
+    """Marks of the crop slider: the accepted segments' ends and the trial's ends.
+
+    Each accepted segment's start ``[0.059`` and stop ``0.21]`` and the trial's ends are
+    labelled in seconds rounded to 1 ms.
 
     A label closer than ``min_gap`` (a fraction of the trial) to a label already placed is
     dropped (the mark stays), accepted segments first, so labels never overlap.
+
+    Parameters
+    ----------
+    t_first, t_last : float
+        The trial's first and last time, s (the slider's range).
+    spans : list of tuple of float
+        The accepted segments' ``(start, stop)``, s; clamped to the trial.
+    min_gap : float, optional
+        Smallest distance between two labels, as a fraction of ``t_last - t_first``.
+
+    Returns
+    -------
+    tuple of tuple
+        ``(time, label)`` marks sorted by time (s, rounded to 1 µs); ``label`` is None for
+        a mark whose label was dropped.
     """
     width = max(t_last - t_first, 1e-12)
     wanted = []
@@ -130,10 +201,29 @@ GUI_NUMBERS = {
 }
 
 
-def gui_numbers(**values) -> dict:
-    """Check the GUI's number fields; raise ``ValueError`` in the words of the GUI
-    ("speed tolerance (fraction) must be > 0, got 0"). Returns the values as floats
-    (``order`` as int)."""
+def gui_numbers(**values: object) -> dict:
+    """Check the GUI's number fields, in the words of the GUI.
+
+    Parameters
+    ----------
+    **values : object
+        Field name (a key of :data:`GUI_NUMBERS`: ``pitch_tol_deg``, ``speed_tol_frac``,
+        ``yaw_rate_max_deg_s``, ``min_wingbeats``, ``filter_periods``, ``cutoff_hz``,
+        ``order``) → the value the browser sent.
+
+    Returns
+    -------
+    dict
+        The same keys, the values as floats (``order`` as int).
+
+    Raises
+    ------
+    ValueError
+        A value that is not a finite number or breaks its field's rule, naming the field
+        as the GUI labels it ("speed tolerance (fraction) must be > 0, got 0").
+    KeyError
+        A name that is not a GUI number field.
+    """
     out = {}
     for key, v in values.items():
         label, rule = GUI_NUMBERS[key]
@@ -155,8 +245,27 @@ def gui_numbers(**values) -> dict:
     return out
 
 
-def settings_line(settings, summary: dict | None = None, f_wingbeat: float | None = None) -> str:
-    """The plant, filter, K̂ route and inverse-LQR objective an analysis used, in words."""
+def settings_line(
+    settings: AnalysisSettings, summary: dict | None = None, f_wingbeat: float | None = None
+) -> str:
+    """The plant, filter, K̂ route and inverse-LQR objective an analysis used, in words.
+
+    Parameters
+    ----------
+    settings : AnalysisSettings
+        The settings the analysis ran with.
+    summary : dict, optional
+        Its :func:`oidviz.app.compute.result_summary`; when its ``route`` differs from the
+        one asked for (that one gave no K̂), both are named.
+    f_wingbeat : float, optional
+        The trial's wingbeat frequency, Hz, to give the default Butterworth cut-off
+        (f_wb/2) in Hz.
+
+    Returns
+    -------
+    str
+        ``plant … · filter … · K̂ route … · objective …``.
+    """
     labels = {v: k for k, v in PLANT_LABELS.items()}
     plant = labels.get(settings.plant) or f"file {Path(str(settings.plant)).name}"
     kind = settings.filter_kind
@@ -179,9 +288,25 @@ def settings_line(settings, summary: dict | None = None, f_wingbeat: float | Non
     return f"plant {plant} · filter {filt} · K̂ route {route} · objective {settings.objective}"
 
 
-def model_note(result, settings) -> str:
-    """Why an analysis has no model simulation ("measured vs model" shows only the
-    measurement), or "" when it has one."""
+def model_note(result: TrialResult | None, settings: AnalysisSettings | None) -> str:
+    """Why an analysis has no model simulation, or "" when it has one.
+
+    Without one, "measured vs model" shows only the measurement. Never raises: a plant that
+    cannot be resolved is named in the note.
+
+    Parameters
+    ----------
+    result : TrialResult or None
+        The analysis (a preview or the final one); None gives "".
+    settings : AnalysisSettings or None
+        Its settings, for the plant whose A − BK̂ is checked for stability.
+
+    Returns
+    -------
+    str
+        "" with a simulation; else no K̂ (with the status), A − BK̂ unstable (with its
+        largest Re λ, 1/s), the plant error, or plain ``"no model simulation"``.
+    """
     if result is None or getattr(result, "x_sim", None) is not None:
         return ""
     K = getattr(result, "K_hat", None)
@@ -202,8 +327,41 @@ def model_note(result, settings) -> str:
     return "no model simulation"
 
 
-def status_rows(s: dict, version: int, t_an: float, t_log: float, settings, data, result):
-    """The Status panel's rows for one analysis summary ``s`` (preview or final)."""
+def status_rows(
+    s: dict,
+    version: int,
+    t_an: float,
+    t_log: float,
+    settings: AnalysisSettings | None,
+    data: TrialData | None,
+    result: TrialResult | None,
+) -> list[tuple[str, str]]:
+    """The Status panel's rows for one analysis summary ``s`` (preview or final).
+
+    Parameters
+    ----------
+    s : dict
+        The analysis summary (:func:`oidviz.app.compute.result_summary`, with
+        ``model_note``); status ``"preview"`` for the fast stages' preview.
+    version : int
+        The rerun version it is logged to (``trial/<id>/v<version>``).
+    t_an, t_log : float
+        Time spent analysing and logging it, s.
+    settings : AnalysisSettings or None
+        The settings it ran with; None when unknown.
+    data : TrialData or None
+        The trial (its id and wingbeat frequency); None when unknown.
+    result : TrialResult or None
+        The analysis itself, for :func:`model_note` when ``s`` has no note.
+
+    Returns
+    -------
+    list of tuple of str
+        ``(label, text)`` rows: analysis status, settings, version, segment, crop, u0, fit,
+        K̂ route and residual, inverse LQR, gain error, relative Q̂/R̂ diagonal and its
+        interval, tracking-noise share, K error against the truth, times; a crop warning
+        second when there is one.
+    """
     status = s.get("status")
     preview = status == "preview"
     seg = s.get("segment")
@@ -316,7 +474,21 @@ def _interval(ci: dict) -> str:
 
 
 def microquad_rows(s: dict) -> list[tuple[str, str]]:
-    """The micro-quadrotor panel's rows for a ``MicroquadCase.to_dict()`` summary."""
+    """The micro-quadrotor panel's rows for a ``MicroquadCase.to_dict()`` summary.
+
+    Parameters
+    ----------
+    s : dict
+        :meth:`oidviz.microquad.MicroquadCase.to_dict` (``K_true``, ``K_hat``,
+        ``K_max_deviation_pct``, ``QR_design`` required; ``QR_hat``,
+        ``QR_mean_error_pct``, the statuses and reasons may be None).
+
+    Returns
+    -------
+    list of tuple of str
+        ``(label, text)`` rows: status, settings, K and K̂, largest K deviation (%), design
+        and identified Q/R, mean Q/R error (%), inverse status.
+    """
     method = s.get("method") or "?"
     deriv = s.get("derivative")
     ident = f"{method}" + (f", {deriv} derivatives" if deriv and method != "output_error" else "")
@@ -356,15 +528,48 @@ def _noise_share(nb) -> str:
 MAX_UPLOAD_NAME = 120
 
 
-def short_text(v, n: int = 60) -> str:
-    """``repr(v)`` cut to ``n`` characters, for messages about what a browser sent."""
+def short_text(v: object, n: int = 60) -> str:
+    """``repr(v)`` cut to ``n`` characters, for messages about what a browser sent.
+
+    Parameters
+    ----------
+    v : object
+        Anything the browser sent.
+    n : int, optional
+        Longest result, characters (a cut one ends in ``…``).
+
+    Returns
+    -------
+    str
+        ``repr(v)``, or its first ``n - 1`` characters and ``…``.
+    """
     r = repr(v)
     return r if len(r) <= n else r[: n - 1] + "…"
 
 
-def checked_number(v, name: str, lo=None, hi=None) -> float:
-    """``v`` as a finite float within ``[lo, hi]`` (None: unbounded), else ``ValueError``
-    naming the field and its range."""
+def checked_number(v: object, name: str, lo: float | None = None, hi: float | None = None) -> float:
+    """``v`` as a finite float within ``[lo, hi]``, else ``ValueError`` naming the field.
+
+    Parameters
+    ----------
+    v : object
+        The value a browser sent for a number field (an int or float; a bool is refused).
+    name : str
+        The field's name in the message (``"noise"``, ``"Q[0,0]"``).
+    lo, hi : float, optional
+        The field's bounds, inclusive; None: unbounded on that side.
+
+    Returns
+    -------
+    float
+        ``v`` as a float.
+
+    Raises
+    ------
+    ValueError
+        ``v`` is not a finite number, or is outside ``[lo, hi]`` (the message gives the
+        range).
+    """
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
         raise ValueError(f"{name}: expected a finite number, got {short_text(v)}")
     if (lo is not None and v < lo) or (hi is not None and v > hi):
@@ -372,10 +577,25 @@ def checked_number(v, name: str, lo=None, hi=None) -> float:
     return float(v)
 
 
-def clamp_crop(value, t=None) -> tuple[float, float] | None:
-    """(lo, hi) from a crop-slider message: two finite numbers, ordered, clamped to ``[t[0],
-    t[-1]]`` when the trial's times are given; None when ``value`` is not two finite numbers
-    or the clamped crop is empty."""
+def clamp_crop(
+    value: object, t: Sequence[float] | np.ndarray | None = None
+) -> tuple[float, float] | None:
+    """(lo, hi) from a crop-slider message: two finite numbers, ordered, clamped to the trial.
+
+    Parameters
+    ----------
+    value : object
+        What the slider sent: expected two numbers (s), in either order.
+    t : sequence of float, optional
+        The trial's times, s (increasing); the crop is clamped to ``[t[0], t[-1]]``. None
+        or empty: not clamped.
+
+    Returns
+    -------
+    tuple of float or None
+        ``(lo, hi)`` with ``lo < hi``, s; None when ``value`` is not two finite numbers or
+        the clamped crop is empty.
+    """
     try:
         lo, hi = (float(v) for v in value)
     except (TypeError, ValueError):
@@ -390,9 +610,20 @@ def clamp_crop(value, t=None) -> tuple[float, float] | None:
 
 
 def safe_upload_name(name: str) -> str | None:
-    """The base name of an uploaded plant file if it is safe to keep, else None: printable,
-    no path separators or NUL, at most :data:`MAX_UPLOAD_NAME` characters, ``.json`` or
-    ``.toml``."""
+    """The base name of an uploaded plant file if it is safe to keep, else None.
+
+    Parameters
+    ----------
+    name : str
+        The file name the browser sent; a directory part (``/`` or ``\\``) is dropped.
+
+    Returns
+    -------
+    str or None
+        The base name when it is printable, without NUL, at most :data:`MAX_UPLOAD_NAME`
+        characters, not hidden (no leading ``.``) and ends in ``.json`` or ``.toml`` (any
+        case); else None.
+    """
     base = name.replace("\\", "/").rsplit("/", 1)[-1]
     if not base or len(base) > MAX_UPLOAD_NAME or not base.isprintable() or "\0" in base:
         return None
@@ -457,16 +688,52 @@ def keep_plant_upload(name: object, content: object, folder: Path, prefix: str) 
 
 
 def md_escape(text: str) -> str:
-    """``text`` shown literally in a markdown panel (paths hold ``_`` and ``*``)."""
+    """``text`` shown literally in a markdown panel (paths hold ``_`` and ``*``).
+
+    Parameters
+    ----------
+    text : str
+        Plain text, e.g. a path or an error message.
+
+    Returns
+    -------
+    str
+        ``text`` with a backslash before each markdown character of ``\\`*_[]<>#|``.
+    """
     return "".join("\\" + c if c in "\\`*_[]<>#|" else c for c in text)
 
 
 def validate_settings(d: dict) -> None:
-    """Raises when a stored settings object would not load (the project sets its entry aside)."""
+    """Check that a stored settings object would load (else the project sets its entry aside).
+
+    Parameters
+    ----------
+    d : dict
+        A settings object as stored in a project file (``AnalysisSettings.to_dict()``).
+
+    Raises
+    ------
+    ValueError
+        A key that is not a settings field, or an invalid value.
+    InsectUnavailable
+        Without the per-trial insect analysis (:class:`oidviz.app.compute.InsectUnavailable`).
+    """
     compute.settings_from_dict(d)
 
 
 def md_table(rows: list[tuple[str, str]]) -> str:
+    """Label and text rows as markdown lines of a panel: ``**label**: text``.
+
+    Parameters
+    ----------
+    rows : list of tuple of str
+        ``(label, text)`` pairs, e.g. from :func:`status_rows`; both are used as markdown.
+
+    Returns
+    -------
+    str
+        One line per row, each ending in a markdown line break (two spaces).
+    """
     return "\n".join(f"**{k}**: {v}  " for k, v in rows)
 
 
@@ -476,8 +743,23 @@ def _fmt_vec(v, fmt="{:.3g}") -> str:
     return "[" + ", ".join("—" if x is None else fmt.format(x) for x in np.ravel(v).tolist()) + "]"
 
 
-def segmentation_text(result) -> tuple[str, str]:
-    """The automatically found segment (longest accepted) and every candidate's fate."""
+def segmentation_text(result: TrialResult | None) -> tuple[str, str]:
+    """The automatically found segment (longest accepted) and every candidate's fate.
+
+    Parameters
+    ----------
+    result : TrialResult or None
+        The trial's analysis; its ``segmentation`` may be None (not computed).
+
+    Returns
+    -------
+    head : str
+        ``automatic segment: **T0–T1 s** (N wingbeats); k of n candidate(s) accepted``
+        (markdown), or why there is none.
+    candidates : str
+        The segmentation's u0 and status, then one ``✔``/``✘`` line per candidate with its
+        span and reason (markdown lines).
+    """
     segm = None if result is None else result.segmentation
     if segm is None:
         reason = "" if result is None else f" ({result.reason})"

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import sys
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -29,8 +31,23 @@ from oidviz.jsonsafe import json_safe
 from oidviz.population import POOL_NOISE, pooled_estimate
 from oidviz.segments import SegmentCriteria
 
+if TYPE_CHECKING:
+    from collections.abc import Callable
+    from pathlib import Path
 
-def register(sub) -> None:
+    from oidviz.batch.plan import Plan
+    from oidviz.batch.table import PartStore
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``analyze`` subcommand and its options to the ``oidviz`` command line.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        The ``oidviz`` parser's subcommand action (``add_subparsers()``); the new parser's
+        ``func`` is :func:`run`.
+    """
     p = sub.add_parser(
         "analyze",
         help="straight-flight segments, K̂ and Q̂/R̂ for every insect trial",
@@ -104,9 +121,20 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def add_settings_arguments(p) -> None:
-    """The analysis settings options (:func:`settings_from_args` builds them); shared by
-    ``oidviz analyze`` and ``oidviz sweep`` (whose ``--grid`` axes are these options)."""
+def add_settings_arguments(p: argparse.ArgumentParser) -> None:
+    """Add the analysis settings options (:func:`settings_from_args` builds them).
+
+    Shared by ``oidviz analyze`` and ``oidviz sweep`` (whose ``--grid`` axes are these
+    options): ``--route``, ``--plant``, ``--objective``, ``--filter``, ``--cutoff-hz``,
+    ``--filter-periods``, the segment criteria ``--pitch-tol-deg``, ``--speed-tol``,
+    ``--yaw-rate-max-deg-s``, ``--min-wingbeats``, and ``--bootstrap``,
+    ``--no-noise-budget``.
+
+    Parameters
+    ----------
+    p : argparse.ArgumentParser
+        The subcommand's parser the options are added to.
+    """
     p.add_argument(
         "--route",
         choices=ROUTES,
@@ -149,9 +177,17 @@ def add_settings_arguments(p) -> None:
     )
 
 
-def add_batch_arguments(p) -> None:
-    """--out, --resume, --workers, --scheduler, --scheduler-timeout, --quiet (shared by
-    ``oidviz analyze`` and ``oidviz sweep``)."""
+def add_batch_arguments(p: argparse.ArgumentParser) -> None:
+    """Add --out, --resume, --workers, --scheduler, --scheduler-timeout and --quiet.
+
+    Shared by ``oidviz analyze`` and ``oidviz sweep``; :func:`check_batch_args` checks the
+    values and :func:`open_output` opens ``--out``.
+
+    Parameters
+    ----------
+    p : argparse.ArgumentParser
+        The subcommand's parser the options are added to.
+    """
     p.add_argument(
         "--out",
         metavar="FILE",
@@ -168,9 +204,26 @@ def add_batch_arguments(p) -> None:
     add_executor_arguments(p, "trials", "the dataset files")
 
 
-def add_executor_arguments(p, what: str, files: str, quiet_help: str = "no progress bar") -> None:
-    """--workers, --scheduler, --scheduler-timeout, --quiet: where ``what`` runs (in-process
-    by default, a local Dask cluster, or an existing one whose workers see ``files``)."""
+def add_executor_arguments(
+    p: argparse.ArgumentParser, what: str, files: str, quiet_help: str = "no progress bar"
+) -> None:
+    """Add --workers, --scheduler, --scheduler-timeout and --quiet: where the work runs.
+
+    In-process by default, on a local Dask cluster (``--workers N``), or on an existing one
+    (``--scheduler ADDRESS``); :func:`check_executor_args` checks the values.
+
+    Parameters
+    ----------
+    p : argparse.ArgumentParser
+        The subcommand's parser the options are added to.
+    what : str
+        What runs, in the options' help (``"trials"``, ``"the shards"``).
+    files : str
+        What an existing cluster's workers must see at the same paths, in the help of
+        ``--scheduler`` (``"the dataset files"``).
+    quiet_help : str, optional
+        The help of ``--quiet``.
+    """
     p.add_argument(
         "--workers",
         type=int,
@@ -200,12 +253,32 @@ def _fmt(v, spec="{:.3g}"):
     return spec.format(v)
 
 
-def settings_from_args(args) -> AnalysisSettings:
-    """The :class:`~oidviz.insect.AnalysisSettings` of the options that
-    :func:`add_settings_arguments` adds (``args`` may be any namespace with those names).
+def settings_from_args(args: argparse.Namespace) -> AnalysisSettings:
+    """The analysis settings of the options that :func:`add_settings_arguments` adds.
 
-    Raises ``ValueError`` naming the option, in the units the option takes, for a
-    criterion that is not a positive number and for a plant file that cannot be read."""
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Parsed options, or any namespace with the attributes those options set
+        (``route``, ``plant``, ``objective``, ``filter``, ``cutoff_hz``,
+        ``filter_periods``, ``pitch_tol_deg``, ``speed_tol``, ``yaw_rate_max_deg_s``,
+        ``min_wingbeats``, ``bootstrap``, ``no_noise_budget``): ``oidviz sweep`` passes a
+        copy with one grid point's values.
+
+    Returns
+    -------
+    AnalysisSettings
+        The :class:`~oidviz.insect.AnalysisSettings`: segment criteria from the four
+        criterion options (degrees, fraction of the mean speed, deg/s, wingbeats), filter,
+        plant, K̂ route, objective, bootstrap resamples and whether to estimate the noise
+        budget.
+
+    Raises
+    ------
+    ValueError
+        Naming the option, in the units it takes: a criterion that is not a positive
+        finite number, or a ``--plant`` file that cannot be read or is not a plant.
+    """
     for name, unit in (
         ("pitch_tol_deg", "degrees"),
         ("speed_tol", "a fraction of the trial's mean speed"),
@@ -238,15 +311,39 @@ def settings_from_args(args) -> AnalysisSettings:
     )
 
 
-def check_batch_args(args) -> None:
-    """Raise ``ValueError`` naming the option for bad :func:`add_batch_arguments` values."""
+def check_batch_args(args: argparse.Namespace) -> None:
+    """Check the values of the options that :func:`add_batch_arguments` adds.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed options (``out``, ``resume`` and the executor options).
+
+    Raises
+    ------
+    ValueError
+        Naming the option: a bad executor option (:func:`check_executor_args`), or
+        ``--resume`` without ``--out``.
+    """
     check_executor_args(args)
     if args.resume and not args.out:
         raise ValueError("--resume: needs --out FILE (the table to resume)")
 
 
-def check_executor_args(args) -> None:
-    """Raise ``ValueError`` naming the option for bad :func:`add_executor_arguments` values."""
+def check_executor_args(args: argparse.Namespace) -> None:
+    """Check the values of the options that :func:`add_executor_arguments` adds.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed options (``workers``, ``scheduler``, ``scheduler_timeout``).
+
+    Raises
+    ------
+    ValueError
+        Naming the option: both ``--workers`` and ``--scheduler``, ``--workers`` below 1,
+        or a ``--scheduler-timeout`` that is not a positive finite number of seconds.
+    """
     if args.workers is not None and args.scheduler:
         raise ValueError("--workers and --scheduler: give one (a local cluster or an existing one)")
     if args.workers is not None and args.workers < 1:
@@ -265,10 +362,40 @@ def _check_args(args) -> None:
             raise ValueError(f"--crop: expected T0 < T1 (s), got {a} {b}")
 
 
-def open_output(args, command: str = "analyze"):
-    """``(out, parts, prior, done)`` for ``--out``/``--resume``: the output path (or None),
-    its :class:`~oidviz.batch.table.PartStore`, the rows already in it and the row keys to
-    skip (with ``--resume``; without it an interrupted run's parts are removed)."""
+def open_output(
+    args: argparse.Namespace, command: str = "analyze"
+) -> tuple[Path | None, PartStore | None, list[dict], set]:
+    """Open ``--out`` for a batch: its part store, and with ``--resume`` what it already holds.
+
+    Without ``--resume`` the parts an interrupted run left beside ``--out`` are removed (and
+    a note naming how many goes to stderr).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed options; read are ``out`` (str or None) and ``resume`` (bool).
+    command : str, optional
+        The subcommand's name, in the note on stderr (``"analyze"``, ``"sweep"``).
+
+    Returns
+    -------
+    out : Path or None
+        The checked output path; None without ``--out`` (the rows are printed).
+    parts : PartStore or None
+        The :class:`~oidviz.batch.table.PartStore` beside ``out``; None without ``--out``.
+    prior : list of dict
+        With ``--resume``, the summary rows already in ``out`` (of any settings); else
+        empty.
+    done : set
+        With ``--resume``, the row keys (:func:`oidviz.summary.row_key`) of ``prior`` and
+        of the interrupted run's parts, whose runs are skipped; else empty.
+
+    Raises
+    ------
+    ValueError
+        ``--out`` is not a ``.parquet``, ``.csv`` or ``.json`` name in an existing folder
+        (or Parquet without pyarrow), or the file to resume is not a summary table.
+    """
     from oidviz.batch.table import PartStore, check_out_path, read_rows
     from oidviz.summary import row_key
 
@@ -291,12 +418,55 @@ def open_output(args, command: str = "analyze"):
     return out, parts, prior, done
 
 
-def trial_patterns(args) -> list[str]:
-    """The ``--trials`` patterns, split at commas."""
+def trial_patterns(args: argparse.Namespace) -> list[str]:
+    """The ``--trials`` patterns, split at commas.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed options; ``trials`` is the list of ``--trials`` arguments (None when
+        not given).
+
+    Returns
+    -------
+    list of str
+        Each comma-separated trial id or fnmatch pattern, stripped, empty ones dropped, in
+        the order given.
+    """
     return [p.strip() for arg in (args.trials or []) for p in arg.split(",") if p.strip()]
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
+    """Analyse the selected trials: the detailed report of one dataset, or a batch table.
+
+    One dataset file analysed in-process without ``--out`` gives the per-trial text (or the
+    full JSON records with ``--json``), the population table and, with ``--pool``, the
+    pooled controller; anything else (several files, ``--out``, ``--workers``,
+    ``--scheduler``) is a batch of summary rows (:func:`run_batch`).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed ``oidviz analyze`` options (see ``oidviz analyze --help``): the dataset
+        ``paths``, the trial selection (``trial``, ``trials``, ``crop``), the project
+        options, the :func:`add_settings_arguments` and :func:`add_batch_arguments`
+        options, ``json``, ``pool``, ``pool_noise`` and ``hierarchical``.
+
+    Returns
+    -------
+    int
+        The process exit code: 0, or 1 when an input was skipped (its problem is printed to
+        stderr) or, in a batch, a trial's analysis raised (its row's status is
+        ``"error"``).
+
+    Raises
+    ------
+    ValueError
+        Naming the option: ``--project`` with ``--no-project``, a ``--crop`` that is not
+        T0 < T1, ``--hierarchical`` without ``--pool``, ``--pool`` with a batch, a bad
+        settings, batch or ``--out`` value, or a selection that leaves no dataset or matches
+        no trial (:func:`oidviz.cli.main` prints it and exits 2).
+    """
     from oidviz.batch.plan import make_plan
     from oidviz.io import default_dataset_path
 
@@ -535,10 +705,50 @@ def _report(args, path, preps, results) -> int:
 
 
 def run_batch(
-    args, plan, out, parts, prior, *, command="analyze", noun="trial(s)", print_rows=None
+    args: argparse.Namespace,
+    plan: Plan,
+    out: Path | None,
+    parts: PartStore | None,
+    prior: list[dict],
+    *,
+    command: str = "analyze",
+    noun: str = "trial(s)",
+    print_rows: Callable[[list[dict]], None] | None = None,
 ) -> int:
-    """Summary rows of every task (oidviz.summary), to --out or printed (``print_rows``,
-    default one line per row); ``noun`` counts the rows in the closing tally."""
+    """Run a plan's tasks and write their summary rows (:mod:`oidviz.summary`) or print them.
+
+    Rows are added to ``parts`` as tasks finish (flushed even when interrupted, so
+    ``--resume`` keeps them), then compacted with ``prior`` into ``out``; without ``--out``
+    they are printed (as JSON with ``--json``). A closing tally gives the rows analysed,
+    where, how fast, the rows skipped and the status counts.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed options; read are the executor options (``workers``, ``scheduler``,
+        ``scheduler_timeout``, ``quiet``) and ``json``.
+    plan : Plan
+        What to run (:func:`oidviz.batch.plan.make_plan`).
+    out : Path or None
+        The output file, from :func:`open_output`; None to print the rows.
+    parts : PartStore or None
+        ``out``'s part store, from :func:`open_output`; None exactly when ``out`` is.
+    prior : list of dict
+        Rows already in ``out`` kept with ``--resume`` (from :func:`open_output`).
+    command : str, optional
+        The subcommand's name, on the progress bar.
+    noun : str, optional
+        What a row is, in the tally (``"trial(s)"``; ``oidviz sweep``: ``"run(s)"``).
+    print_rows : callable, optional
+        Prints the merged rows when there is no ``out`` and no ``--json``; default one
+        line per row.
+
+    Returns
+    -------
+    int
+        The process exit code: 0, or 1 when the plan skipped an input or a row's status is
+        ``"error"``.
+    """
     from oidviz.batch.table import merge_rows
 
     clock: dict = {}

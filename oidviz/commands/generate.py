@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import sys
@@ -13,7 +14,15 @@ from oidviz.io import default_dataset_path, read_header, read_summary, save_data
 from oidviz.synth import SynthConfig, generate_dataset
 
 
-def register(sub) -> None:
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``generate`` and ``trials`` subcommands and their options to the command line.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        The ``oidviz`` parser's subcommand action (``add_subparsers()``); the new parsers'
+        ``func`` are :func:`run_generate` and :func:`run_trials`.
+    """
     p = sub.add_parser(
         "generate",
         help="write a synthetic D. hydei dataset (known LQR controller) to an HDF5 file",
@@ -102,7 +111,37 @@ def register(sub) -> None:
     q.set_defaults(func=run_trials)
 
 
-def run_generate(args) -> int:
+def run_generate(args: argparse.Namespace) -> int:
+    """Simulate the synthetic D. hydei trials and write them to ``--out`` (or its shards).
+
+    Without ``--shards``, ``--workers`` or ``--scheduler`` the whole dataset is generated and
+    saved in-process; otherwise the shard files are written one after another or on Dask
+    (a failed shard is reported and the others are still written). Prints what was written.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed ``oidviz generate`` options: ``trials`` (N >= 1), ``seed`` (>= 0),
+        ``out`` (Path of a ``.h5``/``.hdf5`` file in an existing folder), the
+        :class:`oidviz.synth.SynthConfig` options ``frames`` (frames per trial),
+        ``straight_fraction``, ``tracking_noise_scale``, ``escape_fraction``,
+        ``dropout_rate`` (Hz), ``tracking_tau_body`` (s), ``straight_wingbeats`` (LO, HI)
+        and ``instroke_forces`` (bool), ``shards`` (1 to N) and the
+        :func:`~oidviz.commands.analyze.add_executor_arguments` options.
+
+    Returns
+    -------
+    int
+        The process exit code: 0 when every file is written, 1 when a shard failed.
+
+    Raises
+    ------
+    ValueError
+        Naming the option: ``--trials`` below 1, ``--seed`` negative, ``--out`` not a
+        ``.h5`` name or in a missing folder, ``--shards`` outside 1 to ``--trials``, or a
+        bad executor option (:func:`~oidviz.commands.analyze.check_executor_args`);
+        :func:`oidviz.cli.main` prints it and exits 2.
+    """
     if args.trials < 1:
         raise ValueError(f"--trials: must be >= 1, got {args.trials}")
     if args.seed < 0:
@@ -226,7 +265,30 @@ def _fmt(v, spec):
     return "-" if isinstance(v, float) and math.isnan(v) else format(v, spec)
 
 
-def run_trials(args) -> int:
+def run_trials(args: argparse.Namespace) -> int:
+    """Print a dataset's per-trial summary (no arrays are read).
+
+    One line per trial: id, frames, duration, frame rate, mean speed, valid fraction,
+    whether it has ground truth and how many straight segments that holds, and its notes;
+    with ``--json``, the file, its header and the summary rows as one JSON object.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed ``oidviz trials`` options: ``dataset`` (Path, or None for
+        :func:`oidviz.io.default_dataset_path`) and ``json`` (bool).
+
+    Returns
+    -------
+    int
+        The process exit code: 0.
+
+    Raises
+    ------
+    ValueError
+        The file is not a readable oidviz dataset (:class:`oidviz.io.DatasetError`, naming
+        the file; :func:`oidviz.cli.main` prints it and exits 2).
+    """
     path = args.dataset or default_dataset_path()
     head = read_header(path)
     rows = read_summary(path)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 
 import numpy as np
@@ -11,7 +12,15 @@ from oidviz.inverse import OBJECTIVES
 from oidviz.microquad import PAPER, run_microquad
 
 
-def register(sub) -> None:
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``microquad`` subcommand and its options to the ``oidviz`` command line.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        The ``oidviz`` parser's subcommand action (``add_subparsers()``); the new parser's
+        ``func`` is :func:`run`.
+    """
     p = sub.add_parser(
         "microquad",
         help="simulate the Eq 21 loop, run OID, compare K̂ and Q̂/R̂ with the design",
@@ -38,7 +47,33 @@ def _row(label, values, fmt="{:>10.4f}"):
     return f"{label:<28}" + "".join(fmt.format(v) for v in values)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
+    """Run the micro-quadrotor case and print it beside the paper's figures.
+
+    Prints K (our Riccati solve and Eq 20), K̂ and its deviation, the identified q row of
+    A_cl, the inverse-LQR verdict, Q̂/R̂ against the design and Eq 30, and the chirp
+    validation fit; with ``--json``, :meth:`oidviz.microquad.MicroquadCase.to_dict` as one
+    JSON object instead.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed ``oidviz microquad`` options: ``noise`` (measurement noise SD as a
+        fraction of each state's SD, >= 0), ``seed`` (noise seed), ``method`` (one of
+        :data:`oidviz.identify.METHODS`), ``derivative`` (``savgol`` or ``central``: how
+        the state derivatives are estimated), ``objective`` (one of
+        :data:`oidviz.inverse.OBJECTIVES`) and ``json`` (bool).
+
+    Returns
+    -------
+    int
+        The process exit code: 0 (the case reports a failed inverse in its output).
+
+    Raises
+    ------
+    ValueError
+        ``--noise`` negative or not finite (:func:`oidviz.cli.main` prints it and exits 2).
+    """
     case = run_microquad(
         noise=args.noise,
         seed=args.seed,

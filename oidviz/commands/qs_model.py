@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 
@@ -10,7 +11,15 @@ import numpy as np
 from oidviz.plants import drosophila_hydei
 
 
-def register(sub) -> None:
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``qs-model`` subcommand and its options to the ``oidviz`` command line.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        The ``oidviz`` parser's subcommand action (``add_subparsers()``); the new parser's
+        ``func`` is :func:`run`.
+    """
     p = sub.add_parser(
         "qs-model",
         help="build A, B from the quasi-steady wing model and compare with Eq 26",
@@ -43,7 +52,34 @@ def _pairs(ev) -> list[list[float]]:
     return [[float(e.real), float(e.imag)] for e in ev]
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
+    """Build the quasi-steady A, B at ``--u0`` and print them beside Eq 26.
+
+    Prints the trim, the weight support at the reference kinematics, the step study, the
+    first three rows of A and B against Eq 26 with their signs, and both sets of
+    eigenvalues; with ``--json``, all of it as one JSON object.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed ``oidviz qs-model`` options: ``u0`` (forward speed, m/s, finite and
+        >= 0), ``trim_mode`` (``"full"``: solve Φ, β, φ_off; ``"forces"``: solve Φ, β and
+        hold the measured φ_off), ``mass_mg`` (body mass, mg, > 0; None for the default
+        morphology), ``rotational`` (bool: include the rotational force) and ``json``
+        (bool).
+
+    Returns
+    -------
+    int
+        The process exit code: 0 when the model was built (status ``"ok"``), else 1 (the
+        output gives the status and reason).
+
+    Raises
+    ------
+    ValueError
+        Naming the option: ``--u0`` negative or not finite, or ``--mass-mg`` not positive
+        (:func:`oidviz.cli.main` prints it and exits 2).
+    """
     from oidviz import aero
 
     if not math.isfinite(args.u0) or args.u0 < 0:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
@@ -16,7 +17,15 @@ def _frame_range(text: str | None):
         raise ValueError(f"--frames: expected START:STOP (frame indices), got {text!r}") from None
 
 
-def register(sub) -> None:
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``render`` subcommand and its options to the ``oidviz`` command line.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        The ``oidviz`` parser's subcommand action (``add_subparsers()``); the new parser's
+        ``func`` is :func:`run`.
+    """
     p = sub.add_parser(
         "render",
         help="render a trial's true body and wing poses as three-camera backlit video",
@@ -49,7 +58,38 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
+    """Render a trial's true poses as three-camera backlit video into ``--out``.
+
+    Prints what was written (frames, cameras, image size, pose source, time and video size),
+    or the render's ``render.json`` contents without the model as one JSON object with
+    ``--json``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed ``oidviz render`` options: ``dataset`` (Path of the ``.h5`` file),
+        ``trial`` (trial id), ``out`` (output folder), ``frames`` (``"START:STOP"`` or
+        None), ``fov_mm`` (field of view at the rig centre, mm, > 0), ``size`` (image width
+        and height, px, >= 8), ``seed`` (sensor-noise seed), ``noise`` (sensor noise SD,
+        grey levels), ``blur`` (optical blur SD, px), ``exposure_us`` (exposure, µs),
+        ``sub`` (poses integrated over the exposure) and ``json`` (bool).
+
+    Returns
+    -------
+    int
+        The process exit code: 0 once the folder is written.
+
+    Raises
+    ------
+    ValueError
+        Naming the option: ``--fov-mm`` not positive, ``--size`` below 8, ``--frames`` not
+        ``START:STOP``; or a dataset without that trial or malformed
+        (:class:`oidviz.io.DatasetError` names the file). :func:`oidviz.cli.main` prints it
+        and exits 2.
+    OSError
+        The output folder cannot be written (exit 2).
+    """
     from oidviz.io import load_trial
     from oidviz.video.render import RenderConfig, true_poses, write_render
 

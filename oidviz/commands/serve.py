@@ -16,6 +16,7 @@ Ctrl-C or SIGTERM stops everything and finalises the ``.rrd`` (footer written).
 
 from __future__ import annotations
 
+import argparse
 import os
 import signal
 import sys
@@ -26,7 +27,15 @@ from pathlib import Path
 DEFAULT_PORTS = {"port": 8080, "rerun_port": 9876, "rerun_web_port": 9090}
 
 
-def register(sub) -> None:
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``serve`` subcommand and its options to the ``oidviz`` command line.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        The ``oidviz`` parser's subcommand action (``add_subparsers()``); the new parser's
+        ``func`` is :func:`run`.
+    """
     p = sub.add_parser(
         "serve",
         help="start the browser app: pick trials, curate segments, live OID, rerun sessions",
@@ -72,7 +81,36 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
+    """Start the app on the dataset, print its URLs and serve until Ctrl-C or SIGTERM.
+
+    The signal handlers are installed before the servers start, so a stop request during
+    start-up still closes the app and finalises the session recording; the previous
+    handlers are restored on the way out.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed ``oidviz serve`` options: ``dataset`` (path, or None for the shipped
+        dataset), ``host`` (bind address), ``port``, ``rerun_port``, ``rerun_web_port``
+        (int, or None for the defaults of :data:`DEFAULT_PORTS`, see
+        :func:`resolve_ports`), ``no_rerun_viewer`` (bool), ``sessions`` (folder of the
+        ``.rrd`` recordings), ``cache`` (prepared trials kept in memory) and
+        ``rerun_history`` (what the gRPC server keeps for late viewers, e.g. ``"64MiB"``).
+
+    Returns
+    -------
+    int
+        The process exit code: 0 after a requested stop.
+
+    Raises
+    ------
+    ValueError
+        The dataset file does not exist, or a port outside 1-65535 (naming the option;
+        :func:`oidviz.cli.main` prints it and exits 2).
+    OSError
+        A port asked for with its option is taken (naming the option; exit 2).
+    """
     from oidviz.io import default_dataset_path
 
     path = Path(args.dataset) if args.dataset else default_dataset_path()
@@ -133,12 +171,33 @@ def run(args) -> int:
     return 0
 
 
-def resolve_ports(args) -> dict[str, int]:
+def resolve_ports(args: argparse.Namespace) -> dict[str, int]:
     """The ports to listen on (module doc): asked ones checked, taken defaults replaced.
 
     Prints ``oidviz serve: port      8080 is taken; using 8081 (--port to choose)`` for each
-    replaced default. Raises ``ValueError`` for a port outside 1-65535 and ``OSError``
-    naming the option for an asked port that is taken.
+    replaced default.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed ``oidviz serve`` options; read are ``host`` (the address the ports are
+        checked on), ``port``, ``rerun_port``, ``rerun_web_port`` (int, or None for the
+        default) and ``no_rerun_viewer`` (bool: then the web viewer's port is not checked).
+
+    Returns
+    -------
+    dict of str to int
+        ``port``, ``rerun_port`` and ``rerun_web_port``: the port each server listens on,
+        each checked one different from the others (with ``no_rerun_viewer``,
+        ``rerun_web_port`` is its default, unchecked and unused).
+
+    Raises
+    ------
+    ValueError
+        A port outside 1-65535, naming its option.
+    OSError
+        A port asked for with its option is taken, naming the option
+        (:class:`oidviz.app.launch.PortTaken`).
     """
     from oidviz.app.launch import choose_port
 

@@ -2,13 +2,22 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 from pathlib import Path
 
 from oidviz.commands.render import _frame_range
 
 
-def register(sub) -> None:
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add the ``track`` subcommand and its options to the ``oidviz`` command line.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        The ``oidviz`` parser's subcommand action (``add_subparsers()``); the new parser's
+        ``func`` is :func:`run`.
+    """
     p = sub.add_parser(
         "track",
         help="track body and wings in a folder of videos (as oidviz render writes) to a trial",
@@ -26,7 +35,34 @@ def register(sub) -> None:
     p.set_defaults(func=run)
 
 
-def run(args) -> int:
+def run(args: argparse.Namespace) -> int:
+    """Track a rendered or recorded video folder and write the tracked trial.
+
+    Opens the folder (``render.json``, ``rig.yaml``, one video per camera), tracks body and
+    wings frame by frame, saves the one trial to ``--out`` and prints what was written (or
+    one JSON object with ``--json``), with the tracking errors against the folder's truth
+    when it holds one.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The parsed ``oidviz track`` options: ``folder`` (Path), ``out`` (Path of a ``.h5``
+        or ``.hdf5`` file), ``frames`` (``"START:STOP"`` frame indices, or None for every
+        frame) and ``json`` (bool).
+
+    Returns
+    -------
+    int
+        The process exit code: 0 once the trial is written.
+
+    Raises
+    ------
+    ValueError
+        Naming the option: ``--out`` not a ``.h5``/``.hdf5`` name, or ``--frames`` not
+        ``START:STOP`` (:func:`oidviz.cli.main` prints it and exits 2).
+    OSError
+        A file of the folder cannot be read, or ``--out`` cannot be written (exit 2).
+    """
     from oidviz.io import save_dataset
     from oidviz.video.track import open_recording, track_recording, tracking_errors
 
