@@ -53,6 +53,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy import linalg, optimize
 
+from oidviz.blas import single_threaded
 from oidviz.filters import moving_average
 from oidviz.kinematics.conventions import quat_rotate
 from oidviz.noise_model import (
@@ -287,6 +288,7 @@ def _loglik_batch(Phi, Bu, Qd, H, R, y, m0, P0):
     return ll
 
 
+@single_threaded
 def smooth_body_states(
     fs: float,
     position: ArrayLike,
@@ -317,6 +319,8 @@ def smooth_body_states(
     ``i0`` with the inputs held (each sample interval's mean of the per-frame inputs).
     Between samples the smoothed moments at every frame are the exact fixed-interval
     smoother's (filter prediction to the frame, corrected by the smoothed next sample).
+    Runs with one BLAS thread (:func:`oidviz.blas.single_threaded`: on 18 × 18 matrices
+    threads cost more than they give).
 
     Parameters
     ----------
