@@ -1,4 +1,7 @@
-"""Camera model, calibration files and triangulation (oidviz.video.camera)."""
+"""Camera model, calibration files and triangulation.
+
+(oidviz.video.camera, oidviz.video.calibration, oidviz.video.triangulation)
+"""
 
 from __future__ import annotations
 
@@ -6,19 +9,16 @@ import cv2
 import numpy as np
 import pytest
 
-from oidviz.video.camera import (
-    CalibrationError,
-    Camera,
+from oidviz.video.calibration import (
     camera_from_dlt,
     camera_to_dlt,
-    default_rig,
-    look_at,
     read_dlt_csv,
     read_opencv_yaml,
-    triangulate,
     write_dlt_csv,
     write_opencv_yaml,
 )
+from oidviz.video.camera import CalibrationError, Camera, default_rig, look_at
+from oidviz.video.triangulation import triangulate
 
 CENTER = np.array([0.01, -0.02, 0.15])
 

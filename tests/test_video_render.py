@@ -1,4 +1,4 @@
-"""Synthetic video rendering (oidviz.video.render)."""
+"""Synthetic video rendering (oidviz.video.draw, oidviz.video.render)."""
 
 from __future__ import annotations
 
@@ -11,17 +11,15 @@ import pytest
 from oidviz.aero.morphology import Morphology
 from oidviz.kinematics import quat_to_matrix, wing_angles_to_quat
 from oidviz.video.camera import default_rig
-from oidviz.video.render import (
+from oidviz.video.draw import (
     Poses,
     RenderConfig,
     backlight,
     body_outline,
     fly_model,
     render_frame,
-    slice_trial,
-    true_poses,
-    write_render,
 )
+from oidviz.video.render import slice_trial, true_poses, write_render
 
 CENTER = np.array([0.0, 0.0, 0.05])
 
@@ -130,7 +128,7 @@ def test_write_render_folder_is_lossless(tmp_path, synthetic_trial):
     assert meta["truth"] == "truth.h5" and (out / "rig.yaml").is_file()
     assert info["frames_per_s"] > 0
     # round trip: decode the FFV1 video and compare with frames rendered again, same seeds
-    from oidviz.video.camera import read_opencv_yaml
+    from oidviz.video.calibration import read_opencv_yaml
     from oidviz.video.render import poses_of
 
     rig = read_opencv_yaml(out / "rig.yaml")

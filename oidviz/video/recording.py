@@ -16,8 +16,9 @@ from typing import TYPE_CHECKING
 import cv2
 import numpy as np
 
-from oidviz.video.camera import read_opencv_yaml
-from oidviz.video.render import FlyModel, model_from_info
+from oidviz.video.calibration import read_opencv_yaml
+from oidviz.video.draw import FlyModel
+from oidviz.video.render import model_from_info
 
 if TYPE_CHECKING:
     import os

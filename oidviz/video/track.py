@@ -7,7 +7,7 @@ the body (the body transmits much less of the backlight than a wing, and less th
 overlapping wings). Then:
 
 1. **Position**: the centroid of each view's largest body blob, triangulated across the
-   views (:func:`oidviz.video.camera.triangulate`; a centrally projected ellipsoid's
+   views (:func:`oidviz.video.triangulation.triangulate`; a centrally projected ellipsoid's
    silhouette centroid is the projection of its centre to within (size / distance)^2).
 2. **Body axis**: each view's blob principal axis spans, with the camera centre, a plane
    that contains the 3-D body axis; the axis is the direction closest to lying in all of
@@ -61,11 +61,11 @@ import numpy as np
 
 from oidviz.kinematics import matrix_to_quat, wing_angles_to_quat
 from oidviz.trials import Trial
-from oidviz.video.camera import triangulate
 from oidviz.video.recording import Recording, RecordingError, open_recording
 from oidviz.video.score import _correlation_time as _correlation_time
 from oidviz.video.score import tracking_errors
 from oidviz.video.silhouette import _body_axis, _body_frame, _silhouettes
+from oidviz.video.triangulation import triangulate
 from oidviz.video.wing_fit import (
     _check_wing_branches,
     _grid_start,

@@ -19,7 +19,7 @@ from scipy import optimize
 from scipy.spatial import cKDTree
 
 from oidviz.kinematics import BETA_DEFAULT
-from oidviz.video.render import FlyModel
+from oidviz.video.draw import FlyModel
 from oidviz.video.silhouette import _body_frame
 
 if TYPE_CHECKING:
