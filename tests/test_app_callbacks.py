@@ -127,3 +127,13 @@ def test_microquad_numbers_checked_on_the_server(v, ok):
     else:
         with pytest.raises(ValueError, match="noise"):
             checked_number(v, "noise", 0.0, 0.5)
+
+
+def test_a_one_sided_bound_is_reported_not_a_type_error():
+    # viser number fields may have no min or max (None): the message says so in words.
+    from oidviz.app.status import checked_number
+
+    with pytest.raises(ValueError, match=r"noise: -1 is outside \[0, inf\]"):
+        checked_number(-1.0, "noise", 0.0, None)
+    with pytest.raises(ValueError, match=r"gain: 9 is outside \[-inf, 2\]"):
+        checked_number(9, "gain", None, 2.0)

@@ -1,8 +1,9 @@
 """Every public function documents itself: numpydoc sections and complete type hints.
 
 "Public" is what any module lists in ``__all__`` (a package re-exporting a name counts
-for the module that defines it): its functions, and the methods its classes define (not
-inherited, not underscored, not properties). For each one
+for the module that defines it), or, in a module without ``__all__``, every function and
+class it defines whose name has no leading underscore: the functions, and the methods the
+classes define (not inherited, not underscored, not properties). For each one
 numpydoc's own validator (``numpydoc.validate``) must not report a missing
 docstring (GL08), an undocumented or unknown parameter (PR01, PR02), or a missing
 Returns/Yields section (RT01, YD01); and every parameter and the return value
@@ -38,7 +39,10 @@ def _exported() -> dict[str, list[tuple[str, object]]]:
     by_module: dict[str, dict[str, object]] = {}
     for module_name in _modules():
         module = importlib.import_module(module_name)
-        for name in getattr(module, "__all__", ()):
+        names = getattr(module, "__all__", None)
+        if names is None:  # no __all__: every name without a leading underscore is public
+            names = [n for n in vars(module) if not n.startswith("_")]
+        for name in names:
             obj = getattr(module, name, None)
             if (inspect.isfunction(obj) or inspect.isclass(obj)) and obj.__module__.startswith(
                 "oidviz"

@@ -36,6 +36,22 @@ CHROMIUM_ARGS = [
 
 
 def main(argv: list[str] | None = None) -> int:
+    """Start the app, pick a trial, and save the two screenshots.
+
+    Parameters
+    ----------
+    argv : list of str, optional
+        Command-line arguments (default ``sys.argv[1:]``): ``--dataset`` (HDF5 file, default
+        the shipped one), ``--trial`` (id; default the first trial with an accepted
+        segment), ``--out`` (folder for ``app.png`` and ``rerun.png``, default
+        ``test-artifacts``), ``--chromium`` (the browser binary, default
+        ``/usr/bin/chromium``).
+
+    Returns
+    -------
+    int
+        Process exit code: 0 when both screenshots were written.
+    """
     from oidviz.io import default_dataset_path, read_summary
 
     ap = argparse.ArgumentParser(prog="python -m oidviz.app.screenshot")

@@ -573,7 +573,9 @@ def checked_number(v: object, name: str, lo: float | None = None, hi: float | No
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
         raise ValueError(f"{name}: expected a finite number, got {short_text(v)}")
     if (lo is not None and v < lo) or (hi is not None and v > hi):
-        raise ValueError(f"{name}: {v:g} is outside [{lo:g}, {hi:g}]")
+        lo_s = "-inf" if lo is None else f"{lo:g}"
+        hi_s = "inf" if hi is None else f"{hi:g}"
+        raise ValueError(f"{name}: {v:g} is outside [{lo_s}, {hi_s}]")
     return float(v)
 
 
