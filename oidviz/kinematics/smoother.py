@@ -24,10 +24,11 @@ tracking errors ``e = [e_s, e_h, e_θ]`` (m, m, rad) and the disturbance acceler
 ``ν`` is the error of the measured inputs pushed through the plant (``B₃``: the first
 three rows of ``B``; white at the sample rate, ``σ_in/√Δ`` rad RMS per sample); it is
 white noise on all three accelerations. ``g`` are gusts and internal disturbances: in
-closed loop they are the larger part of the forcing and the feedback cancels most of them,
-so a white-noise model of them (tried first) made the filter trust ``B u_meas`` and
-missed the states (on a noise-free synthetic trial the pitch error was 100× that of the
-Savitzky–Golay states). The tracking errors follow :mod:`oidviz.noise_model` (Fontaine
+closed loop they are the larger part of the forcing and the feedback cancels most of them.
+A first version with white disturbances and the tracking noise fixed at the noise model's
+level had, on a noise-free synthetic trial, 100× the pitch error of the Savitzky–Golay
+states; with AR(1) disturbances and the fitted scale ``c`` the two are comparable there
+(``benchmarks/bench_smoother.py``). The tracking errors follow :mod:`oidviz.noise_model` (Fontaine
 et al. 2009 magnitudes ``σ``, 25 ms correlation time, white share ``w`` = 2 %) times one
 scale ``c``. The trims and ``d`` have wide Gaussian priors around data-driven means; only
 trim + perturbation is identified (a constant offset of ``x`` is absorbed by the trims and
@@ -35,12 +36,13 @@ trim + perturbation is identified (a constant offset of ``x`` is absorbed by the
 
 Noise intensities ``(σ_gu, σ_gw, σ_gq, σ_in)`` and ``c``: by default their logarithms are
 fitted by maximising the exact Gaussian likelihood of the Kalman innovations
-(prediction-error decomposition; L-BFGS-B with finite differences, ≤ 60 iterations, from
+(prediction-error decomposition; L-BFGS-B, ≤ 60 iterations, from
 :data:`PROCESS_NOISE_START` and ``c = 1``; bounds a factor ``e^±6`` around the start,
-``c`` in [1e-3, 10]). Cost: one forward filter pass (18 states, ``m`` samples, a Python
-loop) per likelihood evaluation, typically 150–300 passes: 2–4 s for a 60-wingbeat segment
-at one sample per wingbeat on one shared core. Pass ``process_noise`` and
-``tracking_scale`` to skip the fit (one pass then).
+``c`` in [1e-3, 10]). Each iteration's likelihood and forward-difference gradient come from
+one batched filter pass over the 6 settings (18 states, ``m`` samples, a Python loop over
+the samples). Cost measured by ``benchmarks/bench_smoother.py``: 17–42 batched passes,
+0.4–4 s per 57–70-wingbeat segment at one sample per wingbeat (one shared core; median
+~1 s). Pass ``process_noise`` and ``tracking_scale`` to skip the fit (one pass then).
 """
 
 from __future__ import annotations
@@ -63,9 +65,9 @@ from oidviz.noise_model import (
     TRACK_WHITE_FRACTION,
 )
 
-__all__ = ["PROCESS_NOISE_START", "SmoothedStates", "smooth_body_states"]
+__all__ = ["GUST_TAU_S", "PROCESS_NOISE_START", "SmoothedStates", "smooth_body_states"]
 
-#: Start of the noise fit (and the values when fixed): ``(σ_gu, σ_gw, σ_gq, σ_in)`` —
+#: Start of the noise fit, ``(σ_gu, σ_gw, σ_gq, σ_in)``:
 #: stationary RMS of the AR(1) disturbance accelerations on u', w' (m/s²), q' (rad/s²), the
 #: magnitudes :mod:`oidviz.synth` documents for gusts (0.1–0.3 m/s², 1–2 m/s², 700–1300
 #: rad/s², after Whitehead et al. 2015 for q'), and the input error's white-noise intensity
