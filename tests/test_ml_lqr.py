@@ -180,3 +180,42 @@ def test_sampled_intervals_collapse_contain_and_repeat():
     assert np.all(np.asarray(wide["Q_rel_lo"]) < q) and np.all(q < np.asarray(wide["Q_rel_hi"]))
     assert wide["level"] == 0.90 and K_rel > 0 and np.all(K_sd >= 0)
     assert _uncertainty_from_cov(0.2 * np.eye(17), model, th, K)[3] == wide
+
+
+def test_exact_noise_free_data_return_K_to_1e4_and_the_weights_K_depends_on():
+    # Truly noise-free closed loop: gusts excite it, the motor noise and every measurement
+    # error are exactly zero (the estimator still assumes its floor levels). One Fisher-
+    # scoring (Newton) step from the truth then moves K by < 1e-4 (relative; measured
+    # 8.0e-5) and each log-weight by < 1e-3 (measured ≤ 5.7e-4) — except log Q_θ, the one
+    # direction K hardly depends on: |∂K/∂ log Q_θ| / ‖K‖ ≈ 2e-4 (smallest singular value of
+    # dK/dθ), so a 1e-4 change of K is a ~0.1-0.5 change of log Q_θ and no data pin it to 1e-4.
+    K = lqr(PLANT.A, PLANT.B, Q_TRUE, R_TRUE)[0]
+    sd = np.array([1e-5] * 3 + [0.25, 1.9, 800.0] + [1e-7, 1e-5] + [1e-5] * 3)  # floors
+    dt, n = 1 / 190, 150
+    model = StructuredModel(PLANT.A, PLANT.B, dt)
+    gusts_only = sd.copy()
+    gusts_only[[0, 1, 2, 6, 7, 8, 9, 10]] = 0.0
+    F, Qd, H, _, P0 = model.discrete(K, gusts_only)
+    rng = np.random.default_rng(1)
+
+    def draw(C):
+        w, V = np.linalg.eigh(C)
+        return V @ (np.sqrt(np.maximum(w, 0)) * rng.standard_normal(w.size))
+
+    z, y = draw(P0), np.empty((n, 6))
+    for k in range(n):
+        y[k] = H @ z  # no measurement noise
+        z = F @ z + draw(Qd)
+    meas = Measurements(t=np.arange(n) * dt, y=y, dt=dt)
+    th = np.concatenate([true_theta(), np.log(sd)])
+    obj = _Objective(model, [meas])
+    _, g, info = obj.score(th, np.arange(th.size) < N_WEIGHTS)
+    step = -np.linalg.solve(info, g)
+    K_new = lqr(PLANT.A, PLANT.B, *weights_from_theta(th[:N_WEIGHTS] + step))[0]
+    print("Newton step (log-weights)", step, "relative K change",
+          np.linalg.norm(K_new - K) / np.linalg.norm(K))  # fmt: skip
+    assert np.linalg.norm(K_new - K) / np.linalg.norm(K) < 1e-4
+    assert np.all(np.abs(np.delete(step, 3)) < 1e-3)
+    _, dK = lqr_gain_gradient(PLANT.A, PLANT.B, true_theta())
+    sv = np.linalg.svd(dK.reshape(N_WEIGHTS, -1).T / np.linalg.norm(K), compute_uv=False)
+    assert sv[-1] < 1e-3 < sv[-2]  # one weak direction only: log Q_θ
