@@ -13,11 +13,22 @@ Printed per scale and estimator:
 
 * RMS error of ``u, w`` (mm/s), ``q`` (rad/s), ``θ`` (deg), each de-meaned over the
   segment, against the true states ``ground_truth.x_true`` (unfiltered);
-* ``‖K̂ − K_true‖_F / ‖K_true‖_F`` of ``extract.direct_gain(x̂, u_seg)``, median and worst;
-  also with the matched-filtered TRUE inputs as the regressand (``K|u_true``): if the
-  smoothed states' errors were correlated with the input-measurement error (they are
-  computed from the measured inputs), the two columns would differ systematically;
-* the smoother's wall time per segment (s).
+* ``‖K̂ − K_true‖_F / ‖K_true‖_F`` of ``extract.direct_gain(x̂, u_seg)``, median and worst,
+  and its exact decomposition (the regression is linear in the regressand; ``u_seg`` = the
+  matched-filtered true input + input-measurement error ``e``, and the true input is
+  ``−K_true x_f + n_f`` with ``x_f``, ``n_f`` the matched-filtered true states and motor
+  noise, plus feed-forward, zero on these segments): medians of
+  ``‖K̂(−K_true x_f) − K_true‖`` (errors in variables: attenuation), ``‖K̂(n_f)‖`` (motor
+  noise the state estimate correlates with; nonzero for the true states too, as the
+  band-limited motor noise drives them) and ``‖K̂(e)‖`` (input-measurement error the state
+  estimate correlates with: the smoother's states are computed FROM the measured inputs,
+  so this is where a bias from that would show), each relative to ``‖K_true‖``. The n and
+  e terms hold sampling noise as well as bias (for the true states they are not zero), so
+  they bound the bias from above;
+* the smoother's wall time per segment (s);
+* the smoother's RMS posterior SD, and its calibration: median of RMS error / RMS SD per
+  state (1 = its error bands are right; the SD is of the absolute state, so it also holds
+  the trim's uncertainty that de-meaning removes, and a ratio a little under 1 is expected).
 
 Estimators: ``SG`` (``res.x_seg``), ``KS`` (smoother, measured inputs), ``KS+MF`` (the
 smoother's states through a one-wingbeat moving average, the matched filter the inputs
@@ -59,6 +70,7 @@ def run(scales: list[float], n_trials: int, seed: int, spw: int) -> None:
         )
         rows: dict[str, dict[str, list]] = {}
         true_sd = []
+        post_sd = []
         skipped = []
         for i in range(n_trials):
             trial = generate_trial(seed, i, cfg, straight=True)
@@ -74,8 +86,14 @@ def run(scales: list[float], n_trials: int, seed: int, spw: int) -> None:
             assert np.allclose(trial.t[i0:i1], res.t_seg)
             xt = gt.x_true[i0:i1] - gt.x_true[i0:i1].mean(0)
             spec = settings.filter_spec(fs, prep.f_wingbeat)
-            ut = apply_filter(spec, gt.u_true).y[i0:i1]
-            ut = ut - np.nanmean(ut, 0)
+
+            def filt(z, spec=spec, i0=i0, i1=i1):
+                zf = apply_filter(spec, z).y[i0:i1]
+                return zf - np.nanmean(zf, 0)
+
+            ut, n_f, x_f = filt(gt.u_true), filt(gt.series["u_motor_noise"]), filt(gt.x_true)
+            e_f = res.u_seg - ut
+            fb = -x_f @ gt.K_true.T
             true_sd.append(np.std(xt, 0))
             common = (fs, trial.position, trial.q_body, trial.valid, prep.body.velocity, prep.u,
                       prep.f_wingbeat, plant.A, plant.B, i0, i1)  # fmt: skip
@@ -89,17 +107,23 @@ def run(scales: list[float], n_trials: int, seed: int, spw: int) -> None:
                 sm0 = smooth_body_states(*common, samples_per_wingbeat=spw, use_inputs=False)
                 t_ks0 = time.perf_counter() - tic
             xk = sm.x - sm.x.mean(0)
+            post_sd.append(np.sqrt(np.mean(sm.sd**2, axis=0)))
             est["KS"] = (xk, t_ks)
             xmf = moving_average(sm.x, fs, 1.0 / prep.f_wingbeat, edges="shrink")
             est["KS+MF"] = (xmf - xmf.mean(0), t_ks)
             est["KS-noinput"] = (sm0.x - sm0.x.mean(0), t_ks0)
             est["truth"] = (xt, float("nan"))
-            ok = np.all(np.isfinite(ut), axis=1)
+            ok = np.all(np.isfinite(np.column_stack([ut, n_f, x_f])), axis=1)
+            nK = np.linalg.norm(gt.K_true)
             for name, (xh, tt) in est.items():
-                r = rows.setdefault(name, {"rms": [], "K": [], "Kt": [], "t": []})
+                r = rows.setdefault(
+                    name, {"rms": [], "K": [], "eiv": [], "n": [], "e": [], "t": []}
+                )
                 r["rms"].append(np.sqrt(np.mean((xh - xt) ** 2, axis=0)))
                 r["K"].append(_k_err(direct_gain(xh, res.u_seg), gt.K_true))
-                r["Kt"].append(_k_err(direct_gain(xh[ok], ut[ok]), gt.K_true))
+                r["eiv"].append(_k_err(direct_gain(xh[ok], fb[ok]), gt.K_true))
+                r["n"].append(np.linalg.norm(direct_gain(xh[ok], n_f[ok])) / nK)
+                r["e"].append(np.linalg.norm(direct_gain(xh[ok], e_f[ok])) / nK)
                 r["t"].append(tt)
             print(
                 f"  scale {S:g} seed {seed} trial {i}: {i1 - i0} frames, "
@@ -114,19 +138,25 @@ def run(scales: list[float], n_trials: int, seed: int, spw: int) -> None:
               f"{'; skipped ' + str(skipped) if skipped else ''})")  # fmt: skip
         sd = np.median(np.array(true_sd), 0) * UNITS
         hdr = (f"{'estimator':<11} {'u mm/s':>8} {'w mm/s':>8} {'q rad/s':>8} {'θ deg':>7}"
-               f"  {'K med':>6} {'K worst':>7}  {'K|u_true med':>12} {'worst':>6}"
+               f"  {'K med':>6} {'K worst':>7}  {'EIV':>6} {'n':>6} {'e':>6}"
                f"  {'s/seg':>6}")  # fmt: skip
         print(hdr)
         print(f"{'true SD':<11} {sd[0]:8.3f} {sd[1]:8.3f} {sd[2]:8.3f} {sd[3]:7.3f}")
         for name, r in rows.items():
             e = np.median(np.array(r["rms"]), 0) * UNITS
-            K, Kt = np.array(r["K"]), np.array(r["Kt"])
+            K = np.array(r["K"])
+            dec = [np.median(r[k]) for k in ("eiv", "n", "e")]
             tt = np.nanmedian(r["t"]) if np.any(np.isfinite(r["t"])) else float("nan")
             ts = f"{tt:6.2f}" if np.isfinite(tt) else f"{'-':>6}"
             print(f"{name:<11} {e[0]:8.3f} {e[1]:8.3f} {e[2]:8.3f} {e[3]:7.3f}"
-                  f"  {np.median(K):6.3f} {K.max():7.3f}  {np.median(Kt):12.3f} {Kt.max():6.3f}"
-                  f"  {ts}")  # fmt: skip
-        print("(RMS errors: medians over segments; K: ‖K̂ − K_true‖_F/‖K_true‖_F)\n", flush=True)
+                  f"  {np.median(K):6.3f} {K.max():7.3f}  {dec[0]:6.3f} {dec[1]:6.3f}"
+                  f" {dec[2]:6.3f}  {ts}")  # fmt: skip
+        ps = np.median(np.array(post_sd), 0) * UNITS
+        ratio = np.median(np.array(rows["KS"]["rms"]) / np.array(post_sd), 0)
+        print(f"{'KS post. SD':<11} {ps[0]:8.3f} {ps[1]:8.3f} {ps[2]:8.3f} {ps[3]:7.3f}"
+              f"   (median RMS posterior SD; error/SD {np.round(ratio, 2).tolist()})")  # fmt: skip
+        print("(RMS errors: medians over segments; K: ‖K̂ − K_true‖_F/‖K_true‖_F; EIV, n, e:"
+              " medians of the terms of K̂ − K_true, relative)\n", flush=True)  # fmt: skip
 
 
 def main() -> None:
