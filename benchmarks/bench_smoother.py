@@ -25,6 +25,9 @@ Printed per scale and estimator:
   so this is where a bias from that would show), each relative to ``‖K_true‖``. The n and
   e terms hold sampling noise as well as bias (for the true states they are not zero), so
   they bound the bias from above;
+* ``Kcl``: the same error of the closed-loop route (identify ``A_cl`` by equation error
+  with Savitzky–Golay derivatives of the state estimate, then Eq 7; the settings of
+  :mod:`oidviz.insect.stages`), median and worst;
 * the smoother's wall time per segment (s);
 * the smoother's RMS posterior SD, and its calibration: median of RMS error / RMS SD per
   state (1 = its error bands are right; the SD is of the absolute state, so it also holds
@@ -47,9 +50,11 @@ import warnings
 
 import numpy as np
 
-from oidviz.extract import direct_gain
+from oidviz.extract import direct_gain, extract_gain
 from oidviz.filters import apply_filter, moving_average
+from oidviz.identify import identify
 from oidviz.insect import AnalysisSettings, analyze, prepare_trial
+from oidviz.insect.stages import _closed_loop_structure, _odd  # the route's own settings
 from oidviz.kinematics.smoother import smooth_body_states
 from oidviz.plants import drosophila_hydei
 from oidviz.synth import SynthConfig, generate_trial
@@ -59,6 +64,18 @@ UNITS = np.array([1e3, 1e3, 1.0, np.degrees(1.0)])  # m/s -> mm/s, rad/s, rad ->
 
 def _k_err(K: np.ndarray, K_true: np.ndarray) -> float:
     return float(np.linalg.norm(K - K_true) / np.linalg.norm(K_true))
+
+
+def _k_closed_loop(ts, xs, fs, fwb, plant) -> np.ndarray | None:
+    """The closed-loop route as :mod:`oidviz.insect.stages` runs it (A_cl, then Eq 7)."""
+    try:
+        ident = identify(
+            ts, xs, np.ones((ts.size, 1)), structure=_closed_loop_structure(),
+            method="equation_error", derivative="savgol", savgol_window=_odd(fs / fwb / 2),
+        )  # fmt: skip
+        return extract_gain(plant.A, plant.B, ident.A_cl).K
+    except ValueError:
+        return None
 
 
 def run(scales: list[float], n_trials: int, seed: int, spw: int) -> None:
@@ -116,15 +133,17 @@ def run(scales: list[float], n_trials: int, seed: int, spw: int) -> None:
             ok = np.all(np.isfinite(np.column_stack([ut, n_f, x_f])), axis=1)
             nK = np.linalg.norm(gt.K_true)
             for name, (xh, tt) in est.items():
-                r = rows.setdefault(
-                    name, {"rms": [], "K": [], "eiv": [], "n": [], "e": [], "t": []}
-                )
+                r = rows.setdefault(name, {k: [] for k in ("rms", "K", "eiv", "n", "e", "t", "cl")})
+                Kc = _k_closed_loop(res.t_seg - res.t_seg[0], xh, fs, prep.f_wingbeat, plant)
+                r["cl"].append(np.nan if Kc is None else _k_err(Kc, gt.K_true))
                 r["rms"].append(np.sqrt(np.mean((xh - xt) ** 2, axis=0)))
                 r["K"].append(_k_err(direct_gain(xh, res.u_seg), gt.K_true))
                 r["eiv"].append(_k_err(direct_gain(xh[ok], fb[ok]), gt.K_true))
                 r["n"].append(np.linalg.norm(direct_gain(xh[ok], n_f[ok])) / nK)
                 r["e"].append(np.linalg.norm(direct_gain(xh[ok], e_f[ok])) / nK)
                 r["t"].append(tt)
+            if res.K_error_closed_loop is not None:  # the route's own result, reproduced
+                assert abs(rows["SG"]["cl"][-1] - res.K_error_closed_loop) < 1e-9
             print(
                 f"  scale {S:g} seed {seed} trial {i}: {i1 - i0} frames, "
                 f"K err SG {rows['SG']['K'][-1]:.3f} KS {rows['KS']['K'][-1]:.3f}, "
@@ -139,7 +158,7 @@ def run(scales: list[float], n_trials: int, seed: int, spw: int) -> None:
         sd = np.median(np.array(true_sd), 0) * UNITS
         hdr = (f"{'estimator':<11} {'u mm/s':>8} {'w mm/s':>8} {'q rad/s':>8} {'θ deg':>7}"
                f"  {'K med':>6} {'K worst':>7}  {'EIV':>6} {'n':>6} {'e':>6}"
-               f"  {'s/seg':>6}")  # fmt: skip
+               f"  {'Kcl med':>7} {'worst':>6}  {'s/seg':>6}")  # fmt: skip
         print(hdr)
         print(f"{'true SD':<11} {sd[0]:8.3f} {sd[1]:8.3f} {sd[2]:8.3f} {sd[3]:7.3f}")
         for name, r in rows.items():
@@ -150,7 +169,8 @@ def run(scales: list[float], n_trials: int, seed: int, spw: int) -> None:
             ts = f"{tt:6.2f}" if np.isfinite(tt) else f"{'-':>6}"
             print(f"{name:<11} {e[0]:8.3f} {e[1]:8.3f} {e[2]:8.3f} {e[3]:7.3f}"
                   f"  {np.median(K):6.3f} {K.max():7.3f}  {dec[0]:6.3f} {dec[1]:6.3f}"
-                  f" {dec[2]:6.3f}  {ts}")  # fmt: skip
+                  f" {dec[2]:6.3f}  {np.nanmedian(r['cl']):7.3f} {np.nanmax(r['cl']):6.3f}"
+                  f"  {ts}")  # fmt: skip
         ps = np.median(np.array(post_sd), 0) * UNITS
         ratio = np.median(np.array(rows["KS"]["rms"]) / np.array(post_sd), 0)
         print(f"{'KS post. SD':<11} {ps[0]:8.3f} {ps[1]:8.3f} {ps[2]:8.3f} {ps[3]:7.3f}"
