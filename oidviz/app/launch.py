@@ -1,8 +1,8 @@
 """Run ``oidviz serve`` in a subprocess on free loopback ports and read what it prints.
 
-One launcher for the screenshot tool, the app benchmark and the tests (each used to build
-the command and parse ``oidviz serve: <key> <value>`` lines itself). No viser or rerun
-import here.
+One launcher for the screenshot tool, the app benchmark and the tests: it builds the
+command and parses the ``oidviz serve: <key> <value>`` lines. No viser or rerun import
+here.
 """
 
 from __future__ import annotations

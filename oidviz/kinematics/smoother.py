@@ -25,9 +25,9 @@ tracking errors ``e = [e_s, e_h, e_θ]`` (m, m, rad) and the disturbance acceler
 three rows of ``B``; white at the sample rate, ``σ_in/√Δ`` rad RMS per sample); it is
 white noise on all three accelerations. ``g`` are gusts and internal disturbances: in
 closed loop they are the larger part of the forcing and the feedback cancels most of them.
-A first version with white disturbances and the tracking noise fixed at the noise model's
-level had, on a noise-free synthetic trial, 100× the pitch error of the Savitzky–Golay
-states; with AR(1) disturbances and the fitted scale ``c`` the two are comparable there
+White disturbances with the tracking noise fixed at the noise model's level give, on a
+noise-free synthetic trial, 100× the pitch error of the Savitzky–Golay states; with AR(1)
+disturbances and the fitted scale ``c`` the two are comparable there
 (``benchmarks/bench_smoother.py``). The tracking errors follow :mod:`oidviz.noise_model` (Fontaine
 et al. 2009 magnitudes ``σ``, 25 ms correlation time, white share ``w`` = 2 %) times one
 scale ``c``. The trims and ``d`` have wide Gaussian priors around data-driven means; only
