@@ -17,11 +17,11 @@ from oidviz.blas import single_threaded
 from oidviz.conventions import INPUT_NAMES, STATE_NAMES
 
 if TYPE_CHECKING:
-    from collections.abc import Iterable
+    from collections.abc import Callable, Iterable
 
     from oidviz.insect import PreparedTrial, TrialResult
 
-__all__ = ["population_summary", "pooled_estimate"]
+__all__ = ["population_summary", "pooled_estimate", "POOL_NOISE"]
 
 
 def population_summary(results: Iterable[TrialResult]) -> dict[str, Any]:
@@ -86,6 +86,7 @@ def pooled_estimate(
     plant_spec: str = "eq26",
     noise: str = "per_segment",
     hierarchical: bool = False,
+    should_stop: Callable[[], bool] | None = None,
 ) -> dict[str, Any]:
     """One controller for all analysed segments (structured OID, pooled).
 
@@ -105,12 +106,16 @@ def pooled_estimate(
         Also refit each trial with its log-weights shrunk toward the pooled ones
         (:func:`oidviz.ml_lqr.shrink_to_population`; needs the trials' own ``ml_lqr``
         fits, trials without one are skipped).
+    should_stop : callable, optional
+        Polled before every likelihood evaluation; returning True abandons the fits (status
+        ``"cancelled"``).
 
     Returns
     -------
     dict
         ``status, reason, K_hat, Q_rel, R_rel, ci`` (90 % Cramér–Rao intervals),
-        ``K_rel_sd, noise_sd, noise_mode, n_segments, duration_s, trials``, and
+        ``K_rel_sd, noise_sd, noise_mode, n_segments, duration_s, trials``, ``u0`` (the
+        segments' mean trim speed, m/s), and
         ``K_true, K_error`` when every trial carries the same true gain; with
         ``noise="per_segment"`` also ``segment_noise_sd`` (one dict per segment); with
         ``hierarchical`` a ``hierarchical`` dict: ``tau`` (between-trial SD of the
@@ -154,7 +159,8 @@ def pooled_estimate(
     }  # fmt: skip
     if not segs:
         return {**out, "status": "no_segment", "reason": "no analysed segment to pool"}
-    plant = resolve_plant(plant_spec, float(np.mean(u0s)))
+    out["u0"] = float(np.mean(u0s))  # m/s: the segments' mean trim speed
+    plant = resolve_plant(plant_spec, out["u0"])
     bryson = np.mean([s[1] for s in segs], axis=0)
     noise0 = np.median([s[2] for s in segs], axis=0)
     if thetas and len({t.size for t in thetas}) == 1:
@@ -165,15 +171,19 @@ def pooled_estimate(
     try:
         if noise == "shared":
             ml = fit_ml_lqr(
-                plant.A, plant.B, meas_list, warm=start, shape=segs[0][3], prior_mean=bryson
-            )
+                plant.A, plant.B, meas_list, warm=start, shape=segs[0][3], prior_mean=bryson,
+                should_stop=should_stop,
+            )  # fmt: skip
         else:
             # two stages: the shared-noise fit, then every segment's noise levels released
             # from it (a direct start from the per-trial median stopped on the likelihood's
             # flat ridge up to 0.09 of ‖K‖ away on synthetic ×0.5 data)
             first = fit_ml_lqr(
-                plant.A, plant.B, meas_list, warm=start, shape=segs[0][3], prior_mean=bryson
-            )
+                plant.A, plant.B, meas_list, warm=start, shape=segs[0][3], prior_mean=bryson,
+                should_stop=should_stop,
+            )  # fmt: skip
+            if first.status == "cancelled":
+                return {**out, "status": "cancelled", "reason": first.reason}
             if first.theta is not None:
                 start = first.theta
             if start.size == bryson.size + noise0.size:
@@ -181,8 +191,9 @@ def pooled_estimate(
                 corners = [sh.motor_lowpass_hz, sh.motor_highpass_hz, sh.gust_lowpass_hz]
                 start = np.concatenate([start, np.log(corners)])
             ml = fit_pooled(
-                plant.A, plant.B, meas_list, warm=start, shape=segs[0][3], prior_mean=bryson
-            )
+                plant.A, plant.B, meas_list, warm=start, shape=segs[0][3], prior_mean=bryson,
+                should_stop=should_stop,
+            )  # fmt: skip
     except ValueError as exc:  # e.g. segments recorded at different frame rates
         return {**out, "status": "failed", "reason": f"pooled fit: {exc}"}
     out.update(status=ml.status, reason=ml.reason, ml=ml.to_dict())
@@ -204,11 +215,13 @@ def pooled_estimate(
             out["K_true"] = ref.tolist()
             out["K_error"] = float(np.linalg.norm(ml.K - ref) / np.linalg.norm(ref))
     if hierarchical:
-        out["hierarchical"] = _hierarchical(plant, pairs, segs, ml, K_ref, shrink_to_population)
+        out["hierarchical"] = _hierarchical(
+            plant, pairs, segs, ml, K_ref, shrink_to_population, should_stop
+        )
     return out
 
 
-def _hierarchical(plant, pairs, segs, pooled, K_ref, shrink) -> dict[str, Any]:
+def _hierarchical(plant, pairs, segs, pooled, K_ref, shrink, should_stop=None) -> dict[str, Any]:
     """Per-trial estimates shrunk toward the pooled controller (empirical Bayes)."""
     keep = [
         (res, seg) for (_, res), seg in zip(pairs, segs, strict=True)
@@ -218,7 +231,7 @@ def _hierarchical(plant, pairs, segs, pooled, K_ref, shrink) -> dict[str, Any]:
         return {"status": "no_estimate", "reason": "no trial has its own ml_lqr fit"}
     shrunk, tau = shrink(
         plant.A, plant.B, [seg[0] for _, seg in keep], pooled, [res.ml for res, _ in keep],
-        shape=keep[0][1][3],
+        shape=keep[0][1][3], should_stop=should_stop,
     )  # fmt: skip
     rows = []
     for (res, _), fit in zip(keep, shrunk, strict=True):

@@ -270,6 +270,40 @@ def test_population_bars_at_u0_with_interval_when_rows_have_one(tmp_path):
     assert last["R_phi_off"] == ([0.1], [500.0])
 
 
+def test_pooled_controller_drawn_beside_the_trials_and_reported(tmp_path):
+    # Fig 15 with a pooled estimate: a black bar at the segments' mean u0 (mm/s) with its
+    # 90 % interval either side, the report's pooled table and hierarchical rows; the next
+    # figure without one hides the pooled bars (nothing stale).
+    session = RerunSession(tmp_path, grpc_port=0, web_port=None)
+    trial_rows = [{"trial_id": "a", "u0": 0.3, "Q": [0.1, 0.2, 0.3, 0.4], "R": [0.2, 0.3, 0.5]}]
+    pooled = {
+        "status": "ok", "n_segments": 2, "duration_s": 0.61, "noise_mode": "per_segment",
+        "u0": 0.32, "Q_rel": [0.25, 0.7, 0.0, 0.05], "R_rel": [0.1, 0.4, 0.5], "K_rel_sd": 0.2,
+        "ci": {"Q_rel_lo": [0.2, 0.6, 0.0, 0.01], "Q_rel_hi": [0.3, 0.8, 0.001, 0.1],
+               "R_rel_lo": [0.05, 0.3, 0.4], "R_rel_hi": [0.2, 0.5, 0.6]},
+        "hierarchical": {"tau": 0.05, "trials": [
+            {"trial_id": "a", "status": "ok", "Q_rel": [0.24, 0.71, 0.0, 0.05],
+             "R_rel": [0.1, 0.4, 0.5]}]},
+    }  # fmt: skip
+    log_population(session, trial_rows, 1, pooled=pooled)
+    log_population(session, trial_rows, 2)
+    session.close()
+    chunks = read_chunks(session.path)
+    first = _bars(chunks, "/population", which=0)
+    assert first["Q_w/pooled"] == ([0.7], [320.0])
+    lo, hi = first["Q_w/pooled/ci_lo"], first["Q_w/pooled/ci_hi"]
+    assert lo[0] == [0.6] and hi[0] == [0.8] and lo[1][0] < 320.0 < hi[1][0]
+    assert first["R_phi_off/pooled"] == ([0.5], [320.0])
+    report = rows(chunks, "/population/report", "TextDocument:text")[0][0]
+    assert "pooled controller: ok — 2 segment(s), 0.61 s of flight" in report
+    assert "| pooled | 0.25 | 0.7 | 0 | 0.05 | 0.1 | 0.4 | 0.5 |" in report
+    assert "| 90 % low | 0.2 | 0.6 |" in report and "τ = 0.05" in report
+    assert "| a | 0.24 | 0.71 |" in report
+    last = _bars(chunks, "/population")
+    assert last["Q_w/pooled"] is None and last["Q_w/pooled/ci_lo"] is None
+    assert "pooled" not in rows(chunks, "/population/report", "TextDocument:text")[-1][0]
+
+
 @pytest.mark.slow
 @settings(max_examples=12, deadline=None)
 @given(

@@ -23,10 +23,21 @@ class PopulationTab:
         self.gui_point = gui.add_dropdown("settings point", ["—"], initial_value="—")
         self.gui_point.on_update(lambda _: self.submit_point())
         back = gui.add_button("show the curated trials")
-        back.on_click(lambda _: self.ui._submit("population", self._job_curated, "Fig 15"))
+        back.on_click(lambda _: self.submit_curated())
+        gui.add_markdown(
+            "One controller for all curated trials (structured OID, pooled), with each trial "
+            "shrunk toward it: black bars in Fig 15, the table in its report. Takes tens of "
+            "seconds."
+        )
+        self.gui_pool_noise = gui.add_dropdown(
+            "noise levels", ["per segment", "shared"], initial_value="per segment"
+        )
+        pool = gui.add_button("pool the curated trials")
+        pool.on_click(lambda _: self.submit_pool())
         self.gui_status = gui.add_markdown("")
         self._points: list[dict] = []
         self._source = ""
+        self._requests = 0  # a newer population request abandons a running pooled fit
 
     def submit_table(self) -> None:
         """Open the results table whose path is typed in the tab, on the tab's worker.
@@ -38,6 +49,39 @@ class PopulationTab:
         text = str(self.gui_path.value or "").strip()
         self.gui_status.content = f"⏳ reading {md_escape(short_text(text))} …"
         self.ui._submit("population", lambda: self._job_table(text), "results table")
+
+    def submit_curated(self) -> None:
+        """Show the curated trials in Fig 15 again (abandons a running pooled fit)."""
+        self._requests += 1
+        self.ui._submit("population", self._job_curated, "Fig 15")
+
+    def submit_pool(self) -> None:
+        """Fit one controller to the curated trials and draw it in Fig 15 (background)."""
+        self._requests += 1
+        n = self._requests
+        noise = "shared" if self.gui_pool_noise.value == "shared" else "per_segment"
+        self.gui_status.content = "⏳ pooling the curated trials (tens of seconds) …"
+        self.ui._submit("population", lambda: self._job_pool(noise, n), "pool")
+
+    def _job_pool(self, noise: str, n: int) -> None:
+        try:
+            pooled = self.ui.app.pool_population(noise, should_stop=lambda: self._requests != n)
+        except ValueError as exc:
+            self.gui_status.content = f"⚠ {md_escape(str(exc))}"
+            return
+        status = pooled.get("status")
+        if status == "cancelled":
+            self.gui_status.content = "pooling stopped (a newer request came)"
+        elif pooled.get("Q_rel") is None:
+            self.gui_status.content = (
+                f"⚠ no pooled controller: {md_escape(str(pooled.get('reason')))}"
+            )
+        else:
+            self.gui_status.content = (
+                f"✔ pooled {pooled['n_segments']} segment(s) ({status}): K̂ relative SD "
+                f"{pooled.get('K_rel_sd', float('nan')):.2f}; Fig 15 shows it in black, the "
+                "report lists each trial shrunk toward it"
+            )
 
     def submit_point(self) -> None:
         """Show the settings point picked in the menu in Fig 15, on the tab's worker.

@@ -96,6 +96,7 @@ def log_population(
     version: int,
     without: Sequence[tuple[str, str]] = (),
     source: str | None = None,
+    pooled: dict | None = None,
 ) -> None:
     """Fig 15: relative Q̂ and R̂ diagonal weights of each curated trial, bars at its u0.
 
@@ -118,6 +119,11 @@ def log_population(
     source : str or None, optional
         Where the rows come from when they are not the curated trials (a results table
         and its settings point; named in the report).
+    pooled : dict or None, optional
+        :func:`oidviz.population.pooled_estimate` of these trials: its relative weights
+        drawn as a black bar ``/population/<weight>/pooled`` at the segments' mean u0 with
+        its 90 % interval, and the report gains the pooled controller and the hierarchical
+        rows. None hides the pooled bars.
 
     References
     ----------
@@ -161,9 +167,39 @@ def log_population(
                     session.show(f"{p}/{end}", bar)
                 else:
                     session.hide(f"{p}/{end}")
-        text = population_report(rows, version, without, source)
+        _log_pooled(session, pooled, names, width)
+        text = population_report(rows, version, without, source, pooled)
         rec.log(
             "population/report",
             rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN),
             static=True,
         )
+
+
+#: Colour of the pooled controller's bars in Fig 15 (black: not one trial).
+POOLED_COLOR = [20, 20, 20]
+
+
+def _log_pooled(session: RerunSession, pooled: dict | None, names: list, width: float) -> None:
+    """The pooled controller's bars (or their removal) in each Fig 15 chart."""
+    have = bool(pooled) and pooled.get("Q_rel") is not None and pooled.get("u0") is not None
+    ci = (pooled or {}).get("ci") or {}
+    for j, name in enumerate(names):
+        p = f"population/{name}/pooled"
+        if not have:
+            for leaf in (p, f"{p}/ci_lo", f"{p}/ci_hi"):
+                session.hide(leaf)
+            continue
+        key, k = ("Q", j) if j < len(STATE_NAMES) else ("R", j - len(STATE_NAMES))
+        x = 1e3 * float(pooled["u0"])
+        v = float(pooled[f"{key}_rel"][k])
+        session.show(p, rr.BarChart([v], abscissa=[x], widths=[0.5 * width], color=POOLED_COLOR))
+        for end, dx, color in (("ci_lo", -0.35, CI_LO_COLOR), ("ci_hi", 0.35, CI_HI_COLOR)):
+            vals = ci.get(f"{key}_rel_{end[3:]}")
+            if vals is None:
+                session.hide(f"{p}/{end}")
+                continue
+            bar = rr.BarChart(
+                [float(vals[k])], abscissa=[x + dx * width], widths=[0.15 * width], color=color
+            )
+            session.show(f"{p}/{end}", bar)

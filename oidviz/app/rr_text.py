@@ -19,12 +19,14 @@ from typing import Any
 import numpy as np
 
 from oidviz.app.blueprint import INPUT_LABELS, POPULATION_WEIGHTS, STATE_LABELS, TENSOR_COLORMAP
+from oidviz.app.status import md_escape
 
 __all__ = [
     "values_markdown",
     "trial_report",
     "microquad_report",
     "population_report",
+    "pooled_report",
 ]
 
 
@@ -294,6 +296,7 @@ def population_report(
     version: int,
     without: Sequence[tuple[str, str]] = (),
     source: str | None = None,
+    pooled: dict | None = None,
 ) -> str:
     """Markdown report of Fig 15: how many trials, which have no weights, a table of rows.
 
@@ -309,6 +312,10 @@ def population_report(
     source : str or None, optional
         Where the rows come from when they are not the curated trials (a results table and
         its settings point); None for the curated trials.
+    pooled : dict or None, optional
+        :func:`oidviz.population.pooled_estimate` of the trials: a section with the pooled
+        controller's relative weights and 90 % intervals, its Cramér–Rao relative SD of K,
+        and each trial shrunk toward it (hierarchical), when present.
 
     Returns
     -------
@@ -335,4 +342,70 @@ def population_report(
             + " | ".join(f"{x:.3g}" for x in list(r["Q"]) + list(r["R"]))
             + " |\n"
         )
+    if pooled:
+        text += pooled_report(pooled, names)
+    return text
+
+
+def pooled_report(pooled: dict, names: Sequence[str]) -> str:
+    """Markdown of the pooled controller (one controller for all the trials' segments).
+
+    Parameters
+    ----------
+    pooled : dict
+        :func:`oidviz.population.pooled_estimate`'s result.
+    names : sequence of str
+        The seven weight names (Q's four diagonal entries, then R's three).
+
+    Returns
+    -------
+    str
+        A heading with the status, segments and flight time, and, when there is an
+        estimate, a table of the relative weights with their 90 % interval, the relative
+        Cramér–Rao SD of K, and the hierarchical rows (trial, weights, K̂ error when the
+        truth is known).
+    """
+    head = (
+        f"\n\n## pooled controller: {pooled.get('status')} — {pooled.get('n_segments', 0)} "
+        f"segment(s), {pooled.get('duration_s', 0.0):.2f} s of flight, noise levels "
+        f"{pooled.get('noise_mode', '?').replace('_', ' ')}"
+    )
+    if pooled.get("Q_rel") is None:
+        return head + f"\n\n{md_escape(str(pooled.get('reason', '')))}\n"
+    ci = pooled.get("ci") or {}
+    vals = list(pooled["Q_rel"]) + list(pooled["R_rel"])
+    lo = list(ci.get("Q_rel_lo") or [float("nan")] * 4) + list(
+        ci.get("R_rel_lo") or [float("nan")] * 3
+    )
+    hi = list(ci.get("Q_rel_hi") or [float("nan")] * 4) + list(
+        ci.get("R_rel_hi") or [float("nan")] * 3
+    )
+    text = head + f" (black bars, at the segments' mean u0 {1e3 * pooled['u0']:.0f} mm/s)\n\n"
+    text += "| | " + " | ".join(names) + " |\n|---|" + "---|" * len(names) + "\n"
+    for label, row in (("pooled", vals), ("90 % low", lo), ("90 % high", hi)):
+        text += f"| {label} | " + " | ".join(f"{x:.3g}" for x in row) + " |\n"
+    text += f"\nK̂ relative SD (Cramér–Rao): {pooled.get('K_rel_sd', float('nan')):.3g}"
+    if pooled.get("K_error") is not None:
+        text += f"; ‖K̂ − K_true‖/‖K_true‖ {pooled['K_error']:.3g}"
+    text += "\n"
+    hier = pooled.get("hierarchical") or {}
+    if hier.get("trials"):
+        text += (
+            f"\n### each trial shrunk toward the pool (τ = {hier['tau']:.3g}, "
+            "between-trial SD of the log-weights)\n\n| trial | "
+            + " | ".join(names)
+            + " |\n|---|"
+            + "---|" * len(names)
+            + "\n"
+        )
+        for row in hier["trials"]:
+            if row.get("Q_rel") is None:
+                text += f"| {row['trial_id']} | {row.get('status')} |" + " |" * (len(names) - 1)
+                text += "\n"
+                continue
+            text += (
+                f"| {row['trial_id']} | "
+                + " | ".join(f"{x:.3g}" for x in list(row["Q_rel"]) + list(row["R_rel"]))
+                + " |\n"
+            )
     return text

@@ -35,7 +35,7 @@ import io
 import json
 import threading
 import time
-from collections.abc import Iterable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -298,7 +298,7 @@ class App:
             else:
                 self.results[trial_id] = result
 
-    def update_population(self, settle: bool = False) -> list[dict]:
+    def update_population(self, settle: bool = False, pooled: dict | None = None) -> list[dict]:
         """Fig 15 over the curated trials, logged as a new ``population/v<k>``.
 
         Only curated records count, never a tab's unsaved draft: trials saved in this
@@ -313,6 +313,8 @@ class App:
         settle : bool, optional
             Re-solve warm-started curated results cold first (slow: a cold fit takes
             seconds per trial).
+        pooled : dict or None, optional
+            A pooled estimate of these trials (:meth:`pool_population`), drawn beside them.
 
         Returns
         -------
@@ -350,8 +352,70 @@ class App:
             for tid in curated
             if tid not in with_weights
         ]  # fmt: skip
-        log_population(self.session, rows, self.session.next_version("population"), without)
+        log_population(
+            self.session, rows, self.session.next_version("population"), without, pooled=pooled
+        )
         return rows
+
+    def pool_population(
+        self, noise: str = "per_segment", should_stop: Callable[[], bool] | None = None
+    ) -> dict:
+        """One controller for the curated trials, drawn in Fig 15 with each trial shrunk
+        toward it (structured OID pooled; hierarchical rows in the report).
+
+        Each curated trial's result in memory is used when it was solved cold; a warm one,
+        or a curated trial from an earlier session, is analysed again cold from the
+        settings stored with its record. Slow: the pooled fit takes tens of seconds.
+
+        Parameters
+        ----------
+        noise : {"per_segment", "shared"}
+            Noise levels per segment or one set for all.
+        should_stop : callable or None, optional
+            Polled by the fits; True abandons the pooling (nothing is drawn).
+
+        Returns
+        -------
+        dict
+            The pooled estimate (:func:`oidviz.app.compute.pooled_population`); its
+            ``status`` is ``"no_segment"`` when no curated trial has an analysed segment.
+
+        Raises
+        ------
+        ValueError
+            ``noise`` is not one of the pooling modes, or the curated trials were analysed
+            with different plants.
+        """
+        from oidviz.population import POOL_NOISE
+
+        if noise not in POOL_NOISE:
+            raise ValueError(f"noise: expected one of {POOL_NOISE}, got {noise!r}")
+        entries = self.project.trials()
+        pairs, plants = [], set()
+        for tid, e in entries.items():
+            if not e.get("curated") or not e.get("settings"):
+                continue
+            data = self.store.get(tid)
+            settings = compute.settings_from_dict(e["settings"])
+            with self._results_lock:
+                res = self.results.get(tid)
+            if res is None or compute.warm_started(res):
+                res = compute.analyze(data, settings, should_stop=should_stop)
+                if res.status == "cancelled":
+                    return {"status": "cancelled", "reason": res.reason}
+            plants.add(settings.plant)
+            pairs.append((data, res))
+        if len(plants) > 1:
+            raise ValueError(
+                f"pool: the curated trials use different plants ({sorted(plants)}); one "
+                "controller needs one plant"
+            )
+        pooled = compute.pooled_population(
+            pairs, plants.pop() if plants else "eq26", noise, should_stop
+        )
+        if pooled.get("status") != "cancelled":
+            self.update_population(pooled=pooled)
+        return pooled
 
     def show_population(
         self, rows: list[dict], without: Sequence[tuple[str, str]], source: str

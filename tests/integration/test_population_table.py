@@ -54,3 +54,36 @@ def test_population_tab_shows_a_results_tables_settings_point(browser, small_dat
     text = latest_static(read_chunks(rrd), "/population/report", "TextDocument:text")[0]
     assert "from sweep.json, settings ffffffffffff" in text
     assert f"| {other[0]['trial_id']} | 350 | 0.1 | 0.5 | 0.3 | 0.1 | 0.5 | 0.25 | 0.25 |" in text
+
+
+def test_pool_button_fits_one_controller_for_the_curated_trials(browser, small_dataset, tmp_path):
+    # A trial curated in the browser, then "pool the curated trials" (shared noise levels):
+    # the tab says what was pooled, and Fig 15's report in the .rrd has the pooled table.
+    from oidviz.io import read_summary
+
+    from .test_browser import drag_thumb, pick_trial, settled_crop
+
+    ds = tmp_path / "d.h5"
+    shutil.copy(small_dataset, ds)
+    tid = read_summary(ds)[1]["trial_id"]
+    srv = ServeProcess(ds, tmp_path / "sessions")
+    try:
+        ctx, page = open_app(browser, srv.url)
+        pick_trial(page, tid)
+        drag_thumb(page, 1, 0.6)
+        settled_crop(page, tid)
+        page.get_by_text("curated (use in population)").click()
+        page.get_by_role("button", name="save curation").click()
+        page.get_by_text(re.compile(r"✔ saved: crop")).wait_for()
+        page.get_by_text("Population", exact=True).click()
+        page.get_by_role("combobox", name="noise levels").click()
+        page.get_by_role("option", name="shared").click()
+        page.get_by_role("button", name="pool the curated trials").click()
+        page.get_by_text(re.compile(r"✔ pooled 1 segment\(s\)")).wait_for()
+        ctx.close()
+    finally:
+        assert srv.stop() == 0, "".join(srv.lines)
+    rrd = next((tmp_path / "sessions").glob("*.rrd"))
+    text = latest_static(read_chunks(rrd), "/population/report", "TextDocument:text")[0]
+    assert "## pooled controller" in text and "noise levels shared" in text
+    assert "| pooled |" in text and f"| {tid} |" in text

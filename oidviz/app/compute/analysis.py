@@ -35,6 +35,7 @@ __all__ = [
     "result_summary",
     "result_dict",
     "population_summary",
+    "pooled_population",
     "run_microquad_case",
 ]
 
@@ -400,6 +401,43 @@ def population_summary(results: list[TrialResult]) -> dict:
         The population summary with non-finite numbers as None.
     """
     return json_safe(insect().population_summary(results))
+
+
+def pooled_population(
+    pairs: list[tuple[TrialData, TrialResult]],
+    plant: str,
+    noise: str = "per_segment",
+    should_stop: Callable[[], bool] | None = None,
+) -> dict:
+    """One controller for the trials' analysed segments, and each trial shrunk toward it.
+
+    :func:`oidviz.population.pooled_estimate` with ``hierarchical=True``, JSON-safe.
+
+    Parameters
+    ----------
+    pairs : list of (TrialData, TrialResult)
+        Each trial (prepared) with its cold analysis; trials without a prepared analysis or
+        without an analysed segment are left out.
+    plant : str
+        The plant of the analyses (``"eq26"``, ``"quasi_steady"`` or a plant file).
+    noise : {"per_segment", "shared"}
+        Noise levels per segment or one set for all (:data:`oidviz.population.POOL_NOISE`).
+    should_stop : callable or None, optional
+        Polled before every likelihood evaluation; True ends the fits (status
+        ``"cancelled"``).
+
+    Returns
+    -------
+    dict
+        The pooled estimate (relative weights, intervals, ``u0`` in m/s, the hierarchical
+        rows) with non-finite numbers as None.
+    """
+    from oidviz.population import pooled_estimate
+
+    usable = [(d.prepared, r) for d, r in pairs if d.prepared is not None]
+    return json_safe(
+        pooled_estimate(usable, plant, noise=noise, hierarchical=True, should_stop=should_stop)
+    )
 
 
 def fast_stages(data: TrialData, settings: AnalysisSettings) -> FastStages | None:
