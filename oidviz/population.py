@@ -135,7 +135,7 @@ def pooled_estimate(
     Bryson-rule weights, which also centres the weak prior.
     """
     from oidviz.insect import ml_inputs, resolve_plant
-    from oidviz.ml_lqr import fit_ml_lqr, fit_pooled, shrink_to_population
+    from oidviz.ml_lqr import fit_ml_lqr, fit_pooled
 
     if noise not in POOL_NOISE:
         raise ValueError(f"noise: expected one of {POOL_NOISE}, got {noise!r}")
@@ -215,21 +215,21 @@ def pooled_estimate(
             out["K_true"] = ref.tolist()
             out["K_error"] = float(np.linalg.norm(ml.K - ref) / np.linalg.norm(ref))
     if hierarchical:
-        out["hierarchical"] = _hierarchical(
-            plant, pairs, segs, ml, K_ref, shrink_to_population, should_stop
-        )
+        out["hierarchical"] = _hierarchical(plant, pairs, segs, ml, K_ref, should_stop)
     return out
 
 
-def _hierarchical(plant, pairs, segs, pooled, K_ref, shrink, should_stop=None) -> dict[str, Any]:
+def _hierarchical(plant, pairs, segs, pooled, K_ref, should_stop=None) -> dict[str, Any]:
     """Per-trial estimates shrunk toward the pooled controller (empirical Bayes)."""
+    from oidviz.ml_lqr import shrink_to_population
+
     keep = [
         (res, seg) for (_, res), seg in zip(pairs, segs, strict=True)
         if res.ml is not None and res.ml.theta is not None and res.ml.theta_cov is not None
     ]  # fmt: skip
     if not keep:
         return {"status": "no_estimate", "reason": "no trial has its own ml_lqr fit"}
-    shrunk, tau = shrink(
+    shrunk, tau = shrink_to_population(
         plant.A, plant.B, [seg[0] for _, seg in keep], pooled, [res.ml for res, _ in keep],
         shape=keep[0][1][3], should_stop=should_stop,
     )  # fmt: skip

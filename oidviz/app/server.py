@@ -363,9 +363,10 @@ class App:
         """One controller for the curated trials, drawn in Fig 15 with each trial shrunk
         toward it (structured OID pooled; hierarchical rows in the report).
 
-        Each curated trial's result in memory is used when it was solved cold; a warm one,
-        or a curated trial from an earlier session, is analysed again cold from the
-        settings stored with its record. Slow: the pooled fit takes tens of seconds.
+        Warm-started curated results are first re-solved cold (:meth:`settle_warm`); a
+        curated trial from an earlier session (no result in memory) is analysed cold from
+        the settings stored with its record and remembered. Slow: the pooled fit takes tens
+        of seconds.
 
         Parameters
         ----------
@@ -391,18 +392,19 @@ class App:
         if noise not in POOL_NOISE:
             raise ValueError(f"noise: expected one of {POOL_NOISE}, got {noise!r}")
         entries = self.project.trials()
+        curated = [t for t, e in entries.items() if e.get("curated") and e.get("settings")]
+        self.settle_warm(curated)
         pairs, plants = [], set()
-        for tid, e in entries.items():
-            if not e.get("curated") or not e.get("settings"):
-                continue
+        for tid in curated:
             data = self.store.get(tid)
-            settings = compute.settings_from_dict(e["settings"])
+            settings = compute.settings_from_dict(entries[tid]["settings"])
             with self._results_lock:
                 res = self.results.get(tid)
-            if res is None or compute.warm_started(res):
+            if res is None:
                 res = compute.analyze(data, settings, should_stop=should_stop)
                 if res.status == "cancelled":
                     return {"status": "cancelled", "reason": res.reason}
+                self.remember_result(tid, res)
             plants.add(settings.plant)
             pairs.append((data, res))
         if len(plants) > 1:
