@@ -56,8 +56,7 @@ from numpy.typing import ArrayLike
 from scipy import linalg, optimize
 
 from oidviz.blas import single_threaded
-from oidviz.filters import moving_average
-from oidviz.kinematics.conventions import quat_rotate
+from oidviz.kinematics.pose_channels import pose_channels
 from oidviz.noise_model import (
     TRACK_BODY_RPY_DEG,
     TRACK_POS_RMS_M,
@@ -164,44 +163,6 @@ def _positive(name: str, value: float) -> float:
     if not (math.isfinite(v) and v > 0):
         raise ValueError(f"{name}: must be a positive finite number, got {value!r}")
     return v
-
-
-def _pose_channels(fs, pos, qb, ok, vel, f_wb, i0, i1):
-    """Arc length, height (both from the first valid frame) and pitch on frames [i0, i1).
-
-    The approach of :func:`oidviz.ml_lqr.segment_measurements` (horizontal increments
-    projected on the 5-wingbeat averaged horizontal velocity direction; pitch = elevation of
-    the body x axis), except that increments are taken between consecutive VALID frames so
-    that a dropout leaves NaN at its own frames only instead of every later arc length.
-    """
-    n = i1 - i0
-    p = pos[i0:i1].copy()
-    good = ok[i0:i1] & np.all(np.isfinite(p), axis=1)
-    q = qb[i0:i1]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        qn = q / np.linalg.norm(q, axis=1, keepdims=True)
-    qfin = np.all(np.isfinite(qn), axis=1)
-    xb = quat_rotate(np.where(qfin[:, None], qn, [1.0, 0.0, 0.0, 0.0]), np.array([1.0, 0, 0]))
-    theta = np.arcsin(np.clip(xb[:, 2], -1.0, 1.0))
-    theta[~(ok[i0:i1] & qfin)] = np.nan
-    vh = vel[i0:i1, :2]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        d = vh / np.linalg.norm(vh, axis=1, keepdims=True)
-    dg = np.all(np.isfinite(d), axis=1)
-    if not np.any(dg):
-        raise ValueError("velocity: no defined horizontal velocity in the frame range")
-    gi = np.flatnonzero(dg)
-    d = d[gi[np.clip(np.searchsorted(gi, np.arange(n)), 0, gi.size - 1)]]
-    d = moving_average(d, fs, 5.0 / f_wb, edges="shrink")
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    s = np.full(n, np.nan)
-    h = np.full(n, np.nan)
-    v = np.flatnonzero(good)
-    if v.size:
-        inc = np.sum(np.diff(p[v, :2], axis=0) * 0.5 * (d[v[1:]] + d[v[:-1]]), axis=1)
-        s[v] = np.concatenate([[0.0], np.cumsum(inc)])
-        h[v] = p[v, 2] - p[v[0], 2]
-    return np.column_stack([s, h, theta])
 
 
 def _discrete(F, G, Qc_list, dt):
@@ -334,6 +295,9 @@ def smooth_body_states(
         Raw tracked body → lab quaternions, scalar-first.
     valid : array_like of bool, shape (N,)
         Tracked frames; invalid (or non-finite) poses are skipped by the filter update.
+        Arc length, height and pitch come from
+        :func:`oidviz.kinematics.pose_channels.pose_channels` (increments between
+        consecutive valid frames).
     velocity : array_like, shape (N, 3)
         Smoothed lab velocity, m/s: only its horizontal direction is used (the track).
     inputs : array_like, shape (N, 3)
@@ -429,7 +393,7 @@ def smooth_body_states(
             f"i0, i1: {n} frames give {m_s} samples at {dec} frames per sample; need >= 3"
         )
     dt = dec / fs
-    pose = _pose_channels(fs, pos, qb, ok, vel, f_wb, i0, i1)
+    pose = pose_channels(fs, pos, qb, ok, vel, f_wb, i0, i1)
     y = pose[idx]
     if np.sum(np.all(np.isfinite(y), axis=1)) < 2:
         raise ValueError("valid: fewer than 2 valid samples in the frame range")

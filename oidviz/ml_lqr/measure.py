@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike
 
-from oidviz.filters import moving_average
-from oidviz.kinematics import quat_rotate
+from oidviz.kinematics.pose_channels import pose_channels
 from oidviz.ml_lqr.likelihood import Measurements
 
 
@@ -34,6 +33,9 @@ def segment_measurements(
     q_body : array_like, shape (N, 4)
         Raw tracked body → lab quaternions, scalar-first.
     valid : array_like of bool, shape (N,)
+        Tracked frames. An invalid frame has NaN pose channels and only its own samples
+        are missing: the arc-length increment bridging it is taken between the valid frames
+        on either side (:func:`oidviz.kinematics.pose_channels.pose_channels`).
     velocity : array_like, shape (N, 3)
         Smoothed lab velocity (:class:`oidviz.kinematics.BodyKinematics`), m/s: only its
         horizontal direction is used, to project the position increments on the track.
@@ -42,7 +44,7 @@ def segment_measurements(
     f_wingbeat : float
         Wingbeat frequency, Hz.
     i0, i1 : int
-        Frame range.
+        Frame range, ``0 <= i0 < i1 <= N``.
     samples_per_wingbeat : int
         Samples are taken every ``round(fs / (samples_per_wingbeat · f_wingbeat))`` frames of
         the trial (counted from its frame 0, so nearby crops share samples).
@@ -50,7 +52,8 @@ def segment_measurements(
         within-wingbeat body oscillation aliases to near-constant offsets, which the
         restricted likelihood removes.
     smooth_pose : bool
-        Average the pose channels over one wingbeat before sampling. Off by default: the
+        Average the pose channels over one wingbeat before sampling, over the valid frames
+        only (invalid frames stay NaN and do not spread). Off by default: the
         estimator's model takes point samples, and on noise-free synthetic trials the
         average's lag alone doubled the K̂ error (0.112 → 0.056 and 0.316 → 0.079 on two
         trials).
@@ -58,44 +61,22 @@ def segment_measurements(
     Returns
     -------
     Measurements
-        Arc length is the cumulative horizontal position increment projected on the smoothed
-        horizontal velocity direction, from 0 at ``i0`` (its trend, the trim speed, is an
-        offset of the restricted likelihood); height from 0 at ``i0``; pitch is the
-        elevation of the body x axis; the inputs as given.
+        Arc length is the cumulative horizontal position increment between consecutive
+        valid frames, projected on the smoothed horizontal velocity direction, from 0 at
+        the first valid frame of the range (its trend, the trim speed, is an offset of the
+        restricted likelihood); height from 0 at that frame; pitch is the elevation of the
+        body x axis; the inputs as given. NaN where missing: the likelihood
+        (:func:`oidviz.ml_lqr.loglik_batch`) skips every sample with any NaN channel.
+
+    Raises
+    ------
+    ValueError
+        ``i0, i1`` out of range, an array of the wrong shape, or no defined horizontal
+        velocity in the segment.
     """
-    pos = np.array(position, dtype=float)
-    n = pos.shape[0]
-    if not (0 <= i0 < i1 <= n):
-        raise ValueError(f"i0, i1: need 0 <= i0 < i1 <= {n}, got {i0}, {i1}")
-    ok = np.asarray(valid, bool)
-    pos[~ok] = np.nan
-    qb = np.asarray(q_body, float)
-    with np.errstate(invalid="ignore"):
-        qn = qb / np.linalg.norm(qb, axis=1, keepdims=True)
-    xb = quat_rotate(np.where(np.isfinite(qn), qn, [1.0, 0, 0, 0]), np.array([1.0, 0.0, 0.0]))
-    theta = np.arcsin(np.clip(xb[:, 2], -1.0, 1.0))
-    theta[~ok | ~np.all(np.isfinite(qn), axis=1)] = np.nan
-    # track direction over the segment: the smoothed horizontal velocity, averaged over
-    # five wingbeats; frames where it is undefined take the nearest defined direction
-    vh = np.asarray(velocity, float)[i0:i1, :2]
-    with np.errstate(invalid="ignore"):
-        d = vh / np.linalg.norm(vh, axis=1, keepdims=True)
-    good = np.all(np.isfinite(d), axis=1)
-    if not np.any(good):
-        raise ValueError("velocity: no defined horizontal velocity in the segment")
-    near = np.flatnonzero(good)[
-        np.clip(np.searchsorted(np.flatnonzero(good), np.arange(d.shape[0])), 0, good.sum() - 1)
-    ]
-    d = d[near]
-    T = 1.0 / float(f_wingbeat)
-    d = moving_average(d, fs, 5.0 * T, edges="shrink")
-    d /= np.linalg.norm(d, axis=1, keepdims=True)
-    ds = np.sum(np.diff(pos[i0:i1, :2], axis=0) * 0.5 * (d[1:] + d[:-1]), axis=1)
-    s = np.concatenate([[0.0], np.cumsum(ds)])
-    h = pos[i0:i1, 2] - pos[i0, 2]
-    pose = np.column_stack([s, h, theta[i0:i1]])
-    if smooth_pose:
-        pose = moving_average(pose, fs, T, edges="shrink")
+    pose = pose_channels(
+        fs, position, q_body, valid, velocity, f_wingbeat, i0, i1, smooth=smooth_pose
+    )
     u = np.asarray(inputs, float)[i0:i1]
     dec = max(1, int(round(fs / (samples_per_wingbeat * float(f_wingbeat)))))
     # samples on the trial's own frame grid (every dec-th frame from frame 0), so that a
