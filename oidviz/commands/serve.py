@@ -5,6 +5,13 @@ Starts the viser server, a rerun gRPC server and the rerun web viewer bundled in
 rerun entry points bind 0.0.0.0 unless told otherwise, e.g. viser 1.1.1's ``ViserServer`` and
 rerun-sdk 0.46's ``GrpcServerSink``). Prints the URLs.
 
+Off loopback (``--host 0.0.0.0`` or any non-loopback address), or with ``--token``, the
+servers themselves stay on 127.0.0.1 and a :class:`oidviz.app.token_gate.TokenGate` listens
+on ``--host`` at the app's and the web viewer's ports, forwarding only requests that carry
+the access token (the rerun viewer's gRPC-web goes through the web viewer's port; the gRPC
+port is not exposed). The printed URLs carry the token; a warning says the app is reachable
+from other machines.
+
 Ports: a default port (8080, 9876, 9090) that is taken is replaced by the next free one, and
 the one used is printed, so a second app (or any other server) never stops this one from
 starting; a port asked for with ``--port``, ``--rerun-port`` or ``--rerun-web-port`` is used
@@ -42,7 +49,18 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Start the oidviz app (viser GUI and rerun web viewer) on loopback.",
     )
     p.add_argument("dataset", nargs="?", help="HDF5 dataset (default: the shipped one)")
-    p.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1)")
+    p.add_argument(
+        "--host",
+        default="127.0.0.1",
+        help="bind address (default 127.0.0.1); any other address puts a token-checking proxy "
+        "in front of the app and the rerun viewer (see --token) and prints a warning",
+    )
+    p.add_argument(
+        "--token",
+        default=None,
+        help="access token the app and the rerun viewer ask for (default: $OIDVIZ_TOKEN, "
+        "else a new random one, printed); required off loopback, optional on it",
+    )
     p.add_argument(
         "--port",
         type=int,
@@ -111,12 +129,20 @@ def run(args: argparse.Namespace) -> int:
     OSError
         A port asked for with its option is taken (naming the option; exit 2).
     """
+    from oidviz.app.token_gate import is_loopback
     from oidviz.io import default_dataset_path
 
     path = Path(args.dataset) if args.dataset else default_dataset_path()
     if not path.is_file():
         raise ValueError(f"DATASET: {path} does not exist")
+    token = getattr(args, "token", None) or os.environ.get("OIDVIZ_TOKEN") or None
+    gated = token is not None or not is_loopback(args.host)
+    if token is not None and not token.strip():
+        raise ValueError("--token: must not be empty")
     ports = resolve_ports(args)
+    # gated: the servers listen on loopback at free internal ports, the gate on --host
+    inner = _internal_ports(args.no_rerun_viewer) if gated else ports
+    bind = "127.0.0.1" if gated else args.host
 
     stop = threading.Event()
 
@@ -126,24 +152,26 @@ def run(args: argparse.Namespace) -> int:
     # Installed before the (1–2 s) import and start-up, so a SIGTERM or Ctrl-C that arrives
     # while the servers start still ends in a clean shutdown with a finalised recording.
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGTERM, signal.SIGINT)}
-    app = None
+    app = gate = None
     print(f"oidviz serve: starting  (pid {os.getpid()})", flush=True)
     try:
         from oidviz.app.server import App
 
         app = App(
             path,
-            host=args.host,
-            port=ports["port"],
-            rerun_grpc_port=ports["rerun_port"],
-            rerun_web_port=None if args.no_rerun_viewer else ports["rerun_web_port"],
+            host=bind,
+            port=inner["port"],
+            rerun_grpc_port=inner["rerun_port"],
+            rerun_web_port=None if args.no_rerun_viewer else inner["rerun_web_port"],
             sessions_dir=args.sessions,
             cache_size=args.cache,
             rerun_history=args.rerun_history,
         )
         print(f"oidviz serve: dataset   {path} ({len(app.store.ids)} trials)", flush=True)
         print(f"oidviz serve: project   {app.project.path}", flush=True)
-        if app.port != ports["port"]:  # taken between the check and viser's bind
+        if gated:
+            token, gate = _open_gate(args, app, ports, inner, token)
+        elif app.port != ports["port"]:  # taken between the check and viser's bind
             if args.port is not None:
                 raise OSError(
                     f"--port: cannot listen on {args.host}:{args.port} (address already in use)"
@@ -152,7 +180,14 @@ def run(args: argparse.Namespace) -> int:
         print(f"oidviz serve: app       {app.url}", flush=True)
         if app.session.web_url:
             print(f"oidviz serve: rerun     {app.session.web_url}", flush=True)
-        print(f"oidviz serve: grpc      {app.session.grpc_uri}", flush=True)
+        if gated:
+            print(
+                f"oidviz serve: grpc      {app.session.grpc_uri} (this machine only; "
+                "the viewer's data go through the rerun port)",
+                flush=True,
+            )
+        else:
+            print(f"oidviz serve: grpc      {app.session.grpc_uri}", flush=True)
         print(f"oidviz serve: session   {app.session.path}", flush=True)
         if app.insect_reason:
             print(f"oidviz serve: warning   {app.insect_reason}", flush=True)
@@ -161,6 +196,8 @@ def run(args: argparse.Namespace) -> int:
         while not stop.wait(0.5):
             pass
     finally:
+        if gate is not None:
+            gate.close()
         if app is not None:
             app.close()
         for sig, handler in previous.items():
@@ -169,6 +206,83 @@ def run(args: argparse.Namespace) -> int:
             print(f"oidviz serve: stopped; session recorded to {app.session.path}", flush=True)
         sys.stdout.flush()
     return 0
+
+
+def _internal_ports(no_viewer: bool) -> dict[str, int]:
+    """Free loopback ports for the servers behind the gate (picked by the system)."""
+    import socket
+
+    out, held = {}, []
+    for name in ("port", "rerun_port", "rerun_web_port"):
+        s = socket.socket()
+        s.bind(("127.0.0.1", 0))
+        held.append(s)
+        out[name] = s.getsockname()[1]
+    for s in held:
+        s.close()
+    if no_viewer:
+        out["rerun_web_port"] = 0
+    return out
+
+
+def public_name(host: str) -> str:
+    """The host name to put in printed URLs for a bind address.
+
+    Parameters
+    ----------
+    host : str
+        The ``--host`` bind address.
+
+    Returns
+    -------
+    str
+        ``host`` itself, except for the wildcard addresses (``0.0.0.0``, ``::``, empty),
+        which become this machine's name (:func:`socket.gethostname`); IPv6 literals are
+        bracketed.
+    """
+    import socket
+
+    if host in ("", "0.0.0.0", "::", "[::]"):
+        return socket.gethostname()
+    if ":" in host and not host.startswith("["):
+        return f"[{host}]"
+    return host
+
+
+def _open_gate(args, app, ports: dict, inner: dict, token: str | None):
+    """Start the token gate in front of ``app``; point its printed URLs at the gate."""
+    import urllib.parse
+
+    from oidviz.app.token_gate import Route, TokenGate, is_loopback, new_token
+
+    made = token is None
+    token = token or new_token()
+    routes = [Route(ports["port"], f"127.0.0.1:{app.port}")]
+    if app.session.web_url:
+        routes.append(
+            Route(
+                ports["rerun_web_port"],
+                f"127.0.0.1:{inner['rerun_web_port']}",
+                grpc_target=f"127.0.0.1:{inner['rerun_port']}",
+            )
+        )
+    gate = TokenGate(args.host, token, routes)
+    name = public_name(args.host)
+    q = urllib.parse.quote(token, safe="")
+    app.url = f"http://{name}:{ports['port']}/?token={q}"
+    if app.session.web_url:
+        web = f"http://{name}:{ports['rerun_web_port']}"
+        data = urllib.parse.quote(f"rerun+{web}/proxy", safe="")
+        app.session.web_url = f"{web}/?url={data}&token={q}"
+    if not is_loopback(args.host):
+        print(
+            f"oidviz serve: warning   --host {args.host} is not loopback: anyone who can "
+            "reach this machine and has the token can use the app (HTTP, not encrypted)",
+            flush=True,
+        )
+    how = "generated; pass --token or $OIDVIZ_TOKEN to choose" if made else "given"
+    print(f"oidviz serve: token     {token} ({how})", flush=True)
+    return token, gate
 
 
 def resolve_ports(args: argparse.Namespace) -> dict[str, int]:
