@@ -244,6 +244,15 @@ def test_settings_round_trip_and_errors():
         AnalysisSettings(route="sideways")
     with pytest.raises(ValueError, match="unknown field"):
         AnalysisSettings.from_dict({"colour": 1})
+    # a criteria key that is not a SegmentCriteria field is named, not dropped
+    with pytest.raises(ValueError, match="criteria: unknown key 'pitch_tol_deg'"):
+        AnalysisSettings.from_dict({"criteria": {"pitch_tol_deg": 12.0}})
+    # a bootstrap that would tie a worker up for hours is refused, the bound allowed
+    from oidviz.insect.settings import MAX_BOOTSTRAP
+
+    assert AnalysisSettings(bootstrap=MAX_BOOTSTRAP).bootstrap == MAX_BOOTSTRAP
+    with pytest.raises(ValueError, match=f"bootstrap: at most {MAX_BOOTSTRAP}"):
+        AnalysisSettings.from_dict({"bootstrap": 10**9})
 
 
 def test_failed_stage_is_a_status_not_an_exception(prepared):

@@ -14,6 +14,11 @@ from oidviz.filters import FilterSpec
 from oidviz.plants import LinearPlant, drosophila_hydei, load_plant
 from oidviz.segments import SegmentCriteria
 
+#: most bootstrap resamples one analysis may ask for (each costs about 20 ms: the direct
+#: route's regression and inverse-LQR SDP again), so a project file or a request cannot
+#: tie a worker up for hours
+MAX_BOOTSTRAP = 10_000
+
 
 @dataclass(frozen=True)
 class AnalysisSettings:
@@ -47,7 +52,8 @@ class AnalysisSettings:
         maximally diagonal weights, or the condition number of Priess et al. 2015.
     bootstrap : int
         Bootstrap resamples (wingbeat blocks) for intervals of the direct route; 0 = none
-        (the ``ml_lqr`` route has its own Cramér–Rao intervals and skips it).
+        (the ``ml_lqr`` route has its own Cramér–Rao intervals and skips it); at most
+        :data:`MAX_BOOTSTRAP`.
     seed : int
         Bootstrap seed.
     noise_budget : bool
@@ -85,6 +91,11 @@ class AnalysisSettings:
             raise ValueError(f"route: expected one of {ROUTES}, got {self.route!r}")
         if int(self.bootstrap) != self.bootstrap or self.bootstrap < 0:
             raise ValueError(f"bootstrap: expected a non-negative integer, got {self.bootstrap!r}")
+        if self.bootstrap > MAX_BOOTSTRAP:
+            raise ValueError(
+                f"bootstrap: at most {MAX_BOOTSTRAP} resamples (about 20 ms each), "
+                f"got {self.bootstrap!r}"
+            )
 
     def replace(self, **changes: Any) -> AnalysisSettings:
         """A copy with some fields changed, validated like a new instance.
@@ -160,8 +171,8 @@ class AnalysisSettings:
         d : dict
             Field values by name, as :meth:`to_dict` gives them; missing fields take their
             defaults. ``criteria`` may be a dict of
-            :class:`~oidviz.segments.SegmentCriteria` fields in SI units (keys that are not
-            fields are ignored, missing ones take their defaults) or a ``SegmentCriteria``;
+            :class:`~oidviz.segments.SegmentCriteria` fields in SI units (a key that is
+            not a field is an error, missing ones take their defaults) or a ``SegmentCriteria``;
             ``crop`` a two-element sequence (s). ``d`` itself is not modified.
 
         Returns
@@ -178,7 +189,12 @@ class AnalysisSettings:
         crit = d.pop("criteria", None)
         if isinstance(crit, dict):
             known = set(SegmentCriteria.__dataclass_fields__)
-            crit = SegmentCriteria(**{k: v for k, v in crit.items() if k in known})
+            unknown = sorted(set(crit) - known)
+            if unknown:
+                raise ValueError(
+                    f"criteria: unknown key {unknown[0]!r} (known: {', '.join(sorted(known))})"
+                )
+            crit = SegmentCriteria(**crit)
         if crit is not None:
             d["criteria"] = crit
         if d.get("crop") is not None:
