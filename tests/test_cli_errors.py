@@ -38,3 +38,24 @@ def test_a_plant_file_that_is_not_a_plant_is_refused(tmp_path, capsys):
     assert main(["analyze", str(default_dataset_path()), "--plant", str(bad)]) == 2
     err = capsys.readouterr().err
     assert "--plant:" in err and "'A'" in err
+
+
+def test_a_trial_that_cannot_be_read_is_a_status_not_a_traceback(tmp_path, capsys):
+    # the text report (no --out) of a trial whose file declares more rows than its frames;
+    # the batch path turns the reader's refusal into an error row, and the report says so
+    import shutil
+
+    import h5py
+
+    ds = tmp_path / "d.h5"
+    shutil.copy(default_dataset_path(), ds)
+    with h5py.File(ds, "r+") as f:
+        g = f["trials/dhydei-s2018-003"]
+        del g["t"]
+        g.create_dataset("t", shape=(400_000_000,), dtype="f8", chunks=(1024,))
+    code = main(["analyze", str(ds), "--route", "direct", "--trials", "dhydei-s2018-003"])
+    out = capsys.readouterr()
+    assert code != 0
+    assert "Traceback" not in out.err and "TypeError" not in out.err + out.out
+    assert "dhydei-s2018-003: error" in out.out
+    assert "declares 400000000 rows" in out.out + out.err

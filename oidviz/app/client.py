@@ -423,6 +423,14 @@ class ClientUI:
         """The settings the GUI shows now (raises ValueError naming the field as the GUI
         labels it, e.g. "speed tolerance must be > 0")."""
         base = self.settings if self.settings is not None else compute.default_settings(data)
+        # a crafted message can set a dropdown to any text: refuse what is not a choice
+        choices = [(self.gui_plant, "plant"), (self.gui_filter, "filter"),
+                   (self.gui_objective, "objective"), (self.gui_route, "K̂ route")]  # fmt: skip
+        for handle, what in choices:
+            if handle.value not in handle.options:
+                shown = repr(handle.value)
+                shown = shown if len(shown) <= 40 else shown[:37] + "..."
+                raise ValueError(f"{what}: {shown} is not one of {', '.join(handle.options)}")
         plant = PLANT_LABELS[self.gui_plant.value]
         if plant == "file":
             plant = self._plant_file or self.gui_plant_path.value.strip()

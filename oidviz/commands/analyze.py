@@ -545,7 +545,9 @@ def _run_legacy(args, plan) -> int:
     for task, got in _stream(args, plan, keep=True):
         if got.prepared is not None:
             preps.append(got.prepared)
-        for run_, row, res in zip(task["runs"], got.rows, got.results, strict=True):
+        # a task that raised while loading or preparing its trial has rows but no results
+        got_results = got.results if got.results is not None else [None] * len(got.rows)
+        for run_, row, res in zip(task["runs"], got.rows, got_results, strict=True):
             sources[task["trial_id"]] = run_["settings_source"]
             if res is None:  # the task raised: its summary row says why
                 res = TrialResult(trial_id=task["trial_id"], status="error", reason=row["reason"])
@@ -638,7 +640,7 @@ def run_batch(
         table = parts.compact(prior)
         size = out.stat().st_size
         print(f"wrote {out}: {len(table)} rows, {size / 1e3:.1f} kB; {tally}")
-        return 1 if plan.problems or counts.get("error") else 0
+        return 1 if plan.problems or counts.get("error") or counts.get("failed") else 0
     table = merge_rows(kept)
     if args.json:
         print(json.dumps(table, indent=1, allow_nan=False))
@@ -646,4 +648,4 @@ def run_batch(
     else:
         (print_rows or print_rows_table)(table)
         print(tally)
-    return 1 if plan.problems or counts.get("error") else 0
+    return 1 if plan.problems or counts.get("error") or counts.get("failed") else 0

@@ -52,8 +52,10 @@ def report(
     Returns
     -------
     int
-        0 (the exit code; failed trials are reported in the text, not by the code).
+        The exit code: 1 when a trial could not be analysed (status ``error`` or
+        ``failed``, each reported in the text with its reason), else 0.
     """
+    code = 1 if any(r.status in ("error", "failed") for r in results) else 0
     pop = population_summary(results)
     pooled = None
     if args.pool:
@@ -68,7 +70,7 @@ def report(
         rows = [r.to_dict() for r in results]
         doc = rows if pooled is None else {"trials": rows, "pooled": json_safe(pooled)}
         print(json.dumps(doc, indent=1, allow_nan=False))
-        return 0
+        return code
     print(
         f"dataset {path}: {len(results)} trials; route={args.route} plant={args.plant} "
         f"filter={args.filter}"
@@ -184,7 +186,7 @@ def report(
     print(f"status counts: {pop['status_counts']}; largest Q̂ weight: {pop['largest_state_counts']}")
     if pooled is not None:
         _print_pooled(pooled)
-    return 0
+    return code
 
 
 def _cells(v, spec="{:.3f}") -> str:
