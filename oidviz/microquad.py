@@ -25,10 +25,12 @@ from oidviz.ml_lqr.output_error import OutputErrorLQRResult, fit_lqr_output_erro
 from oidviz.pipeline import OIDResult, optimal_identification
 from oidviz.plants import microquad_position
 
-__all__ = ["MicroquadCase", "run_microquad", "PAPER", "Q_DESIGN", "R_DESIGN"]
+__all__ = ["MicroquadCase", "run_microquad", "PAPER", "Q_DESIGN", "R_DESIGN", "MAX_NOISE"]
 
 Q_DESIGN = np.diag([10.0, 10.0, 5.0, 1.0, 1.0])  # Eq 19
 R_DESIGN = np.array([[20.0]])  # Eq 19
+#: largest measurement noise accepted, as a fraction of each state's SD
+MAX_NOISE = 1.0
 
 # Figures printed in the paper, for side-by-side comparison only (never used to compute).
 PAPER = {
@@ -205,10 +207,15 @@ def run_microquad(
     Raises
     ------
     ValueError
-        ``noise`` negative or not finite.
+        ``noise`` negative, not finite, or above :data:`MAX_NOISE`.
     """
     if not (noise >= 0 and np.isfinite(noise)):
         raise ValueError(f"noise: must be a non-negative fraction, got {noise}")
+    if noise > MAX_NOISE:
+        raise ValueError(
+            f"noise: at most {MAX_NOISE:g} (a noise SD equal to each state's SD: beyond it "
+            f"the measured states are mostly noise), got {noise:g}"
+        )
     plant = microquad_position()
     Q = Q_DESIGN if Q is None else np.asarray(Q, float)
     R = R_DESIGN if R is None else np.atleast_2d(np.asarray(R, float))

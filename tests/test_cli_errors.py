@@ -59,3 +59,24 @@ def test_a_trial_that_cannot_be_read_is_a_status_not_a_traceback(tmp_path, capsy
     assert "Traceback" not in out.err and "TypeError" not in out.err + out.out
     assert "dhydei-s2018-003: error" in out.out
     assert "declares 400000000 rows" in out.out + out.err
+
+
+def test_microquad_noise_beyond_the_states_is_refused(capsys):
+    assert main(["microquad", "--noise", "1e6"]) == 2
+    err = capsys.readouterr().err
+    assert "noise: at most 1" in err and "got 1e+06" in err
+
+
+def test_a_path_that_is_a_device_is_named_as_such(tmp_path, capsys):
+    link = tmp_path / "zero.h5"
+    link.symlink_to("/dev/zero")
+    assert main(["analyze", str(link)]) == 2
+    assert "not a regular file or directory" in capsys.readouterr().err
+
+
+def test_a_size_just_over_a_limit_does_not_read_as_equal():
+    from oidviz.io.limits import _mib
+
+    assert _mib(2**27) == "128 MiB"
+    assert _mib(2**27 + 1) == "128.0 MiB (134217729 bytes)"
+    assert _mib(1000) == "1000 bytes"

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import fnmatch
 import glob
+import os
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -69,6 +70,9 @@ def expand_paths(paths: list[str]) -> tuple[list[Path], list[str]]:
                 problems.append(f"{arg}: no .h5 or .hdf5 dataset file in this directory")
         elif Path(arg).is_file():
             found = [Path(arg)]
+        elif os.path.lexists(arg):  # exists, but not a file or folder (device, FIFO, …)
+            problems.append(f"{arg}: not a regular file or directory")
+            found = []
         else:
             problems.append(f"{arg}: no such file or directory")
             found = []

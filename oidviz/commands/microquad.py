@@ -72,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     Raises
     ------
     ValueError
-        ``--noise`` negative or not finite (:func:`oidviz.cli.main` prints it and exits 2).
+        ``--noise`` negative, not finite or above 1 (:func:`oidviz.cli.main` prints it and exits 2).
     """
     case = run_microquad(
         noise=args.noise,

@@ -39,7 +39,13 @@ MAX_TEXT_BYTES = 4 * 2**20
 
 
 def _mib(n: float) -> str:
-    return f"{n / 2**20:.0f} MiB" if n >= 2**20 else f"{int(n)} bytes"
+    """A size in words: whole MiB when exact, else to 0.1 MiB with the bytes (so a size just
+    over a limit never reads as equal to it)."""
+    if n < 2**20:
+        return f"{int(n)} bytes"
+    if int(n) % 2**20 == 0:
+        return f"{int(n) // 2**20} MiB"
+    return f"{n / 2**20:.1f} MiB ({int(n)} bytes)"
 
 
 def check_regular_file(path: str | os.PathLike, max_bytes: int) -> int:
