@@ -139,8 +139,9 @@ def main() -> int:
     d.mkdir(parents=True, exist_ok=True)
     py = [sys.executable, "-m", "oidviz.cli"]
     if not a.skip_generate:
-        gen = [*py, "generate", "--trials", str(a.trials), "--seed", str(a.seed), "--shards",
-               str(a.shards), "--workers", str(a.workers), "--quiet", "--out", str(d / "set.h5")]  # fmt: skip
+        gen = [*py, "generate", "--trials", str(a.trials), "--seed", str(a.seed),
+               "--shards", str(a.shards), "--workers", str(a.workers), "--quiet",
+               "--out", str(d / "set.h5")]  # fmt: skip
         wall, s = _run(gen, a.every)
         _report("generate", wall, s, a.trials, by_rows=False)
     shards = sorted(d.glob("set-*.h5"))
