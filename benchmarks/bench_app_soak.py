@@ -20,6 +20,7 @@ rendering on a small machine).
 from __future__ import annotations
 
 import argparse
+import collections
 import random
 import re
 import statistics
@@ -52,6 +53,17 @@ def proc_status(pid: int) -> tuple[int, float] | None:
     return threads, rss
 
 
+def thread_census(pid: int) -> collections.Counter:
+    """Thread names (``/proc/<pid>/task/*/comm``) of a process, counted."""
+    names = collections.Counter()
+    for comm in Path(f"/proc/{pid}/task").glob("*/comm"):
+        try:
+            names[comm.read_text().strip()] += 1
+        except OSError:
+            pass
+    return names
+
+
 def children(pid: int) -> list[int]:
     try:
         text = Path(f"/proc/{pid}/task/{pid}/children").read_text()
@@ -69,6 +81,7 @@ class Sampler(threading.Thread):
         self.samples: list[tuple[float, int, float, float, int]] = []
         self.t0 = time.monotonic()
         self.stop = threading.Event()
+        self.census: list[collections.Counter] = []
 
     def sample(self) -> None:
         got = proc_status(self.pid)
@@ -77,6 +90,7 @@ class Sampler(threading.Thread):
         viewer = sum((proc_status(c) or (0, 0.0))[1] for c in children(self.pid))
         row = (time.monotonic() - self.t0, got[0], got[1], viewer, self.version_of())
         self.samples.append(row)
+        self.census.append(thread_census(self.pid))
         print(
             f"  t={row[0]:6.0f} s  threads={row[1]:4d}  server RSS={row[2]:7.1f} MiB  "
             f"viewer RSS={row[3]:7.1f} MiB  version=v{row[4]}",
@@ -192,6 +206,11 @@ def main(argv=None) -> int:
             print("no samples")
             return 1
         summary(sampler.samples)
+        first, last = sampler.census[0], sampler.census[-1]
+        print("\nserver threads by name (first sample -> last):")
+        for name in sorted(set(first) | set(last)):
+            if first[name] != last[name] or first[name] > 1:
+                print(f"  {name:20s} {first[name]:4d} -> {last[name]:4d}")
         return 0 if alive and code == 0 else 1
 
 

@@ -137,3 +137,15 @@ def test_a_one_sided_bound_is_reported_not_a_type_error():
         checked_number(-1.0, "noise", 0.0, None)
     with pytest.raises(ValueError, match=r"gain: 9 is outside \[-inf, 2\]"):
         checked_number(9, "gain", None, 2.0)
+
+
+def test_microquad_weights_without_a_stabilising_design_are_a_user_error():
+    # Q = 0 leaves (A, Q^1/2) undetectable: the Riccati equation of Eq 16 has no stabilising
+    # solution. The tab shows a ValueError that names the weights and what to change, not
+    # the solver's LQRError (found by tests/test_app_messages_fuzz.py's random values).
+    from oidviz.app.compute import run_microquad_case
+    from oidviz.control import LQRError
+
+    with pytest.raises(ValueError, match=r"Q = diag\(0, 0, 0, 0, 0\), R = 20.*positive") as e:
+        run_microquad_case([0, 0, 0, 0, 0], 20.0, 0.0)
+    assert not isinstance(e.value, LQRError)

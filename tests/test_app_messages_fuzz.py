@@ -10,10 +10,14 @@ shipped dataset, connects as a client with viser's own wire format
 hardening needs: no callback raises (viser's thread-pool error hook is recorded), no analysis
 job fails with anything but a message for the user, the server still answers a new client,
 and a valid pick afterwards is analysed.
+
+Profiles: the default run sends 24 hostile values to each widget and 60 random ones;
+``OIDVIZ_FUZZ_EXAMPLES=1000`` (shared with ``tests/test_io_fuzz.py``) is the long profile.
 """
 
 from __future__ import annotations
 
+import os
 import shutil
 import threading
 import time
@@ -129,7 +133,10 @@ def app_client(tmp_path_factory):
     on_error = app.worker._on_error
 
     def job_error(job, exc, tb):
-        failures.append(f"{type(exc).__name__}: {exc}\n{tb}")
+        # a job may fail only with a message meant for the user: ValueError (incl.
+        # LQRError, ProjectError) and OSError kinds are shown as such in the tab
+        if not isinstance(exc, (ValueError, OSError)):
+            failures.append(f"{type(exc).__name__}: {exc}\n{tb}")
         on_error(job, exc, tb)
 
     app.worker._on_error = job_error
@@ -173,9 +180,7 @@ def test_every_widget_survives_hostile_values(app_client):
     _settle(app)
     assert sent >= 15 * len(HOSTILE)
     assert raised == [], f"{len(raised)} callback(s) raised: {raised[:3]!r}"
-    # a job may fail only with a message meant for the user (ValueError / OSError kinds)
-    bad = [f for f in failures if not f.startswith(("ValueError", "OSError", "ProjectError"))]
-    assert bad == [], bad[:2]
+    assert failures == [], failures[:2]
     # the server still serves: a new client gets its tabs, the old one is still connected
     other = _Client(app.port)
     deadline = time.monotonic() + 60
@@ -185,7 +190,11 @@ def test_every_widget_survives_hostile_values(app_client):
     other.close()
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=list(HealthCheck))
+@settings(
+    max_examples=int(os.environ.get("OIDVIZ_FUZZ_EXAMPLES", "60")),
+    deadline=None,
+    suppress_health_check=list(HealthCheck),
+)
 @given(data=st.data())
 def test_random_wire_values(app_client, data):
     app, client, ui, raised, failures = app_client
@@ -219,5 +228,4 @@ def test_a_valid_pick_after_the_fuzz_is_analysed(app_client):
     finally:
         fresh.close()
     assert raised == []
-    bad = [f for f in failures if not f.startswith(("ValueError", "OSError", "ProjectError"))]
-    assert bad == [], bad[:2]
+    assert failures == [], failures[:2]

@@ -530,7 +530,15 @@ def run_microquad_case(
         raise ValueError(f"Q: expected 5 non-negative diagonal entries, got {q_diag.tolist()}")
     if not (math.isfinite(r) and r > 0):
         raise ValueError(f"R: expected a positive number, got {r}")
-    case = run_microquad(
-        noise, seed, Q=np.diag(q_diag), R=np.array([[float(r)]]), objective=objective
-    )
+    from oidviz.control import LQRError
+
+    try:
+        case = run_microquad(
+            noise, seed, Q=np.diag(q_diag), R=np.array([[float(r)]]), objective=objective
+        )
+    except LQRError as exc:  # the design weights admit no stabilising controller
+        raise ValueError(
+            f"Q = diag({', '.join(f'{v:g}' for v in q_diag)}), R = {r:g}: no stabilising "
+            f"LQR design for these weights ({exc}); make the Q entries positive"
+        ) from exc
     return case, json_safe(case.to_dict())
