@@ -117,7 +117,12 @@ FIELDS: tuple[Field, ...] = (
     Field("file_sha256", "str", nullable=False, doc="SHA-256 of the dataset file's bytes"),
     Field("settings_hash", "str", nullable=False, doc="SHA-256 of the canonical JSON of settings"),
     Field("oidviz_version", "str", nullable=False),
-    Field("settings_source", "str", nullable=False, doc='"command line", "project" or "crop"'),
+    Field(
+        "settings_source",
+        "str",
+        nullable=False,
+        doc='"command line", "project", "crop" or "app" (the GUI)',
+    ),
     Field("curated", "bool", doc="the project record's curated flag (None without one)"),
     Field(
         "status", "str", nullable=False, doc="TrialResult status, or 'error' when the task raised"

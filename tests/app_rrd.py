@@ -52,7 +52,8 @@ def settings_versions(rrd: dict, trial_id: str) -> dict[int, dict]:
             found[v] = {
                 "crop": [last("crop_start"), last("crop_stop")],
                 "status": last("status"),
-                "QR": json.loads(last("QR_json")),
+                "Q_rel": json.loads(last("Q_rel_json")),
+                "R_rel": json.loads(last("R_rel_json")),
                 "K_hat": json.loads(last("K_hat_json")),
                 "segment": json.loads(last("segment_json")),
             }

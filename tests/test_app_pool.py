@@ -38,7 +38,7 @@ def test_pool_the_curated_trials_draws_and_reports_one_controller(tmp_path):
             app.remember_result(tid, res)
             app.project.update(
                 tid, curated=True, settings=compute.settings_to_dict(settings),
-                last=compute.result_summary(res),
+                last=compute.result_summary(res, data, settings),
             )  # fmt: skip
             curated.append(res)
         pooled = app.pool_population("shared")

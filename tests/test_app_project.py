@@ -236,6 +236,10 @@ GOOD = {"curated": True, "segment": [0.1, 0.3], "settings": {"crop": None}, "sav
         ({**GOOD, "last": "oops"}, "trials.b.last"),  # issue 12's probe
         ({**GOOD, "last": {"u0": "fast"}}, "trials.b.last.u0"),
         ({**GOOD, "last": {"QR_diag_rel": {"Q": "x"}}}, "trials.b.last.QR_diag_rel"),
+        ({**GOOD, "last": {"Q_rel": "x"}}, "trials.b.last.Q_rel"),
+        ({**GOOD, "last": {"trial_id": 3}}, "trials.b.last.trial_id"),
+        # an old-shape interval end that is not numbers fails once converted to the new key
+        ({**GOOD, "last": {"ci": {"Q_rel_lo": "x"}}}, "trials.b.last.Q_rel_lo"),
         ({**GOOD, "last": {"n_accepted": -1}}, "trials.b.last.n_accepted"),
         ({**GOOD, "segment": [2, 1]}, "trials.b.segment"),
         ({**GOOD, "segment": [0, float("inf")]}, "trials.b.segment"),
@@ -314,3 +318,62 @@ def test_set_aside_entry_of_a_version_1_file_moves_to_the_bad_file(tmp_path):
     pr.save()
     assert Project(path).trials() == {}
     assert json.loads(pr.bad_path.read_text()) == {"a": [{"last": {}}]}
+
+
+# -- summaries of the old app shape (QR_diag_rel, ci) load in the new one -------------------
+
+OLD_LAST = {  # a ``last`` as the app wrote it before it used oidviz.summary.TrialSummary
+    "status": "ok", "reason": "", "segment": [0.1, 0.3], "crop_warning": "", "u0": 0.31,
+    "fit_pct": [90.0, 80.0, 70.0, 60.0], "route": "ml_lqr",
+    "K_hat": [[1.0, 2.0, 3.0, 4.0]] * 3, "K_distance": None,
+    "Q_hat": [[1.0, 0, 0, 0], [0, 2.0, 0, 0], [0, 0, 3.0, 0], [0, 0, 0, 4.0]],
+    "R_hat": [[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]],
+    "QR_diag_rel": {"Q": [0.1, 0.2, 0.3, 0.4], "R": [1 / 3, 1 / 3, 1 / 3]},
+    "inverse_status": None, "inverse_reason": None,
+    "ci": {"level": 0.9, "method": "Cramér–Rao", "K_lo": [[0.5, 1.5, 2.5, 3.5]] * 3,
+           "K_hi": [[1.5, 2.5, 3.5, 4.5]] * 3, "Q_rel_lo": [0.05, 0.15, 0.25, 0.35],
+           "Q_rel_hi": [0.15, 0.25, 0.35, 0.45], "R_rel_lo": [0.3] * 3, "R_rel_hi": [0.4] * 3},
+    "route_checks": {}, "K_rel_sd": 0.1, "inverse_gain_error": None,
+    "gain_relative_residual": None, "K_error": None, "n_accepted": 2, "warm_started": False,
+    "noise_budget": {}, "timings": {"total_s": 1.5},
+}  # fmt: skip
+
+
+def test_old_shape_summaries_load_in_the_new_shape(tmp_path):
+    """Curated results written with ``QR_diag_rel``/``ci`` load, with the same numbers under
+    the keys of oidviz.summary.FIELDS (the source: the old record itself), in the curated
+    record and in a draft alike; the next write stores the new shape, and a set-aside entry
+    beside them does not stop them loading."""
+    from oidviz.summary import FIELD_BY_NAME
+
+    path = tmp_path / "p.json"
+    draft = {"settings": {"crop": [0.1, 0.2]}, "last": OLD_LAST, "modified": 2.0}
+    path.write_text(_doc({"a": {**GOOD, "last": OLD_LAST, "draft": draft}, "b": "entry"}))
+    pr = Project(path)
+    assert pr.trials().keys() == {"a"} and len(pr.problems) == 1  # b set aside, a loads
+    for last in (pr.saved("a")["last"], pr.draft("a")["last"]):
+        assert "QR_diag_rel" not in last and "ci" not in last
+        assert last["trial_id"] == "a"
+        assert last["Q_rel"] == OLD_LAST["QR_diag_rel"]["Q"]
+        assert last["R_rel"] == OLD_LAST["QR_diag_rel"]["R"]
+        for k in ("K_lo", "K_hi", "Q_rel_lo", "Q_rel_hi", "R_rel_lo", "R_rel_hi"):
+            assert last[k] == OLD_LAST["ci"][k], k
+        assert last["interval_level"] == 0.9 and last["interval_kind"] == "cramer_rao"
+        assert last["interval_notes"] == {"level": 0.9, "method": "Cramér–Rao"}
+        assert last["u0"] == 0.31 and last["K_hat"] == OLD_LAST["K_hat"]  # the rest kept
+        assert set(last) - set(FIELD_BY_NAME) <= {"route_checks", "noise_budget",
+                                                  "interval_notes", "timings"}  # fmt: skip
+    pr.update("a", curated=False)  # any write stores the new shape
+    stored = json.loads(path.read_text())["trials"]
+    assert "QR_diag_rel" not in stored["a"]["last"] and stored["a"]["last"]["Q_rel"]
+    assert stored["b"] == "entry"  # the set-aside entry is written back as it was read
+    assert Project(path).saved("a")["last"] == pr.saved("a")["last"]
+
+
+def test_old_shape_without_weights_or_intervals(tmp_path):
+    path = tmp_path / "p.json"
+    last = {**OLD_LAST, "QR_diag_rel": None, "ci": {}}
+    path.write_text(_doc({"a": {**GOOD, "last": last}}))
+    got = Project(path).saved("a")["last"]
+    assert got["Q_rel"] is None and got["R_rel"] is None and got["K_lo"] is None
+    assert got["interval_level"] is None and got["interval_kind"] is None

@@ -88,14 +88,18 @@ CI = {  # bootstrap-style intervals (insect._bootstrap keys)
 
 
 def _summary(result, rel=REL, ci=None, status="ok"):
+    """A summary in the keys of oidviz.summary.FIELDS (what compute.result_summary gives)."""
     s = {
-        "status": status, "QR_diag_rel": rel, "K_hat": result.K_hat.tolist(),
+        "status": status, "Q_rel": None if rel is None else rel["Q"],
+        "R_rel": None if rel is None else rel["R"], "K_hat": result.K_hat.tolist(),
         "Q_hat": None if result.Q_hat is None else result.Q_hat.tolist(),
         "R_hat": None if result.R_hat is None else result.R_hat.tolist(),
         "inverse_status": "optimal" if rel else "infeasible", "segment": list(result.segment),
     }  # fmt: skip
     if ci is not None:
-        s["ci"] = ci
+        s.update({k: v for k, v in ci.items() if k.endswith(("_lo", "_hi"))})
+        s["interval_level"] = ci.get("level")
+        s["interval_notes"] = {k: v for k, v in ci.items() if not k.endswith(("_lo", "_hi"))}
     return s
 
 
@@ -347,7 +351,7 @@ def test_versions_kinematics_and_values_round_trip(dataset, tmp_path):
     for crop in crops:
         s = _settings(data, crop)
         r = compute.analyze(data, s)
-        summ = compute.result_summary(r)
+        summ = compute.result_summary(r, data, s)
         v = session.next_version(tid)
         log_trial_result(session, data, r, summ, compute.settings_to_dict(s), v)
         expected[v] = (crop, summ)
@@ -378,7 +382,7 @@ def test_versions_kinematics_and_values_round_trip(dataset, tmp_path):
             assert got[v]["crop"] == pytest.approx(list(crop))
         assert got[v]["status"] == summ["status"]
         np.testing.assert_allclose(got[v]["K_hat"], summ["K_hat"])
-        assert got[v]["QR"] == summ["QR_diag_rel"]
+        assert got[v]["Q_rel"] == summ["Q_rel"] and got[v]["R_rel"] == summ["R_rel"]
         assert got[v]["segment"] == pytest.approx(summ["segment"])
     assert not np.allclose(got[2]["K_hat"], got[3]["K_hat"])  # other crop, other K̂
     # The model fit of v3 is what the views show; v1 and v2 are retired (static shadow).

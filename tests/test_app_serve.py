@@ -90,9 +90,10 @@ def test_app_population_and_export_in_process(dataset, tmp_path):
         tids = app.store.ids
         for tid in tids:
             data = app.store.get(tid)
-            res = compute.analyze(data, compute.gui_default_settings(data))  # as the app
+            settings = compute.gui_default_settings(data)
+            res = compute.analyze(data, settings)  # as the app
             app.remember_result(tid, res)
-            summ = compute.result_summary(res)
+            summ = compute.result_summary(res, data, settings)
             app.project.update(tid, curated=True, segment=summ["segment"], last=summ)
         # The default route (ml_lqr) gives weights for every trial with a segment; trial 0
         # gets known ones (as an "ok" fit would) so a Fig 15 row is checked against an
@@ -120,7 +121,8 @@ def test_app_population_and_export_in_process(dataset, tmp_path):
         # relative weights stored in the project file.
         with app._results_lock:
             app.results.pop(tids[0])
-        app.project.update(tids[0], last=compute.result_summary(r0))
+        s0 = compute.gui_default_settings(app.store.get(tids[0]))
+        app.project.update(tids[0], last=compute.result_summary(r0, app.store.get(tids[0]), s0))
         again = app.update_population()
         assert sorted(r["trial_id"] for r in again) == sorted(with_weights)
         assert next(r for r in again if r["trial_id"] == tids[0])["Q"] == row0["Q"]
@@ -132,6 +134,25 @@ def test_app_population_and_export_in_process(dataset, tmp_path):
         assert [r["trial_id"] for r in table] == sorted(tids)
         for r in table:
             assert r["status"] == app.results[r["trial_id"]].status
+        # Every exported row carries the record's segment and every setting (criteria, crop,
+        # filter, plant, route, objective, ...), in the keys of oidviz.summary.FIELDS; the
+        # CSV is the `oidviz analyze --out` format: read back, it gives the JSON's rows.
+        from oidviz.batch.table import read_rows
+        from oidviz.insect import AnalysisSettings
+        from oidviz.summary import FIELD_BY_NAME, settings_hash
+
+        entries = app.project.trials()
+        assert [r["trial_id"] for r in doc["rows"]] == sorted(tids)
+        for row in doc["rows"]:
+            e = entries[row["trial_id"]]
+            assert row.keys() == FIELD_BY_NAME.keys()  # the JSON sorts its keys
+            assert row["segment"] == e["segment"] and row["curated"] is True
+            assert row["settings"] == e["last"]["settings"]
+            assert row["settings"].keys() == AnalysisSettings().to_dict().keys()
+            assert row["settings_hash"] == settings_hash(row["settings"])
+            assert row["file"] == str(ds.resolve()) and len(row["file_sha256"]) == 64
+            assert row["Q_rel"] == e["last"]["Q_rel"] and row["K_hat"] == e["last"]["K_hat"]
+        assert read_rows(cpath) == doc["rows"]
         assert jpath.parent == ds.parent and cpath.name == "d.h5.oidviz-results.csv"
     finally:
         app.close()
@@ -244,13 +265,13 @@ def test_export_re_solves_warm_results_cold(tmp_path):
         app.remember_result(tid, warm)
         app.project.update(
             tid, curated=True, settings=compute.settings_to_dict(s2),
-            last=compute.result_summary(warm),
+            last=compute.result_summary(warm, data, s2),
         )  # fmt: skip
         jpath, _, _, _ = app.export_results()
         exported = json.loads(jpath.read_text())["trials"][tid]["last"]
-        cold = compute.result_summary(compute.analyze(data, s2))
+        cold = compute.result_summary(compute.analyze(data, s2), data, s2)
         assert exported["warm_started"] is False
-        assert exported["QR_diag_rel"] == cold["QR_diag_rel"]
+        assert exported["Q_rel"] == cold["Q_rel"] and exported["R_rel"] == cold["R_rel"]
         assert not compute.warm_started(app.results[tid])
     finally:
         app.close()
@@ -394,7 +415,7 @@ def test_status_names_plant_filter_route_objective(shipped_003):
     from oidviz.app import compute
 
     data, settings, result = shipped_003
-    s = compute.result_summary(result)
+    s = compute.result_summary(result, data, settings)
     rows = _rows(s, settings, data, result)
     assert rows["settings used"] == (
         "plant Eq 26 (paper) · filter matched (1-wingbeat window) · K̂ route direct · "
@@ -415,8 +436,9 @@ def test_status_names_plant_filter_route_objective(shipped_003):
     )
     # The ml_lqr route estimates the weights itself (no inverse LQR) and gives intervals.
     ml = {**s, "route": "ml_lqr", "inverse_status": None, "inverse_reason": None,
-          "ci": {"level": 0.9, "Q_rel_lo": [0.1, 0.2, 0.0, 0.0], "Q_rel_hi": [0.3, 0.5, 0.1, 0.2],
-                 "R_rel_lo": [0.2, 0.1, 0.3], "R_rel_hi": [0.4, 0.3, 0.6]}}  # fmt: skip
+          "interval_level": 0.9, "Q_rel_lo": [0.1, 0.2, 0.0, 0.0],
+          "Q_rel_hi": [0.3, 0.5, 0.1, 0.2], "R_rel_lo": [0.2, 0.1, 0.3],
+          "R_rel_hi": [0.4, 0.3, 0.6]}  # fmt: skip
     ml_rows = _rows(ml, settings.replace(route="ml_lqr"), data, result)
     assert ml_rows["inverse LQR"] == "not used: the ml_lqr route estimates Q̂ and R̂ directly"
     # a fit warm-started from the previous crop (a drag) is marked provisional
@@ -439,12 +461,12 @@ def test_status_while_the_inverse_runs_and_when_a_stage_gives_nothing(shipped_00
 
     data, settings, result = shipped_003
     preview = compute.analyze_fast(data, settings)
-    rows = _rows(compute.result_summary(preview), settings, data, preview)
+    rows = _rows(compute.result_summary(preview, data, settings), settings, data, preview)
     assert rows["inverse LQR"] == "⏳ running (objective max_diagonal)"
     assert "None" not in rows["inverse LQR"] and rows["analysis"].endswith("inverse LQR running")
     # No model: with K̂ = 0 the closed loop is the open-loop plant, unstable (Eq 26).
     no_model = dataclasses.replace(result, K_hat=np.zeros((3, 4)), x_sim=None, fit_pct=None)
-    s = compute.result_summary(no_model)
+    s = compute.result_summary(no_model, data, settings)
     top = float(np.max(drosophila_hydei().eigenvalues().real))  # Eq 26: open loop unstable
     assert top > 0
     fit = _rows(s, settings, data, no_model)["fit % (u w q θ)"]
@@ -455,7 +477,7 @@ def test_status_while_the_inverse_runs_and_when_a_stage_gives_nothing(shipped_00
         segment=None, K_hat=None, x_sim=None, fit_pct=None, inverse=None, Q_hat=None,
         R_hat=None, u0=float("nan"),
     )  # fmt: skip
-    rows = _rows(compute.result_summary(none), settings, data, none)
+    rows = _rows(compute.result_summary(none, data, settings), settings, data, none)
     assert rows["analysis"] == "⚠ no segment — no straight-flight segment: too fast"
     assert rows["segment"] == rows["u0"] == "none (no segment)"
     assert rows["inverse LQR"] == "not run: no K̂ (no segment)"
@@ -525,3 +547,32 @@ def test_scan_counts_accepted_segments_before_any_trial_is_visited(dataset, tmp_
         assert len(app.store.cached_ids()) <= 1  # the scan never grows the trial cache
     finally:
         app.close()
+
+
+def test_dataset_hashed_once_per_dataset_not_per_analysis(dataset, tmp_path):
+    """The summary's file identity (oidviz.summary: file, file_sha256) is the dataset's
+    SHA-256, read once per dataset (datasets reach hundreds of MB), not per recompute; a
+    changed file is hashed again."""
+    import os
+    import shutil
+
+    from oidviz.app import compute
+    from oidviz.summary import file_sha256
+
+    ds = tmp_path / "d.h5"
+    shutil.copy(dataset, ds)
+    store = compute.TrialStore(ds)
+    data = [store.get(t) for t in store.ids]
+    assert store.n_hashed == 1
+    assert {d.file_sha256 for d in data} == {file_sha256(ds)} and data[0].file == str(ds.resolve())
+    settings = compute.gui_default_settings(data[0]).replace(route="direct")
+    res = compute.analyze(data[0], settings)
+    for _ in range(3):
+        s = compute.result_summary(res, data[0], settings)
+    assert store.n_hashed == 1 and s["file_sha256"] == file_sha256(ds)
+    assert s["trial_id"] == data[0].trial.trial_id and s["settings_source"] == "app"
+    st = ds.stat()
+    with open(ds, "ab") as fh:  # another file: new size and modification time
+        fh.write(b"\0")
+    os.utime(ds, ns=(st.st_atime_ns, st.st_mtime_ns + 10**9))
+    assert store.file_sha256() == file_sha256(ds) and store.n_hashed == 2

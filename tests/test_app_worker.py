@@ -225,10 +225,8 @@ def test_warm_started_result_is_replaced_by_the_cold_solve(monkeypatch, tmp_path
     np.testing.assert_array_equal(ui.result.R_hat, cold.R_hat)
     # the tab's working state is a draft: never the curated record
     assert ui.app.project.saved(tid) is None
-    assert (
-        ui.app.project.draft(tid)["last"]["QR_diag_rel"]
-        == compute.result_summary(cold)["QR_diag_rel"]
-    )
+    draft, want = ui.app.project.draft(tid)["last"], compute.result_summary(cold, data, s2)
+    assert draft["Q_rel"] == want["Q_rel"] and draft["R_rel"] == want["R_rel"]
     # the next warm start is anchored on the reproducible solution
     Q, _, K = cache.get(cache.key(tid, s2))
     np.testing.assert_array_equal(Q, cold.inverse.Q)

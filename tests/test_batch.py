@@ -172,7 +172,7 @@ def test_project_and_crop_reproduce_the_app(tmp_path, dataset, capsys):
     assert app.status == "ok"
     Project(project_path_for(dataset), dataset=dataset).save_curated(
         tid, curated=True, segment=list(app.segment), settings=settings.to_dict(),
-        last=compute.result_summary(app),
+        last=compute.result_summary(app, data, settings),
     )  # fmt: skip
 
     def check(row):
@@ -180,7 +180,10 @@ def test_project_and_crop_reproduce_the_app(tmp_path, dataset, capsys):
         np.testing.assert_array_equal(np.array(row["K_hat"]), app.K_hat)
         np.testing.assert_array_equal(np.array(row["Q_hat"]), app.Q_hat)
         np.testing.assert_array_equal(np.array(row["R_hat"]), app.R_hat)
-        assert row["Q_rel"] == compute.result_summary(app)["QR_diag_rel"]["Q"]
+        summ = compute.result_summary(app, data, settings)  # the app's summary of its result
+        assert row["Q_rel"] == summ["Q_rel"] and row["R_rel"] == summ["R_rel"]
+        assert row["settings_hash"] == summ["settings_hash"]  # one settings record, one hash
+        assert row["file_sha256"] == summ["file_sha256"]
 
     out = tmp_path / "r.json"
     # the CLI's own defaults are the ml_lqr route: the project's saved settings win

@@ -308,7 +308,8 @@ entry_values = st.fixed_dictionaries(
         "segment": json_values,
         "settings": json_values,
         "last": st.one_of(json_values, st.dictionaries(st.sampled_from(
-            ["u0", "status", "QR_diag_rel", "n_accepted", "K_hat", "segment"]), json_values)),
+            ["u0", "status", "QR_diag_rel", "ci", "Q_rel", "Q_rel_lo", "n_accepted", "K_hat",
+             "segment", "trial_id"]), json_values)),
         "draft": json_values,
         "saved": json_values,
         "other": json_values,

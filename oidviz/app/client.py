@@ -560,7 +560,7 @@ class ClientUI:
             self._schedule_finalise(tid, sd)
             return False
         t1 = time.perf_counter()
-        summary = compute.result_summary(result)
+        summary = compute.result_summary(result, data, sd)
         summary["model_note"] = model_note(result, settings)
         version = self.app.session.next_version(tid)
         log_trial_result(self.app.session, data, result, summary, sd, version, stage="all")
@@ -585,7 +585,9 @@ class ClientUI:
         res = self.result if self.result is not None and self.result.trial_id == tid else None
         seg = None if res is None or res.segment is None else [float(v) for v in res.segment]
         sdict = None if self.settings is None else compute.settings_to_dict(self.settings)
-        summary = None if res is None else (self.summary or compute.result_summary(res))
+        summary = None
+        if res is not None:
+            summary = self.summary or compute.result_summary(res, self.data, sdict or {})
         try:
             self.app.project.save_curated(
                 tid, curated=curated, segment=seg, settings=sdict, last=summary

@@ -92,7 +92,7 @@ def run_analysis(
     version = session.next_version(tid)
     t_fast = float("nan")
     if preview is not None:
-        psum = compute.result_summary(preview)
+        psum = compute.result_summary(preview, data, sdict)
         psum["model_note"] = model_note(preview, settings)
         log_trial_result(session, data, preview, psum, sdict, version, stage="fast")
         t_fast = time.perf_counter() - t0
@@ -106,7 +106,7 @@ def run_analysis(
     if result.status == "cancelled":  # a newer request answers; nothing more is logged
         times = {"fast_s": t_fast, "analyze_s": t2 - t1, "log_s": 0.0, "preview": not skip_preview}
         return version, result, None, times
-    summary = compute.result_summary(result)
+    summary = compute.result_summary(result, data, sdict)
     summary["model_note"] = model_note(result, settings)
     if preview is None:
         stage = "all"

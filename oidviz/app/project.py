@@ -26,6 +26,12 @@ and converted: an entry that was ever saved (it has ``curated`` or ``segment``) 
 curated record marked ``migrated`` (its settings may include unsaved edits), any other entry
 becomes a draft.
 
+A record's ``last`` summary has the keys of :data:`oidviz.summary.FIELDS` (the shape of
+every ``oidviz analyze`` output) and the app's extras. Summaries of the older app shape
+(``QR_diag_rel`` and ``ci``) are read and converted (:func:`upgrade_last`), so curated results
+saved by an earlier version load as they were; the file is written in the new shape at the
+next edit.
+
 Loading validates the file field by field (:func:`check_entry`: known keys, types, ranges;
 the settings through the caller's ``validate_settings``). An invalid trial entry is reported
 (:attr:`Project.problems`), *set aside* -- kept in the file as it is, invisible to the app --
@@ -67,6 +73,7 @@ __all__ = [
     "remove_stale_temporaries",
     "same_settings",
     "check_entry",
+    "upgrade_last",
 ]
 
 PROJECT_SCHEMA = "oidviz-project"
@@ -148,11 +155,28 @@ def _numbers(v) -> bool:
     return v is None or _is_num(v)
 
 
-# the fields of an analysis summary (``last``) the app reads, and what each must be
+# the fields of an analysis summary (``last``) the app reads, and what each must be: the
+# keys of oidviz.summary.FIELDS and the app's extras, and the old shape's QR_diag_rel and ci
+# (read, then converted by _upgrade_last)
 _LAST_CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
     **{
         k: (lambda v: v is None or isinstance(v, str), "a string or null")
-        for k in ("status", "reason", "route", "inverse_status", "inverse_reason", "crop_warning")
+        for k in (
+            "trial_id",
+            "file",
+            "file_sha256",
+            "settings_hash",
+            "oidviz_version",
+            "settings_source",
+            "status",
+            "reason",
+            "route",
+            "inverse_status",
+            "inverse_reason",
+            "crop_warning",
+            "interval_kind",
+            "model_note",
+        )
     },
     **{
         k: (lambda v: v is None or _is_num(v), "a finite number or null")
@@ -160,11 +184,17 @@ _LAST_CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
             "u0",
             "K_distance",
             "K_error",
+            "K_error_direct",
+            "K_error_closed_loop",
             "K_rel_sd",
             "inverse_gain_error",
             "gain_relative_residual",
+            "interval_level",
+            "time_prepare_s",
+            "time_analyze_s",
         )
     },
+    "curated": (lambda v: v is None or isinstance(v, bool), "true, false or null"),
     "n_accepted": (
         lambda v: v is None or (isinstance(v, int) and not isinstance(v, bool) and v >= 0),
         "a non-negative integer or null",
@@ -172,7 +202,21 @@ _LAST_CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
     "warm_started": (lambda v: v is None or isinstance(v, bool), "true, false or null"),
     **{
         k: (lambda v: v is None or (isinstance(v, list) and _numbers(v)), "a list of numbers")
-        for k in ("fit_pct", "K_hat", "Q_hat", "R_hat")
+        for k in (
+            "fit_pct",
+            "K_hat",
+            "K_lo",
+            "K_hi",
+            "K_true",
+            "Q_hat",
+            "R_hat",
+            "Q_rel",
+            "R_rel",
+            "Q_rel_lo",
+            "Q_rel_hi",
+            "R_rel_lo",
+            "R_rel_hi",
+        )
     },
     "QR_diag_rel": (
         lambda v: (
@@ -187,9 +231,61 @@ _LAST_CHECKS: dict[str, tuple[Callable[[Any], bool], str]] = {
     ),
     **{
         k: (lambda v: v is None or isinstance(v, dict), "an object or null")
-        for k in ("ci", "route_checks", "noise_budget", "timings")
+        for k in ("ci", "route_checks", "noise_budget", "interval_notes", "timings", "settings")
     },
 }
+#: the interval ends of a summary (oidviz.summary.FIELDS), once inside the old shape's ``ci``
+_INTERVAL_KEYS = ("K_lo", "K_hi", "Q_rel_lo", "Q_rel_hi", "R_rel_lo", "R_rel_hi")
+
+
+def upgrade_last(last: Any, trial_id: str | None = None) -> Any:
+    """An analysis summary of the old app shape in the shape of :data:`oidviz.summary.FIELDS`.
+
+    The app once stored ``QR_diag_rel = {"Q": [...], "R": [...]}`` and the intervals in one
+    ``ci`` object; they become ``Q_rel``/``R_rel``, the interval ends ``K_lo``/``K_hi``,
+    ``Q_rel_lo``/``_hi``, ``R_rel_lo``/``_hi``, ``interval_level`` (``ci["level"]``),
+    ``interval_kind`` (Cramér–Rao on the ml_lqr route, else the bootstrap, as
+    :func:`oidviz.summary.summarize` names them) and ``interval_notes`` (the rest of
+    ``ci``: route, number of resamples, ...). A summary already in the new shape, or not a
+    dict, is returned as it is.
+
+    Parameters
+    ----------
+    last : object
+        A stored ``last`` summary (checked by :func:`check_entry` first).
+    trial_id : str or None, optional
+        The trial, set as ``trial_id`` when an old-shape summary has none.
+
+    Returns
+    -------
+    object
+        A new dict in the new shape (the input is not changed), or ``last`` itself.
+    """
+    if not isinstance(last, dict):
+        return last
+    if "QR_diag_rel" not in last and "ci" not in last:
+        return last
+    out = {k: v for k, v in last.items() if k not in ("QR_diag_rel", "ci")}
+    if trial_id is not None:
+        out.setdefault("trial_id", trial_id)
+    if "QR_diag_rel" in last:
+        rel = last["QR_diag_rel"] or {}
+        out.setdefault("Q_rel", rel.get("Q"))
+        out.setdefault("R_rel", rel.get("R"))
+    ci = last.get("ci") or {}
+    ends = {k: ci[k] for k in _INTERVAL_KEYS if ci.get(k) is not None}
+    for k in _INTERVAL_KEYS:
+        out.setdefault(k, ends.get(k))
+    if ends:
+        out.setdefault("interval_level", ci.get("level"))
+        kind = "cramer_rao" if last.get("route") == "ml_lqr" else "bootstrap"
+        out.setdefault("interval_kind", kind if ci.get("level") is not None else None)
+    else:
+        out.setdefault("interval_level", None)
+        out.setdefault("interval_kind", None)
+    notes = {k: v for k, v in ci.items() if k not in _INTERVAL_KEYS and not isinstance(v, list)}
+    out.setdefault("interval_notes", notes)
+    return out
 
 
 def _check_last(where: str, last: Any) -> None:
@@ -276,6 +372,22 @@ def check_entry(
         _check_time(f"{where}.draft.modified", draft.get("modified"))
 
 
+def _upgrade_entry(entry: dict, trial_id: str) -> dict:
+    """The entry with its ``last`` summaries (curated and draft) in the new shape; the
+    entry itself when none needed it."""
+    last = upgrade_last(entry.get("last"), trial_id) if "last" in entry else None
+    draft = entry.get("draft")
+    dlast = upgrade_last(draft.get("last"), trial_id) if draft and "last" in draft else None
+    if last is entry.get("last") and (draft is None or dlast is draft.get("last")):
+        return entry
+    out = dict(entry)
+    if "last" in entry:
+        out["last"] = last
+    if draft is not None and "last" in draft:
+        out["draft"] = {**draft, "last": dlast}
+    return out
+
+
 def _validate(path: Path, doc: Any, validate_settings=None) -> tuple[dict, dict, list[str]]:
     """(the document with its valid entries, the set-aside raw entries, the problems)."""
     if not isinstance(doc, dict):
@@ -302,6 +414,11 @@ def _validate(path: Path, doc: Any, validate_settings=None) -> tuple[dict, dict,
             # a trial id is shown as is when printable, else quoted (one-line messages)
             shown = tid if tid.isprintable() and tid.strip() == tid and tid else repr(tid)
             check_entry(f"{path}: trials.{shown}", entry, validate_settings)
+            # a summary of the old app shape is read in the new one, then checked again
+            upgraded = _upgrade_entry(entry, tid)
+            if upgraded is not entry:
+                check_entry(f"{path}: trials.{shown}", upgraded, validate_settings)
+                entry = doc["trials"][tid] = upgraded
         except ProjectError as exc:
             problems.append(f"{exc} -- entry set aside (kept in the file), the rest loaded")
             bad[tid] = raw[tid]
@@ -600,7 +717,8 @@ class Project:
         settings : dict or None
             The analysis settings (``settings_to_dict`` form); None leaves them out.
         last : dict or None
-            The summary of that analysis (``result_summary``); None leaves it out.
+            The summary of that analysis (``oidviz.app.compute.result_summary``: the keys of
+            :data:`oidviz.summary.FIELDS` and the app's extras); None leaves it out.
 
         Returns
         -------

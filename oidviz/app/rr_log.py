@@ -62,9 +62,10 @@ Entity paths (hierarchical, rerun style)
     (Fig 14); ``population/<weight>`` and ``population/report`` (Fig 15).
 
     ``trial/<id>/v<k>/settings``: what analysis ``k`` was computed from (crop, status, K̂,
-    Q̂/R̂ as JSON), and ``microquad/v<k>/QR_design`` (run ``k``'s design and recovered
-    weights), static, one entity per version: the session file records every analysis. No
-    view shows them.
+    the relative diagonals ``Q_rel``/``R_rel`` and the intervals as JSON, keys of
+    :data:`oidviz.summary.FIELDS`), and ``microquad/v<k>/QR_design`` (run ``k``'s design
+    and recovered weights), static, one entity per version: the session file records every
+    analysis. No view shows them.
 
 All calls are made from the app's worker thread (and the main thread before the worker
 starts); the session's own bookkeeping is locked anyway.
@@ -91,6 +92,7 @@ from oidviz.app.blueprint import (
     STATE_NAMES,
     TIME,
 )
+from oidviz.app.compute.analysis import summary_intervals
 from oidviz.app.rr_session import RerunSession
 from oidviz.app.rr_text import (
     symmetric_range,
@@ -371,14 +373,6 @@ def _criteria_token(seg) -> str:
     return json.dumps(seg.criteria.to_dict(), sort_keys=True)
 
 
-def _intervals(summary: dict, result=None) -> dict:
-    """The result's interval dict (``ci``), read defensively: {} when there is none."""
-    ci = summary.get("ci")
-    if not ci and result is not None:
-        ci = getattr(result, "ci", None)
-    return dict(ci) if isinstance(ci, dict) else {}
-
-
 def weight_bars(
     values: ArrayLike,
     lo: ArrayLike | None = None,
@@ -471,7 +465,8 @@ def log_trial_result(
     result : TrialResult
         The analysis: a preview (fast stages) or complete.
     summary : dict
-        ``oidviz.app.compute.result_summary(result)`` (what the values and the report show).
+        ``oidviz.app.compute.result_summary`` of ``result`` (what the values and the report
+        show, with its intervals).
     settings_dict : dict
         The settings of the analysis (``settings_to_dict``); its ``crop`` (s) is recorded.
     version : int
@@ -497,7 +492,7 @@ def log_trial_result(
     base = f"trial/{tid}"
     oid = f"{base}/oid"
     crop = settings_dict.get("crop")
-    ci = _intervals(summary, result)
+    ci = summary_intervals(summary)
     with session._lock:
         if stage in ("fast", "all", "complete"):
             seg = result.segmentation
@@ -532,7 +527,8 @@ def log_trial_result(
                     static=True,
                 )
         if stage in ("inverse", "all", "complete"):
-            rel = summary.get("QR_diag_rel")
+            q_rel, r_rel = summary.get("Q_rel"), summary.get("R_rel")
+            rel = None if q_rel is None or r_rel is None else {"Q": q_rel, "R": r_rel}
             _log_tensor(session, f"{oid}/Q_hat", result.Q_hat, ["state u w q θ", "state u w q θ"])
             _log_tensor(session, f"{oid}/R_hat", result.R_hat, ["input Φ β_c φ_off"] * 2)
             for key, labels, colors in (
@@ -553,7 +549,8 @@ def log_trial_result(
                     crop_stop=float("nan") if crop is None else float(crop[1]),
                     status=str(summary.get("status")),
                     inverse_status=str(summary.get("inverse_status")),
-                    QR_json=json.dumps(rel),
+                    Q_rel_json=json.dumps(q_rel),
+                    R_rel_json=json.dumps(r_rel),
                     K_hat_json=json.dumps(summary.get("K_hat")),
                     segment_json=json.dumps(summary.get("segment")),
                     ci_json=json.dumps(ci or None),

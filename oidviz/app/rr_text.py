@@ -74,14 +74,15 @@ def values_markdown(trial_id: str, version: int, summary: dict, ci: dict, runnin
     version : int
         Analysis number of that trial in the session (1, 2, ...; heading ``analysis v<k>``).
     summary : dict
-        ``oidviz.app.compute.result_summary`` of the analysis: reads ``QR_diag_rel``
-        (``{"Q": [4], "R": [3]}``, diagonal weights relative to their sum), ``K_hat``
+        ``oidviz.app.compute.result_summary`` of the analysis: reads ``Q_rel`` (4) and
+        ``R_rel`` (3), diagonal weights relative to their sum (Fig 15), ``K_hat``
         (3 × 4, input rad per state unit: m/s, rad/s, rad), ``Q_hat``, ``R_hat`` (normalised
         so that tr R̂ = 3), ``status`` and ``inverse_status``.
     ci : dict
-        Interval dict of the analysis (``{}`` when there is none): ``Q_rel_lo``/``_hi``,
-        ``R_rel_lo``/``_hi``, ``K_lo``/``K_hi``, the ``level`` in (0, 1), the ``route`` and
-        the ``n_resamples`` it came from. Missing keys leave the intervals out.
+        Interval dict of the analysis (``oidviz.app.compute.summary_intervals``; ``{}``
+        when there is none): ``Q_rel_lo``/``_hi``, ``R_rel_lo``/``_hi``, ``K_lo``/``K_hi``,
+        the ``level`` in (0, 1), the ``route`` and the ``n_resamples`` it came from.
+        Missing keys leave the intervals out.
     running : bool
         True while the inverse LQR is still running (the fast stage has been shown): Q̂ and
         R̂ are announced rather than tabulated.
@@ -103,7 +104,8 @@ def values_markdown(trial_id: str, version: int, summary: dict, ci: dict, runnin
         )
         if x
     )
-    rel = summary.get("QR_diag_rel")
+    rel = {"Q": summary.get("Q_rel"), "R": summary.get("R_rel")}
+    rel = None if rel["Q"] is None or rel["R"] is None else rel
     if running:
         lines.append("*inverse LQR running: Q̂ and R̂ follow*")
     elif rel is None:
@@ -185,8 +187,9 @@ def trial_report(
     settings_dict : dict
         The analysis settings as ``compute.settings_to_dict`` writes them (shown as JSON).
     ci : dict or None, optional
-        Interval dict of the analysis; its scalar entries (level, route, number of
-        resamples, ...) are listed, the interval ends (``*_lo``/``*_hi``) are not.
+        Interval dict of the analysis (``oidviz.app.compute.summary_intervals``); its
+        scalar entries (level, route, number of resamples, ...) are listed, the interval
+        ends (``*_lo``/``*_hi``) are not.
 
     Returns
     -------
@@ -208,6 +211,8 @@ def trial_report(
         "inverse_gain_error",
         "Q_hat",
         "R_hat",
+        "Q_rel",
+        "R_rel",
         "K_error",
         "warm_started",
         "timings",

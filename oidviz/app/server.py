@@ -30,8 +30,6 @@ Files
 
 from __future__ import annotations
 
-import csv
-import io
 import json
 import threading
 import time
@@ -39,9 +37,9 @@ from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import numpy as np
 import viser
 
+import oidviz
 from oidviz.app import compute
 from oidviz.app.client import ClientUI
 from oidviz.app.project import Project, is_saved, project_path_for
@@ -54,9 +52,10 @@ from oidviz.app.rr_session import RerunSession
 from oidviz.app.status import validate_settings
 from oidviz.app.worker import Job, LatestWorker
 from oidviz.atomic import atomic_write_text
+from oidviz.batch.table import csv_text
 from oidviz.blas import limit_process
-from oidviz.conventions import INPUT_NAMES, STATE_NAMES
 from oidviz.io import load_trial
+from oidviz.summary import FIELDS, settings_hash
 
 if TYPE_CHECKING:
     from oidviz.app.compute import TrialData
@@ -209,7 +208,7 @@ class App:
                 print(f"oidviz serve: re-solving {tid} cold failed: {exc}", flush=True)
                 continue
             self.remember_result(tid, cold)
-            self.project.update(tid, last=compute.result_summary(cold))
+            self.project.update(tid, last=compute.result_summary(cold, data, settings))
             n += 1
         return n
 
@@ -338,11 +337,11 @@ class App:
         seen = {r["trial_id"] for r in rows} | {r.trial_id for r in live}
         for tid in curated:
             last = entries[tid].get("last") or {}
-            rel = last.get("QR_diag_rel")
-            if tid not in seen and rel and last.get("u0") is not None:
+            q_rel, r_rel = last.get("Q_rel"), last.get("R_rel")
+            if tid not in seen and q_rel and r_rel and last.get("u0") is not None:
                 rows.append(
-                    {"trial_id": tid, "u0": last["u0"], "Q": rel["Q"], "R": rel["R"],
-                     "ci": last.get("ci") or {}}
+                    {"trial_id": tid, "u0": last["u0"], "Q": q_rel, "R": r_rel,
+                     "ci": compute.summary_intervals(last)}
                 )  # fmt: skip
         with_weights = {r["trial_id"] for r in rows}
         live_status = {r.trial_id: r.status for r in live}
@@ -472,6 +471,48 @@ class App:
                 self._mq_cache.pop(next(iter(self._mq_cache)))
         return summary
 
+    def export_row(self, trial_id: str, entry: dict) -> dict:
+        """One curated record as a summary row, the shape of ``oidviz analyze``'s outputs.
+
+        Parameters
+        ----------
+        trial_id : str
+            The trial.
+        entry : dict
+            Its project entry (:meth:`oidviz.app.project.Project.trial`), with a curated
+            record.
+
+        Returns
+        -------
+        dict
+            The keys of :data:`oidviz.summary.FIELDS`: the record's ``last`` summary, with
+            the record's own ``settings`` (every setting: criteria, crop, filter, plant,
+            route, objective, ...), ``segment`` (s) and ``curated`` flag, ``settings_source``
+            ``"project"`` (as ``oidviz analyze --project`` writes it), and the identity keys
+            (``file``, ``file_sha256``, ``settings_hash``) filled in when the record predates
+            them.
+        """
+        last = entry.get("last") or {}
+        settings = entry.get("settings") or last.get("settings") or {}
+        row = {f.name: last.get(f.name) for f in FIELDS}
+        seg = entry.get("segment") if "segment" in entry else last.get("segment")
+        row.update(
+            trial_id=trial_id,
+            file=last.get("file") or str(self.dataset.resolve()),
+            file_sha256=last.get("file_sha256") or self.store.file_sha256(),
+            settings_hash=settings_hash(settings),
+            oidviz_version=last.get("oidviz_version") or oidviz.__version__,
+            settings_source="project",
+            curated=bool(entry.get("curated", False)),
+            status=last.get("status") or "not analysed",
+            reason=last.get("reason") or "",
+            crop_warning=last.get("crop_warning") or "",
+            segment=seg,
+            timings=last.get("timings") or {},
+            settings=settings,
+        )
+        return row
+
     def export_results(self) -> tuple[Path, Path, bytes, bytes]:
         """Write ``<dataset>.oidviz-results.{json,csv}`` beside the dataset; return paths+bytes.
 
@@ -486,9 +527,12 @@ class App:
             cannot be written, :attr:`export_problem` says why and the bytes still hold
             the results).
         json_bytes, csv_bytes : bytes
-            Their contents, UTF-8 (sent to the browser as downloads). The CSV has one row
-            per curated record: status, segment (s), u0 (m/s), fit (%), K̂ entries,
-            relative Q̂ and R̂ diagonals and the inverse status.
+            Their contents, UTF-8 (sent to the browser as downloads). Both carry one
+            summary row per curated record (:meth:`export_row`: the keys of
+            :data:`oidviz.summary.FIELDS`, every setting and the segment): the JSON under
+            ``rows`` beside the records themselves (``trials``), the CSV in the columns of
+            ``oidviz analyze --out <file>.csv`` (:func:`oidviz.batch.table.csv_text`;
+            :func:`oidviz.batch.table.read_rows` reads it back).
         """
         self.settle_warm(self.project.saved_ids())
         entries = self.project.trials()
@@ -498,58 +542,29 @@ class App:
             if is_saved(e)
         }
         unsaved = sorted(tid for tid, e in entries.items() if e.get("draft"))
+        rows = [self.export_row(tid, e) for tid, e in sorted(trials.items())]
         doc = {
             "dataset": str(self.dataset),
             "exported": time.time(),
             "trials": trials,
+            "rows": rows,
             "unsaved": unsaved,
         }
-        jtext = json.dumps(doc, indent=1, sort_keys=True)
-        buf = io.StringIO()
-        w = csv.writer(buf)
-        head = ["trial_id", "curated", "status", "reason", "t_start", "t_stop", "u0_m_s", "route"]
-        head += [f"fit_pct_{s}" for s in STATE_NAMES]
-        head += [f"K_{i}{j}" for i in range(3) for j in range(4)]
-        head += [f"Qrel_{s}" for s in STATE_NAMES]
-        head += [f"Rrel_{s}" for s in INPUT_NAMES]
-        head += ["inverse_status", "inverse_reason"]
-        w.writerow(head)
-        for tid, e in sorted(trials.items()):
-            last = e.get("last") or {}
-            seg = e.get("segment") or [None, None]
-            fit = last.get("fit_pct") or [None] * 4
-            K = np.ravel(last.get("K_hat") or [None] * 12).tolist()
-            rel = last.get("QR_diag_rel") or {"Q": [None] * 4, "R": [None] * 3}
-            w.writerow(
-                [
-                    tid,
-                    e.get("curated", False),
-                    last.get("status"),
-                    last.get("reason"),
-                    *seg,
-                    last.get("u0"),
-                    last.get("route"),
-                    *fit,
-                    *K,
-                    *rel["Q"],
-                    *rel["R"],
-                    last.get("inverse_status"),
-                    last.get("inverse_reason"),
-                ]
-            )
+        jtext = json.dumps(doc, indent=1, sort_keys=True, allow_nan=False)
+        ctext = csv_text(rows)
         base = self.dataset.with_name(self.dataset.name + ".oidviz-results")
         jpath, cpath = (
             base.with_suffix(base.suffix + ".json"),
             base.with_suffix(base.suffix + ".csv"),
         )
         self.export_problem = None
-        for path, text in ((jpath, jtext + "\n"), (cpath, buf.getvalue())):
+        for path, text in ((jpath, jtext + "\n"), (cpath, ctext)):
             try:
                 atomic_write_text(path, text)
             except OSError as exc:  # the downloads still carry the results
                 self.export_problem = f"{path}: cannot write ({exc.strerror or exc})"
                 break
-        return jpath, cpath, jtext.encode(), buf.getvalue().encode()
+        return jpath, cpath, jtext.encode(), ctext.encode()
 
     # -- the start-up scan of accepted segments (worker thread) --------------------------------
 

@@ -400,9 +400,9 @@ def status_rows(
                 " (warm-started from the previous crop: provisional; re-solved cold when the "
                 "crop rests)"
             )
-    rel = s.get("QR_diag_rel")
-    ci = s.get("ci") if isinstance(s.get("ci"), dict) else {}
-    interval = _interval(ci)
+    q_rel, r_rel = s.get("Q_rel"), s.get("R_rel")
+    rel = None if q_rel is None or r_rel is None else list(q_rel) + list(r_rel)
+    interval = _interval(s)
     tid = "?" if data is None else data.trial.trial_id
     rows = [
         ("analysis", head),
@@ -435,7 +435,7 @@ def status_rows(
             "Q̂/R̂ rel diag",
             "⏳ running"
             if preview
-            else _fmt_vec(rel["Q"] + rel["R"])
+            else _fmt_vec(rel)
             if rel
             else f"none ({str(inv or stage).replace('_', ' ')})",
         ),
@@ -457,18 +457,18 @@ def status_rows(
     return rows
 
 
-def _interval(ci: dict) -> str:
-    """``[lo–hi, ...]`` of the relative Q̂ and R̂ diagonal weights from a summary's ``ci``
-    (``Q_rel_lo``/``_hi``, ``R_rel_lo``/``_hi``), or "" when it has none."""
+def _interval(s: dict) -> str:
+    """``[lo–hi, ...]`` of the relative Q̂ and R̂ diagonal weights from a summary's
+    ``Q_rel_lo``/``_hi``, ``R_rel_lo``/``_hi``, or "" when it has none."""
     try:
-        lo = list(ci["Q_rel_lo"]) + list(ci["R_rel_lo"])
-        hi = list(ci["Q_rel_hi"]) + list(ci["R_rel_hi"])
+        lo = list(s["Q_rel_lo"]) + list(s["R_rel_lo"])
+        hi = list(s["Q_rel_hi"]) + list(s["R_rel_hi"])
     except (KeyError, TypeError):
         return ""
     parts = [
         "—" if a is None or b is None else f"{a:.3g}–{b:.3g}" for a, b in zip(lo, hi, strict=False)
     ]
-    level = ci.get("level")
+    level = s.get("interval_level")
     head = f"{100 * level:.0f}% " if isinstance(level, (int, float)) and 0 < level < 1 else ""
     return f"{head}[{', '.join(parts)}]"
 

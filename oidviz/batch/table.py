@@ -53,6 +53,7 @@ __all__ = [
     "PartStore",
     "arrow_schema",
     "check_out_path",
+    "csv_text",
     "merge_rows",
     "read_rows",
     "settings_columns",
@@ -278,6 +279,24 @@ def _csv_text(v) -> str:
     if isinstance(v, float):
         return repr(v)
     return str(v)
+
+
+def csv_text(rows: list[dict]) -> str:
+    """The CSV text :func:`write_rows` writes for ``rows`` (the app's export uses it too).
+
+    Parameters
+    ----------
+    rows : list of dict
+        Summary rows (:meth:`oidviz.summary.TrialSummary.to_dict`); keys that are not
+        fields are ignored, missing ones are empty cells.
+
+    Returns
+    -------
+    str
+        A header row (the flattened :data:`oidviz.summary.FIELDS`, then the
+        ``settings.<name>`` columns), one line per row.
+    """
+    return _to_csv(rows)
 
 
 def _to_csv(rows: list[dict]) -> str:

@@ -105,7 +105,7 @@ def expected_summary(dataset, trial_id, crop):
 
     data = compute.TrialStore(dataset).get(trial_id)
     s = compute.gui_default_settings(data, crop)
-    return compute.result_summary(compute.analyze(data, s))
+    return compute.result_summary(compute.analyze(data, s), data, s)
 
 
 def crop_fractions_with_weights(dataset, trial_id) -> tuple[float, float]:
@@ -121,7 +121,7 @@ def crop_fractions_with_weights(dataset, trial_id) -> tuple[float, float]:
     auto = expected_summary(dataset, trial_id, None)["segment"]
 
     def has_weights(crop):
-        return expected_summary(dataset, trial_id, crop)["QR_diag_rel"] is not None
+        return expected_summary(dataset, trial_id, crop)["Q_rel"] is not None
 
     for fe in (0.62, 0.58, 0.66, 0.55, 0.7, 0.52):
         e = t0 + fe * (t1 - t0)
@@ -178,10 +178,10 @@ def test_pick_drag_crop_logs_new_qr(browser, small_dataset, tmp_path, artifacts)
         assert got["status"] == want["status"]
         np.testing.assert_allclose(got["K_hat"], want["K_hat"], rtol=1e-9, atol=1e-12)
         # New Q̂/R̂ relative weights for the new crop, as computed independently here.
-        assert got["QR"] is not None and want["QR_diag_rel"] is not None, (got, want)
+        assert got["Q_rel"] is not None and want["Q_rel"] is not None, (got, want)
         np.testing.assert_allclose(
-            got["QR"]["Q"] + got["QR"]["R"],
-            want["QR_diag_rel"]["Q"] + want["QR_diag_rel"]["R"],
+            got["Q_rel"] + got["R_rel"],
+            want["Q_rel"] + want["R_rel"],
             rtol=1e-6,
             err_msg=f"version {v}, crop {got['crop']}",
         )

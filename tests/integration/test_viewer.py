@@ -318,5 +318,5 @@ def test_viewer_stays_on_its_tab_through_three_crop_drags(
             shown = {live_version(e) for e, s in ents.items() if s == "data"}
             assert shown == {latest}, (view["name"], ents)
             assert all(live_version(e) < latest for e, s in ents.items() if s == "retired")
-    if logged[latest]["QR"] is not None:
+    if logged[latest]["Q_rel"] is not None:
         assert min(bar_pixels(img)) > 0.02

@@ -16,13 +16,16 @@ is a fix here only. No viser or rerun import. Callers use the names below as
   Hz), converting once; :data:`GUI_DEFAULTS` are the widgets' initial values.
 * :mod:`~oidviz.app.compute.analysis` -- :func:`analyze` (fast stages, slow stage, warm
   starts from a :class:`WarmStartCache`); :func:`result_summary` turns a ``TrialResult``
-  into the small JSON-able dict the GUI, the project file and the population view use;
+  into its :class:`oidviz.summary.TrialSummary` row (the shape of ``oidviz analyze``'s
+  outputs) plus :data:`APP_SUMMARY_EXTRAS`, what the GUI, the rerun report, the project
+  file and the exports use;
   :func:`run_microquad_case` wraps :func:`oidviz.microquad.run_microquad`.
 * :mod:`~oidviz.app.compute.tables` -- :func:`population_from_table`, Fig 15 from a
   results table.
 """
 
 from oidviz.app.compute.analysis import (
+    APP_SUMMARY_EXTRAS,
     WarmStartCache,
     analyze,
     analyze_fast,
@@ -31,6 +34,7 @@ from oidviz.app.compute.analysis import (
     population_summary,
     result_summary,
     run_microquad_case,
+    summary_intervals,
     warm_start_info,
     warm_started,
 )
@@ -76,6 +80,8 @@ __all__ = [
     "warm_started",
     "warm_start_info",
     "result_summary",
+    "APP_SUMMARY_EXTRAS",
+    "summary_intervals",
     "population_summary",
     "pooled_population",
     "run_microquad_case",

@@ -3,8 +3,9 @@ and the micro-quadrotor example.
 
 :func:`analyze` runs :func:`oidviz.insect.analyze` on a cached prepared trial, warm-started
 from a :class:`WarmStartCache` during a crop drag; :func:`result_summary` turns a
-``TrialResult`` into the small JSON-able dict the GUI, the project file and the population
-view use; :func:`run_microquad_case` wraps :func:`oidviz.microquad.run_microquad`.
+``TrialResult`` into the JSON-able :class:`oidviz.summary.TrialSummary` row (plus a few
+app-only extras) the GUI, the rerun report, the project file and the exports use;
+:func:`run_microquad_case` wraps :func:`oidviz.microquad.run_microquad`.
 """
 
 from __future__ import annotations
@@ -32,7 +33,10 @@ __all__ = [
     "analyze_fast",
     "warm_started",
     "warm_start_info",
+    "APP_SUMMARY_EXTRAS",
     "result_summary",
+    "summary_intervals",
+    "INTERVAL_KEYS",
     "result_dict",
     "population_summary",
     "pooled_population",
@@ -304,70 +308,97 @@ def warm_start_info(result: TrialResult) -> dict:
     return dict((inv.solver_stats or {}).get("warm_start", {})) if inv is not None else {}
 
 
-def _num(x) -> float | None:
-    if x is None:
-        return None
-    x = float(x)
-    return x if math.isfinite(x) else None
+#: Keys the app's summary adds to :meth:`oidviz.summary.TrialSummary.to_dict` (GUI and
+#: report only; not columns of ``oidviz analyze --out``).
+APP_SUMMARY_EXTRAS = ("route_checks", "noise_budget", "interval_notes")
 
 
-def _arr(x) -> list | None:
-    if x is None:
-        return None
-    a = np.asarray(x, dtype=float)
-    return np.where(np.isfinite(a), a, np.nan).tolist() if a.size else []
+def result_summary(
+    result: TrialResult,
+    data: TrialData,
+    settings: AnalysisSettings | dict,
+    *,
+    settings_source: str = "app",
+) -> dict:
+    """The summary the GUI, the rerun report, the project file and the exports show.
 
-
-def result_summary(result: TrialResult) -> dict:
-    """The figures the GUI, the project file and the population view show, JSON-safe.
+    The row of :func:`oidviz.summary.summarize` -- the shape of every ``oidviz analyze``
+    output, keys in :data:`oidviz.summary.FIELDS` -- plus the app-only extras
+    :data:`APP_SUMMARY_EXTRAS`.
 
     Parameters
     ----------
     result : TrialResult
         An analysis (a preview or complete).
+    data : TrialData
+        The trial it analysed: its ``file`` and ``file_sha256`` (computed once per dataset
+        by :meth:`TrialStore.file_sha256`) are the row's identity.
+    settings : AnalysisSettings or dict
+        The settings it ran with (or their ``settings_to_dict`` form).
+    settings_source : str, optional
+        Where the settings came from (``"app"``: the GUI).
 
     Returns
     -------
     dict
-        Keys ``status, reason, segment`` (``[t_start, t_stop]``, s), ``crop_warning, u0``
-        (mean forward speed, m/s), ``fit_pct`` (model fit per state, %), ``route, K_hat``
-        (3 × 4, Faruque et al. 2018, Eq 7), ``K_distance, Q_hat, R_hat`` (Eq 9-12),
-        ``QR_diag_rel`` (Fig 15 relative weights ``{"Q": diag Q̂ / sum, "R": diag R̂ /
-        sum}``, :meth:`oidviz.insect.TrialResult.relative_weights`), ``inverse_status,
-        inverse_reason, ci`` (intervals), ``route_checks, K_rel_sd, inverse_gain_error,
-        gain_relative_residual, K_error, n_accepted, warm_started, noise_budget, timings``
-        (s). Non-finite numbers become None.
+        :meth:`oidviz.summary.TrialSummary.to_dict` (``trial_id``, ``status``, ``segment``
+        in s, ``u0`` in m/s, ``fit_pct`` in %, ``K_hat`` 3 × 4 (Faruque et al. 2018, Eq 7)
+        with ``K_lo``/``K_hi``, ``Q_hat``, ``R_hat`` (Eq 9-12), the Fig 15 relative
+        diagonals ``Q_rel``/``R_rel`` with ``Q_rel_lo``/``_hi``, ``R_rel_lo``/``_hi``,
+        ``interval_level``/``interval_kind``, ``settings``, ...), and ``route_checks``,
+        ``noise_budget`` and ``interval_notes`` (the interval's scalar entries: route,
+        number of resamples, method, ...). Strict JSON: non-finite numbers are None.
     """
-    inv = result.inverse
-    rw = result.relative_weights()
-    seg = result.segmentation
-    out = {
-        "status": result.status,
-        "reason": result.reason,
-        "segment": None if result.segment is None else [float(v) for v in result.segment],
-        "crop_warning": result.crop_warning,
-        "u0": _num(result.u0),
-        "fit_pct": _arr(result.fit_pct),
-        "route": result.route,
-        "K_hat": _arr(result.K_hat),
-        "K_distance": _num(result.K_distance),
-        "Q_hat": _arr(result.Q_hat),
-        "R_hat": _arr(result.R_hat),
-        "QR_diag_rel": None if rw is None else {"Q": rw[0].tolist(), "R": rw[1].tolist()},
-        "inverse_status": result.inverse_status,
-        "inverse_reason": None if inv is None else inv.reason,
-        "ci": json_safe(dict(getattr(result, "ci", None) or {})),
-        "route_checks": json_safe(dict(getattr(result, "route_checks", None) or {})),
-        "K_rel_sd": None if getattr(result, "ml", None) is None else _num(result.ml.K_rel_sd),
-        "inverse_gain_error": None if inv is None else _num(inv.gain_error),
-        "gain_relative_residual": _num(result.gain_relative_residual),
-        "K_error": _num(result.K_error),
-        "n_accepted": 0 if seg is None else len(seg.accepted),
-        "warm_started": warm_started(result),
-        "noise_budget": dict(getattr(result, "noise_budget", None) or {}),
-        "timings": json_safe(dict(result.timings or {})),
-    }
-    return json_safe(out)
+    from oidviz.app.compute.settings import settings_to_dict
+    from oidviz.summary import summarize
+
+    sdict = settings if isinstance(settings, dict) else settings_to_dict(settings)
+    row = summarize(
+        result,
+        file=getattr(data, "file", ""),
+        file_hash=getattr(data, "file_sha256", ""),
+        settings=sdict,
+        settings_source=settings_source,
+    ).to_dict()
+    ci = dict(getattr(result, "ci", None) or {})
+    notes = {k: v for k, v in ci.items() if not isinstance(v, (list, tuple, np.ndarray))}
+    row["route_checks"] = json_safe(dict(getattr(result, "route_checks", None) or {}))
+    row["noise_budget"] = json_safe(dict(getattr(result, "noise_budget", None) or {}))
+    row["interval_notes"] = json_safe(notes)
+    return row  # to_dict is strict JSON already
+
+
+#: The interval ends of a summary (:data:`oidviz.summary.FIELDS`).
+INTERVAL_KEYS = ("K_lo", "K_hi", "Q_rel_lo", "Q_rel_hi", "R_rel_lo", "R_rel_hi")
+
+
+def summary_intervals(summary: dict | None) -> dict:
+    """The intervals of a :func:`result_summary` as one dict, read defensively.
+
+    Parameters
+    ----------
+    summary : dict or None
+        A summary (its ``K_lo``/``K_hi``, ``Q_rel_lo``/``_hi``, ``R_rel_lo``/``_hi``,
+        ``interval_level``, ``interval_kind`` and ``interval_notes``).
+
+    Returns
+    -------
+    dict
+        The interval ends present (not None), ``level`` (``interval_level``, in (0, 1)),
+        ``kind`` and the scalar notes (route, number of resamples, method, ...); ``{}``
+        when the summary has no interval.
+    """
+    s = summary if isinstance(summary, dict) else {}
+    out = {k: s[k] for k in INTERVAL_KEYS if s.get(k) is not None}
+    if not out:
+        return {}
+    notes = s.get("interval_notes")
+    out.update({k: v for k, v in (notes if isinstance(notes, dict) else {}).items()})
+    if s.get("interval_level") is not None:
+        out["level"] = s["interval_level"]
+    if s.get("interval_kind") is not None:
+        out["kind"] = s["interval_kind"]
+    return out
 
 
 def result_dict(result: TrialResult) -> dict:

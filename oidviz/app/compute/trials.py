@@ -7,6 +7,7 @@ the expensive kinematics) so a crop change only re-runs :func:`oidviz.insect.ana
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 from collections import OrderedDict
 from dataclasses import dataclass
@@ -23,6 +24,7 @@ from oidviz.kinematics import (
     body_kinematics,
     wing_kinematics,
 )
+from oidviz.summary import file_sha256
 from oidviz.trials import Trial
 
 if TYPE_CHECKING:
@@ -44,6 +46,11 @@ class TrialData:
         :func:`oidviz.insect.prepare_trial` output; None while the module is unavailable.
     prepare_error : str
         Why ``prepared`` is None ("" otherwise).
+    file : str
+        The dataset file it was read from (absolute path; "" when not read from one).
+    file_sha256 : str
+        SHA-256 of that file's bytes (:func:`oidviz.summary.file_sha256`; "" when not
+        read from one): with ``file`` the identity of every summary of this trial.
     """
 
     trial: Trial
@@ -51,6 +58,8 @@ class TrialData:
     wings: WingKinematics
     prepared: Any
     prepare_error: str
+    file: str = ""
+    file_sha256: str = ""
 
     @property
     def f_wingbeat(self) -> float:
@@ -98,6 +107,28 @@ class TrialStore:
         self._cache_size = max(1, int(cache_size))
         self._lock = threading.Lock()
         self._loading: dict[str, threading.Lock] = {}
+        self._hash_lock = threading.Lock()
+        self._hash: tuple[tuple[int, int], str] | None = None  # ((size, mtime_ns), digest)
+        self.n_hashed = 0  # how many times the file's bytes were read to hash them
+
+    def file_sha256(self) -> str:
+        """SHA-256 of the dataset file, read once and cached (datasets reach hundreds of MB).
+
+        The file is hashed again only when its size or modification time changed since it
+        was last hashed (one ``stat`` per call otherwise).
+
+        Returns
+        -------
+        str
+            64 lower-case hexadecimal characters (:func:`oidviz.summary.file_sha256`).
+        """
+        with self._hash_lock:
+            st = self.path.stat()
+            stamp = (st.st_size, st.st_mtime_ns)
+            if self._hash is None or self._hash[0] != stamp:
+                self._hash = (stamp, file_sha256(self.path))
+                self.n_hashed += 1
+            return self._hash[1]
 
     def info(self, trial_id: str) -> dict:
         """The dataset summary row of one trial (read at start, no trial data loaded).
@@ -135,7 +166,8 @@ class TrialStore:
         -------
         TrialData
             The trial, its body and wing kinematics and, when ``oidviz.insect`` imports,
-            the prepared analysis; the same object while it stays in the LRU cache.
+            the prepared analysis, with the dataset's path and SHA-256
+            (:meth:`file_sha256`); the same object while it stays in the LRU cache.
 
         Raises
         ------
@@ -153,6 +185,9 @@ class TrialStore:
                 if trial_id in self._cache:
                     return self._cache[trial_id]
             data = _prepare(load_trial(self.path, trial_id))
+            data = dataclasses.replace(
+                data, file=str(self.path.resolve()), file_sha256=self.file_sha256()
+            )
             with self._lock:
                 self._cache[trial_id] = data
                 while len(self._cache) > self._cache_size:
