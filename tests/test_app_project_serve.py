@@ -70,3 +70,63 @@ def test_unwritable_project_folder_said_once_analysis_state_kept(dataset, tmp_pa
         assert app.project.draft("x") is not None
     finally:
         app.close()
+
+
+def test_old_shape_curated_record_reaches_fig15_and_the_exports(dataset, tmp_path):
+    """A curated record saved by the app before it used oidviz.summary.TrialSummary
+    (``QR_diag_rel`` and ``ci``) is not lost: Fig 15 draws its weights and intervals and
+    both exports carry them, with its settings and segment, under the keys of FIELDS (the
+    numbers are the record's own)."""
+    from oidviz.app import compute
+    from oidviz.app.project import project_path_for
+    from oidviz.batch.table import read_rows
+    from oidviz.io import read_summary
+    from oidviz.summary import file_sha256, settings_hash
+
+    ds = tmp_path / dataset.name
+    shutil.copy(dataset, ds)
+    t0 = read_summary(ds)[0]["trial_id"]
+    settings = compute.settings_to_dict(compute.default_settings().replace(crop=(0.1, 0.3)))
+    ci = {
+        "level": 0.9,
+        "Q_rel_lo": [0.05, 0.15, 0.25, 0.35],
+        "Q_rel_hi": [0.15, 0.25, 0.35, 0.45],
+        "R_rel_lo": [0.2] * 3,
+        "R_rel_hi": [0.4] * 3,
+    }
+    old = {
+        "status": "ok",
+        "reason": "",
+        "segment": [0.1, 0.3],
+        "u0": 0.3,
+        "route": "ml_lqr",
+        "K_hat": [[1.0, 2.0, 3.0, 4.0]] * 3,
+        "warm_started": False,
+        "n_accepted": 1,
+        "QR_diag_rel": {"Q": [0.1, 0.2, 0.3, 0.4], "R": [0.3, 0.3, 0.4]},
+        "ci": ci,
+    }
+    rec = {"curated": True, "segment": [0.1, 0.3], "settings": settings, "saved": 1.0,
+           "last": old}  # fmt: skip
+    doc = {"schema": "oidviz-project", "version": 2, "trials": {t0: rec}}
+    project_path_for(ds).write_text(json.dumps(doc))
+    app = _app(ds, tmp_path)
+    try:
+        assert app.project_notes == []
+        (row,) = app.update_population()
+        assert row["Q"] == old["QR_diag_rel"]["Q"] and row["R"] == old["QR_diag_rel"]["R"]
+        assert row["ci"]["Q_rel_hi"] == ci["Q_rel_hi"] and row["ci"]["level"] == 0.9
+        jpath, cpath, _, _ = app.export_results()
+    finally:
+        app.close()
+    (exported,) = json.loads(jpath.read_text())["rows"]
+    assert read_rows(cpath) == [exported]  # the CSV and the JSON give the same row
+    assert exported["trial_id"] == t0 and exported["segment"] == [0.1, 0.3]
+    assert exported["settings"] == settings and exported["settings"]["crop"] == [0.1, 0.3]
+    assert exported["settings_hash"] == settings_hash(settings)
+    assert exported["file_sha256"] == file_sha256(ds) and exported["curated"] is True
+    assert exported["Q_rel"] == old["QR_diag_rel"]["Q"]
+    assert exported["R_rel"] == old["QR_diag_rel"]["R"]
+    assert exported["Q_rel_lo"] == ci["Q_rel_lo"] and exported["R_rel_hi"] == ci["R_rel_hi"]
+    assert exported["interval_level"] == 0.9 and exported["interval_kind"] == "cramer_rao"
+    assert exported["K_hat"] == old["K_hat"] and exported["K_lo"] is None

@@ -55,6 +55,7 @@ from oidviz.atomic import atomic_write_text
 from oidviz.batch.table import csv_text
 from oidviz.blas import limit_process
 from oidviz.io import load_trial
+from oidviz.jsonsafe import json_safe
 from oidviz.summary import FIELDS, settings_hash
 
 if TYPE_CHECKING:
@@ -62,6 +63,13 @@ if TYPE_CHECKING:
     from oidviz.insect import TrialResult
 
 __all__ = ["App"]
+
+
+def _has_shape(v, shape: tuple[int, ...]) -> bool:
+    """Whether ``v`` is nested lists of exactly ``shape`` (leaves not checked)."""
+    if not shape:
+        return not isinstance(v, list)
+    return isinstance(v, list) and len(v) == shape[0] and all(_has_shape(x, shape[1:]) for x in v)
 
 
 class App:
@@ -490,7 +498,8 @@ class App:
             route, objective, ...), ``segment`` (s) and ``curated`` flag, ``settings_source``
             ``"project"`` (as ``oidviz analyze --project`` writes it), and the identity keys
             (``file``, ``file_sha256``, ``settings_hash``) filled in when the record predates
-            them.
+            them; strict JSON (a non-finite number is None), an array not of its field's
+            shape None.
         """
         last = entry.get("last") or {}
         settings = entry.get("settings") or last.get("settings") or {}
@@ -511,7 +520,10 @@ class App:
             timings=last.get("timings") or {},
             settings=settings,
         )
-        return row
+        for f in FIELDS:  # an array of another shape (a hand-edited record) is left out
+            if f.shape and row[f.name] is not None and not _has_shape(row[f.name], f.shape):
+                row[f.name] = None
+        return json_safe(row)  # a hand-edited record's NaN or Infinity becomes None
 
     def export_results(self) -> tuple[Path, Path, bytes, bytes]:
         """Write ``<dataset>.oidviz-results.{json,csv}`` beside the dataset; return paths+bytes.
@@ -550,7 +562,7 @@ class App:
             "rows": rows,
             "unsaved": unsaved,
         }
-        jtext = json.dumps(doc, indent=1, sort_keys=True, allow_nan=False)
+        jtext = json.dumps(doc, indent=1, sort_keys=True)
         ctext = csv_text(rows)
         base = self.dataset.with_name(self.dataset.name + ".oidviz-results")
         jpath, cpath = (
