@@ -309,7 +309,8 @@ def warm_start_info(result: TrialResult) -> dict:
 
 
 #: Keys the app's summary adds to :meth:`oidviz.summary.TrialSummary.to_dict` (GUI and
-#: report only; not columns of ``oidviz analyze --out``).
+#: report only; not columns of ``oidviz analyze --out``). :mod:`oidviz.app.pipeline` adds
+#: one more, ``model_note`` (the model-fit note of the Status panel).
 APP_SUMMARY_EXTRAS = ("route_checks", "noise_budget", "interval_notes")
 
 
