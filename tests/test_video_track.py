@@ -170,3 +170,38 @@ def test_error_correlation_time_of_ar1():
     assert _correlation_time(w, fs) == pytest.approx(1 / fs)  # white: first lag
     x[1000:1010] = np.nan  # the longest finite run is used
     assert _correlation_time(x, fs) == pytest.approx(tau, rel=0.1)
+
+
+def test_search_window_gives_the_whole_image_result(recording):
+    # Each view is first thresholded in a window around the fly's last box; whenever the
+    # fly lies inside it the silhouettes are those of the whole image: the same centroid,
+    # box, body mask and wing pixels (the same seeded draw), and the distance transform to
+    # float32 rounding. A window placed away from the fly falls back to the whole image.
+    from oidviz.video.silhouette import _silhouettes, _View
+
+    rec = open_recording(recording)
+    cfg = TrackConfig()
+    inv_bg = [1.0 / np.maximum(b.astype(np.float32), 1.0) for b in rec.backgrounds]
+    r_full, r_win = np.random.default_rng(3), np.random.default_rng(3)
+    last = [None] * len(rec.cameras)
+    far = _View(np.zeros(2), np.array([1.0, 0.0]), 0.5, 0, 0, np.zeros((4, 4), np.float32),
+                np.zeros((4, 4), bool), np.zeros((0, 2)))  # fmt: skip
+    n = 0
+    for _, imgs in rec.frames(0, N_FRAMES):
+        for j, (img, ib) in enumerate(zip(imgs, inv_bg, strict=True)):
+            full = _silhouettes(img, ib, cfg, r_full)
+            win = _silhouettes(img, ib, cfg, r_win, last[j])
+            away = _silhouettes(img, ib, cfg, np.random.default_rng(0), far)
+            ref = _silhouettes(img, ib, cfg, np.random.default_rng(0))
+            last[j] = win
+            assert (full is None) == (win is None)
+            if full is None:
+                continue
+            for a, b in ((full, win), (ref, away)):
+                assert (a.x0, a.y0) == (b.x0, b.y0)
+                np.testing.assert_array_equal(a.centroid, b.centroid)
+                np.testing.assert_array_equal(a.body, b.body)
+                np.testing.assert_array_equal(a.wing_px, b.wing_px)
+                np.testing.assert_allclose(a.dt_out, b.dt_out, atol=1e-4)
+            n += 1
+    assert n >= 2 * N_FRAMES

@@ -56,7 +56,52 @@ class _View:
     wing_px: np.ndarray  # (M, 2) sampled wing pixel coordinates (full image)
 
 
-def _silhouettes(img, inv_bg, cfg: TrackConfig, rng) -> _View | None:
+#: Margin around the last frame's fly box that the next frame is searched in, pixels.
+ROI_MARGIN_PX = 48
+
+
+def _silhouettes(img, inv_bg, cfg: TrackConfig, rng, near: _View | None = None) -> _View | None:
+    """One view's silhouettes (the largest body blob, the fly around it), or None.
+
+    With ``near`` (this camera's view in the previous frame) only a window of
+    :data:`ROI_MARGIN_PX` around the fly's last box is thresholded and labelled, at a small
+    fraction of the cost of a whole 1024² image. When the fly's box and its 8-px pad lie
+    inside the window (checked; otherwise the whole image is used) the result is the whole
+    image's, unless a larger body-sized blob lies outside the window: a second animal or
+    clutter, which this tracker does not handle either way. Wing pixels are subsampled
+    (``cfg.n_wing_pixels``, drawn from ``rng``) after the choice, so both paths draw alike.
+    """
+    if near is not None:
+        h, w = near.dt_out.shape
+        wx0, wy0 = max(near.x0 - ROI_MARGIN_PX, 0), max(near.y0 - ROI_MARGIN_PX, 0)
+        wx1 = min(near.x0 + w + ROI_MARGIN_PX, img.shape[1])
+        wy1 = min(near.y0 + h + ROI_MARGIN_PX, img.shape[0])
+        v = _silhouettes_in(img[wy0:wy1, wx0:wx1], inv_bg[wy0:wy1, wx0:wx1], cfg, wx0, wy0)
+        if v is not None:
+            hv, wv = v.dt_out.shape
+            inside = (
+                (v.x0 > wx0 or wx0 == 0)
+                and (v.y0 > wy0 or wy0 == 0)
+                and (v.x0 + wv < wx1 or wx1 == img.shape[1])
+                and (v.y0 + hv < wy1 or wy1 == img.shape[0])
+            )
+            if inside:
+                return _sample_wing_px(v, cfg, rng)
+    v = _silhouettes_in(img, inv_bg, cfg, 0, 0)
+    return None if v is None else _sample_wing_px(v, cfg, rng)
+
+
+def _sample_wing_px(v: _View, cfg: TrackConfig, rng) -> _View:
+    """``v`` with at most ``cfg.n_wing_pixels`` of its wing pixels, drawn without replacement."""
+    if v.wing_px.shape[0] > cfg.n_wing_pixels:
+        sel = rng.choice(v.wing_px.shape[0], cfg.n_wing_pixels, replace=False)
+        v.wing_px = v.wing_px[sel]
+    return v
+
+
+def _silhouettes_in(img, inv_bg, cfg: TrackConfig, ox: int, oy: int) -> _View | None:
+    """:func:`_silhouettes` of the window ``img`` whose top-left pixel is ``(ox, oy)``, with
+    every wing pixel (sampled by the caller)."""
     a = 1.0 - img.astype(np.float32) * inv_bg
     body = (a > cfg.body_threshold).astype(np.uint8)
     n, lab, stats, cents = cv2.connectedComponentsWithStats(body, connectivity=8)
@@ -78,10 +123,8 @@ def _silhouettes(img, inv_bg, cfg: TrackConfig, rng) -> _View | None:
     dt_out = cv2.distanceTransform(1 - fly_roi, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
     body_d = cv2.dilate(body_roi, np.ones((5, 5), np.uint8)).astype(bool)
     wy, wx = np.nonzero(fly_roi.astype(bool) & ~body_d)
-    if wy.size > cfg.n_wing_pixels:
-        sel = rng.choice(wy.size, cfg.n_wing_pixels, replace=False)
-        wy, wx = wy[sel], wx[sel]
     m = cv2.moments(body_roi, binaryImage=True)
+    x0, y0 = x0 + ox, y0 + oy
     c = np.array([m["m10"] / m["m00"] + x0, m["m01"] / m["m00"] + y0])
     cov = np.array([[m["mu20"], m["mu11"]], [m["mu11"], m["mu02"]]]) / m["m00"]
     w, v = np.linalg.eigh(cov)

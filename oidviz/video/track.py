@@ -230,12 +230,17 @@ def track_recording(
     visible = np.zeros((n, 2), dtype=int)
     valid = np.zeros(n, dtype=bool)
     history: list[np.ndarray] = []
+    last_views: list = [None] * len(rec.cameras)  # each view's search window comes from here
     prev_rms = np.nan
     t0 = time.perf_counter()
     c0 = time.process_time()
     for i, imgs in rec.frames(start, stop):
         k = i - start
-        views = [_silhouettes(im, ib, cfg, rng) for im, ib in zip(imgs, inv_bg, strict=True)]
+        views = [
+            _silhouettes(im, ib, cfg, rng, near)
+            for im, ib, near in zip(imgs, inv_bg, last_views, strict=True)
+        ]
+        last_views = views
         uv = np.array([[v.centroid] if v is not None else [[np.nan, np.nan]] for v in views])
         tri = triangulate(rec.cameras, uv)
         if tri.n_views[0] < 2:
