@@ -18,6 +18,12 @@ The package is split along its stages; every public name is re-exported here, so
     The moving-window stroke-plane fit (:func:`fit_stroke_plane`).
 :mod:`oidviz.kinematics.wings`
     Wing angles and inputs: :func:`wing_kinematics`.
+:mod:`oidviz.kinematics.pose_channels`
+    :func:`pose_channels`: arc length along the track, height and pitch from the raw
+    tracked pose (the measurements of :mod:`oidviz.ml_lqr` and of the smoother).
+:mod:`oidviz.kinematics.smoother`
+    :func:`smooth_body_states`: body states from a Kalman/RTS smoother over the Eq 26 plant
+    driven by the measured inputs, an alternative to differentiating positions.
 
 Equation, figure and section numbers refer to Faruque, Muijres, Macfarlane, Kehlenbeck &
 Humbert 2018, "Identifying optimal feedback control rules from flying insect trajectories",
@@ -87,7 +93,14 @@ from oidviz.kinematics.conventions import (
     wing_span_body,
     wing_tip_body,
 )
+from oidviz.kinematics.pose_channels import pose_channels
 from oidviz.kinematics.series import fillable_gaps
+from oidviz.kinematics.smoother import (
+    GUST_TAU_S,
+    PROCESS_NOISE_START,
+    SmoothedStates,
+    smooth_body_states,
+)
 from oidviz.kinematics.stroke_plane import StrokePlaneFit, fit_stroke_plane, in_plane_angle
 from oidviz.kinematics.wingbeats import (
     HalfStrokes,
@@ -128,4 +141,9 @@ __all__ = [
     "WingSeries",
     "WingKinematics",
     "wing_kinematics",
+    "pose_channels",
+    "GUST_TAU_S",
+    "PROCESS_NOISE_START",
+    "SmoothedStates",
+    "smooth_body_states",
 ]

@@ -21,8 +21,9 @@ with weights, so "infeasible" cannot occur; a solution that the data do not supp
 high-gain optimum, a weight at its bound) is flagged instead.
 
 Measurements (:class:`Measurements`) are arc length along the track, height, body pitch
-and the three inputs, sampled at a fraction of the frame rate after a one-wingbeat moving
-average of the pose channels. Unknown offsets (initial arc length and height and their
+and the three inputs, point samples once a wingbeat (at nearly the same wingbeat phase;
+averaging the pose channels over a wingbeat first is an option, off by default:
+:func:`segment_measurements`). Unknown offsets (initial arc length and height and their
 trends, pitch and input trims) are removed exactly by a restricted (REML) likelihood over
 the Kalman innovations of the regressors (de Jong 1991, "The diffuse Kalman filter",
 Ann. Stat. 19:1073).

@@ -55,8 +55,8 @@ def segment_measurements(
         Average the pose channels over one wingbeat before sampling, over the valid frames
         only (invalid frames stay NaN and do not spread). Off by default: the
         estimator's model takes point samples, and on noise-free synthetic trials the
-        average's lag alone doubled the K̂ error (0.112 → 0.056 and 0.316 → 0.079 on two
-        trials).
+        average's lag alone raised the K̂ error from 0.056 to 0.112 and from 0.079 to 0.316
+        on two trials.
 
     Returns
     -------
