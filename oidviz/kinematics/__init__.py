@@ -1,7 +1,7 @@
 """Body and wing kinematics: raw orientations and positions -> model states and inputs.
 
-The package is split along its stages; every public name is re-exported here, so
-``from oidviz.kinematics import X`` works for all of them:
+The package is split along its stages; every public name but the smoother's is re-exported
+here, so ``from oidviz.kinematics import X`` works for them:
 
 :mod:`oidviz.kinematics.conventions`
     The one owner of the frames and angle orders: quaternions (scalar-first), the body,
@@ -22,8 +22,11 @@ The package is split along its stages; every public name is re-exported here, so
     :func:`pose_channels`: arc length along the track, height and pitch from the raw
     tracked pose (the measurements of :mod:`oidviz.ml_lqr` and of the smoother).
 :mod:`oidviz.kinematics.smoother`
-    :func:`smooth_body_states`: body states from a Kalman/RTS smoother over the Eq 26 plant
-    driven by the measured inputs, an alternative to differentiating positions.
+    ``smooth_body_states``: body states from a Kalman/RTS smoother over the Eq 26 plant
+    driven by the measured inputs, an alternative to differentiating positions. The one
+    module not re-exported here: it builds on :mod:`oidviz.noise_model` and the
+    aerodynamics, which import this package, so import it from
+    ``oidviz.kinematics.smoother``.
 
 Equation, figure and section numbers refer to Faruque, Muijres, Macfarlane, Kehlenbeck &
 Humbert 2018, "Identifying optimal feedback control rules from flying insect trajectories",
@@ -95,12 +98,6 @@ from oidviz.kinematics.conventions import (
 )
 from oidviz.kinematics.pose_channels import pose_channels
 from oidviz.kinematics.series import fillable_gaps
-from oidviz.kinematics.smoother import (
-    GUST_TAU_S,
-    PROCESS_NOISE_START,
-    SmoothedStates,
-    smooth_body_states,
-)
 from oidviz.kinematics.stroke_plane import StrokePlaneFit, fit_stroke_plane, in_plane_angle
 from oidviz.kinematics.wingbeats import (
     HalfStrokes,
@@ -142,8 +139,4 @@ __all__ = [
     "WingKinematics",
     "wing_kinematics",
     "pose_channels",
-    "GUST_TAU_S",
-    "PROCESS_NOISE_START",
-    "SmoothedStates",
-    "smooth_body_states",
 ]
