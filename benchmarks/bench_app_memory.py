@@ -2,6 +2,9 @@
 
 Run:  nice python benchmarks/bench_app_memory.py [--analyses 300] [--calls 20000]
 
+Each of the three measurements runs in its own child process (``--case``), so that memory
+one of them freed and the allocator kept cannot hide another's growth.
+
 1. rerun-sdk alone (a ``RecordingStream`` with a file sink only): ``--calls`` log calls to
    one entity path against the same number to as many distinct paths, static ``AnyValues``
    rows and ``send_columns`` series (100 samples); resident memory (``VmRSS``) per call after
@@ -23,6 +26,7 @@ from __future__ import annotations
 import argparse
 import gc
 import re
+import subprocess
 import sys
 import tempfile
 import tracemalloc
@@ -78,7 +82,7 @@ def per_path(calls: int) -> None:
         print(f"   {kind}: distinct / same = {results[(kind, 'distinct')] / same:.1f}")
 
 
-def app_path(n: int) -> None:
+def app_path(n: int, grpc_server: bool) -> None:
     from oidviz.app import compute
     from oidviz.app.launch import free_port
     from oidviz.app.pipeline import run_analysis
@@ -90,46 +94,53 @@ def app_path(n: int) -> None:
     limit_process()
     data = compute._prepare(load_trial(default_dataset_path(), "dhydei-s2018-003"))
     base = compute.gui_default_settings(data).replace(route="direct")
-    print(f"2. run_analysis, direct route, {n} random crops of dhydei-s2018-003")
-    for sink in ("file only", "file + gRPC server (16MiB history)"):
-        with tempfile.TemporaryDirectory() as tmp:
-            grpc = free_port() if sink.startswith("file +") else 0
-            session = RerunSession(tmp, grpc_port=grpc, web_port=None, grpc_memory_limit="16MiB")
-            _, r, _, _ = run_analysis(session, data, base)
-            a, b = r.segment
-            rng = np.random.default_rng(0)
-            tracemalloc.start()
-            for i in range(n):
-                lo, hi = rng.uniform(-0.01, 0.01, 2)
-                run_analysis(session, data, base.replace(crop=(round(a + lo, 3), round(b + hi, 3))))
-                if i == 49:
-                    session.rec.flush(timeout_sec=30)
-                    gc.collect()
-                    r0, py0 = rss_mib(), tracemalloc.get_traced_memory()[0]
-            session.rec.flush(timeout_sec=30)
-            gc.collect()
-            r1, py1 = rss_mib(), tracemalloc.get_traced_memory()[0]
-            tracemalloc.stop()
-            session.close()
-            paths = len(read_rrd(session.path))
-            m = n - 50
-            print(
-                f"   {sink}: VmRSS {r0:.1f} -> {r1:.1f} MiB = {1024 * (r1 - r0) / m:.1f} KiB "
-                f"per analysis; Python heap {(py1 - py0) / 1024 / m:+.2f} KiB per analysis; "
-                f"{paths} entity paths in the .rrd = {paths / (n + 1):.1f} per analysis"
-            )
+    sink = "file + gRPC server (16MiB history)" if grpc_server else "file only"
+    print(f"2. run_analysis, direct route, {n} random crops of dhydei-s2018-003, {sink}")
+    with tempfile.TemporaryDirectory() as tmp:
+        grpc = free_port() if grpc_server else 0
+        session = RerunSession(tmp, grpc_port=grpc, web_port=None, grpc_memory_limit="16MiB")
+        _, r, _, _ = run_analysis(session, data, base)
+        a, b = r.segment
+        rng = np.random.default_rng(0)
+        tracemalloc.start()
+        for i in range(n):
+            lo, hi = rng.uniform(-0.01, 0.01, 2)
+            run_analysis(session, data, base.replace(crop=(round(a + lo, 3), round(b + hi, 3))))
+            if i == 49:
+                session.rec.flush(timeout_sec=30)
+                gc.collect()
+                r0, py0 = rss_mib(), tracemalloc.get_traced_memory()[0]
+        session.rec.flush(timeout_sec=30)
+        gc.collect()
+        r1, py1 = rss_mib(), tracemalloc.get_traced_memory()[0]
+        tracemalloc.stop()
+        session.close()
+        paths = len(read_rrd(session.path))
+        m = n - 50
+        print(
+            f"   {sink}: VmRSS {r0:.1f} -> {r1:.1f} MiB = {1024 * (r1 - r0) / m:.1f} KiB "
+            f"per analysis; Python heap {(py1 - py0) / 1024 / m:+.2f} KiB per analysis; "
+            f"{paths} entity paths in the .rrd = {paths / (n + 1):.1f} per analysis"
+        )
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--analyses", type=int, default=300)
     ap.add_argument("--calls", type=int, default=20000)
+    ap.add_argument("--case", choices=("all", "paths", "file", "grpc"), default="all")
     args = ap.parse_args(argv)
     if args.analyses <= 50 or args.calls <= 2000:
         ap.error("--analyses must be > 50 and --calls > 2000")
-    print("command: python " + " ".join([sys.argv[0], *sys.argv[1:]]), flush=True)
-    per_path(args.calls)
-    app_path(args.analyses)
+    if args.case == "paths":
+        per_path(args.calls)
+    elif args.case in ("file", "grpc"):
+        app_path(args.analyses, grpc_server=args.case == "grpc")
+    else:
+        print("command: python " + " ".join([sys.argv[0], *sys.argv[1:]]), flush=True)
+        for case in ("paths", "file", "grpc"):
+            cmd = [sys.executable, __file__, "--case", case, "--analyses", str(args.analyses)]
+            subprocess.run([*cmd, "--calls", str(args.calls)], check=True)
     return 0
 
 

@@ -41,6 +41,7 @@ __all__ = [
     "FIELDS",
     "Field",
     "INPUT_NAMES",
+    "INTERVAL_FIELDS",
     "STATE_NAMES",
     "SUMMARY_SCHEMA",
     "SUMMARY_SCHEMA_VERSION",
@@ -54,6 +55,10 @@ __all__ = [
 
 SUMMARY_SCHEMA = "oidviz-trial-summary"
 SUMMARY_SCHEMA_VERSION = 1
+
+#: The fields that hold interval ends (their level and kind: ``interval_level``,
+#: ``interval_kind``).
+INTERVAL_FIELDS = ("K_lo", "K_hi", "Q_rel_lo", "Q_rel_hi", "R_rel_lo", "R_rel_hi")
 
 
 @dataclass(frozen=True)

@@ -92,7 +92,7 @@ from oidviz.app.blueprint import (
     STATE_NAMES,
     TIME,
 )
-from oidviz.app.compute.analysis import summary_intervals
+from oidviz.app.compute.analysis import summary_intervals, summary_weights
 from oidviz.app.rr_session import RerunSession
 from oidviz.app.rr_text import (
     symmetric_range,
@@ -527,8 +527,7 @@ def log_trial_result(
                     static=True,
                 )
         if stage in ("inverse", "all", "complete"):
-            q_rel, r_rel = summary.get("Q_rel"), summary.get("R_rel")
-            rel = None if q_rel is None or r_rel is None else {"Q": q_rel, "R": r_rel}
+            rel = summary_weights(summary)
             _log_tensor(session, f"{oid}/Q_hat", result.Q_hat, ["state u w q θ", "state u w q θ"])
             _log_tensor(session, f"{oid}/R_hat", result.R_hat, ["input Φ β_c φ_off"] * 2)
             for key, labels, colors in (
@@ -549,8 +548,8 @@ def log_trial_result(
                     crop_stop=float("nan") if crop is None else float(crop[1]),
                     status=str(summary.get("status")),
                     inverse_status=str(summary.get("inverse_status")),
-                    Q_rel_json=json.dumps(q_rel),
-                    R_rel_json=json.dumps(r_rel),
+                    Q_rel_json=json.dumps(summary.get("Q_rel")),
+                    R_rel_json=json.dumps(summary.get("R_rel")),
                     K_hat_json=json.dumps(summary.get("K_hat")),
                     segment_json=json.dumps(summary.get("segment")),
                     ci_json=json.dumps(ci or None),

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from oidviz.app.blueprint import INPUT_LABELS, POPULATION_WEIGHTS, STATE_LABELS, TENSOR_COLORMAP
+from oidviz.app.compute.analysis import summary_weights
 from oidviz.app.status import md_escape
 
 __all__ = [
@@ -104,8 +105,7 @@ def values_markdown(trial_id: str, version: int, summary: dict, ci: dict, runnin
         )
         if x
     )
-    rel = {"Q": summary.get("Q_rel"), "R": summary.get("R_rel")}
-    rel = None if rel["Q"] is None or rel["R"] is None else rel
+    rel = summary_weights(summary)
     if running:
         lines.append("*inverse LQR running: Q̂ and R̂ follow*")
     elif rel is None:

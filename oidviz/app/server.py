@@ -345,10 +345,10 @@ class App:
         seen = {r["trial_id"] for r in rows} | {r.trial_id for r in live}
         for tid in curated:
             last = entries[tid].get("last") or {}
-            q_rel, r_rel = last.get("Q_rel"), last.get("R_rel")
-            if tid not in seen and q_rel and r_rel and last.get("u0") is not None:
+            w = compute.summary_weights(last)
+            if tid not in seen and w and w["Q"] and w["R"] and last.get("u0") is not None:
                 rows.append(
-                    {"trial_id": tid, "u0": last["u0"], "Q": q_rel, "R": r_rel,
+                    {"trial_id": tid, "u0": last["u0"], "Q": w["Q"], "R": w["R"],
                      "ci": compute.summary_intervals(last)}
                 )  # fmt: skip
         with_weights = {r["trial_id"] for r in rows}

@@ -400,8 +400,8 @@ def status_rows(
                 " (warm-started from the previous crop: provisional; re-solved cold when the "
                 "crop rests)"
             )
-    q_rel, r_rel = s.get("Q_rel"), s.get("R_rel")
-    rel = None if q_rel is None or r_rel is None else list(q_rel) + list(r_rel)
+    w = compute.summary_weights(s)
+    rel = None if w is None else list(w["Q"]) + list(w["R"])
     interval = _interval(s)
     tid = "?" if data is None else data.trial.trial_id
     rows = [

@@ -273,7 +273,7 @@ def _csv_columns() -> list[tuple[str, object, tuple]]:
     return cols
 
 
-def _csv_text(v) -> str:
+def _csv_cell(v) -> str:
     if v is None:
         return ""
     if isinstance(v, float):
@@ -296,10 +296,6 @@ def csv_text(rows: list[dict]) -> str:
         A header row (the flattened :data:`oidviz.summary.FIELDS`, then the
         ``settings.<name>`` columns), one line per row.
     """
-    return _to_csv(rows)
-
-
-def _to_csv(rows: list[dict]) -> str:
     cols = _csv_columns()
     leaves = _settings_leaves()
     header = [c[0] for c in cols]
@@ -317,14 +313,14 @@ def _to_csv(rows: list[dict]) -> str:
             elif idx:
                 for i in idx:
                     v = None if v is None else v[i]
-            line.append(_csv_text(v))
+            line.append(_csv_cell(v))
         s = settings_columns(r.get("settings") or {})
         for name, _, shape in leaves:
             v = s[name]
             line += (
-                [_csv_text(None if v is None else v[i]) for i in range(2)]
+                [_csv_cell(None if v is None else v[i]) for i in range(2)]
                 if shape
-                else [_csv_text(v)]
+                else [_csv_cell(v)]
             )
         w.writerow(line)
     return buf.getvalue()
@@ -400,7 +396,7 @@ def write_rows(path: str | os.PathLike, rows: list[dict]) -> None:
         with atomic_path(path) as tmp:
             pq.write_table(table, tmp)
     elif fmt == ".csv":
-        atomic_write_text(path, _to_csv(rows))
+        atomic_write_text(path, csv_text(rows))
     elif fmt == ".json":
         atomic_write_text(path, json.dumps(rows, indent=1, allow_nan=False) + "\n")
     else:

@@ -35,6 +35,7 @@ from oidviz.app.compute.analysis import (
     result_summary,
     run_microquad_case,
     summary_intervals,
+    summary_weights,
     warm_start_info,
     warm_started,
 )
@@ -82,6 +83,7 @@ __all__ = [
     "result_summary",
     "APP_SUMMARY_EXTRAS",
     "summary_intervals",
+    "summary_weights",
     "population_summary",
     "pooled_population",
     "run_microquad_case",

@@ -20,6 +20,7 @@ import numpy as np
 
 from oidviz.app.compute.core import InsectUnavailable, insect
 from oidviz.jsonsafe import json_safe
+from oidviz.summary import INTERVAL_FIELDS
 
 if TYPE_CHECKING:
     from oidviz.app.compute.trials import TrialData
@@ -36,7 +37,7 @@ __all__ = [
     "APP_SUMMARY_EXTRAS",
     "result_summary",
     "summary_intervals",
-    "INTERVAL_KEYS",
+    "summary_weights",
     "result_dict",
     "population_summary",
     "pooled_population",
@@ -356,8 +357,8 @@ def result_summary(
     sdict = settings if isinstance(settings, dict) else settings_to_dict(settings)
     row = summarize(
         result,
-        file=getattr(data, "file", ""),
-        file_hash=getattr(data, "file_sha256", ""),
+        file=data.file,
+        file_hash=data.file_sha256,
         settings=sdict,
         settings_source=settings_source,
     ).to_dict()
@@ -369,8 +370,23 @@ def result_summary(
     return row  # to_dict is strict JSON already
 
 
-#: The interval ends of a summary (:data:`oidviz.summary.FIELDS`).
-INTERVAL_KEYS = ("K_lo", "K_hi", "Q_rel_lo", "Q_rel_hi", "R_rel_lo", "R_rel_hi")
+def summary_weights(summary: dict | None) -> dict | None:
+    """The Fig 15 relative diagonal weights of a :func:`result_summary`, or None.
+
+    Parameters
+    ----------
+    summary : dict or None
+        A summary (its ``Q_rel`` and ``R_rel``).
+
+    Returns
+    -------
+    dict or None
+        ``{"Q": Q_rel, "R": R_rel}`` (diag Q̂ and diag R̂, each relative to its sum;
+        Faruque et al. 2018, Fig 15), or None unless both are present.
+    """
+    s = summary if isinstance(summary, dict) else {}
+    q, r = s.get("Q_rel"), s.get("R_rel")
+    return None if q is None or r is None else {"Q": q, "R": r}
 
 
 def summary_intervals(summary: dict | None) -> dict:
@@ -390,7 +406,7 @@ def summary_intervals(summary: dict | None) -> dict:
         when the summary has no interval.
     """
     s = summary if isinstance(summary, dict) else {}
-    out = {k: s[k] for k in INTERVAL_KEYS if s.get(k) is not None}
+    out = {k: s[k] for k in INTERVAL_FIELDS if s.get(k) is not None}
     if not out:
         return {}
     notes = s.get("interval_notes")
