@@ -14,6 +14,9 @@ one of them freed and the allocator kept cannot hide another's growth.
    the in-process gRPC server (``--rerun-history 16MiB``): VmRSS per analysis after the
    first 50, the Python heap's change over the same analyses (``tracemalloc``), and the
    distinct entity paths each analysis adds (read back from the ``.rrd``).
+3. Rotation: twelve ``RecordingStream`` objects in turn, each with 1,000 distinct paths,
+   flushed, disconnected and dropped: resident memory and threads after each (does a fresh
+   recording per trial give the per-path state back?).
 
 The app gives every analysis's time series new entity paths (``.../v<k>``) so that nothing
 stale is drawn, and records each analysis's settings at ``trial/<id>/v<k>/settings``; if
@@ -124,11 +127,47 @@ def app_path(n: int, grpc_server: bool) -> None:
         )
 
 
+def rotated_streams(rounds: int = 12, paths: int = 1000) -> None:
+    """Would a fresh ``RecordingStream`` per trial (or every N analyses) free the per-path
+    state? Each round makes a stream with a file sink, logs a static row and a 1,500-sample
+    series to ``paths`` distinct paths, flushes, disconnects and drops it."""
+    import os
+
+    import rerun as rr
+
+    print(f"3. {rounds} rotated RecordingStreams, {paths} distinct paths each, dropped after")
+    t = np.arange(1500) / 7500.0
+    rss, threads = [], []
+    with tempfile.TemporaryDirectory() as tmp:
+        for r in range(rounds):
+            rec = rr.RecordingStream("bench", recording_id=f"round-{r}")
+            rec.set_sinks(rr.FileSink(f"{tmp}/round-{r}.rrd"))
+            for i in range(paths):
+                rec.log(f"a/v{i}/settings", rr.AnyValues(version=i, text="x" * 50), static=True)
+                rec.send_columns(
+                    f"a/v{i}/series",
+                    indexes=[rr.TimeColumn("time", duration=t)],
+                    columns=rr.Scalars.columns(scalars=np.sin(t + i)),
+                )
+            rec.flush(timeout_sec=30)
+            rec.disconnect()
+            del rec
+            gc.collect()
+            rss.append(rss_mib())
+            threads.append(len(os.listdir("/proc/self/task")))
+    print("   VmRSS MiB after each round: " + " ".join(f"{v:.1f}" for v in rss))
+    print(
+        f"   {1024 * (rss[-1] - rss[1]) / (rounds - 2):.0f} KiB per dropped stream after the "
+        f"second; threads {threads[0]} -> {threads[-1]} "
+        f"(+{(threads[-1] - threads[0]) / (rounds - 1):.1f} per stream)"
+    )
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--analyses", type=int, default=300)
     ap.add_argument("--calls", type=int, default=20000)
-    ap.add_argument("--case", choices=("all", "paths", "file", "grpc"), default="all")
+    ap.add_argument("--case", choices=("all", "paths", "file", "grpc", "rotate"), default="all")
     args = ap.parse_args(argv)
     if args.analyses <= 50 or args.calls <= 2000:
         ap.error("--analyses must be > 50 and --calls > 2000")
@@ -136,9 +175,11 @@ def main(argv=None) -> int:
         per_path(args.calls)
     elif args.case in ("file", "grpc"):
         app_path(args.analyses, grpc_server=args.case == "grpc")
+    elif args.case == "rotate":
+        rotated_streams()
     else:
         print("command: python " + " ".join([sys.argv[0], *sys.argv[1:]]), flush=True)
-        for case in ("paths", "file", "grpc"):
+        for case in ("paths", "file", "grpc", "rotate"):
             cmd = [sys.executable, __file__, "--case", case, "--analyses", str(args.analyses)]
             subprocess.run([*cmd, "--calls", str(args.calls)], check=True)
     return 0

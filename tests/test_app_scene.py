@@ -79,3 +79,15 @@ def test_scene_follows_the_trial_quaternions_and_stroke_plane(data):
     assert HINGE_BL[2] > 0  # hinge above the centre of mass (z dorsal), as oidviz.aero
     sc.remove()
     assert all(h.removed for n, h in fake.nodes.items() if n.startswith("/fly"))
+
+
+def test_scene_of_a_trial_too_short_for_a_wingbeat_frequency(data):
+    """A trial of a few frames (e.g. a short tracked video) has no wingbeat frequency (NaN):
+    the tip paths then span a quarter of the trial either side, and drawing works."""
+    from types import SimpleNamespace
+
+    short = SimpleNamespace(trial=data.trial, wings=data.wings, f_wingbeat=float("nan"))
+    sc = FlyScene(_FakeScene(), short)
+    assert sc.period == max(2, sc.n // 4)
+    sc.draw_frame(sc.n // 2)
+    assert set(sc.tip_lines) <= {"left", "right"}

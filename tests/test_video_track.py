@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import shutil
 
+import cv2
 import numpy as np
 import pytest
 
@@ -119,10 +120,66 @@ def test_frame_count_and_rate_mismatch(recording, tmp_path):
         for _ in open_recording(d).frames():
             pass
     meta["n_frames"] = N_FRAMES
-    meta["frame_rate_hz"] = 6000.0
+    meta["container_frame_rate_hz"] = 6000.0
     (d / "render.json").write_text(json.dumps(meta))
-    with pytest.raises(RecordingError, match=r"frame rate 7500 Hz, render\.json says 6000 Hz"):
+    with pytest.raises(
+        RecordingError, match=r"frame rate 1000 Hz, render\.json container_frame_rate_hz is 6000"
+    ):
         open_recording(d)
+
+
+def _sequential(video) -> list:
+    cap = cv2.VideoCapture(str(video))
+    cap.set(cv2.CAP_PROP_CONVERT_RGB, 0)
+    out = []
+    while True:
+        ok, img = cap.read()
+        if not ok:
+            return out
+        out.append(img[..., 0] if img.ndim == 3 else img)
+
+
+def test_frames_from_any_start_are_the_decoded_frames(recording, tmp_path):
+    """A window read from frame k holds frame k of a front-to-back decode, on the container
+    ``oidviz render`` writes (1000 frames/s: exact seeks) and on one declaring the true
+    7500 frames/s (ms timestamps shared by frames: read from the first frame)."""
+    d = _copy(recording, tmp_path)
+    rec = open_recording(d)
+    assert rec.exact_seek and rec.container_fps == 1000.0
+    seq = [_sequential(v) for v in rec.videos]
+    assert all(len(s) == N_FRAMES for s in seq)
+    for k in range(N_FRAMES):
+        ((i, imgs),) = list(rec.frames(k, k + 1))
+        assert i == k
+        for c, img in enumerate(imgs):
+            assert np.array_equal(img, seq[c][k]), (k, c)
+    # The same frames three times over (48) in a container at 7500 frames/s, render.json
+    # naming no container rate: read from the first frame, still exact.
+    seq = [3 * frames for frames in seq]
+    for v, frames in zip(rec.videos, seq, strict=True):
+        h, w = frames[0].shape
+        wr = cv2.VideoWriter(str(v), cv2.VideoWriter_fourcc(*"FFV1"), 7500.0, (w, h), False)
+        for f in frames:
+            wr.write(f)
+        wr.release()
+    meta = json.loads((d / "render.json").read_text())
+    del meta["container_frame_rate_hz"]
+    meta["n_frames"] = 3 * N_FRAMES
+    (d / "render.json").write_text(json.dumps(meta))
+    old = open_recording(d)
+    assert not old.exact_seek
+    # (a seek by index in this container, for the record: the reason for the rule)
+    cap = cv2.VideoCapture(str(old.videos[0]))
+    cap.set(cv2.CAP_PROP_CONVERT_RGB, 0)
+    cap.set(cv2.CAP_PROP_POS_FRAMES, 40)
+    ok, img = cap.read()
+    img = img[..., 0] if ok and img.ndim == 3 else img
+    got = [j for j in range(38, 44) if ok and np.array_equal(img, seq[0][j])]
+    for k in (1, 24, 40, 46):
+        ((_, imgs),) = list(old.frames(k, k + 1))
+        for c, img in enumerate(imgs):
+            assert np.array_equal(img, seq[c][k]), (k, c)
+    print(f"7500 frames/s container: seek to frame 40 of 48 read frame {got}")
 
 
 @pytest.mark.slow

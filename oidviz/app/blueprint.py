@@ -6,6 +6,8 @@ a trial (:mod:`oidviz.app.rr_log` explains how only the latest analysis shows on
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import rerun.blueprint as rrb
 
 from oidviz.conventions import INPUT_LABELS, INPUT_NAMES, STATE_LABELS, STATE_NAMES
@@ -20,6 +22,7 @@ __all__ = [
     "POPULATION_WEIGHTS",
     "session_blueprint",
     "microquad_container",
+    "video_container",
     "population_container",
 ]
 
@@ -35,7 +38,7 @@ def _time_panel() -> rrb.TimePanel:
     return rrb.TimePanel(timeline=TIME, state="collapsed")
 
 
-def session_blueprint(trial_id: str | None) -> rrb.Blueprint:
+def session_blueprint(trial_id: str | None, cameras: Sequence[str] = ()) -> rrb.Blueprint:
     """The whole layout: the trial's four tabs (or a welcome tab), micro-quadrotor, population.
 
     Every path it names is stable (see the module docstring), so the same blueprint serves
@@ -46,6 +49,9 @@ def session_blueprint(trial_id: str | None) -> rrb.Blueprint:
     trial_id : str or None
         The trial whose tabs (body states and criteria, wing kinematics, identified model,
         K̂ Q̂ R̂) are shown; None shows the welcome text instead.
+    cameras : sequence of str, optional
+        The trial's camera names when it has video: a "video" tab then shows each camera's
+        frame with the tracked model drawn on it (``trial/<id>/video/<camera>``).
 
     Returns
     -------
@@ -55,7 +61,7 @@ def session_blueprint(trial_id: str | None) -> rrb.Blueprint:
     tabs = (
         [rrb.TextDocumentView(origin="/welcome", name="trial")]
         if trial_id is None
-        else _trial_tabs(trial_id)
+        else _trial_tabs(trial_id) + ([video_container(trial_id, cameras)] if cameras else [])
     )
     tabs += [microquad_container(), population_container()]
     return rrb.Blueprint(rrb.Tabs(*tabs), _time_panel(), collapse_panels=True)
@@ -124,6 +130,32 @@ def _trial_tabs(trial_id: str) -> list:
         name="K̂ Q̂ R̂",
     )
     return [body, kin, model, kqr]
+
+
+def video_container(trial_id: str, cameras: Sequence[str]) -> rrb.Container:
+    """One 2D view per camera: its frame and the tracked model's outline at the viewer's time.
+
+    Parameters
+    ----------
+    trial_id : str
+        The trial.
+    cameras : sequence of str
+        Camera names, in the recording's order.
+
+    Returns
+    -------
+    rerun.blueprint.Container
+        The "video" tab.
+    """
+    return rrb.Horizontal(
+        *[
+            rrb.Spatial2DView(
+                origin=f"/trial/{trial_id}/video/{cam}", name=f"{cam}: frame + tracked model"
+            )
+            for cam in cameras
+        ],
+        name="video",
+    )
 
 
 def microquad_container() -> rrb.Container:

@@ -383,6 +383,7 @@ class ClientUI:
         except Exception:  # noqa: BLE001 - camera state is cosmetic
             pass
         self.gui_time.value = float(self.gui_crop.value[0])
+        self.video_panel.open(data)
         self.draw_scene()
         self.version = 0
         self._last_sdict = None
@@ -686,7 +687,9 @@ class ClientUI:
     def draw_scene(self) -> None:
         """Draw the 3D fly at the time slider's time (nothing before a trial is open)."""
         if self.scene is not None:
-            self.scene.draw_frame(self.scene.frame_at(float(self.gui_time.value)))
+            k = self.scene.frame_at(float(self.gui_time.value))
+            self.scene.draw_frame(k)
+            self.video_panel.request(k)
 
     def _on_play(self) -> None:
         if not self.gui_play.value:

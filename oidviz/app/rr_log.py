@@ -61,6 +61,10 @@ Entity paths (hierarchical, rerun style)
     ``trial/<id>/report``; ``microquad/QR/{design,hat/<state>}`` and ``microquad/report``
     (Fig 14); ``population/<weight>`` and ``population/report`` (Fig 15).
 
+    ``trial/<id>/video/<camera>/{frame,model}``: a trial with video, the frames a user
+    scrubbed to (JPEG) and the pose drawn on them (line strips, px), temporal on ``time``,
+    each frame logged once (:func:`log_video_frame`); the blueprint's "video" tab.
+
     ``trial/<id>/v<k>/settings``: what analysis ``k`` was computed from (crop, status, K̂,
     the relative diagonals ``Q_rel``/``R_rel`` and the intervals as JSON, keys of
     :data:`oidviz.summary.FIELDS`), and ``microquad/v<k>/QR_design`` (run ``k``'s design
@@ -111,6 +115,7 @@ __all__ = [
     "log_trial_kinematics",
     "log_trial_result",
     "log_trial_failure",
+    "log_video_frame",
 ]
 
 DEG = 180.0 / math.pi
@@ -605,3 +610,59 @@ def log_trial_failure(session: RerunSession, trial_id: str, version: int, messag
         for path in (f"{base}/report", f"{base}/oid/values"):
             rec.log(path, rr.TextDocument(text, media_type=rr.MediaType.MARKDOWN), static=True)
     session.focus(trial_id)
+
+
+_VIDEO_PARTS = {"body": "body", "left": "left wing", "right": "right wing"}
+
+
+def log_video_frame(
+    session: RerunSession,
+    trial_id: str,
+    t: float,
+    cameras: Sequence[str],
+    images: Sequence[np.ndarray],
+    outlines: Sequence[dict[str, np.ndarray]],
+) -> None:
+    """One video frame of each camera and the tracked model on it, at time ``t`` (s).
+
+    Logged on ``trial/<id>/video/<camera>/frame`` (JPEG-compressed grey image) and
+    ``.../model`` (closed line strips: body contour, left and right wing outline, pixels) on
+    the ``time`` timeline, each frame once per session (the app logs the frames a user
+    scrubs to: the viewer shows the latest of them at or before its time cursor).
+
+    Parameters
+    ----------
+    session : RerunSession
+        The app's recording.
+    trial_id : str
+        Trial id.
+    t : float
+        The frame's time on the trial's clock, s.
+    cameras : sequence of str
+        Camera names.
+    images : sequence of ndarray, each shape (height, width), uint8
+        Each camera's grey frame.
+    outlines : sequence of dict of str to ndarray
+        Each camera's :meth:`oidviz.video.overlay.TrialVideo.outlines` (a part missing where
+        the frame is untracked).
+    """
+    from oidviz.video.overlay import OVERLAY_COLORS
+
+    rec = session.rec
+    rec.set_time(TIME, duration=float(t))
+    try:
+        for cam, img, parts in zip(cameras, images, outlines, strict=True):
+            base = f"trial/{trial_id}/video/{cam}"
+            rec.log(f"{base}/frame", rr.Image(img, color_model="L").compress(jpeg_quality=85))
+            names = [p for p in _VIDEO_PARTS if p in parts]
+            rec.log(
+                f"{base}/model",
+                rr.LineStrips2D(
+                    [np.vstack([parts[p], parts[p][:1]]) for p in names],
+                    colors=[OVERLAY_COLORS[p] for p in names],
+                    labels=[_VIDEO_PARTS[p] for p in names],
+                    radii=rr.Radius.ui_points(1.0),
+                ),
+            )
+    finally:
+        rec.reset_time()

@@ -149,6 +149,9 @@ class RerunSession:
     ----------
     focused : str or None
         The trial the blueprint shows.
+    cameras : dict of str to list of str
+        Camera names of the trials that have video (:meth:`set_cameras`); the blueprint of
+        such a trial has a "video" tab.
     blueprints_sent : int
         How many blueprints this session has sent (one at start, one per change of focus).
     """
@@ -208,6 +211,8 @@ class RerunSession:
                 f"http://{host}:{int(web_port)}/?url={urllib.parse.quote(self.grpc_uri, safe='')}"
             )
         self.versions: dict[str, int] = {}
+        self.cameras: dict[str, list[str]] = {}  # trial id -> camera names, trials with video
+        self._video_frames: dict[str, set[int]] = {}  # trial id -> frames logged
         self.focused: str | None = None
         self.blueprints_sent = 0
         self.closed = False
@@ -231,7 +236,8 @@ class RerunSession:
     # -- blueprint -------------------------------------------------------------------------
 
     def _send_blueprint(self) -> None:
-        send_blueprint(self.rec, session_blueprint(self.focused))
+        cams = self.cameras.get(self.focused, ()) if self.focused else ()
+        send_blueprint(self.rec, session_blueprint(self.focused, cams))
         self.blueprints_sent += 1
 
     def focus(self, trial_id: str) -> bool:
@@ -252,6 +258,43 @@ class RerunSession:
                 return False
             self.focused = trial_id
             self._send_blueprint()
+            return True
+
+    def set_cameras(self, trial_id: str, cameras: list[str]) -> None:
+        """Record that a trial has video from these cameras (before it is focused).
+
+        Parameters
+        ----------
+        trial_id : str
+            Trial id.
+        cameras : list of str
+            Camera names, in the recording's order.
+        """
+        with self._lock:
+            self.cameras[trial_id] = list(cameras)
+            if trial_id == self.focused:
+                self._send_blueprint()
+
+    def claim_video_frame(self, trial_id: str, frame: int) -> bool:
+        """True the first time a trial's video frame is claimed: log it then, once.
+
+        Parameters
+        ----------
+        trial_id : str
+            Trial id.
+        frame : int
+            Trial frame index.
+
+        Returns
+        -------
+        bool
+            Whether the caller should log the frame (False: already in the recording).
+        """
+        with self._lock:
+            got = self._video_frames.setdefault(trial_id, set())
+            if frame in got:
+                return False
+            got.add(frame)
             return True
 
     def show(self, path: str, archetype: rr.AsComponents) -> None:

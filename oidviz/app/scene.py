@@ -84,7 +84,13 @@ class FlyScene:
             self.tip[side] = tip
         self.beta_c = np.asarray(data.wings.beta_c, float)  # per frame (moving plane fit)
         beta_c = float(np.nanmean(self.beta_c)) if np.isfinite(self.beta_c).any() else -0.83
-        self.period = max(2, int(round(tr.frame_rate / max(data.f_wingbeat, 1.0))))
+        f_wb = float(data.f_wingbeat)
+        # one wingbeat in frames; a trial too short for a wingbeat frequency gets a quarter of it
+        self.period = (
+            max(2, int(round(tr.frame_rate / max(f_wb, 1.0))))
+            if math.isfinite(f_wb)
+            else max(2, self.n // 4)
+        )
         self._handles: list = []
         self._build(beta_c)
 

@@ -57,6 +57,8 @@ from oidviz.blas import limit_process
 from oidviz.io import load_trial
 from oidviz.jsonsafe import json_safe
 from oidviz.summary import FIELDS, settings_hash
+from oidviz.video.overlay import TrialVideo, trial_video
+from oidviz.video.recording import RecordingError
 
 if TYPE_CHECKING:
     from oidviz.app.compute import TrialData
@@ -128,6 +130,8 @@ class App:
         self.worker = LatestWorker(on_error=self._on_job_error)
         self._kin_logged: set[str] = set()
         self._kin_lock = threading.Lock()
+        # trial id -> (its video or None, why it could not be opened or None)
+        self._videos: dict[str, tuple[TrialVideo | None, str | None]] = {}
         self.clients: dict[int, ClientUI] = {}
         # the TrialResult of each trial's curated record saved in this session (drafts are
         # the tabs' own; the population and exports use saved results only)
@@ -283,11 +287,43 @@ class App:
             The loaded trial.
         """
         tid = data.trial.trial_id
+        self.video(data)  # its cameras go into the blueprint sent when it is focused
         with self._kin_lock:
             if tid in self._kin_logged:
                 return
             self._kin_logged.add(tid)
         log_trial_kinematics(self.session, data)
+
+    def video(self, data: TrialData) -> tuple[TrialVideo | None, str | None]:
+        """The trial's video, opened once per session (:func:`oidviz.video.overlay.trial_video`).
+
+        Parameters
+        ----------
+        data : TrialData
+            The loaded trial.
+
+        Returns
+        -------
+        video : TrialVideo or None
+            None when the trial names no recording, or it could not be opened.
+        problem : str or None
+            Why a named recording could not be opened (the file and the reason).
+        """
+        tid = data.trial.trial_id
+        with self._kin_lock:
+            hit = self._videos.get(tid)
+        if hit is not None:
+            return hit
+        try:
+            video = trial_video(data.trial, self.store.path)
+            hit = (video, None)
+        except (RecordingError, OSError, ValueError) as exc:
+            hit = (None, f"video of {tid} not shown: {exc}")
+        with self._kin_lock:
+            hit = self._videos.setdefault(tid, hit)
+        if hit[0] is not None:
+            self.session.set_cameras(tid, hit[0].cameras)
+        return hit
 
     def remember_result(self, trial_id: str, result: TrialResult | None) -> None:
         """Keep the result of a trial's curated record for the population view.

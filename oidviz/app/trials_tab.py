@@ -12,6 +12,7 @@ from typing import TYPE_CHECKING, Any
 
 from oidviz.app import compute
 from oidviz.app.status import PLANT_LABELS, md_escape
+from oidviz.app.video_panel import VideoPanel
 from oidviz.inverse import OBJECTIVES
 
 if TYPE_CHECKING:
@@ -142,3 +143,4 @@ def build_trials_tab(ui: ClientUI, gui: Any) -> None:
         ui.gui_time.on_update(lambda _: ui.draw_scene())
         ui.gui_play = gui.add_checkbox("play (slow motion)", False)
         ui.gui_play.on_update(lambda _: ui._on_play())
+    ui.video_panel = VideoPanel(ui, gui, gui.add_folder("camera frames at the scrubber time"))

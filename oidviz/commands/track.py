@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
+import os
 from pathlib import Path
 
 from oidviz.commands.render import _frame_range
@@ -70,7 +72,10 @@ def run(args: argparse.Namespace) -> int:
         raise ValueError(f"--out: expected a .h5 file name, got {args.out}")
     rec = open_recording(args.folder)
     res = track_recording(rec, frames=_frame_range(args.frames))
-    trial = res.trial
+    # The recording is named relative to the output file's folder, so that moving the two
+    # together keeps the trial's video (oidviz.video.overlay.video_folder reads it so).
+    folder = os.path.relpath(Path(args.folder).resolve(), Path(args.out).resolve().parent)
+    trial = dataclasses.replace(res.trial, provenance={**res.trial.provenance, "recording": folder})
     save_dataset(args.out, [trial], description=f"oidviz track {args.folder}")
     out = {
         "file": str(args.out),

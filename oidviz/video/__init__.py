@@ -8,5 +8,6 @@ frame by :mod:`oidviz.video.draw`: fly model, silhouettes, image formation) and
 :mod:`oidviz.video.track` (silhouettes back to a :class:`~oidviz.trials.Trial`), which runs
 :mod:`oidviz.video.recording` (the recording folder), :mod:`oidviz.video.silhouette`
 (silhouettes, body position and axis), :mod:`oidviz.video.wing_fit` (roll and wing angles)
-and :mod:`oidviz.video.score` (errors against true poses). No UI imports.
+and :mod:`oidviz.video.score` (errors against true poses); :mod:`oidviz.video.overlay` reads
+a trial's frames lazily and projects its pose on them (the app's camera panel). No UI imports.
 """

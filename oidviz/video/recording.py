@@ -46,6 +46,19 @@ class Recording:
     def n_frames(self) -> int:
         return int(self.info["n_frames"])
 
+    @property
+    def container_fps(self) -> float:
+        """Frame rate the video files declare (``container_frame_rate_hz`` of
+        ``render.json``; the true rate ``frame_rate_hz`` when it names none)."""
+        return float(self.info.get("container_frame_rate_hz", self.info["frame_rate_hz"]))
+
+    @property
+    def exact_seek(self) -> bool:
+        """Whether a seek by frame index is exact: Matroska timestamps are whole
+        milliseconds, so above 1000 frames/s (container rate) frames share them and OpenCV's
+        seek lands off; :meth:`frames` then decodes from the first frame instead."""
+        return self.container_fps <= 1000.0
+
     def frames(
         self, start: int = 0, stop: int | None = None
     ) -> Iterator[tuple[int, list[np.ndarray]]]:
@@ -78,13 +91,19 @@ class Recording:
         """
         stop = self.n_frames if stop is None else stop
         caps = []
-        for v in self.videos:
-            cap = cv2.VideoCapture(str(v))
-            cap.set(cv2.CAP_PROP_CONVERT_RGB, 0)
-            if start:
-                cap.set(cv2.CAP_PROP_POS_FRAMES, start)
-            caps.append(cap)
         try:
+            for v in self.videos:
+                cap = cv2.VideoCapture(str(v))
+                cap.set(cv2.CAP_PROP_CONVERT_RGB, 0)
+                caps.append(cap)
+                if start and self.exact_seek:
+                    cap.set(cv2.CAP_PROP_POS_FRAMES, start)
+                elif start:  # decode from the first frame: a seek could land off
+                    for i in range(start):
+                        if not cap.grab():
+                            raise RecordingError(
+                                f"{v}: ends after {i} frames, render.json says {self.n_frames}"
+                            )
             for i in range(start, stop):
                 imgs = []
                 for cap, v, cam in zip(caps, self.videos, self.cameras, strict=True):
@@ -174,8 +193,12 @@ def open_recording(path: str | os.PathLike[str]) -> Recording:
         cap.release()
         if not ok:
             raise RecordingError(f"{v}: OpenCV cannot decode a frame of this video")
-        if vfps > 0 and abs(vfps - fr) > 1e-3 * fr:
-            raise RecordingError(f"{v}: frame rate {vfps:g} Hz, render.json says {fr:g} Hz")
+        cfr = float(info.get("container_frame_rate_hz", fr))
+        if vfps > 0 and abs(vfps - cfr) > 1e-3 * cfr:
+            key = (
+                "container_frame_rate_hz" if "container_frame_rate_hz" in info else "frame_rate_hz"
+            )
+            raise RecordingError(f"{v}: frame rate {vfps:g} Hz, render.json {key} is {cfr:g} Hz")
         b = root / bg
         img = cv2.imread(str(b), cv2.IMREAD_GRAYSCALE) if b.is_file() else None
         cam = by_name[nm]

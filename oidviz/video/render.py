@@ -64,6 +64,12 @@ __all__ = [
 
 VIDEO_FOURCC = "FFV1"
 VIDEO_SUFFIX = ".mkv"
+CONTAINER_FPS = 1000.0
+"""Frame rate written into the video container; the true rate is ``render.json``'s
+``frame_rate_hz``. Matroska stores timestamps in whole milliseconds: at 7500 frames/s several
+frames share one, OpenCV's frame count is an estimate and a seek by frame index lands a frame
+or more off (a 48-frame FFV1 video: frame 40 asked, frame 41 read).
+At 1000 frames/s every frame has its own millisecond, and seeks and counts are exact."""
 
 
 # ---------------------------------------------------------------------------------- truth
@@ -297,7 +303,7 @@ def write_render(
         w = cv2.VideoWriter(
             str(path),
             cv2.VideoWriter_fourcc(*VIDEO_FOURCC),
-            float(part.frame_rate),
+            CONTAINER_FPS,
             (cam.width, cam.height),
             False,
         )
@@ -330,6 +336,7 @@ def write_render(
         "frames": [start, stop],
         "n_frames": part.n_frames,
         "frame_rate_hz": float(part.frame_rate),
+        "container_frame_rate_hz": CONTAINER_FPS,
         "t0_s": float(part.t[0]),
         "cameras": names,
         "videos": [f"{n}{VIDEO_SUFFIX}" for n in names],

@@ -82,8 +82,8 @@ def viewer_store(viewer, tmp_path):
     return _save(viewer, "recording", tmp_path)
 
 
-def open_viewer(ctx, url: str, tmp_path):
-    """Open the web viewer and wait until its active blueprint has the trial's tabs."""
+def open_viewer(ctx, url: str, tmp_path, tab_names=ALL_TABS):
+    """Open the web viewer and wait until its active blueprint has the tabs ``tab_names``."""
     viewer = ctx.new_page()  # the context has the app's 1400 x 1000 viewport
     viewer.set_default_timeout(TIMEOUT_VIEWER)
     viewer.goto(url)
@@ -92,7 +92,7 @@ def open_viewer(ctx, url: str, tmp_path):
     while time.monotonic() < deadline:
         try:
             bp = active_blueprint(viewer, tmp_path)
-            if [n for n, _ in blueprint_tabs(bp)] == ALL_TABS:
+            if [n for n, _ in blueprint_tabs(bp)] == list(tab_names):
                 viewer.wait_for_timeout(3000)  # let the first frames with data render
                 return viewer
         except Exception:  # noqa: BLE001 - blueprint not there yet
@@ -101,7 +101,7 @@ def open_viewer(ctx, url: str, tmp_path):
     raise AssertionError("the rerun viewer never showed the trial's blueprint")
 
 
-def find_tabs(viewer) -> dict[str, tuple[float, float]]:
+def find_tabs(viewer, tab_names=ALL_TABS) -> dict[str, tuple[float, float]]:
     """Where each tab title is, from a screenshot of the tab bar: ``{tab name: (x, y)}``.
 
     Titles are runs of icon and text pixels (gaps within a title are a few pixels, between
@@ -129,8 +129,8 @@ def find_tabs(viewer) -> dict[str, tuple[float, float]]:
                     runs.append((start + a) / 2)
                 start = None
     runs.sort()
-    assert len(runs) == len(ALL_TABS), f"found {len(runs)} tab titles at x = {runs}"
-    return {name: (float(x), float(y)) for name, x in zip(ALL_TABS, runs, strict=True)}
+    assert len(runs) == len(tab_names), f"found {len(runs)} tab titles at x = {runs}"
+    return {name: (float(x), float(y)) for name, x in zip(tab_names, runs, strict=True)}
 
 
 def show_tab(viewer, tabs, name: str, tmp_path) -> None:
