@@ -88,6 +88,7 @@ def test_trial_without_recording_has_no_video(rendered):
     _, trial = rendered
     bare = dataclasses.replace(trial, provenance={"generator": "x"})
     assert video_folder(bare, None) is None and trial_video(bare, None) is None
+    assert trial_video(trial, rendered[0] / "d.h5").quality(0) == {}  # not tracked
 
 
 def test_bad_recordings_name_the_file(rendered, tmp_path):
@@ -133,4 +134,11 @@ def test_tracked_trial_names_its_recording_relative_to_the_output(rendered, tmp_
     video = trial_video(tracked, out)
     assert video.folder.resolve() == (root / "rec").resolve()
     assert video.images(0)[0].shape == (160, 160) and video.start == 0
+    # the tracker's per-frame residuals, as the app's camera panel shows them
+    q = tracked.provenance["quality"]
+    for k in range(4):
+        got = video.quality(k)
+        for key in ("fit_residual_px", "body_residual_px"):
+            want = q[key][k]
+            assert got[key] == want or (want is None and np.isnan(got[key]))
     assert json.loads((root / "rec" / "render.json").read_text())["container_frame_rate_hz"] == 1000

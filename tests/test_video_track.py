@@ -262,3 +262,46 @@ def test_search_window_gives_the_whole_image_result(recording):
                 np.testing.assert_allclose(a.dt_out, b.dt_out, atol=1e-4)
             n += 1
     assert n >= 2 * N_FRAMES
+
+
+def test_distance_to_the_fly_is_exact_euclidean(recording):
+    """The wing fit samples each view's distance to the fly silhouette: it is the exact
+    Euclidean distance to the nearest fly pixel (checked by brute force over every pixel),
+    so repeated calls agree bit for bit (OpenCV's float32 precise transform did not)."""
+    from oidviz.video.silhouette import _silhouettes
+
+    rec = open_recording(recording)
+    cfg = TrackConfig()
+    _, imgs = next(iter(rec.frames(5, 6)))
+    for img, bg in zip(imgs, rec.backgrounds, strict=True):
+        ib = 1.0 / np.maximum(bg.astype(np.float32), 1.0)
+        v = _silhouettes(img, ib, cfg, np.random.default_rng(0))
+        fly = np.argwhere(v.dt_out == 0)  # the fly's pixels (distance 0)
+        yy, xx = np.mgrid[: v.dt_out.shape[0], : v.dt_out.shape[1]]
+        grid = np.stack([yy.ravel(), xx.ravel()], axis=1)
+        brute = np.sqrt(((grid[:, None, :] - fly[None]) ** 2).sum(-1)).min(axis=1)
+        np.testing.assert_allclose(v.dt_out.ravel(), brute, rtol=0, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_tracking_is_the_same_in_every_process(recording, tmp_path):
+    """Three fresh interpreters track the same recording to the same poses, bit for bit
+    (with OpenCV's distance transform two outcomes alternated between processes: body
+    quaternions 1e-3 apart on the first frame, up to 0.08 later)."""
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, numpy as np\n"
+        "from oidviz.video.track import open_recording, track_recording\n"
+        "r = track_recording(open_recording(sys.argv[1]), frames=(0, 6))\n"
+        "np.savez(sys.argv[2], q=r.trial.q_body, ql=r.trial.q_left, qr=r.trial.q_right)\n"
+    )
+    outs = []
+    for i in range(3):
+        out = tmp_path / f"run{i}.npz"
+        subprocess.run([sys.executable, "-c", code, str(recording), str(out)], check=True)
+        outs.append(np.load(out))
+    for other in outs[1:]:
+        for key in ("q", "ql", "qr"):
+            np.testing.assert_array_equal(outs[0][key], other[key])

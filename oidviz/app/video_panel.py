@@ -100,6 +100,13 @@ class VideoPanel:
             h.image = zoomed_overlay(img, p, PANEL_PX)[0]
         t = float(video.trial.t[k])
         n_parts = sum(len(p) for p in parts)
+        q = video.quality(k)
+        fit = "".join(
+            f"; {label} {q[key]:.2f} px" if np.isfinite(q[key]) else f"; {label} none"
+            for key, label in (("fit_residual_px", "wing fit residual"),
+                               ("body_residual_px", "body triangulation residual"))
+            if key in q
+        )  # fmt: skip
         self.msg.content = (
             f"`{video.folder.name}`: frame {k} (recording frame {video.start + k}), "
             f"t = {t:.4f} s; "
@@ -108,6 +115,7 @@ class VideoPanel:
                 if n_parts
                 else "**untracked frame** (no pose to draw)"
             )
+            + fit
         )
         self.shown = k
         session = self.ui.app.session

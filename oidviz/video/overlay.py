@@ -185,6 +185,33 @@ class TrialVideo:
                 w = self._window = _Window(lo, [imgs for _, imgs in got])
             return w.images[k - w.start]
 
+    def quality(self, k: int) -> dict[str, float]:
+        """The tracker's residuals at trial frame ``k``, where the trial records them.
+
+        Parameters
+        ----------
+        k : int
+            Trial frame index (clipped).
+
+        Returns
+        -------
+        dict of str to float
+            ``fit_residual_px`` (wing-fit RMS) and ``body_residual_px`` (triangulation) of
+            ``provenance["quality"]`` (:func:`oidviz.video.track.track_recording` records
+            them), px; NaN where the frame has none; empty for an untracked trial.
+        """
+        q = (self.trial.provenance or {}).get("quality")
+        if not isinstance(q, dict):
+            return {}
+        k = int(np.clip(k, 0, self.trial.n_frames - 1))
+        out = {}
+        for key in ("fit_residual_px", "body_residual_px"):
+            seq = q.get(key)
+            if isinstance(seq, list) and len(seq) == self.trial.n_frames:
+                v = seq[k]
+                out[key] = float(v) if isinstance(v, (int, float)) else float("nan")
+        return out
+
     def outlines(self, k: int) -> list[dict[str, np.ndarray]]:
         """The trial's pose at frame ``k`` projected into each camera.
 

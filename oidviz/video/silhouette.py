@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
+from scipy import ndimage
 
 from oidviz.video.camera import Camera
 
@@ -120,7 +121,10 @@ def _silhouettes_in(img, inv_bg, cfg: TrackConfig, ox: int, oy: int) -> _View | 
     x1, y1 = min(bx + bw + pad, img.shape[1]), min(by + bh + pad, img.shape[0])
     fly_roi = (flab[y0:y1, x0:x1] == fk).astype(np.uint8)
     body_roi = (lab[y0:y1, x0:x1] == k).astype(np.uint8)
-    dt_out = cv2.distanceTransform(1 - fly_roi, cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    # Exact Euclidean distance to the fly (scipy). OpenCV's DIST_MASK_PRECISE transform (5.1)
+    # returns float32 values that differ by ~1e-6 px from call to call on the same image,
+    # and the wing fit amplified that into tracked poses differing run to run.
+    dt_out = ndimage.distance_transform_edt(1 - fly_roi)
     body_d = cv2.dilate(body_roi, np.ones((5, 5), np.uint8)).astype(bool)
     wy, wx = np.nonzero(fly_roi.astype(bool) & ~body_d)
     m = cv2.moments(body_roi, binaryImage=True)
