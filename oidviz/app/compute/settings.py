@@ -207,7 +207,16 @@ def make_settings(
         route=route,
     )
     # Validate the filter for this trial (e.g. a cutoff above Nyquist) before analysing.
-    settings.filter_spec(float(data.trial.frame_rate), data.f_wingbeat)
+    f_wb = float(data.f_wingbeat)
+    if not (math.isfinite(f_wb) and f_wb > 0):
+        tr = data.trial
+        raise ValueError(
+            f"trial {tr.trial_id}: no wingbeat frequency could be estimated from its "
+            f"{tr.n_frames} frames ({1e3 * (float(tr.t[-1]) - float(tr.t[0])):.1f} ms; a "
+            "wingbeat is ~5 ms), and the filters and criteria are set in wingbeats: nothing "
+            "to analyse"
+        )
+    settings.filter_spec(float(data.trial.frame_rate), f_wb)
     return settings
 
 
