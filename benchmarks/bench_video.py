@@ -47,6 +47,12 @@ def main(argv=None) -> int:
     ap.add_argument("--size", type=int, default=1024, help="image size, px")
     ap.add_argument("--fov-mm", type=float, default=40.0)
     ap.add_argument("--out", type=Path, default=None, help="render folder (default: a temp dir)")
+    ap.add_argument(
+        "--max-nfev",
+        type=int,
+        default=None,
+        help="wing-fit evaluations per frame (default: TrackConfig's)",
+    )
     args = ap.parse_args(argv)
 
     from oidviz.io import load_trial
@@ -73,7 +79,9 @@ def main(argv=None) -> int:
     )
     rec = open_recording(out)
     errs = {}
-    for label, cfg in (("body only", TrackConfig(fit_wings=False)), ("body + wings", None)):
+    wings = TrackConfig() if args.max_nfev is None else TrackConfig(max_nfev=args.max_nfev)
+    print(f"wing fit: {wings.max_nfev} evaluations per frame")
+    for label, cfg in (("body only", TrackConfig(fit_wings=False)), ("body + wings", wings)):
         res = track_recording(rec, cfg)
         errs[label] = tracking_errors(res)
         print(
