@@ -103,6 +103,7 @@ from oidviz.app.rr_text import (
     trial_report,
     values_markdown,
 )
+from oidviz.video.overlay import OVERLAY_COLORS
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike
@@ -646,8 +647,6 @@ def log_video_frame(
         Each camera's :meth:`oidviz.video.overlay.TrialVideo.outlines` (a part missing where
         the frame is untracked).
     """
-    from oidviz.video.overlay import OVERLAY_COLORS
-
     rec = session.rec
     rec.set_time(TIME, duration=float(t))
     try:

@@ -8,7 +8,7 @@ records in the trials it tracks; a relative path is taken from the dataset file'
 agree with the trial; :class:`TrialVideo` reads the frames a window at a time (a few tens of
 frames decoded per seek, the last window kept) and projects the trial's pose at a frame into
 each camera: the body ellipsoid's occluding contour and both wing planforms
-(:func:`oidviz.video.draw.body_outline`, :func:`oidviz.video.draw.wing_outlines`), so that a
+(:func:`oidviz.video.draw.body_outline`, :func:`oidviz.video.draw.wing_points`), so that a
 user sees where tracking and image disagree. No UI imports.
 """
 
@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 
 from oidviz.kinematics import quat_to_matrix
-from oidviz.video.draw import body_outline, wing_outlines
+from oidviz.video.draw import body_outline, wing_points
 from oidviz.video.recording import Recording, RecordingError, open_recording
 
 if TYPE_CHECKING:
@@ -36,7 +36,6 @@ __all__ = [
     "TrialVideo",
     "trial_video",
     "video_folder",
-    "draw_overlay",
     "zoomed_overlay",
 ]
 
@@ -238,40 +237,18 @@ class TrialVideo:
             return out
         Rb = quat_to_matrix(qb)
         wings = {}
-        for side in ("left", "right"):
+        for j, side in enumerate(("left", "right")):
             q = np.asarray(getattr(tr, f"q_{side}"), float)[k : k + 1]
             if np.all(np.isfinite(q)):
-                R = {"left": np.eye(3)[None], "right": np.eye(3)[None], side: quat_to_matrix(q)}
-                wings[side] = wing_outlines(model, pos, Rb, R["left"], R["right"])[side][0]
+                wings[side] = wing_points(
+                    model.outline(side), model.hinge[j], pos, Rb, quat_to_matrix(q)
+                )[0]
         for cam_i, cam in enumerate(self.recording.cameras):
             world = {"body": body_outline(pos, Rb, model.body_axes, cam.center)[0], **wings}
             for part, X in world.items():
                 if np.all(cam.depth(X) > 0):
                     out[cam_i][part] = cam.project(X)
         return out
-
-
-def draw_overlay(
-    image: np.ndarray, outlines: dict[str, np.ndarray], scale: float = 1.0
-) -> np.ndarray:
-    """An RGB copy of a grey frame with the projected model drawn on it.
-
-    Parameters
-    ----------
-    image : ndarray, shape (height, width), uint8
-        A camera frame.
-    outlines : dict of str to ndarray
-        :meth:`TrialVideo.outlines` of that camera (pixels).
-    scale : float, optional
-        Resize factor of the returned image (the outlines are scaled with it).
-
-    Returns
-    -------
-    ndarray, shape (round(height * scale), round(width * scale), 3), uint8
-        The frame in RGB with each part's polygon in :data:`OVERLAY_COLORS`.
-    """
-    img = np.asarray(image, np.uint8)
-    return _draw(img, outlines, scale)
 
 
 def _draw(
