@@ -272,6 +272,24 @@ def test_invalid_entry_set_aside_rest_loads(tmp_path, bad, field):
     assert again.problems == [] and again.saved("b")["curated"] is False
 
 
+def test_unknown_field_and_trial_names_are_quoted_on_one_line(tmp_path):
+    """A field or trial name with a newline (the reader fuzz found ``{'': {'\\n': None}}``)
+    is shown quoted, so every problem stays one line."""
+    path = tmp_path / "p.json"
+    path.write_text(
+        _doc({"a": GOOD, "": {"\n": None}, "b\nc": {**GOOD, "segment": [2, 1]},
+              "d": {**GOOD, "draft": {"settings": {}, "x\ty": 1}}})
+    )  # fmt: skip
+    pr = Project(path)
+    assert pr.trials().keys() == {"a"}
+    assert len(pr.problems) == 3
+    assert all("\n" not in p and "\t" not in p for p in pr.problems), pr.problems
+    joined = " | ".join(pr.problems)
+    assert "trials.''.'\\n': unknown field" in joined
+    assert "trials.'b\\nc'.segment" in joined
+    assert "trials.d.draft.'x\\ty': unknown field" in joined
+
+
 def test_settings_validator_sets_aside_entry(tmp_path):
     path = tmp_path / "p.json"
     path.write_text(_doc({"a": GOOD, "b": {**GOOD, "settings": {"u0": "fast"}}}))

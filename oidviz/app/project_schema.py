@@ -272,6 +272,12 @@ def _check_settings(where: str, settings: Any, validate) -> None:
             raise ProjectError(f"{where}: {exc}") from None
 
 
+def _shown(key: str) -> str:
+    """A key of the file as messages show it: as is when printable, else quoted, so that every
+    message stays on one line."""
+    return key if key and key.isprintable() and key.strip() == key else repr(key)
+
+
 def check_entry(
     where: str, entry: Any, validate_settings: Callable[[dict], Any] | None = None
 ) -> None:
@@ -299,7 +305,9 @@ def check_entry(
         raise ProjectError(f"{where}: expected an object")
     unknown = sorted(set(entry) - set(ENTRY_FIELDS))
     if unknown:
-        raise ProjectError(f"{where}.{unknown[0]}: unknown field (allowed: {list(ENTRY_FIELDS)})")
+        raise ProjectError(
+            f"{where}.{_shown(unknown[0])}: unknown field (allowed: {list(ENTRY_FIELDS)})"
+        )
     if "curated" in entry and not isinstance(entry["curated"], bool):
         raise ProjectError(f"{where}.curated: expected true or false")
     check_segment(f"{where}.segment", entry.get("segment"))
@@ -316,7 +324,7 @@ def check_entry(
             raise ProjectError(f"{where}.draft: expected an object with a settings object")
         unknown = sorted(set(draft) - set(DRAFT_FIELDS))
         if unknown:
-            raise ProjectError(f"{where}.draft.{unknown[0]}: unknown field")
+            raise ProjectError(f"{where}.draft.{_shown(unknown[0])}: unknown field")
         _check_settings(f"{where}.draft.settings", draft["settings"], validate_settings)
         _check_last(f"{where}.draft.last", draft.get("last"))
         _check_time(f"{where}.draft.modified", draft.get("modified"))
@@ -389,8 +397,7 @@ def validate_document(
     for tid in list(doc["trials"]):
         entry = doc["trials"][tid]
         try:
-            # a trial id is shown as is when printable, else quoted (one-line messages)
-            shown = tid if tid.isprintable() and tid.strip() == tid and tid else repr(tid)
+            shown = _shown(tid)
             check_entry(f"{path}: trials.{shown}", entry, validate_settings)
             # a summary of the old app shape is read in the new one, then checked again
             upgraded = _upgrade_entry(entry, tid)
@@ -403,5 +410,7 @@ def validate_document(
             del doc["trials"][tid]
             continue
         if "segment" in entry:  # checked above; stored as floats
-            entry["segment"] = check_segment(f"{path}: trials.{tid}.segment", entry["segment"])
+            entry["segment"] = check_segment(
+                f"{path}: trials.{_shown(tid)}.segment", entry["segment"]
+            )
     return doc, bad, problems
