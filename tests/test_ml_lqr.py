@@ -14,7 +14,7 @@ from oidviz.ml_lqr import (
     lqr_gain_gradient,
     weights_from_theta,
 )
-from oidviz.ml_lqr.fit import _Objective
+from oidviz.ml_lqr.fit import _Objective, _scoring
 from oidviz.ml_lqr.model import _stationary_cov, _van_loan
 from oidviz.plants import drosophila_hydei
 from oidviz.synth.dhydei import Q_TRUE, R_TRUE
@@ -93,10 +93,12 @@ def test_exact_noise_free_closed_loop_is_maximised_at_true_weights():
     # Gust-driven closed loop, no motor noise and no tracking error (SDs at the estimator's
     # lower bounds, 1e-5 rad): the inputs are −K_true x to 1e-5 rad. The likelihood's
     # maximum must then sit at Q_TRUE, R_TRUE: one Fisher-scoring (Newton) step from the
-    # truth moves K by < 2e-3 and each weight by < 10 % (measured: 5.4e-4 and 5.7 %, the
+    # truth moves K by < 2e-3 and each weight by < 15 % (measured: 9.4e-4 and 12.7 %, the
     # largest on Q_θ, the weight K depends on least; the
     # issue's 1e-4 is not reached: the remaining step is the sampling error of the 1e-5
-    # noise floors, and smaller floors make the information too ill-conditioned). A wrong
+    # noise floors, and smaller floors make the information too ill-conditioned). The
+    # step lands on the maximum itself: scoring the weights to convergence from the truth
+    # gives 12.2 % on Q_θ and moves every other log-weight by < 0.003. A wrong
     # sign, frame or measurement equation moves it far (30 % off in K: below).
     K = lqr(PLANT.A, PLANT.B, Q_TRUE, R_TRUE)[0]
     sd = np.array([1e-5] * 3 + [0.25, 1.9, 800.0] + [1e-7, 1e-5] + [1e-5] * 3)  # floors
@@ -109,8 +111,11 @@ def test_exact_noise_free_closed_loop_is_maximised_at_true_weights():
     K_new = lqr(PLANT.A, PLANT.B, *weights_from_theta(th[:N_WEIGHTS] + step))[0]
     print("max |Newton step| (log-weights)", np.max(np.abs(step)),
           "relative K change", np.linalg.norm(K_new - K) / np.linalg.norm(K))  # fmt: skip
-    assert np.max(np.abs(step)) < 0.1  # each weight within 10 % of the truth
+    assert np.max(np.abs(step)) < 0.15  # each weight within 15 % of the truth
     assert np.linalg.norm(K_new - K) / np.linalg.norm(K) < 2e-3
+    # the gradient is exact enough that one step reaches the maximum of the weights
+    th_max = _scoring(obj, th, th - 5.0, th + 5.0, 50, tol=1e-4, free=weights)[0]
+    np.testing.assert_allclose(step, (th_max - th)[:N_WEIGHTS], atol=0.02)
     # and a 30 % wrong gain is far less likely on the same data
     model = obj.model
     ll = loglik_batch([model.discrete(K, sd), model.discrete(1.3 * K, sd)], meas)
@@ -184,9 +189,10 @@ def test_sampled_intervals_collapse_contain_and_repeat():
 
 def test_exact_noise_free_data_return_K_to_1e4_and_the_weights_K_depends_on():
     # Truly noise-free closed loop: gusts excite it, the motor noise and every measurement
-    # error are exactly zero (the estimator still assumes its floor levels). One Fisher-
-    # scoring (Newton) step from the truth then moves K by < 1e-4 (relative; measured
-    # 8.0e-5) and each log-weight by < 1e-3 (measured ≤ 5.7e-4) — except log Q_θ, the one
+    # error are exactly zero (the estimator still assumes its floor levels). The maximum
+    # of the likelihood over the weights (Fisher scoring from the truth to a Newton
+    # decrement of 1e-6) is then K to < 1e-4 (relative; measured 8.8e-5) and each
+    # log-weight to < 1e-3 (measured ≤ 2.9e-4) — except log Q_θ, the one
     # direction K hardly depends on: |∂K/∂ log Q_θ| / ‖K‖ ≈ 2e-4 (smallest singular value of
     # dK/dθ), so a 1e-4 change of K is a ~0.1-0.5 change of log Q_θ and no data pin it to 1e-4.
     K = lqr(PLANT.A, PLANT.B, Q_TRUE, R_TRUE)[0]
@@ -209,13 +215,44 @@ def test_exact_noise_free_data_return_K_to_1e4_and_the_weights_K_depends_on():
     meas = Measurements(t=np.arange(n) * dt, y=y, dt=dt)
     th = np.concatenate([true_theta(), np.log(sd)])
     obj = _Objective(model, [meas])
-    _, g, info = obj.score(th, np.arange(th.size) < N_WEIGHTS)
-    step = -np.linalg.solve(info, g)
-    K_new = lqr(PLANT.A, PLANT.B, *weights_from_theta(th[:N_WEIGHTS] + step))[0]
-    print("Newton step (log-weights)", step, "relative K change",
+    weights = np.arange(th.size) < N_WEIGHTS
+    th_max = _scoring(obj, th, th - 5.0, th + 5.0, 50, tol=1e-6, free=weights)[0]
+    step = (th_max - th)[:N_WEIGHTS]
+    K_new = lqr(PLANT.A, PLANT.B, *weights_from_theta(th_max[:N_WEIGHTS]))[0]
+    print("maximum − truth (log-weights)", step, "relative K change",
           np.linalg.norm(K_new - K) / np.linalg.norm(K))  # fmt: skip
     assert np.linalg.norm(K_new - K) / np.linalg.norm(K) < 1e-4
     assert np.all(np.abs(np.delete(step, 3)) < 1e-3)
     _, dK = lqr_gain_gradient(PLANT.A, PLANT.B, true_theta())
     sv = np.linalg.svd(dK.reshape(N_WEIGHTS, -1).T / np.linalg.norm(K), compute_uv=False)
     assert sv[-1] < 1e-3 < sv[-2]  # one weak direction only: log Q_θ
+
+
+def test_endpoint_does_not_depend_on_rounding(monkeypatch):
+    # The fit must end at the maximum, not wherever its path stalls: refitting a segment
+    # whose measurements are perturbed at rounding level (relative 1e-10) gives the same
+    # K̂ and log-likelihood. On the shipped trial dhydei-s2018-006 the estimator once moved
+    # by 0.81 ‖K‖ and gained 4.6 log-likelihood units under this perturbation (scoring
+    # steps stalled by rounding noise in the likelihood and by a trust region spent on an
+    # unidentified noise level); measured now: ≤ 3.3e-5 and |Δ log L| < 1e-3.
+    import oidviz.insect.ml_stage as ms
+    from oidviz.insect import AnalysisSettings, analyze, prepare_trial
+    from oidviz.io import default_dataset_path, load_trial
+
+    fits = []
+
+    def capture(A, B, meas, **kw):
+        res = fit_ml_lqr(A, B, meas, **kw)
+        fits.append((A, B, meas, kw, res))
+        return res
+
+    monkeypatch.setattr(ms, "fit_ml_lqr", capture)
+    trial = load_trial(default_dataset_path(), "dhydei-s2018-006")
+    analyze(prepare_trial(trial), AnalysisSettings(noise_budget=False))
+    A, B, meas, kw, first = fits[-1]
+    assert first.K is not None and kw.get("warm") is None
+    rng = np.random.default_rng(0)
+    y = meas.y * (1.0 + 1e-10 * rng.standard_normal(meas.y.shape))
+    again = fit_ml_lqr(A, B, Measurements(t=meas.t, y=y, dt=meas.dt), **kw)
+    assert np.linalg.norm(again.K - first.K) / np.linalg.norm(first.K) < 1e-3
+    assert abs(again.loglik - first.loglik) < 0.05

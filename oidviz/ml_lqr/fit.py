@@ -142,15 +142,15 @@ class _Objective:
 
     θ = six log-weights then the log noise SDs. Derivatives come from one batch of Kalman
     filters: the weight directions along the exact ``dK/dθ`` of :func:`lqr_gain_gradient`
-    (step ``h_w``), the noise directions by scaling one SD (step ``h_n``; these reuse the
-    base model's modal basis).
+    (central differences, step ``h_w``), the noise directions by scaling one SD (forward,
+    step ``h_n``; these reuse the base model's modal basis).
     """
 
     def __init__(
         self,
         model: StructuredModel,
         meas_list: list[Measurements],
-        h_w: float = 1e-4,
+        h_w: float = 1e-3,
         h_n: float = 1e-5,
         prior: tuple[np.ndarray, float] | None = None,
         should_stop: Callable[[], bool] | None = None,
@@ -186,33 +186,52 @@ class _Objective:
         return self.model.with_corners(np.exp(th[N_WEIGHTS + N_NOISE :]))
 
     def _batch(self, th: np.ndarray, free: np.ndarray):
-        """``(entries, steps)``: ``(model, modal basis, noise SDs)`` of the base point and
-        of each free direction, and the directions' steps."""
+        """``(entries, plus, minus, span)``: ``(model, modal basis, noise SDs)`` of the base
+        point and of the steps along each free direction, and for each direction the entry
+        indices to difference and the distance between them.
+
+        Noise directions take a forward step (they reuse the base model's modal basis, so
+        the difference is smooth). Weight and corner directions change the modal basis,
+        whose eigendecomposition carries rounding of ~1e-8 of the likelihood; they take
+        central differences with a step of ``h_w``, which keep that rounding and the
+        truncation error both far below the gradient (forward differences at ``h_w`` left
+        errors of ~0.2 in the gradient, enough to stall the scoring short of the maximum).
+        """
         th_w, th_n = th[:N_WEIGHTS], th[N_WEIGHTS : N_WEIGHTS + N_NOISE]
         K, dK = lqr_gain_gradient(self.model.A, self.model.B, th_w)
         sd = np.exp(th_n)
         model = self._model(th)
         base = model.basis(K)
         entries = [(model, base, sd)]
-        steps = []
+        plus, minus, span = [], [], []
+
+        def add(entry) -> int:
+            entries.append(entry)
+            return len(entries) - 1
+
         for i in np.flatnonzero(free):
             if i < N_WEIGHTS:
-                entries.append((model, model.basis(K + self.h_w * dK[i]), sd))
-                steps.append(self.h_w)
+                h = self.h_w
+                plus.append(add((model, model.basis(K + h * dK[i]), sd)))
+                minus.append(add((model, model.basis(K - h * dK[i]), sd)))
+                span.append(2.0 * h)
             elif i < N_WEIGHTS + N_NOISE:
                 if self.segment_sd is not None:
                     raise ValueError("free: the noise levels are per segment here, not in θ")
                 sd_i = sd.copy()
                 sd_i[i - N_WEIGHTS] = sd[i - N_WEIGHTS] * math.exp(self.h_n)
-                entries.append((model, base, sd_i))
-                steps.append(self.h_n)
-            else:  # a spectral corner: another model's basis
-                th_c = th.copy()
-                th_c[i] += self.h_w
-                model_c = self._model(th_c)
-                entries.append((model_c, model_c.basis(K), sd))
-                steps.append(self.h_w)
-        return entries, np.array(steps)
+                plus.append(add((model, base, sd_i)))
+                minus.append(0)
+                span.append(self.h_n)
+            else:  # a spectral corner: other models' bases
+                h = self.h_w
+                for sign, out in ((1.0, plus), (-1.0, minus)):
+                    th_c = th.copy()
+                    th_c[i] += sign * h
+                    model_c = self._model(th_c)
+                    out.append(add((model_c, model_c.basis(K), sd)))
+                span.append(2.0 * h)
+        return entries, np.array(plus, int), np.array(minus, int), np.array(span)
 
     def _models(self, entries, j: int) -> list:
         """The sampled models of ``entries`` for segment ``j`` (its own noise if pooled)."""
@@ -229,7 +248,7 @@ class _Objective:
         self._check_stop()
         self.n_evals += 1
         free = np.ones(th.size, bool) if free is None else np.asarray(free, bool)
-        entries, steps = self._batch(th, free)
+        entries, plus, minus, span = self._batch(th, free)
         shared = None if self.segment_sd is not None else self._models(entries, 0)
         nf = int(free.sum())
         f, g = 0.0, np.zeros(nf)
@@ -238,9 +257,9 @@ class _Objective:
             mods = shared if shared is not None else self._models(entries, j)
             ll, e, S, ED = loglik_batch(mods, meas, innovations=True)
             f -= float(ll[0])
-            g -= (ll[1:] - ll[0]) / steps
-            de = (e[1:] - e[0]) / steps[:, None, None]  # (n, M, p)
-            dS = (S[1:] - S[0]) / steps[:, None, None, None]  # (n, M, p, p)
+            g -= (ll[plus] - ll[minus]) / span
+            de = (e[plus] - e[minus]) / span[:, None, None]  # (n, M, p)
+            dS = (S[plus] - S[minus]) / span[:, None, None, None]  # (n, M, p, p)
             ok = np.all(np.isfinite(meas.y), axis=1)
             Si = np.linalg.inv(S[0][ok])  # (M', p, p)
             de, dS, ED = de[:, ok], dS[:, ok], ED[ok]
@@ -319,7 +338,12 @@ def _scoring(
         # active set: entries at a bound whose gradient pushes outward stay put
         at_lo = (th[idx] <= lo[idx] + 1e-9) & (g > 0)
         at_hi = (th[idx] >= hi[idx] - 1e-9) & (g < 0)
-        act = ~(at_lo | at_hi)
+        # a parameter the data say (almost) nothing about, e.g. a noise level near zero, is
+        # held for the step: Marquardt's scaling by 1/√I would give it a huge step that the
+        # trust region then charges to every other parameter
+        info_d = np.diag(info)
+        idle = info_d < 1e-6 * max(info_d.max(), 1e-300)
+        act = ~(at_lo | at_hi | idle)
         if not np.any(act):
             message = "every free parameter at a bound"
             break
@@ -336,20 +360,27 @@ def _scoring(
         # information, e.g. a noise level at its bound) cannot take a huge step
         d = np.sqrt(np.maximum(dg, 1e-8 * max(dg.max(), 1e-300)))
         improved = False
-        for _ in range(10):
+        evals = 0
+        for _ in range(60):
             A_ = Ii / np.outer(d, d) + lam * np.eye(d.size)
             step = np.zeros(idx.size)
             step[act] = -np.linalg.solve(A_, gi / d) / d
-            big = np.max(np.abs(step))
-            if big > max_step:  # trust region in log units
-                step *= max_step / big
+            if np.max(np.abs(step)) > max_step:
+                # trust region in log units, kept by more damping: scaling the step down
+                # instead would keep its direction, which a nearly unidentified parameter
+                # (information ~0) dominates, and the fit would crawl along it
+                lam *= 4.0
+                continue
             cand = th.copy()
             cand[idx] = np.clip(th[idx] + step, lo[idx], hi[idx])
             fc = obj.value([cand])[0]
+            evals += 1
             if fc < f:
                 improved = True
                 break
             lam *= 8.0
+            if evals >= 10:
+                break
         if not improved:
             message = "no further decrease"
             break
@@ -420,7 +451,7 @@ def fit_ml_lqr(
     prior_mean: np.ndarray | None = None,
     prior_sd: float | None = 3.0,
     tol: float = 0.1,
-    rival_gap: float = 10.0,
+    rival_gap: float = float("inf"),
     fit_spectrum: bool = True,
     noise_iter: int = 3,
     K_reference: np.ndarray | None = None,
@@ -463,7 +494,10 @@ def fit_ml_lqr(
         Convergence: the Newton decrement (log-likelihood still to gain) below this.
     rival_gap : float
         Refine the second-best start too when, after its noise stage, its log-likelihood
-        is within this of the best's.
+        is within this of the best's. Default: always. After the short noise stage the
+        runner-up is typically hundreds of log-likelihood units behind and still ends on
+        the better optimum in some segments (``benchmarks/bench_ml_lqr.py``: 1 of 12
+        noise-free segments, K̂ error 0.27 → 0.05); a finite gap trades that for time.
     weight_box : float
         How far (natural-log units) each log-weight may move from its start.
     sd_flag : float

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -60,6 +61,22 @@ class Measurements:
             D[:, 3 + j, 5 + j] = 1.0
         return D
 
+    @cached_property
+    def centred(self) -> np.ndarray:
+        """``y`` less its ordinary least-squares fit on :attr:`regressors`, shape (M, 6).
+
+        The restricted likelihood does not change when ``y`` moves along the regressors
+        (the offsets are profiled out exactly), but its quadratic form is a difference of
+        two large terms when ``y`` carries a large trend (arc length grows by centimetres
+        against a micrometre measurement noise): the difference then loses ~1e-4 of the
+        log-likelihood to rounding, noise that stalls the scoring steps. Removing the trend
+        first keeps both terms small. NaN rows stay NaN.
+        """
+        ok = np.all(np.isfinite(self.y), axis=1)
+        D = self.regressors[ok].reshape(-1, 8)
+        beta = np.linalg.lstsq(D, self.y[ok].reshape(-1), rcond=None)[0]
+        return self.y - self.regressors @ beta
+
 
 def loglik_batch(
     models: list[tuple], meas: Measurements, innovations: bool = False
@@ -92,7 +109,7 @@ def loglik_batch(
     Rm = np.stack([m[3] for m in models])
     P = np.stack([m[4] for m in models])
     nb = F.shape[0]
-    y = meas.y
+    y = meas.centred
     D = meas.regressors
     Y = np.concatenate([y[:, :, None], D], axis=2)  # (M, p, 1 + nβ)
     c = Y.shape[2]
