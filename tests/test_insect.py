@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import re
 
 import numpy as np
 import pytest
@@ -294,3 +295,24 @@ def test_bootstrap_interval_on_simulated_loop():
         )
         widths.append(np.median(np.asarray(c["K_hi"]) - np.asarray(c["K_lo"])))
     assert 3.0 < widths[1] / widths[0] < 5.0
+
+
+@pytest.mark.parametrize(
+    ("frames", "why"),
+    [
+        (6, r"\(6 frames, 0\.8 ms at 7500 frames/s\): too few frames for a wingbeat frequency"),
+        (12, r"\(12 frames, 1\.6 ms at 7500 frames/s\): wingbeat frequency not detected: .*"
+             r"the trial is shorter than two wingbeats"),
+    ],
+)  # fmt: skip
+def test_a_trial_too_short_for_a_wingbeat_frequency_says_so(frames, why):
+    # A few frames cannot give a wingbeat frequency; the reason names the trial, its length
+    # and why, instead of a downstream "f_wingbeat ... got nan" or an array-shape error.
+    from oidviz.io import default_dataset_path, load_trial
+    from oidviz.video.render import slice_trial
+
+    trial = slice_trial(load_trial(default_dataset_path(), "dhydei-s2018-000"), 0, frames)
+    res = analyze_trial(trial)
+    assert res.status == "failed"
+    assert re.search("kinematics failed: ValueError: trial 'dhydei-s2018-000' " + why, res.reason)
+    assert "nan" not in res.reason and "expected shape" not in res.reason

@@ -17,6 +17,10 @@ if TYPE_CHECKING:
     from oidviz.trials import Trial
 
 
+#: Fewest frames a wingbeat frequency is estimated from (``wingbeat_frequency``).
+_MIN_FRAMES = 8
+
+
 @dataclass(frozen=True)
 class PreparedTrial:
     """Settings-independent per-trial work (cache one per trial).
@@ -105,13 +109,26 @@ def prepare_trial(trial: Trial) -> PreparedTrial:
     Raises
     ------
     ValueError
-        From the kinematics, on arrays of the wrong shape or a valid frame with a non-finite
+        When the trial has fewer than 8 frames or no wingbeat frequency is detected in it
+        (the message names the trial, its frames and duration, and why); from the
+        kinematics, on arrays of the wrong shape or a valid frame with a non-finite
         or zero quaternion (:func:`~oidviz.insect.analyze_trial` reports it as a status).
     """
     t0 = time.perf_counter()
     fs = float(trial.frame_rate)
+    n = int(trial.position.shape[0])
+    length = f"{n} frames, {1e3 * n / fs:.1f} ms at {fs:g} frames/s"
+    if n < _MIN_FRAMES:
+        raise ValueError(
+            f"trial {trial.trial_id!r} ({length}): too few frames for a wingbeat frequency "
+            f"(at least {_MIN_FRAMES}; a D. hydei wingbeat is ~5 ms)"
+        )
     body = body_kinematics(trial.position, trial.q_body, fs, trial.valid)
     wings = wing_kinematics(fs, trial.q_body, trial.q_left, trial.q_right, trial.valid)
+    if not np.isfinite(wings.f_wingbeat):
+        short = n / fs < 0.02  # two wingbeats at the 100 Hz bottom of the search band
+        hint = "; the trial is shorter than two wingbeats" if short else ""
+        raise ValueError(f"trial {trial.trial_id!r} ({length}): {wings.reason}{hint}")
     x = body.states
     u = model_inputs(wings)
     seg = straight_segments_from_body(body, wings.f_wingbeat, SegmentCriteria())
