@@ -317,13 +317,15 @@ class _Stopped(Exception):
 
 
 def _scoring(
-    obj: _Objective, th0, lo, hi, maxiter: int, tol: float = 0.02, free=None, max_step: float = 2.0
+    obj: _Objective, th0, lo, hi, maxiter: int, tol: float = 0.02, free=None, max_step: float = 5.0
 ):
     """Levenberg–Marquardt-damped Fisher scoring inside box bounds, over ``free`` entries.
 
     Stops when the Newton decrement ``½ gᵀ I⁻¹ g`` (the log-likelihood a full step would
     still gain) is below ``tol``: 0.02 is far below the 1.35 that separates a 90 %
-    likelihood-ratio interval's ends.
+    likelihood-ratio interval's ends. No entry moves more than ``max_step`` (natural-log
+    units) in one step; 5 rather than 2 took a fit from ~20 to ~12 iterations on the
+    benchmark's noise-free segments (the noise levels often travel several log units).
     Returns ``(θ, f, g, I, n_iter, message)`` (``g`` and ``I`` over the free entries).
     """
     th = np.clip(np.asarray(th0, float), lo, hi)
