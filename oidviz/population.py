@@ -130,8 +130,9 @@ def pooled_estimate(
     Notes
     -----
     Each segment keeps its own initial state and offsets (trim speed, pitch and inputs;
-    restricted likelihood). The start is the median of the per-trial estimates (when the
-    trials were analysed by the ``ml_lqr`` route), else the mean of the segments'
+    restricted likelihood). The starts are the median of the per-trial estimates and the
+    estimates themselves (when the trials were analysed by the ``ml_lqr`` route; the two
+    with the highest pooled likelihood are refined), else the mean of the segments'
     Bryson-rule weights, which also centres the weak prior.
     """
     from oidviz.insect import ml_inputs, resolve_plant
@@ -165,13 +166,17 @@ def pooled_estimate(
     noise0 = np.median([s[2] for s in segs], axis=0)
     if thetas and len({t.size for t in thetas}) == 1:
         start = np.median(thetas, axis=0)
+        # the pooled likelihood has several optima: the individual fits are starts too
+        # (fit_ml_lqr refines the two most likely at the start)
+        starts = [start, *thetas]
     else:
         start = np.concatenate([bryson, noise0])
+        starts = [start]
     meas_list = [s[0] for s in segs]
     try:
         if noise == "shared":
             ml = fit_ml_lqr(
-                plant.A, plant.B, meas_list, warm=start, shape=segs[0][3], prior_mean=bryson,
+                plant.A, plant.B, meas_list, warm=starts, shape=segs[0][3], prior_mean=bryson,
                 should_stop=should_stop,
             )  # fmt: skip
         else:
@@ -179,7 +184,7 @@ def pooled_estimate(
             # from it (a direct start from the per-trial median stopped on the likelihood's
             # flat ridge up to 0.09 of ‖K‖ away on synthetic ×0.5 data)
             first = fit_ml_lqr(
-                plant.A, plant.B, meas_list, warm=start, shape=segs[0][3], prior_mean=bryson,
+                plant.A, plant.B, meas_list, warm=starts, shape=segs[0][3], prior_mean=bryson,
                 should_stop=should_stop,
             )  # fmt: skip
             if first.status == "cancelled":

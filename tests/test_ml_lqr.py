@@ -256,3 +256,22 @@ def test_endpoint_does_not_depend_on_rounding(monkeypatch):
     again = fit_ml_lqr(A, B, Measurements(t=meas.t, y=y, dt=meas.dt), **kw)
     assert np.linalg.norm(again.K - first.K) / np.linalg.norm(first.K) < 1e-3
     assert abs(again.loglik - first.loglik) < 0.05
+
+
+def test_several_warm_starts_keep_the_better_end():
+    # warm=[a, b]: both are refined and the fit keeps the end with the higher likelihood,
+    # so it is never worse than refining from either alone (a pooled fit's use).
+    K = lqr(PLANT.A, PLANT.B, Q_TRUE, R_TRUE)[0]
+    sd = np.array([0.012] * 3 + [0.25, 1.9, 800.0] + [8e-5, 0.055] + [0.005] * 3)
+    meas = simulate_model(K, sd, 80, 1 / 190, seed=5)
+    truth = np.concatenate([true_theta(), np.log(sd)])
+    far = truth.copy()
+    far[:N_WEIGHTS] += np.array([3.0, -3.0, 2.0, -2.0, 1.5, -1.5])
+    kw = dict(fit_spectrum=False, uncertainty=False, prior_mean=true_theta())
+    alone = [fit_ml_lqr(PLANT.A, PLANT.B, meas, warm=w, **kw) for w in (truth, far)]
+    both = fit_ml_lqr(PLANT.A, PLANT.B, meas, warm=[far, truth], **kw)
+    assert len(both.starts) == 2 and both.warm_started
+    assert both.loglik >= max(r.loglik for r in alone) - 1e-6
+    print("alone", [round(r.loglik, 3) for r in alone], "both", round(both.loglik, 3))
+    best = max(alone, key=lambda r: r.loglik)
+    np.testing.assert_allclose(both.K, best.K, rtol=1e-6, atol=1e-9)

@@ -446,7 +446,7 @@ def fit_ml_lqr(
     noise_start: np.ndarray | None = None,
     shape: NoiseShape | None = None,
     maxiter: int = 60,
-    warm: np.ndarray | None = None,
+    warm: np.ndarray | list[np.ndarray] | None = None,
     gain_ratio_flag: float = 20.0,
     sd_flag: float = 0.5,
     weight_box: float = 10.0,
@@ -478,8 +478,13 @@ def fit_ml_lqr(
     maxiter : int
         Fisher-scoring iterations of the joint refinement from each refined start (a
         warm-started crop drag passes a few).
-    warm : ndarray, shape (17,), optional
-        A previous solution (e.g. the previous crop's): refined from there alone.
+    warm : ndarray, shape (17,) or (20,), or list of them, optional
+        A previous solution (e.g. the previous crop's): refined from there alone. Several
+        (e.g. the individual fits of a pool's segments): the two with the highest
+        likelihood at the start are refined and the better end is kept (a pooled
+        likelihood has several optima; on eight ×0.5 synthetic segments the median of the
+        individual fits ended 3.7 log-likelihood units below the best of nine such
+        starts, K̂ error 0.055 against 0.021).
     prior_mean, prior_sd : ndarray, shape (6,), and float
         A weak Gaussian prior on the log-weights (e.g. centred on Bryson's rule; SD in
         natural-log units): it keeps the weights the data do not determine (the gain
@@ -549,7 +554,7 @@ def _fit(
         prior = (np.asarray(prior_mean, float).reshape(N_WEIGHTS), float(prior_sd))
     obj = _Objective(model, meas_list, prior=prior, should_stop=should_stop)
     if warm is not None:
-        cand = [np.asarray(warm, float)]
+        cand = [np.asarray(w, float) for w in (warm if isinstance(warm, list) else [warm])]
     else:
         if not starts or noise_start is None:
             raise ValueError("starts and noise_start are needed without a warm start")
@@ -561,8 +566,8 @@ def _fit(
         cand = [c[: N_WEIGHTS + N_NOISE] for c in cand]
     lo, hi = _bounds(meas_list, fit_spectrum)
     # Noise levels first at each start's weights (cheap: one modal basis per start), then
-    # the joint refinement from the best start, and from the runner-up only when its
-    # likelihood is within `rival_gap` of the best (a second optimum worth checking).
+    # the joint refinement from the best start and from the runner-up unless its
+    # likelihood is more than `rival_gap` behind (by default it is always refined).
     cand = [np.clip(c, lo + 1e-6, hi - 1e-6) for c in cand]
     staged, records = [], []
     for j, th0 in enumerate(cand):
