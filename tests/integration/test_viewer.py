@@ -158,8 +158,9 @@ def bar_pixels(img: np.ndarray) -> tuple[float, float]:
     3/8 of the viewport (row shares 3:3:2) below the view titles, legend corner left out.
 
     The empty chart is its background colour (the most common one in the region) with grey
-    grid lines and text; a pixel counts as bar when it is coloured (channels differ by > 60)
-    and far from that background (> 60 in some channel).
+    grid lines and text; a pixel counts as bar when it is coloured (channels differ by > 30:
+    rerun's palette has muted colours, e.g. the brown of R̂'s β_c bar, (169, 129, 120), whose
+    channels differ by 49) and far from that background (> 60 in some channel).
     """
     h, w = img.shape[:2]
     top, bottom = 66, h - 34  # under the tab bar, above the collapsed time panel
@@ -171,7 +172,7 @@ def bar_pixels(img: np.ndarray) -> tuple[float, float]:
         flat = region.reshape(-1, 3)
         colours, counts = np.unique(flat, axis=0, return_counts=True)
         bg = colours[np.argmax(counts)]
-        coloured = (region.max(axis=2) - region.min(axis=2)) > 60
+        coloured = (region.max(axis=2) - region.min(axis=2)) > 30
         far = np.abs(region - bg).max(axis=2) > 60
         shares.append(float((coloured & far).mean()))
     return shares[0], shares[1]
