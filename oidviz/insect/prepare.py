@@ -10,15 +10,12 @@ import numpy as np
 
 from oidviz.blas import single_threaded
 from oidviz.kinematics import body_kinematics, wing_kinematics
+from oidviz.kinematics.wingbeats import MIN_FRAMES
 from oidviz.segments import Segmentation, SegmentCriteria, straight_segments_from_body
 
 if TYPE_CHECKING:
     from oidviz.kinematics import WingKinematics
     from oidviz.trials import Trial
-
-
-#: Fewest frames a wingbeat frequency is estimated from (``wingbeat_frequency``).
-_MIN_FRAMES = 8
 
 
 @dataclass(frozen=True)
@@ -118,10 +115,10 @@ def prepare_trial(trial: Trial) -> PreparedTrial:
     fs = float(trial.frame_rate)
     n = int(trial.position.shape[0])
     length = f"{n} frames, {1e3 * n / fs:.1f} ms at {fs:g} frames/s"
-    if n < _MIN_FRAMES:
+    if n < MIN_FRAMES:
         raise ValueError(
             f"trial {trial.trial_id!r} ({length}): too few frames for a wingbeat frequency "
-            f"(at least {_MIN_FRAMES}; a D. hydei wingbeat is ~5 ms)"
+            f"(at least {MIN_FRAMES}; a D. hydei wingbeat is ~5 ms)"
         )
     body = body_kinematics(trial.position, trial.q_body, fs, trial.valid)
     wings = wing_kinematics(fs, trial.q_body, trial.q_left, trial.q_right, trial.valid)

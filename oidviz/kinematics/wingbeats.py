@@ -22,6 +22,9 @@ if TYPE_CHECKING:
 
 __all__ = ["WingbeatFrequency", "wingbeat_frequency", "HalfStrokes", "half_strokes"]
 
+#: Fewest (valid) frames :func:`wingbeat_frequency` estimates a frequency from.
+MIN_FRAMES = 8
+
 
 @dataclass(frozen=True)
 class WingbeatFrequency:
@@ -109,15 +112,15 @@ def wingbeat_frequency(
     x = np.asarray(x, dtype=float)
     if x.ndim == 1:
         x = x[:, None]
-    if x.ndim != 2 or x.shape[0] < 8:
-        raise ValueError(f"x: expected shape (N,) or (N, k) with N >= 8, got {x.shape}")
+    if x.ndim != 2 or x.shape[0] < MIN_FRAMES:
+        raise ValueError(f"x: expected shape (N,) or (N, k) with N >= {MIN_FRAMES}, got {x.shape}")
     n = x.shape[0]
     lo, hi = float(band[0]), float(band[1])
     if not (0 < lo < hi <= fs / 2):
         raise ValueError(f"band: expected 0 < lo < hi <= fs/2 = {fs / 2} Hz, got {band}")
     valid = _valid_mask(valid, n) & np.all(np.isfinite(x), axis=1)
     method = "hann-windowed zero-padded FFT peak, parabolic log-power refinement"
-    if np.count_nonzero(valid) < 8:
+    if np.count_nonzero(valid) < MIN_FRAMES:
         return WingbeatFrequency(
             np.nan,
             (lo, hi),

@@ -194,7 +194,7 @@ class _Objective:
         the difference is smooth). Weight and corner directions change the modal basis,
         whose eigendecomposition carries rounding of ~1e-8 of the likelihood; they take
         central differences with a step of ``h_w``, which keep that rounding and the
-        truncation error both far below the gradient (forward differences at ``h_w`` left
+        truncation error both far below the gradient (forward differences at 1e-4 left
         errors of ~0.2 in the gradient, enough to stall the scoring short of the maximum).
         """
         th_w, th_n = th[:N_WEIGHTS], th[N_WEIGHTS : N_WEIGHTS + N_NOISE]
@@ -570,6 +570,8 @@ def _fit(
     # likelihood is more than `rival_gap` behind (by default it is always refined).
     cand = [np.clip(c, lo + 1e-6, hi - 1e-6) for c in cand]
     staged, records = [], []
+    # warm starts are only ranked: their likelihoods in one batch of filters
+    f_warm = obj.value(cand) if warm is not None else None
     for j, th0 in enumerate(cand):
         lo_j, hi_j = lo.copy(), hi.copy()
         # weights may move ±weight_box (log units) from their start; hitting it is flagged
@@ -580,7 +582,7 @@ def _fit(
                 noise_only = np.arange(th0.size) >= N_WEIGHTS
                 th1, f1 = _scoring(obj, th0, lo_j, hi_j, noise_iter, tol=1.0, free=noise_only)[:2]
             else:
-                th1, f1 = th0, obj.value([th0])[0]
+                th1, f1 = th0, f_warm[j]
         except np.linalg.LinAlgError as exc:
             records.append({"start": j, "message": f"failed: {exc}"})
             continue

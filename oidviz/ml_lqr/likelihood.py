@@ -68,7 +68,7 @@ class Measurements:
         The restricted likelihood does not change when ``y`` moves along the regressors
         (the offsets are profiled out exactly), but its quadratic form is a difference of
         two large terms when ``y`` carries a large trend (arc length grows by centimetres
-        against a micrometre measurement noise): the difference then loses ~1e-4 of the
+        against a micrometre measurement noise): the difference then loses ~3e-4 units of
         log-likelihood to rounding, noise that stalls the scoring steps. Removing the trend
         first keeps both terms small. NaN rows stay NaN.
         """
