@@ -275,3 +275,24 @@ def test_several_warm_starts_keep_the_better_end():
     print("alone", [round(r.loglik, 3) for r in alone], "both", round(both.loglik, 3))
     best = max(alone, key=lambda r: r.loglik)
     np.testing.assert_allclose(both.K, best.K, rtol=1e-6, atol=1e-9)
+
+
+def test_a_start_that_cannot_catch_up_is_abandoned():
+    # The second start's refinement stops once, at the pace of its last three iterations,
+    # it would need more than _CATCH_UP iterations to reach the first start's end; against
+    # a rival it can reach it runs to the same end as without one.
+    K = lqr(PLANT.A, PLANT.B, Q_TRUE, R_TRUE)[0]
+    sd = np.array([1e-3] * 3 + [0.25, 1.9, 800.0] + [1e-5, 1e-3] + [1e-3] * 3)
+    meas = simulate_model(K, sd, 120, 1 / 190, seed=2)
+    obj = _Objective(StructuredModel(PLANT.A, PLANT.B, 1 / 190), [meas])
+    th0 = np.concatenate([true_theta() + np.array([2.0, -2.0, 1.5, -1.0, 1.0, -1.0]), np.log(sd)])
+    lo, hi = th0 - 8.0, th0 + 8.0
+    th, f, _, _, nit, msg = _scoring(obj, th0, lo, hi, 40, tol=0.05)
+    assert msg == "converged" and nit > 3
+    # a rival far ahead of where this start ends: abandoned after three steps
+    th_a, f_a, _, _, nit_a, msg_a = _scoring(obj, th0, lo, hi, 40, tol=0.05, rival=f - 1e7)
+    assert msg_a.startswith("abandoned") and nit_a == 3 and f_a > f
+    # a rival this start beats: the same end
+    th_b, f_b, _, _, nit_b, msg_b = _scoring(obj, th0, lo, hi, 40, tol=0.05, rival=f + 1.0)
+    assert msg_b == "converged" and nit_b == nit
+    np.testing.assert_allclose(th_b, th)

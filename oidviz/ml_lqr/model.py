@@ -498,10 +498,15 @@ class StructuredModel:
         H = self._H0.copy()
         H[3:, _X] = -K
         lam, V = np.linalg.eig(Ac)
-        cond = np.linalg.cond(V)
         G = self._G
-        if cond < 1e8:
+        try:
             Vi = np.linalg.inv(V)
+            # 1-norm condition number from the inverse at hand (within a factor of 24 of
+            # the 2-norm one, whose SVD costs as much as the eigendecomposition)
+            cond = np.abs(V).sum(0).max() * np.abs(Vi).sum(0).max()
+        except np.linalg.LinAlgError:  # pragma: no cover - defective dynamics
+            cond = np.inf
+        if cond < 1e8:
             Wm = Vi @ G  # (24, 9) modal input directions
             ls = lam[:, None] + lam.conj()[None, :]
             dt = self.dt
