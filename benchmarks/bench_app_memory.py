@@ -9,19 +9,20 @@ one of them freed and the allocator kept cannot hide another's growth.
    one entity path against the same number to as many distinct paths, static ``AnyValues``
    rows and ``send_columns`` series (100 samples); resident memory (``VmRSS``) per call after
    the first 2,000, and the ratio distinct / same.
-2. The app's recompute path (``oidviz.app.pipeline.run_analysis``, direct route, random
-   crops of a shipped trial) into a live ``RerunSession`` with the file sink only and with
-   the in-process gRPC server (``--rerun-history 16MiB``): VmRSS per analysis after the
-   first 50, the Python heap's change over the same analyses (``tracemalloc``), and the
-   distinct entity paths each analysis adds (read back from the ``.rrd``).
+2. The app's recompute path (``oidviz.app.pipeline.run_analysis`` with a tab's warm-start
+   cache, ``--route`` direct (default) or ml_lqr, random crops of a shipped trial) into a
+   live ``RerunSession`` with the file sink only and with the in-process gRPC server
+   (``--rerun-history 16MiB``): VmRSS per analysis after the first 50, the Python heap's
+   change over the same analyses (``tracemalloc``), and the distinct entity paths each
+   analysis adds (read back from the ``.rrd``).
 3. Rotation: twelve ``RecordingStream`` objects in turn, each with 1,000 distinct paths,
    flushed, disconnected and dropped: resident memory and threads after each (does a fresh
    recording per trial give the per-path state back?).
 
 The app gives every analysis's time series new entity paths (``.../v<k>``) so that nothing
-stale is drawn, and records each analysis's settings at ``trial/<id>/v<k>/settings``; if
-resident memory grows by about (paths per analysis) × (bytes per distinct path) while the
-Python heap stays flat, the growth is rerun's native per-path state, not the app's objects.
+stale is drawn; if resident memory grows by about (paths per analysis) × (bytes per
+distinct path) while the Python heap stays flat, the growth is rerun's native per-path
+state, not the app's objects.
 """
 
 from __future__ import annotations
@@ -85,7 +86,7 @@ def per_path(calls: int) -> None:
         print(f"   {kind}: distinct / same = {results[(kind, 'distinct')] / same:.1f}")
 
 
-def app_path(n: int, grpc_server: bool) -> None:
+def app_path(n: int, grpc_server: bool, route: str = "direct") -> None:
     from oidviz.app import compute
     from oidviz.app.launch import free_port
     from oidviz.app.pipeline import run_analysis
@@ -96,19 +97,22 @@ def app_path(n: int, grpc_server: bool) -> None:
 
     limit_process()
     data = compute._prepare(load_trial(default_dataset_path(), "dhydei-s2018-003"))
-    base = compute.gui_default_settings(data).replace(route="direct")
+    base = compute.gui_default_settings(data).replace(route=route)
     sink = "file + gRPC server (16MiB history)" if grpc_server else "file only"
-    print(f"2. run_analysis, direct route, {n} random crops of dhydei-s2018-003, {sink}")
+    print(f"2. run_analysis, {route} route, {n} random crops of dhydei-s2018-003, {sink}")
+    # the server's path: a tab's warm-start cache (ml_lqr: each crop refined from the last)
+    cache = compute.WarmStartCache()
     with tempfile.TemporaryDirectory() as tmp:
         grpc = free_port() if grpc_server else 0
         session = RerunSession(tmp, grpc_port=grpc, web_port=None, grpc_memory_limit="16MiB")
-        _, r, _, _ = run_analysis(session, data, base)
+        _, r, _, _ = run_analysis(session, data, base, warm_cache=cache)
         a, b = r.segment
         rng = np.random.default_rng(0)
         tracemalloc.start()
         for i in range(n):
             lo, hi = rng.uniform(-0.01, 0.01, 2)
-            run_analysis(session, data, base.replace(crop=(round(a + lo, 3), round(b + hi, 3))))
+            crop = (round(a + lo, 3), round(b + hi, 3))
+            run_analysis(session, data, base.replace(crop=crop), warm_cache=cache)
             if i == 49:
                 session.rec.flush(timeout_sec=30)
                 gc.collect()
@@ -168,19 +172,21 @@ def main(argv=None) -> int:
     ap.add_argument("--analyses", type=int, default=300)
     ap.add_argument("--calls", type=int, default=20000)
     ap.add_argument("--case", choices=("all", "paths", "file", "grpc", "rotate"), default="all")
+    ap.add_argument("--route", choices=("direct", "ml_lqr"), default="direct")
     args = ap.parse_args(argv)
     if args.analyses <= 50 or args.calls <= 2000:
         ap.error("--analyses must be > 50 and --calls > 2000")
     if args.case == "paths":
         per_path(args.calls)
     elif args.case in ("file", "grpc"):
-        app_path(args.analyses, grpc_server=args.case == "grpc")
+        app_path(args.analyses, grpc_server=args.case == "grpc", route=args.route)
     elif args.case == "rotate":
         rotated_streams()
     else:
         print("command: python " + " ".join([sys.argv[0], *sys.argv[1:]]), flush=True)
         for case in ("paths", "file", "grpc", "rotate"):
             cmd = [sys.executable, __file__, "--case", case, "--analyses", str(args.analyses)]
+            cmd += ["--route", args.route]
             subprocess.run([*cmd, "--calls", str(args.calls)], check=True)
     return 0
 

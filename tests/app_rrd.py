@@ -34,29 +34,28 @@ def read_rrd(path) -> dict[str, dict[str, list]]:
 
 
 def settings_versions(rrd: dict, trial_id: str) -> dict[int, dict]:
-    """Per analysis version of a trial: its ``trial/<id>/v<k>/settings`` record (decoded JSON)."""
-    prefix = f"/trial/{trial_id}/v"
+    """Per analysis version of a trial: its row of ``trial/<id>/settings`` (decoded JSON)."""
+    cols = rrd.get(f"/trial/{trial_id}/settings", {})
+
+    def one(v):
+        return v[0] if isinstance(v, list) and v else v
+
     found = {}
-    for ent, cols in rrd.items():
-        if ent.startswith(prefix) and ent.endswith("/settings"):
-            v = int(ent[len(prefix) :].split("/")[0])
+    for i, v in enumerate(cols.get("version", [])):
+        if v is None:
+            continue
 
-            def last(name, cols=cols):
-                vals = [x for x in cols.get(name, []) if x is not None]
-                return (
-                    vals[-1][0]
-                    if vals and isinstance(vals[-1], list)
-                    else (vals[-1] if vals else None)
-                )
+        def at(name, i=i):
+            return one(cols[name][i])
 
-            found[v] = {
-                "crop": [last("crop_start"), last("crop_stop")],
-                "status": last("status"),
-                "Q_rel": json.loads(last("Q_rel_json")),
-                "R_rel": json.loads(last("R_rel_json")),
-                "K_hat": json.loads(last("K_hat_json")),
-                "segment": json.loads(last("segment_json")),
-            }
+        found[int(one(v))] = {
+            "crop": [at("crop_start"), at("crop_stop")],
+            "status": at("status"),
+            "Q_rel": json.loads(at("Q_rel_json")),
+            "R_rel": json.loads(at("R_rel_json")),
+            "K_hat": json.loads(at("K_hat_json")),
+            "segment": json.loads(at("segment_json")),
+        }
     return found
 
 

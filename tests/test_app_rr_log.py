@@ -430,15 +430,17 @@ def test_versions_kinematics_and_values_round_trip(dataset, tmp_path):
 
 
 @pytest.mark.slow
-def test_fast_preview_matches_full_analysis(dataset, tmp_path):
+def test_fast_preview_matches_full_analysis(dataset, tmp_path, monkeypatch):
     """The fast stages logged first (segment, filter, K̂) are the full analysis' own: the
     slow stage completes them (one computation per crop) and is logged to the same version.
 
     Direct route: the inverse adds Q̂/R̂. Default route (ml_lqr): the preview shows the direct
     K̂ while the fit runs; the fit's K̂ and model fit are logged again in that version
-    (leaves ``.../fit/v<k>``), which retire the preview's."""
+    (leaves ``.../fit/v<k>``), which retire the preview's; the segment's leaves stay."""
+    from oidviz.app import pipeline
     from oidviz.app.pipeline import run_analysis
 
+    monkeypatch.setattr(pipeline, "PREVIEW_DELAY_S", 0.0)  # every preview reaches rerun
     store = compute.TrialStore(dataset)
     data = store.get(store.ids[0])
     session = RerunSession(tmp_path, grpc_port=0, web_port=None)
@@ -467,10 +469,39 @@ def test_fast_preview_matches_full_analysis(dataset, tmp_path):
         assert result.status == fresh.status
         finals.append(version)
         assert seen[-1] == version  # preview and slow stage logged to the same version
-        live = session.live_leaves(store.ids[0], "analysis")
+        live = session.live_leaves(store.ids[0], "fit")
         tag = "fit/" if route == "ml_lqr" else ""
         assert live and all(p.endswith(f"/{tag}v{version}") for p in live), live
+        # the segment's leaves are the preview's: the fit does not log them again
+        live = session.live_leaves(store.ids[0], "segment")
+        assert live and all(p.endswith(f"/v{version}") and "/fit/" not in p for p in live)
     session.close()
     # one version per crop, each with its settings record
     got = settings_versions(read_rrd(session.path), store.ids[0])
     assert sorted(got) == finals == list(range(1, len(cases) + 1))
+
+
+@pytest.mark.slow
+def test_a_quick_slow_stage_reaches_rerun_whole(dataset, tmp_path, monkeypatch):
+    """The preview goes to rerun only when the slow stage outlasts PREVIEW_DELAY_S: a quicker
+    one is logged as one whole version (no ``fit/`` leaves, no retired preview leaves), the
+    GUI still gets the preview; a slower one logs the preview, then its completion."""
+    from oidviz.app import pipeline
+
+    store = compute.TrialStore(dataset)
+    data = store.get(store.ids[0])
+    s = _settings(data, (0.2, 0.6)).replace(route="ml_lqr")
+    for delay, tag in ((1e9, ""), (0.0, "fit/")):
+        monkeypatch.setattr(pipeline, "PREVIEW_DELAY_S", delay)
+        session = RerunSession(tmp_path / tag.strip("/") / "run", grpc_port=0, web_port=None)
+        seen = []
+        version, result, _, times = pipeline.run_analysis(
+            session, data, s, on_preview=lambda *a, seen=seen: seen.append(a[2])
+        )
+        assert times["preview"] and seen == [version] and result.K_hat is not None
+        live = session.live_leaves(store.ids[0], "fit")
+        assert live and all(p.endswith(f"/{tag}v{version}") for p in live), live
+        session.close()
+        paths = set(read_rrd(session.path))
+        fit_paths = {p for p in paths if "/fit/" in p}
+        assert bool(fit_paths) == (tag == "fit/"), sorted(fit_paths)

@@ -27,9 +27,11 @@ def run_analysis(
 ) -> tuple[int, TrialResult, dict | None, dict]:
     """One recompute, fast stages first: what a settings change runs on the worker.
 
-    1. :func:`compute.fast_stages` (segment, filter, K̂, model simulation; a few ms) is logged
-       to ``trial/<id>/v<k>`` at once (``stage="fast"``) and ``on_preview(preview, summary,
-       version, seconds)`` is called (the GUI shows it);
+    1. :func:`compute.fast_stages` (segment, filter, K̂, model simulation; a few ms) and
+       ``on_preview(preview, summary, version, seconds)`` is called (the GUI shows it); the
+       preview is logged to rerun as ``trial/<id>/v<k>`` (``stage="fast"``) once the slow
+       stage has run :data:`PREVIEW_DELAY_S` (a quick slow stage is logged whole instead:
+       :class:`_DeferredPreview`);
     2. :func:`compute.analyze` completes those same fast stages with the slow one (the
        ML-LQR fit or the inverse LQR, seconds) and adds it to the same version: Q̂/R̂ only
        (``stage="inverse"``) when K̂ is the preview's, or also K̂ and its model fit
@@ -91,16 +93,24 @@ def run_analysis(
     preview = None if stages is None or stages.final else stages.result
     version = session.next_version(tid)
     t_fast = float("nan")
+    deferred = None
     if preview is not None:
         psum = compute.result_summary(preview, data, sdict)
         psum["model_note"] = model_note(preview, settings)
-        log_trial_result(session, data, preview, psum, sdict, version, stage="fast")
+        deferred = _DeferredPreview(
+            lambda: log_trial_result(session, data, preview, psum, sdict, version, stage="fast"),
+            should_stop,
+        )
         t_fast = time.perf_counter() - t0
         if on_preview is not None:
             on_preview(preview, psum, version, t_fast)
     t1 = time.perf_counter()
     result = compute.analyze(
-        data, settings, warm_cache=warm_cache, stages=stages, should_stop=should_stop
+        data,
+        settings,
+        warm_cache=warm_cache,
+        stages=stages,
+        should_stop=should_stop if deferred is None else deferred.poll,
     )
     t2 = time.perf_counter()
     if result.status == "cancelled":  # a newer request answers; nothing more is logged
@@ -108,6 +118,8 @@ def run_analysis(
         return version, result, None, times
     summary = compute.result_summary(result, data, sdict)
     summary["model_note"] = model_note(result, settings)
+    if deferred is not None and not deferred.logged:
+        preview = None  # the slow stage was quick: the viewer gets the complete version only
     if preview is None:
         stage = "all"
     elif result.K_hat is not None and result.x_seg is preview.x_seg:
@@ -120,3 +132,30 @@ def run_analysis(
     t3 = time.perf_counter()
     times = {"fast_s": t_fast, "analyze_s": t2 - t1, "log_s": t3 - t2, "preview": not skip_preview}
     return version, result, summary, times
+
+
+#: A preview is logged to rerun only when the slow stage takes longer than this, s.
+PREVIEW_DELAY_S = 0.3
+
+
+class _DeferredPreview:
+    """Logs the fast stages' preview to rerun once the slow stage has run
+    :data:`PREVIEW_DELAY_S` (polled through the slow stage's ``should_stop``).
+
+    A warm-started slow stage usually ends first; its version then reaches the viewer
+    whole, and the preview costs no entity paths (rerun keeps native state for every path
+    ever logged, and each preview's time series go to new ones: see
+    :mod:`oidviz.app.rr_log`). The GUI shows every preview at once regardless.
+    """
+
+    def __init__(self, log: Callable[[], None], should_stop: Callable[[], bool] | None):
+        self._log, self._should_stop = log, should_stop
+        self._t0 = time.perf_counter()
+        self.logged = False
+
+    def poll(self) -> bool:
+        """``should_stop`` for the slow stage: log the preview when due, then forward."""
+        if not self.logged and time.perf_counter() - self._t0 > PREVIEW_DELAY_S:
+            self.logged = True
+            self._log()
+        return self._should_stop() if self._should_stop is not None else False

@@ -50,8 +50,9 @@ Entity paths (hierarchical, rerun style)
     the criteria are unchanged), ``trial/<id>/segments/<state>/{accepted_<j>,analysed}/v<k>``,
     ``trial/<id>/model/<state>/v<k>`` (two series: filtered measurement, model simulation),
     ``trial/<id>/filtered/inputs/v<k>`` (three series). When analysis ``k``'s slow stage
-    changes K̂ (the ML-LQR fit completing a preview of the direct K̂), its segment, model and
-    filtered leaves are logged again as ``.../fit/v<k>``, which retire the preview's.
+    changes K̂ (the ML-LQR fit completing a preview of the direct K̂), its model and
+    filtered leaves are logged again as ``.../fit/v<k>``, which retire the preview's (the
+    segment's stay: the fit does not change it).
 
     Static, replaced by each analysis: ``trial/<id>/oid/{K_hat,Q_hat,R_hat}`` (tensors, a
     signed colour map over ±max|entry|), ``trial/<id>/oid/colour_scale``, ``trial/<id>/oid/
@@ -65,11 +66,12 @@ Entity paths (hierarchical, rerun style)
     scrubbed to (JPEG) and the pose drawn on them (line strips, px), temporal on ``time``,
     each frame logged once (:func:`log_video_frame`); the blueprint's "video" tab.
 
-    ``trial/<id>/v<k>/settings``: what analysis ``k`` was computed from (crop, status, K̂,
-    the relative diagonals ``Q_rel``/``R_rel`` and the intervals as JSON, keys of
-    :data:`oidviz.summary.FIELDS`), and ``microquad/v<k>/QR_design`` (run ``k``'s design
-    and recovered weights), static, one entity per version: the session file records every
-    analysis. No view shows them.
+    ``trial/<id>/settings``: what each analysis was computed from (version, crop, status,
+    K̂, the relative diagonals ``Q_rel``/``R_rel`` and the intervals as JSON, keys of
+    :data:`oidviz.summary.FIELDS`), one row per analysis at ``analysis = k`` (a sequence
+    timeline of its own), so the session file records every analysis on one entity; and
+    ``microquad/v<k>/QR_design`` (run ``k``'s design and recovered weights, static). No view
+    shows them.
 
 All calls are made from the app's worker thread (and the main thread before the worker
 starts); the session's own bookkeeping is locked anyway.
@@ -120,6 +122,8 @@ __all__ = [
 ]
 
 DEG = 180.0 / math.pi
+#: Sequence timeline of the per-analysis settings records (the analysis version).
+ANALYSIS_TIMELINE = "analysis"
 
 STATE_COLORS = ([31, 119, 180], [255, 127, 14], [44, 160, 44], [214, 39, 40], [23, 190, 207])
 INPUT_COLORS = ([148, 103, 189], [140, 86, 75], [227, 119, 194])
@@ -142,6 +146,13 @@ VERSIONED_MAX_POINTS = 1500
 decimated to at most this many points (every k-th sample): a plot is ~1000 px wide, and each
 recompute adds its series to the session file. The raw kinematics are logged once per trial at
 the full rate."""
+
+SMOOTH_MAX_POINTS = 500
+"""The same for series without wingbeat-rate content (filtered signals, model fit, smoothed
+criteria signals under the analysed span): ≥ 1000 samples/s on a 0.5 s crop. Each sample costs
+~32 bytes in the session file (time, value, rerun's row id), and the viewer and the SDK keep
+a share of it: on the app's ml_lqr path at 1500 points, 308 KiB of file and 123 KiB of
+resident memory per analysis (``benchmarks/bench_app_memory.py``)."""
 
 
 def _style(rec, path: str, names, colors=None, width=None) -> None:
@@ -194,17 +205,19 @@ class _Leaves:
         self.suffix = f"v{version}" if tag is None else f"{tag}/v{version}"
         self.paths: list[str] = []
 
-    def series(self, parent: str, t, y, name: str, color=None, width=None) -> None:
+    def series(
+        self, parent: str, t, y, name: str, color=None, width=None, max_points=VERSIONED_MAX_POINTS
+    ) -> None:
         path = f"{parent}/{self.suffix}"
-        if _columns(self.rec, path, t, y, name, color, width, max_points=VERSIONED_MAX_POINTS):
+        if _columns(self.rec, path, t, y, name, color, width, max_points=max_points):
             self.paths.append(path)
 
-    def multi(self, parent: str, t, Y, names, colors) -> None:
+    def multi(self, parent: str, t, Y, names, colors, max_points=VERSIONED_MAX_POINTS) -> None:
         """Several series in one leaf (one scalar column each): fewer messages per analysis."""
         Y = np.asarray(Y, float)
         t = np.asarray(t, float)
-        if Y.shape[0] > VERSIONED_MAX_POINTS:
-            step = -(-Y.shape[0] // VERSIONED_MAX_POINTS)
+        if Y.shape[0] > max_points:
+            step = -(-Y.shape[0] // max_points)
             Y, t = Y[::step], t[::step]
         ok = np.isfinite(Y).all(axis=1)
         if not ok.any():
@@ -331,16 +344,18 @@ def _raw_series(body) -> dict[str, np.ndarray]:
     return {s: _STATE_SCALE[s] * np.asarray(getattr(body, s), float) for s in _STATE_SCALE}
 
 
-def _log_analysis(leaves: _Leaves, base: str, data, result, sig: dict | None) -> None:
-    """The analysed span over each state, the filtered signals and the model fit."""
+def _log_analysed(leaves: _Leaves, base: str, data, result, sig: dict | None) -> None:
+    """The analysed span over each state."""
     t = np.asarray(data.body.t, float)
     raw = _raw_series(data.body)
     if sig is not None:
         for s in ("u", "theta", "r"):
             raw[s] = _STATE_SCALE[s] * sig[s]  # drawn on what the criteria test
+    smooth = set() if sig is None else {"u", "theta", "r"}
     if result.segment is not None:
         inside = (t >= result.segment[0]) & (t <= result.segment[1])
         for name, y in raw.items():
+            n_max = SMOOTH_MAX_POINTS if name in smooth else VERSIONED_MAX_POINTS
             leaves.series(
                 f"{base}/segments/{name}/analysed",
                 t[inside],
@@ -348,7 +363,12 @@ def _log_analysis(leaves: _Leaves, base: str, data, result, sig: dict | None) ->
                 "analysed",
                 color=_ANALYSED_COLOR,
                 width=1.5,
+                max_points=n_max,
             )
+
+
+def _log_fit(leaves: _Leaves, base: str, result) -> None:
+    """The filtered signals and the model fit."""
     if result.t_seg is not None and result.x_seg is not None:
         ts = np.asarray(result.t_seg, float)
         for i, s in enumerate(STATE_NAMES):
@@ -362,7 +382,9 @@ def _log_analysis(leaves: _Leaves, base: str, data, result, sig: dict | None) ->
                 cols.append(k * result.x_sim[:, i])
                 names.append(f"{s} model ({unit})")
                 colors.append(_MODEL_COLOR)
-            leaves.multi(f"{base}/model/{s}", ts, np.column_stack(cols), names, colors)
+            leaves.multi(
+                f"{base}/model/{s}", ts, np.column_stack(cols), names, colors, SMOOTH_MAX_POINTS
+            )
         if result.u_seg is not None:
             leaves.multi(
                 f"{base}/filtered/inputs",
@@ -370,6 +392,7 @@ def _log_analysis(leaves: _Leaves, base: str, data, result, sig: dict | None) ->
                 DEG * np.asarray(result.u_seg, float),
                 [f"{s} filtered (deg)" for s in INPUT_NAMES],
                 list(INPUT_COLORS),
+                SMOOTH_MAX_POINTS,
             )
 
 
@@ -509,9 +532,13 @@ def log_trial_result(
                 if sig is not None:
                     _log_criteria(leaves, base, data, seg, sig)
                 session.replace_leaves(tid, "criteria", token, leaves.paths)
+            if stage != "complete":  # a completed fit has its preview's segment
+                leaves = _Leaves(rec, version)
+                _log_analysed(leaves, base, data, result, sig)
+                session.replace_leaves(tid, "segment", leaves.suffix, leaves.paths)
             leaves = _Leaves(rec, version, tag="fit" if stage == "complete" else None)
-            _log_analysis(leaves, base, data, result, sig)
-            session.replace_leaves(tid, "analysis", leaves.suffix, leaves.paths)
+            _log_fit(leaves, base, result)
+            session.replace_leaves(tid, "fit", leaves.suffix, leaves.paths)
             _log_tensor(
                 session, f"{oid}/K_hat", result.K_hat, ["input Φ β_c φ_off", "state u w q θ"]
             )
@@ -546,8 +573,12 @@ def log_trial_result(
                     bars = weight_bars(rel[key], lo, hi, labels, colors)
                 _log_bars(session, f"{oid}/{key}_diag", bars, labels)
             _log_values(rec, oid, tid, version, summary, ci, running=False)
+            # one entity for every analysis of the trial, a row per version on the
+            # ``analysis`` timeline: a new path per analysis would cost rerun's per-path
+            # state for good (benchmarks/bench_app_memory.py)
+            rec.set_time(ANALYSIS_TIMELINE, sequence=version)
             rec.log(
-                f"{base}/v{version}/settings",
+                f"{base}/settings",
                 rr.AnyValues(
                     version=version,
                     crop_start=float("nan") if crop is None else float(crop[0]),
@@ -560,8 +591,8 @@ def log_trial_result(
                     segment_json=json.dumps(summary.get("segment")),
                     ci_json=json.dumps(ci or None),
                 ),
-                static=True,
             )
+            rec.reset_time()
             rec.log(
                 f"{base}/report",
                 rr.TextDocument(
@@ -603,7 +634,7 @@ def log_trial_failure(session: RerunSession, trial_id: str, version: int, messag
     rec = session.rec
     base = f"trial/{trial_id}"
     with session._lock:
-        for group in ("criteria", "analysis"):
+        for group in ("criteria", "segment", "fit"):
             session.replace_leaves(trial_id, group, f"failed v{version}", [])
         session.hide(f"{base}/oid/K_hat")
         _log_inverse_cleared(session, f"{base}/oid")

@@ -349,7 +349,7 @@ class RerunSession:
         trial_id : str
             Trial id.
         group : str
-            Group of leaves: ``"criteria"`` or ``"analysis"``.
+            Group of leaves: ``"criteria"``, ``"segment"`` or ``"fit"``.
 
         Returns
         -------
@@ -369,7 +369,7 @@ class RerunSession:
         trial_id : str
             Trial id.
         group : str
-            Group of leaves: ``"criteria"`` or ``"analysis"``.
+            Group of leaves: ``"criteria"``, ``"segment"`` or ``"fit"``.
 
         Returns
         -------
@@ -394,7 +394,7 @@ class RerunSession:
         trial_id : str
             Trial id.
         group : str
-            Group of leaves: ``"criteria"`` or ``"analysis"``.
+            Group of leaves: ``"criteria"``, ``"segment"`` or ``"fit"``.
         token : str
             What the new leaves show (returned by :meth:`live_token`).
         paths : list of str
