@@ -52,7 +52,8 @@ class MLLQRResult:
     loglik : float
         Restricted log-likelihood at the estimate.
     theta_cov : ndarray, shape (17, 17) or None
-        Inverse observed information (Cramér–Rao bound under the fitted model).
+        Inverse Fisher information of the likelihood (Cramér–Rao bound under the fitted
+        model; a prior's curvature is not in it).
     K_sd : ndarray, shape (3, 4) or None
         Delta-method SD of ``K`` from ``theta_cov``.
     K_rel_sd : float
@@ -516,8 +517,9 @@ def fit_ml_lqr(
         natural-log units): it keeps the weights the data do not determine (the gain
         hardly depends on them) at the prior instead of drifting along flat ridges, and
         removes the high-gain optima a short segment can prefer. The estimate is then the
-        posterior mode; weights whose posterior SD exceeds 0.7 × ``prior_sd`` are named in
-        ``reason`` as set by the prior. None = pure maximum likelihood.
+        posterior mode, and its intervals come from the likelihood alone; weights whose
+        likelihood SD exceeds 0.7 × ``prior_sd`` are named in ``reason`` as set by the
+        prior. None = pure maximum likelihood.
     noise_iter : int
         Scoring iterations of the noise levels alone at each start, before the joint fit.
     fit_spectrum : bool
@@ -672,7 +674,16 @@ def _fit(
     intervals, cov, K_sd, K_rel = {}, None, None, float("nan")
     if uncertainty:
         tic2 = time.perf_counter()
-        cov, K_sd, K_rel, intervals = _uncertainty(best[3], model, th, K)
+        # Intervals from the likelihood's information alone: the prior only steadies the
+        # point estimate. With the prior's curvature in them they were credible intervals
+        # about Bryson's rule, and where the data say little (Q_θ) they missed the truth:
+        # 14 synthetic segments (seed 3, ×1 tracking noise) covered it in 84 % of the
+        # 90 % intervals with the prior's curvature, 93 % without (×0: 72 %, 74 %).
+        info = best[3]
+        if prior is not None:
+            info = info.copy()
+            info[:N_WEIGHTS, :N_WEIGHTS] -= np.eye(N_WEIGHTS) / prior[1] ** 2
+        cov, K_sd, K_rel, intervals = _uncertainty(info, model, th, K)
         timings["uncertainty_s"] = time.perf_counter() - tic2
     if cov is not None and prior is not None:
         post_sd = np.sqrt(np.diag(cov)[:N_WEIGHTS])
