@@ -89,7 +89,7 @@ def main(argv=None) -> int:
         f"{'direct':>8}{'worst':>7}{'paper':>7}{'u/w split':>10}{'R̂ rel':>7}"
         f"{'flag':>6}{'bad ok':>7}{'cover90':>8}{'fit s':>7}"
     )
-    keep = {}
+    keep, groups = {}, {}
     cells = [tuple(float(v) for v in c.split(":")) for c in args.cells.split(",")]
     for scale, tau in ((a, b / 1e3) for a, b in cells):
         rows = cell(args.seed, args.trials, scale, tau)
@@ -111,6 +111,18 @@ def main(argv=None) -> int:
             f"{med([dt for *_, dt in rows]):>7.1f}",
             flush=True,
         )
+        groups[(scale, tau)] = [covered(r) for r in res]
+    print("\ncoverage of the 90 % intervals by entry (Q̂ rel u w q θ | R̂ rel Φ β_c φ_off | K̂):")
+    for (scale, tau), hits in groups.items():
+        hits = np.array([h for h in hits if len(h) == 19], float)
+        if hits.size:
+            c = hits.mean(axis=0)
+            print(
+                f"  ×{scale:g} {tau * 1e3:g} ms, {len(hits)} segments: "
+                + " ".join(f"{v:.2f}" for v in c[:4]) + " | "
+                + " ".join(f"{v:.2f}" for v in c[4:7]) + " | "
+                + " ".join(f"{v:.2f}" for v in c[7:])
+            )  # fmt: skip
     if args.pool > 0:
         print(f"\npooled over the first {args.pool} segments (one controller)")
         for scale in (0.5, 1.0):

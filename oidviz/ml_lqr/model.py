@@ -300,19 +300,26 @@ def nearest_lqr_theta(
     col = np.linalg.norm(K_target, axis=0)
     col = np.where(col > 0, col, 1.0)
 
+    last: list = [None, None]  # (θ, (K, dK) or None): the Jacobian is asked at the last θ
+
+    def gain(th):
+        if last[0] is None or not np.array_equal(last[0], th):
+            try:
+                out = lqr_gain_gradient(A, B, th)
+            except (LQRError, np.linalg.LinAlgError, ValueError):
+                out = None
+            last[:] = [np.array(th, copy=True), out]
+        return last[1]
+
     def res(th):
-        try:
-            K, _ = lqr_gain_gradient(A, B, th)
-        except (LQRError, np.linalg.LinAlgError, ValueError):
-            return np.full(K_target.size, 1e3)
-        return ((K - K_target) / col).ravel()
+        g = gain(th)
+        return np.full(K_target.size, 1e3) if g is None else ((g[0] - K_target) / col).ravel()
 
     def jac(th):
-        try:
-            _, dK = lqr_gain_gradient(A, B, th)
-        except (LQRError, np.linalg.LinAlgError, ValueError):
+        g = gain(th)
+        if g is None:
             return np.zeros((K_target.size, N_WEIGHTS))
-        return (dK / col).reshape(N_WEIGHTS, -1).T
+        return (g[1] / col).reshape(N_WEIGHTS, -1).T
 
     th0 = np.asarray(theta0, float)
     sol = optimize.least_squares(
