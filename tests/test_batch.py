@@ -234,8 +234,11 @@ def test_resume_after_kill_9(tmp_path, trials):
     out = tmp_path / "res.parquet"
     cmd = [sys.executable, "-m", "oidviz.cli", "analyze", *map(str, files), *DIRECT]
     cmd += ["--out", str(out)]
+    # a part per trial: with the default 1 s, 10 quick trials can all finish within the
+    # first part's second, and the kill then comes after the last row (seen: n_done 10)
+    kill_cmd = [*cmd, "--checkpoint-s", "0"]
     parts = PartStore(out)
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    proc = subprocess.Popen(kill_cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 120
         while not parts.part_files() and proc.poll() is None and time.monotonic() < deadline:
@@ -268,6 +271,7 @@ def test_bad_arguments_name_themselves(tmp_path, dataset, capsys):
         (["--pool", "--out", str(tmp_path / "r.json")], "--pool: needs one dataset file"),
         (["--project", str(tmp_path / "none.json")], "--project: "),
         (["--crop", "0.3", "0.1"], "--crop: expected T0 < T1"),
+        (["--checkpoint-s", "-1", "--out", str(tmp_path / "r.json")], "--checkpoint-s: expected"),
     ):
         capsys.readouterr()
         assert main(["analyze", str(dataset), *DIRECT, *argv]) == 2, argv

@@ -173,7 +173,7 @@ def add_settings_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def add_batch_arguments(p: argparse.ArgumentParser) -> None:
-    """Add --out, --resume, --workers, --scheduler, --scheduler-timeout and --quiet.
+    """Add --out, --resume, --checkpoint-s, --workers, --scheduler, --scheduler-timeout, --quiet.
 
     Shared by ``oidviz analyze`` and ``oidviz sweep``; :func:`check_batch_args` checks the
     values and :func:`open_output` opens ``--out``.
@@ -195,6 +195,14 @@ def add_batch_arguments(p: argparse.ArgumentParser) -> None:
         help="with --out: keep the rows already in FILE (of any settings) and the parts of an "
         "interrupted run, and skip the trials whose (file, file hash, trial id, settings "
         "hash, version) they hold; without it FILE is replaced by this run's rows",
+    )
+    p.add_argument(
+        "--checkpoint-s",
+        type=float,
+        default=1.0,
+        metavar="S",
+        help="with --out: write finished rows to the parts folder beside FILE at least every "
+        "S seconds (0: after every trial), what --resume keeps after a crash (default 1)",
     )
     add_executor_arguments(p, "trials", "the dataset files")
 
@@ -317,6 +325,9 @@ def check_batch_args(args: argparse.Namespace) -> None:
     check_executor_args(args)
     if args.resume and not args.out:
         raise ValueError("--resume: needs --out FILE (the table to resume)")
+    cp = getattr(args, "checkpoint_s", 1.0)
+    if not (math.isfinite(cp) and cp >= 0):
+        raise ValueError(f"--checkpoint-s: expected seconds >= 0, got {cp}")
 
 
 def check_executor_args(args: argparse.Namespace) -> None:
@@ -362,7 +373,8 @@ def open_output(
     Parameters
     ----------
     args : argparse.Namespace
-        The parsed options; read are ``out`` (str or None) and ``resume`` (bool).
+        The parsed options; read are ``out`` (str or None), ``resume`` (bool) and
+        ``checkpoint_s`` (s; 1 when absent).
     command : str, optional
         The subcommand's name, in the note on stderr (``"analyze"``, ``"sweep"``).
 
@@ -389,7 +401,7 @@ def open_output(
     from oidviz.summary import row_key
 
     out = check_out_path(args.out) if args.out else None
-    parts = PartStore(out) if out is not None else None
+    parts = PartStore(out, flush_s=getattr(args, "checkpoint_s", 1.0)) if out is not None else None
     prior: list[dict] = []
     done: set = set()
     if out is not None and args.resume:
