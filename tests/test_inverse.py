@@ -4,7 +4,7 @@ import os
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 
 from oidviz.control import LQRError, lqr
@@ -41,20 +41,25 @@ def test_condition_objective_also_reproduces_gain():
     assert np.linalg.eigvalsh(res.Q).min() > 0  # condition objective keeps Q ⪰ I (scaled)
 
 
-@st.composite
-def lqr_problems(draw):
-    n = draw(st.integers(1, 8))
-    p = draw(st.integers(1, min(4, n)))
-    seed = draw(st.integers(0, 2**32 - 1))
+def lqr_problem(n, p, k, seed):
+    """Random plant (n states, p inputs) and weights: Q = M Mᵀ of rank ≤ k, R ≻ 0."""
     rng = np.random.default_rng(seed)
     A = rng.standard_normal((n, n))
     B = rng.standard_normal((n, p))
-    k = draw(st.integers(1, n))  # Q may be rank-deficient: Q = M Mᵀ with M n × k
     M = rng.standard_normal((n, k))
     Q = M @ M.T
     L = rng.standard_normal((p, p))
     R = L @ L.T + 0.1 * np.eye(p)
     return A, B, Q, R, (n, p, k, seed)
+
+
+@st.composite
+def lqr_problems(draw):
+    n = draw(st.integers(1, 8))
+    p = draw(st.integers(1, min(4, n)))
+    seed = draw(st.integers(0, 2**32 - 1))
+    k = draw(st.integers(1, n))  # Q may be rank-deficient: Q = M Mᵀ with M n × k
+    return lqr_problem(n, p, k, seed)
 
 
 @pytest.mark.slow
@@ -64,6 +69,8 @@ def lqr_problems(draw):
     suppress_health_check=[HealthCheck.too_slow],
 )
 @given(lqr_problems())
+@example(lqr_problem(8, 1, 1, 3))  # cond(P) = 4.1e9: the solver gives up (below)
+@example(lqr_problem(8, 1, 1, 1408))  # cond(P) = 3.6e13: optimal, K error 1.09e-4
 def test_property_forward_inverse_forward(problem):
     # Property (STYLE.md): K = lqr(Q, R) → inverse_lqr → lqr(Q̂, R̂) reproduces K.
     A, B, Q, R, _ = problem  # last item (n, p, rank Q, seed) identifies a failing case
@@ -73,7 +80,17 @@ def test_property_forward_inverse_forward(problem):
         assume(False)  # (A, Q^½) not detectable: no LQR gain to invert
     assume(np.linalg.norm(K) < 1e4)
     res = inverse_lqr(A, B, K)
-    assert res.status == "optimal", res.reason
+    cond_P = np.linalg.cond(P)
+    # The exact SDP finds weights for every LQR gain whose Riccati solution is not near
+    # singular. Beyond that Clarabel can give up (found: n = 8, p = 1, rank Q = 1, seed 3:
+    # cond(P) = 4.1e9, ‖K‖ = 6903, "infeasible_inaccurate"); the inverse must then say so
+    # and fall back to the approximate inverse, whose gain error it reports truthfully.
+    if cond_P < 1e9:
+        assert res.status == "optimal", res.reason
+    else:
+        assert res.status in ("optimal", "approximate"), res.reason
+        if res.status == "approximate":
+            assert "infeasible" in res.reason or "inaccurate" in res.reason, res.reason
     K2, _ = lqr(A, B, res.Q, res.R)
     err = np.linalg.norm(K2 - K) / np.linalg.norm(K)
     # The reported gain error is the reproduction error, whatever the conditioning ...
@@ -81,8 +98,8 @@ def test_property_forward_inverse_forward(problem):
     # ... and it is small unless the Riccati solution is near singular: the SDP is solved to
     # Clarabel's tolerances (~1e-8), and the K error grows with cond(P) (found: n = 8, p = 1,
     # rank Q = 1, seed 1408: cond(P) = 3.6e13, error 1.09e-4).
-    if np.linalg.cond(P) < 1e10:
-        assert err < 1e-4, (err, np.linalg.cond(P))
+    if res.status == "optimal" and cond_P < 1e10:
+        assert err < 1e-4, (err, cond_P)
     assert np.linalg.eigvalsh(res.Q).min() > -1e-7 * np.abs(res.Q).max()
     assert np.linalg.eigvalsh(res.R).min() > 0
     assert np.trace(res.R) == pytest.approx(B.shape[1])
