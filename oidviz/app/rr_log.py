@@ -150,9 +150,10 @@ the full rate."""
 SMOOTH_MAX_POINTS = 500
 """The same for series without wingbeat-rate content (filtered signals, model fit, smoothed
 criteria signals under the analysed span): ≥ 1000 samples/s on a 0.5 s crop. Each sample costs
-~32 bytes in the session file (time, value, rerun's row id), and the viewer and the SDK keep
-a share of it: on the app's ml_lqr path at 1500 points, 308 KiB of file and 123 KiB of
-resident memory per analysis (``benchmarks/bench_app_memory.py``)."""
+~32 bytes in the session file (time, value, rerun's row id): on the app's ml_lqr path the file
+grew 308 KiB per analysis at 1500 points, 212 at these 500 (``benchmarks/bench_app_memory.py
+--case file --route ml_lqr``). Resident memory did not change with it: rerun's grows per
+chunk, not per sample."""
 
 
 def _style(rec, path: str, names, colors=None, width=None) -> None:
@@ -348,10 +349,9 @@ def _log_analysed(leaves: _Leaves, base: str, data, result, sig: dict | None) ->
     """The analysed span over each state."""
     t = np.asarray(data.body.t, float)
     raw = _raw_series(data.body)
-    if sig is not None:
-        for s in ("u", "theta", "r"):
-            raw[s] = _STATE_SCALE[s] * sig[s]  # drawn on what the criteria test
-    smooth = set() if sig is None else {"u", "theta", "r"}
+    smooth = () if sig is None else ("u", "theta", "r")
+    for s in smooth:
+        raw[s] = _STATE_SCALE[s] * sig[s]  # drawn on what the criteria test
     if result.segment is not None:
         inside = (t >= result.segment[0]) & (t <= result.segment[1])
         for name, y in raw.items():
@@ -577,22 +577,24 @@ def log_trial_result(
             # ``analysis`` timeline: a new path per analysis would cost rerun's per-path
             # state for good (benchmarks/bench_app_memory.py)
             rec.set_time(ANALYSIS_TIMELINE, sequence=version)
-            rec.log(
-                f"{base}/settings",
-                rr.AnyValues(
-                    version=version,
-                    crop_start=float("nan") if crop is None else float(crop[0]),
-                    crop_stop=float("nan") if crop is None else float(crop[1]),
-                    status=str(summary.get("status")),
-                    inverse_status=str(summary.get("inverse_status")),
-                    Q_rel_json=json.dumps(summary.get("Q_rel")),
-                    R_rel_json=json.dumps(summary.get("R_rel")),
-                    K_hat_json=json.dumps(summary.get("K_hat")),
-                    segment_json=json.dumps(summary.get("segment")),
-                    ci_json=json.dumps(ci or None),
-                ),
-            )
-            rec.reset_time()
+            try:
+                rec.log(
+                    f"{base}/settings",
+                    rr.AnyValues(
+                        version=version,
+                        crop_start=float("nan") if crop is None else float(crop[0]),
+                        crop_stop=float("nan") if crop is None else float(crop[1]),
+                        status=str(summary.get("status")),
+                        inverse_status=str(summary.get("inverse_status")),
+                        Q_rel_json=json.dumps(summary.get("Q_rel")),
+                        R_rel_json=json.dumps(summary.get("R_rel")),
+                        K_hat_json=json.dumps(summary.get("K_hat")),
+                        segment_json=json.dumps(summary.get("segment")),
+                        ci_json=json.dumps(ci or None),
+                    ),
+                )
+            finally:
+                rec.reset_time()
             rec.log(
                 f"{base}/report",
                 rr.TextDocument(

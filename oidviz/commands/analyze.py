@@ -325,9 +325,8 @@ def check_batch_args(args: argparse.Namespace) -> None:
     check_executor_args(args)
     if args.resume and not args.out:
         raise ValueError("--resume: needs --out FILE (the table to resume)")
-    cp = getattr(args, "checkpoint_s", 1.0)
-    if not (math.isfinite(cp) and cp >= 0):
-        raise ValueError(f"--checkpoint-s: expected seconds >= 0, got {cp}")
+    if not (math.isfinite(args.checkpoint_s) and args.checkpoint_s >= 0):
+        raise ValueError(f"--checkpoint-s: expected seconds >= 0, got {args.checkpoint_s}")
 
 
 def check_executor_args(args: argparse.Namespace) -> None:
@@ -374,7 +373,7 @@ def open_output(
     ----------
     args : argparse.Namespace
         The parsed options; read are ``out`` (str or None), ``resume`` (bool) and
-        ``checkpoint_s`` (s; 1 when absent).
+        ``checkpoint_s`` (s).
     command : str, optional
         The subcommand's name, in the note on stderr (``"analyze"``, ``"sweep"``).
 
@@ -401,7 +400,7 @@ def open_output(
     from oidviz.summary import row_key
 
     out = check_out_path(args.out) if args.out else None
-    parts = PartStore(out, flush_s=getattr(args, "checkpoint_s", 1.0)) if out is not None else None
+    parts = PartStore(out, flush_s=args.checkpoint_s) if out is not None else None
     prior: list[dict] = []
     done: set = set()
     if out is not None and args.resume:
