@@ -143,8 +143,15 @@ def test_bars_named_by_state_and_input_with_interval_then_cleared(tmp_path):
     log_trial_result(session, data, r1, _summary(r1, ci=CI), {"crop": [0.05, 0.15]}, 1)
     r2 = _fake_result(data, k=2.0)
     log_trial_result(session, data, r2, _summary(r2), {"crop": [0.05, 0.15]}, 2)
+    # What was logged, read from the live (footerless) stream before close compacts it.
+    session.rec.flush(timeout_sec=10.0)
+    chunks = read_chunks(session.live_path)
     session.close()
-    chunks = read_chunks(session.path)
+    # The finalised file keeps a static entity's latest value only: what the viewer shows.
+    final = [
+        v[0] for v in rows(read_chunks(session.path), "/trial/T/oid/values", "TextDocument:text")
+    ]
+    assert len(final) == 1 and "analysis v2" in final[0]
     # The last analysis has no interval: the bars are its own, the interval series are empty.
     q = _bars(chunks, "/trial/T/oid/Q_diag")
     assert {n: v[0] for n, v in q.items() if v} == {

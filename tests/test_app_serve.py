@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import signal
 import urllib.request
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -55,6 +56,9 @@ def test_serve_loopback_and_sigterm_finalises_rrd(dataset, tmp_path):
     reader = RrdReader(str(srv.session_path))
     assert reader.recordings()
     reader.store()
+    live = Path(srv.info["live"].split(" (")[0])
+    assert live.name.endswith(".live.rrd") and live.parent == srv.session_path.parent
+    assert not live.exists()  # finalised into the session file
 
 
 def test_missing_dataset_is_a_clear_error(tmp_path):
@@ -173,14 +177,36 @@ def test_app_population_and_export_in_process(dataset, tmp_path):
 def test_viewer_dies_with_a_killed_server(dataset, tmp_path):
     import time
 
+    from rerun.chunk import RrdReader
+
+    from tests.app_rrd import read_chunks
+
+    def logged(path):
+        return {c["entity"] for c in read_chunks(path)} if path.exists() else set()
+
     srv = ServeProcess(dataset, tmp_path / "sessions")
     kids = psutil.Process(srv.proc.pid).children(recursive=True)
     assert kids, "the rerun web viewer runs as a child process"
+    live = Path(srv.info["live"].split(" (")[0])
+    deadline = time.time() + 10
+    while time.time() < deadline and "/welcome" not in logged(live):
+        time.sleep(0.1)  # the file sink writes in the background
     srv.stop(signal.SIGKILL)
     deadline = time.time() + 10
     while time.time() < deadline and any(k.is_running() and k.status() != "zombie" for k in kids):
         time.sleep(0.1)
     assert not [k for k in kids if k.is_running() and k.status() != "zombie"]
+    # What was logged survives the kill as a stream the viewer reads; the next server in the
+    # same sessions folder finalises it (with its footer) under the session file's name.
+    assert "/welcome" in logged(live) and not srv.session_path.exists()
+    nxt = ServeProcess(dataset, tmp_path / "sessions", viewer=False)
+    deadline = time.time() + 60
+    while time.time() < deadline and live.exists():
+        time.sleep(0.1)
+    assert nxt.stop() == 0, "".join(nxt.lines)
+    assert not live.exists() and "/welcome" in logged(srv.session_path)
+    RrdReader(str(srv.session_path)).store()
+    assert f"finalised {live.name}" in "".join(nxt.lines)
 
 
 def test_taken_rerun_port_is_a_clear_error(dataset, tmp_path, capsys):

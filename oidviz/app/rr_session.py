@@ -5,7 +5,16 @@ an ``.rrd`` file in the sessions folder (``<sessions>/oidviz-<UTC time>.rrd``) a
 server bound to loopback (``rr.GrpcServerSink(bind_ip="127.0.0.1", port=...)``). The web
 viewer is the one bundled in the rerun wheel, started as ``rerun --web-viewer --bind
 127.0.0.1`` (``rr.serve_web_viewer`` binds 0.0.0.0), so it works offline.
-:meth:`RerunSession.close` flushes and disconnects, which writes the ``.rrd`` footer.
+
+While the app runs the recording goes to ``<name>.live.rrd``, written without the RRD footer:
+a file sink that writes a footer keeps a manifest entry of every chunk in memory until it
+closes (rerun-sdk 0.46 ``FileSink``: "grows linearly with the number of chunks logged. Pass
+``write_footer=False`` for long-running streaming sessions"; measured 1.52 KiB per logging
+round with the footer, 0.40 without). :meth:`RerunSession.close` flushes, disconnects and
+finalises the file with ``rerun rrd optimize`` into ``<name>.rrd``, which has the footer and
+compacted chunks (:func:`finalise_session_file`). A live file left by a server that died is
+finalised by the next session that opens the same folder; until then the viewer reads it as a
+stream.
 """
 
 from __future__ import annotations
@@ -30,7 +39,13 @@ if TYPE_CHECKING:
     from oidviz.app.compute import TrialData
     from oidviz.segments import Segmentation
 
-__all__ = ["RerunSession", "rerun_cli_binary", "send_blueprint"]
+__all__ = ["RerunSession", "finalise_session_file", "rerun_cli_binary", "send_blueprint"]
+
+#: Suffix of the footerless session file written while the app runs.
+LIVE_SUFFIX = ".live.rrd"
+#: Longest wait for ``rerun rrd optimize`` at close, s (a session of 150 analyses, 51 MB,
+#: took 1.7 s).
+FINALISE_TIMEOUT_S = 300.0
 
 #: Logged static on a bar chart, tensor or text entity: it shows nothing (and leaves the
 #: legend) until its next static row. An empty archetype instead keeps a legend entry, and
@@ -127,6 +142,92 @@ def send_blueprint(rec: rr.RecordingStream, blueprint: rrb.Blueprint) -> None:
         bindings.flush_and_cleanup_orphaned_recordings()
 
 
+def finalise_session_file(
+    live: str | os.PathLike, final: str | os.PathLike, timeout: float = FINALISE_TIMEOUT_S
+) -> str | None:
+    """Write the footerless ``live`` recording as ``final`` with its footer, then remove it.
+
+    ``rerun rrd optimize live -o <tmp>`` (the rerun CLI of the installed wheel) reads the
+    stream, compacts its chunks and writes an ``.rrd`` with the footer; the temporary file is
+    renamed onto ``final`` only when the optimiser succeeded, so a crash or failure leaves
+    the live file as it was (still a valid stream for the viewer). Static entities keep their
+    latest value only, which is what the viewer shows of them.
+
+    Parameters
+    ----------
+    live : path-like
+        The footerless recording (``*.live.rrd``).
+    final : path-like
+        Where the finalised recording goes (replaced atomically).
+    timeout : float
+        Longest wait for the optimiser, s.
+
+    Returns
+    -------
+    str or None
+        None when ``final`` was written and ``live`` removed; otherwise why not (the live
+        file is then kept untouched).
+    """
+    live, final = Path(live), Path(final)
+    tmp = final.with_name(f".{final.name}.{os.getpid()}.tmp")
+    try:
+        done = subprocess.run(
+            [rerun_cli_binary(), "rrd", "optimize", str(live), "-o", str(tmp)],
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+            timeout=timeout,
+        )
+        if done.returncode != 0:
+            last = (done.stderr or "").strip().splitlines()[-1:] or ["no message"]
+            return f"rerun rrd optimize exited {done.returncode}: {last[0][:300]}"
+        os.replace(tmp, final)
+        live.unlink()
+        return None
+    except subprocess.TimeoutExpired:
+        return f"rerun rrd optimize took more than {timeout:.0f} s"
+    except OSError as exc:
+        return f"could not finalise {live.name}: {exc.strerror or exc}"
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def orphaned_live_files(sessions_dir: str | os.PathLike) -> list[Path]:
+    """Live session files in ``sessions_dir`` whose server process no longer runs.
+
+    The process id is the last ``-`` field of the name (``oidviz-<UTC time>-<pid>.live.rrd``).
+    """
+    out = []
+    for live in sorted(Path(sessions_dir).glob(f"oidviz-*{LIVE_SUFFIX}")):
+        pid = live.name[: -len(LIVE_SUFFIX)].rpartition("-")[2]
+        if pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
+            out.append(live)
+    return out
+
+
+def _finalise_orphans(paths: list[Path]) -> None:
+    for live in paths:
+        final = live.with_name(live.name[: -len(LIVE_SUFFIX)] + ".rrd")
+        why = finalise_session_file(live, final)
+        msg = (
+            f"finalised {live.name} -> {final.name}" if why is None else f"kept {live.name}: {why}"
+        )
+        print(
+            f"oidviz serve: session   left by a stopped server: {msg}", file=sys.stderr, flush=True
+        )
+
+
 class RerunSession:
     """One recording: ``.rrd`` file + loopback gRPC server (+ optional bundled web viewer).
 
@@ -147,6 +248,12 @@ class RerunSession:
 
     Attributes
     ----------
+    path : pathlib.Path
+        The finalised session file, written by :meth:`close`.
+    live_path : pathlib.Path
+        The footerless file the session is written to while it runs.
+    finalise_problem : str or None
+        Why :meth:`close` could not finalise the live file (None when it did).
     focused : str or None
         The trial the blueprint shows.
     cameras : dict of str to list of str
@@ -171,10 +278,18 @@ class RerunSession:
             _check_port_free(host, web_port, "--rerun-web-port")
         self.sessions_dir = Path(sessions_dir)
         self.sessions_dir.mkdir(parents=True, exist_ok=True)
+        orphans = orphaned_live_files(self.sessions_dir)
+        if orphans:
+            threading.Thread(
+                target=_finalise_orphans, args=(orphans,), name="oidviz-finalise", daemon=True
+            ).start()
         stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
-        self.path = self.sessions_dir / f"oidviz-{stamp}-{os.getpid()}.rrd"
-        self.rec = rr.RecordingStream(application_id, recording_id=f"oidviz-{stamp}-{os.getpid()}")
-        sinks: list = [rr.FileSink(str(self.path))]
+        name = f"oidviz-{stamp}-{os.getpid()}"
+        self.path = self.sessions_dir / f"{name}.rrd"
+        self.live_path = self.sessions_dir / f"{name}{LIVE_SUFFIX}"
+        self.finalise_problem: str | None = None
+        self.rec = rr.RecordingStream(application_id, recording_id=name)
+        sinks: list = [rr.FileSink(str(self.live_path), write_footer=False)]
         self.grpc_uri: str | None = None
         if grpc_port:
             # The gRPC server buffers the whole stream for late-joining viewers, 1 GiB by
@@ -439,7 +554,11 @@ class RerunSession:
             return hit
 
     def close(self) -> None:
-        """Flush, write the ``.rrd`` footer, stop the gRPC server and the web viewer."""
+        """Flush, stop the gRPC server and the web viewer, finalise the ``.rrd`` file.
+
+        The live file becomes :attr:`path` (:func:`finalise_session_file`); when that
+        fails, :attr:`finalise_problem` says why and the live file is kept.
+        """
         if self.closed:
             return
         self.closed = True
@@ -454,3 +573,4 @@ class RerunSession:
                 except subprocess.TimeoutExpired:
                     self.viewer.kill()
                     self.viewer.wait(5)
+            self.finalise_problem = finalise_session_file(self.live_path, self.path)

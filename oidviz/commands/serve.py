@@ -189,6 +189,12 @@ def run(args: argparse.Namespace) -> int:
         else:
             print(f"oidviz serve: grpc      {app.session.grpc_uri}", flush=True)
         print(f"oidviz serve: session   {app.session.path}", flush=True)
+        print(
+            f"oidviz serve: live      {app.session.live_path} (the session while it runs, "
+            "without the RRD footer that rerun warns about; on exit it becomes the session "
+            "file, with its footer)",
+            flush=True,
+        )
         if app.insect_reason:
             print(f"oidviz serve: warning   {app.insect_reason}", flush=True)
         if not stop.is_set():
@@ -202,7 +208,13 @@ def run(args: argparse.Namespace) -> int:
             app.close()
         for sig, handler in previous.items():
             signal.signal(sig, handler)
-        if app is not None:
+        if app is not None and app.session.finalise_problem:
+            print(
+                f"oidviz serve: stopped; session kept as {app.session.live_path} "
+                f"(not finalised: {app.session.finalise_problem})",
+                flush=True,
+            )
+        elif app is not None:
             print(f"oidviz serve: stopped; session recorded to {app.session.path}", flush=True)
         sys.stdout.flush()
     return 0
