@@ -63,3 +63,32 @@ def test_send_blueprint_releases_its_stream(tmp_path):
     from rerun.chunk import RrdReader
 
     assert len(list(RrdReader(str(tmp_path / "bp.rrd")).blueprints())) >= 1
+
+
+def test_viser_callback_pool_is_started_whole_and_stays_so():
+    import threading
+    import time
+
+    import viser
+
+    from oidviz.app.launch import free_port
+    from oidviz.app.server import prestart_callback_threads
+
+    server = viser.ViserServer(host="127.0.0.1", port=free_port(), verbose=False)
+    try:
+        pool = server._thread_executor
+        n = prestart_callback_threads(server)
+        assert n == pool._max_workers == len(pool._threads)  # every worker exists now
+        threads0, _ = _status()
+        # bursts of concurrent callbacks, as GUI events arrive while others still run
+        for _ in range(5):
+            gate = threading.Event()
+            futures = [pool.submit(gate.wait, 5.0) for _ in range(n)]
+            time.sleep(0.05)
+            gate.set()
+            for f in futures:
+                f.result(10)
+        threads1, _ = _status()
+        assert len(pool._threads) == n and threads1 == threads0, (threads0, threads1)
+    finally:
+        server.stop()

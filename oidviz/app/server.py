@@ -34,6 +34,7 @@ import json
 import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -72,6 +73,38 @@ def _has_shape(v, shape: tuple[int, ...]) -> bool:
     if not shape:
         return not isinstance(v, list)
     return isinstance(v, list) and len(v) == shape[0] and all(_has_shape(x, shape[1:]) for x in v)
+
+
+def prestart_callback_threads(server: viser.ViserServer, timeout: float = 10.0) -> int:
+    """Start every thread of viser's GUI-callback pool now, so the count stays constant.
+
+    viser runs GUI callbacks on ``ThreadPoolExecutor(max_workers=32)`` (``ViserServer``'s
+    ``_thread_executor`` in viser 1.1), and Python's executor adds a thread whenever a task
+    finds no idle one, so a running server's thread count climbs to its plateau over the
+    first minutes of use (measured: 12.7 -> 23 threads in a 10-minute soak, then flat). Here
+    ``max_workers`` tasks wait on one barrier, which makes the executor start them all at
+    once; afterwards they are idle workers that later callbacks reuse.
+
+    Returns
+    -------
+    int
+        Threads started (0 when this viser has no such pool).
+    """
+    pool = getattr(server, "_thread_executor", None)
+    n = getattr(pool, "_max_workers", 0)
+    if not isinstance(pool, ThreadPoolExecutor) or n <= 0:
+        return 0
+    barrier = threading.Barrier(n)
+
+    def wait() -> None:
+        try:
+            barrier.wait(timeout)
+        except threading.BrokenBarrierError:
+            pass
+
+    for future in [pool.submit(wait) for _ in range(n)]:
+        future.result(timeout + 1.0)
+    return n
 
 
 class App:
@@ -145,6 +178,7 @@ class App:
         self._clients_lock = threading.Lock()
         self.insect_reason = compute.insect_status()
         self.server = viser.ViserServer(host=host, port=port, label="oidviz", verbose=False)
+        prestart_callback_threads(self.server)
         self.host = host
         self.port = self.server.get_port()
         self.url = f"http://{host}:{self.port}"
