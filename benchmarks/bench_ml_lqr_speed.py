@@ -2,13 +2,15 @@
 crop, pooled; beside today's other routes in the same run.
 
 Run:  python benchmarks/bench_ml_lqr_speed.py [--trials 4] [--seed 3] [--steps 5]
+      [--pool-segments 12]
 
 Synthetic trials at the default tracking noise (×1), a 0.3 s crop of each straight window.
 Per trial: the cold fit (trial switch: both starts, noise stage, refinement), then
 ``--steps`` crops each moved by 1 ms and warm-started from the previous crop's parameters
 (a crop drag), and, as the baseline in the same run, the direct route with its inverse-LQR
 SDP (the fast stages plus the approximate inverse when K̂ has no exact weights). Then one
-pooled fit over all crops. Medians; the machine's load is printed because these 2-core
+pooled fit over all crops (``--pool-segments N``: over N crops, from further trials
+that get only their cold fit, which counts in the cold median). Medians; the machine's load is printed because these 2-core
 machines are shared.
 """
 
@@ -32,13 +34,20 @@ def main(argv=None) -> int:
     ap.add_argument("--trials", type=int, default=4)
     ap.add_argument("--seed", type=int, default=3)
     ap.add_argument("--steps", type=int, default=5)
+    ap.add_argument(
+        "--pool-segments",
+        type=int,
+        default=0,
+        help="pool this many crops (default: one per trial); trials beyond --trials get "
+        "their cold fit only",
+    )
     args = ap.parse_args(argv)
     print(f"command: python benchmarks/bench_ml_lqr_speed.py {' '.join(sys.argv[1:])}")
     print(f"load average at start: {os.getloadavg()[0]:.2f} (2 cores)")
     cfg = SynthConfig(straight_fraction=1.0, straight_wingbeats=(57, 70))
     base = AnalysisSettings(noise_budget=False)
     cold, warm, direct, pairs = [], [], [], []
-    for i in range(args.trials):
+    for i in range(max(args.trials, args.pool_segments)):
         prep = prepare_trial(generate_trial(args.seed, i, cfg, straight=True))
         seg = analyze(prep, base.replace(route="direct"), inverse=False).segment
         a = seg[0]
@@ -47,6 +56,9 @@ def main(argv=None) -> int:
         res = analyze(prep, s)
         cold.append(time.perf_counter() - tic)
         pairs.append((prep, res))
+        if i >= args.trials:  # a further crop for the pool: its cold fit only
+            print(f"  trial {i}: cold {cold[-1]:.2f} s (K̂ error {res.K_error:.3f})", flush=True)
+            continue
         theta = res.ml.theta
         for k in range(1, args.steps + 1):
             sk = base.replace(crop=(a + 1e-3 * k, a + 0.3 + 1e-3 * k))
@@ -68,8 +80,8 @@ def main(argv=None) -> int:
     t_pool = time.perf_counter() - tic
     med = statistics.median
     print(
-        f"\nML-LQR cold fit of a 0.3 s crop: median {med(cold):.2f} s (max {max(cold):.2f} s; "
-        f"the issue's prototype: 38 s)"
+        f"\nML-LQR cold fit of a 0.3 s crop, {len(cold)} trials: median {med(cold):.2f} s "
+        f"(max {max(cold):.2f} s; the issue's prototype: 38 s)"
     )
     print(f"ML-LQR warm-started, 1 ms crop steps: median {med(warm) * 1e3:.0f} ms "
           f"(p95 {np.percentile(warm, 95) * 1e3:.0f} ms)")  # fmt: skip

@@ -12,7 +12,7 @@ from numpy.typing import ArrayLike
 
 from oidviz.blas import one_blas_thread
 from oidviz.control import LQRError
-from oidviz.ml_lqr.likelihood import Measurements, loglik_batch
+from oidviz.ml_lqr.likelihood import Measurements, loglik_segments
 from oidviz.ml_lqr.model import (
     CORNER_NAMES,
     N_NOISE,
@@ -234,11 +234,12 @@ class _Objective:
                 span.append(2.0 * h)
         return entries, np.array(plus, int), np.array(minus, int), np.array(span)
 
-    def _models(self, entries, j: int) -> list:
-        """The sampled models of ``entries`` for segment ``j`` (its own noise if pooled)."""
+    def _all_models(self, entries) -> list:
+        """The sampled models of ``entries``: one list for all segments, or (pooled, each
+        segment with its own noise levels) one list per segment."""
         if self.segment_sd is None:
             return [m.combine(b, sd) for m, b, sd in entries]
-        return [m.combine(b, self.segment_sd[j]) for m, b, _ in entries]
+        return [[m.combine(b, sd_j) for m, b, _ in entries] for sd_j in self.segment_sd]
 
     def score(self, th: np.ndarray, free=None) -> tuple[float, np.ndarray, np.ndarray]:
         """``(f, g, I)``: −log-likelihood, its gradient and the Fisher information.
@@ -250,13 +251,11 @@ class _Objective:
         self.n_evals += 1
         free = np.ones(th.size, bool) if free is None else np.asarray(free, bool)
         entries, plus, minus, span = self._batch(th, free)
-        shared = None if self.segment_sd is not None else self._models(entries, 0)
         nf = int(free.sum())
         f, g = 0.0, np.zeros(nf)
         info = np.zeros((nf, nf))
-        for j, meas in enumerate(self.meas_list):
-            mods = shared if shared is not None else self._models(entries, j)
-            ll, e, S, ED = loglik_batch(mods, meas, innovations=True)
+        per_seg = loglik_segments(self._all_models(entries), self.meas_list, innovations=True)
+        for meas, (ll, e, S, ED) in zip(self.meas_list, per_seg, strict=True):
             f -= float(ll[0])
             g -= (ll[plus] - ll[minus]) / span
             de = (e[plus] - e[minus]) / span[:, None, None]  # (n, M, p)
@@ -300,11 +299,7 @@ class _Objective:
         out = np.full(len(th_list), np.inf)
         if entries:
             try:
-                shared = None if self.segment_sd is not None else self._models(entries, 0)
-                ll = sum(
-                    loglik_batch(shared if shared is not None else self._models(entries, j), m)
-                    for j, m in enumerate(self.meas_list)
-                )
+                ll = sum(loglik_segments(self._all_models(entries), self.meas_list))
             except np.linalg.LinAlgError:
                 return out
             pen = [self._penalty(th) for th, k in zip(th_list, okmask, strict=True) if k]

@@ -103,59 +103,222 @@ def loglik_batch(
         the innovations after the offsets (:attr:`Measurements.regressors`) are removed by
         generalised least squares (de Jong 1991).
     """
-    F = np.stack([m[0] for m in models])
-    Qd = np.stack([m[1] for m in models])
-    H = np.stack([m[2] for m in models])
-    Rm = np.stack([m[3] for m in models])
-    P = np.stack([m[4] for m in models])
+    return loglik_segments(models, [meas], innovations=innovations)[0]
+
+
+def loglik_segments(
+    models: list[tuple] | list[list[tuple]],
+    meas_list: list[Measurements],
+    innovations: bool = False,
+) -> list:
+    """:func:`loglik_batch` for several segments in one pass of the filters.
+
+    Parameters
+    ----------
+    models : list of tuple, or list of lists of tuple
+        One list of models ``(F, Qd, H, Rm, P0)`` for every segment, or one list per segment
+        (all of one length; e.g. each segment with its own noise levels).
+    meas_list : list of Measurements
+    innovations : bool
+        As for :func:`loglik_batch`.
+
+    Returns
+    -------
+    list
+        Per segment, what :func:`loglik_batch` returns for it.
+
+    Notes
+    -----
+    The covariance recursion of a Kalman filter does not depend on the data. With one model
+    list for all segments, the segments without missing samples share it (their data
+    columns are filtered side by side, each accumulated up to its own length); the others,
+    and every segment with models of its own, are filtered as separate members of one
+    batch, a missing sample being a prediction without update for that member.
+    """
+    nseg = len(meas_list)
+    shared = bool(models) and isinstance(models[0], tuple)
+    out: list = [None] * nseg
+    if shared:
+        full = [j for j, m in enumerate(meas_list) if np.all(np.isfinite(m.y))]
+        if len(full) > 1:
+            for j, res in zip(full, _shared_riccati(models, [meas_list[j] for j in full],
+                                                    innovations), strict=True):
+                out[j] = res
+        rest = [j for j in range(nseg) if out[j] is None]
+        per_seg = [models] * len(rest)
+    else:
+        if len(models) != nseg:
+            raise ValueError(f"models: one list per segment, got {len(models)} for {nseg}")
+        rest = list(range(nseg))
+        per_seg = list(models)
+    if rest:
+        res = _own_riccati(per_seg, [meas_list[j] for j in rest], innovations)
+        for j, r in zip(rest, res, strict=True):
+            out[j] = r
+    return out
+
+
+def _stack(models: list[tuple]) -> list[np.ndarray]:
+    return [np.stack([m[i] for m in models]) for i in range(5)]
+
+
+def _data(meas: Measurements) -> np.ndarray:
+    """``[y, regressors]`` of one segment, shape (M, p, 1 + nβ)."""
+    return np.concatenate([meas.centred[:, :, None], meas.regressors], axis=2)
+
+
+def _restricted(acc, logdet, m_used, r: int) -> np.ndarray:
+    """The restricted log-likelihood from the accumulated ``Σ E_kᵀ S_k⁻¹ E_k`` (…, c, c)."""
+    a_yy = acc[..., 0, 0]
+    a_yd = acc[..., 0, 1:]
+    A_dd = acc[..., 1:, 1:]
+    Ld = np.linalg.cholesky(A_dd)
+    z = np.linalg.solve(Ld, a_yd[..., None])[..., 0]
+    quad = a_yy - np.sum(z * z, axis=-1)
+    logdet_d = 2.0 * np.sum(np.log(np.diagonal(Ld, axis1=-2, axis2=-1)), axis=-1)
+    return -0.5 * (logdet + quad + logdet_d + (m_used - r) * math.log(2 * math.pi))
+
+
+def _with_innovations(ll, acc0, E, S, ok):
+    """``(ll, e*, S, E_D)`` of one segment: innovations less the first model's GLS offsets."""
+    beta0 = np.linalg.solve(acc0[1:, 1:], acc0[0, 1:])
+    e_star = E[..., 0] - E[..., 1:] @ beta0
+    e_star[:, ~ok] = 0.0
+    return ll, e_star, S, E[0, :, :, 1:]
+
+
+def _shared_riccati(models, meas_list, innovations):
+    """Segments without missing samples under one list of models: one covariance
+    recursion, the segments' data side by side."""
+    F, Qd, H, Rm, P = _stack(models)
     nb = F.shape[0]
-    y = meas.centred
-    D = meas.regressors
-    Y = np.concatenate([y[:, :, None], D], axis=2)  # (M, p, 1 + nβ)
-    c = Y.shape[2]
-    M, p = y.shape
-    Xh = np.zeros((nb, NZ, c))
-    acc = np.zeros((nb, c, c))
-    logdet = np.zeros(nb)
+    ys = [_data(m) for m in meas_list]
+    c = ys[0].shape[2]
+    ns = len(ys)
+    lens = np.array([y.shape[0] for y in ys])
+    M = int(lens.max())
+    p = ys[0].shape[1]
+    Y = np.zeros((M, p, ns, c))
+    for j, y in enumerate(ys):
+        Y[: y.shape[0], :, j] = y
+    Y = Y.reshape(M, p, ns * c)
+    live = np.arange(M)[:, None] < lens[None, :]  # (M, ns): step k inside segment j
+    Xh = np.zeros((nb, NZ, ns * c))
+    acc = np.zeros((nb, ns, c, c))
+    ld = np.zeros((M, nb))
     Ht = np.swapaxes(H, 1, 2)
     Ft = np.swapaxes(F, 1, 2)
-    ok = np.all(np.isfinite(y), axis=1)
     if innovations:
-        E_all = np.zeros((nb, M, p, c))
+        E_all = np.zeros((nb, M, p, ns * c))
         S_all = np.zeros((nb, M, p, p))
     for k in range(M):
-        if ok[k]:
-            PHt = P @ Ht
-            S = H @ PHt + Rm
-            L = np.linalg.cholesky(S)
-            Li = np.linalg.inv(L)
-            E = Y[k][None] - H @ Xh
-            LiE = Li @ E
-            acc += np.swapaxes(LiE, 1, 2) @ LiE
-            logdet += 2.0 * np.sum(np.log(np.diagonal(L, axis1=1, axis2=2)), axis=1)
-            Kt = PHt @ np.swapaxes(Li, 1, 2)  # P Hᵀ L⁻ᵀ
-            Xh = F @ (Xh + Kt @ LiE)
-            P = F @ (P - Kt @ np.swapaxes(Kt, 1, 2)) @ Ft + Qd
-            P = 0.5 * (P + np.swapaxes(P, 1, 2))
-            if innovations:
-                E_all[:, k] = E
-                S_all[:, k] = S
+        PHt = P @ Ht
+        S = H @ PHt + Rm
+        L = np.linalg.cholesky(S)
+        Li = np.linalg.inv(L)
+        E = Y[k][None] - H @ Xh
+        LiE = Li @ E
+        X = LiE.reshape(nb, p, ns, c).transpose(0, 2, 1, 3)  # (nb, ns, p, c)
+        step = np.swapaxes(X, 2, 3) @ X
+        if live[k].all():
+            acc += step
         else:
+            acc += step * live[k][None, :, None, None]
+        ld[k] = 2.0 * np.sum(np.log(np.diagonal(L, axis1=1, axis2=2)), axis=1)
+        Kt = PHt @ np.swapaxes(Li, 1, 2)
+        Xh = F @ (Xh + Kt @ LiE)
+        P = F @ (P - Kt @ np.swapaxes(Kt, 1, 2)) @ Ft + Qd
+        P = 0.5 * (P + np.swapaxes(P, 1, 2))
+        if innovations:
+            E_all[:, k] = E
+            S_all[:, k] = S
+    cum = np.cumsum(ld, axis=0)
+    logdet = cum[lens - 1].T  # (nb, ns)
+    r = meas_list[0].regressors.shape[2]
+    ll = _restricted(acc, logdet, lens[None, :] * p, r)
+    if not innovations:
+        return [ll[:, j] for j in range(ns)]
+    out = []
+    for j in range(ns):
+        Mj = lens[j]
+        E = E_all[:, :Mj, :, j * c : (j + 1) * c]
+        ok = np.ones(Mj, bool)
+        out.append(_with_innovations(ll[:, j], acc[0, j], E, S_all[:, :Mj], ok))
+    return out
+
+
+def _own_riccati(per_seg, meas_list, innovations):
+    """Each segment with its own list of models, all filtered as one batch; a sample with a
+    missing channel is a prediction without update for its segment's models."""
+    ns = len(meas_list)
+    nb = len(per_seg[0])
+    if any(len(m) != nb for m in per_seg):
+        raise ValueError("models: every segment needs the same number of models")
+    F, Qd, H, Rm, P = _stack([m for mods in per_seg for m in mods])
+    ys = [_data(m) for m in meas_list]
+    oks = [np.all(np.isfinite(m.y), axis=1) for m in meas_list]
+    lens = np.array([y.shape[0] for y in ys])
+    M = int(lens.max())
+    _, p, c = ys[0].shape
+    nt = nb * ns
+    if ns == 1:
+        Y = np.where(oks[0][:, None, None], ys[0], 0.0)[:, None]  # (M, 1, p, c)
+    else:
+        Y = np.zeros((M, ns, p, c))
+        for j, (y, ok) in enumerate(zip(ys, oks, strict=True)):
+            Y[: y.shape[0], j] = np.where(ok[:, None, None], y, 0.0)
+        Y = np.repeat(Y, nb, axis=1)  # (M, nt, p, c), segment-major like the models
+    upd = np.zeros((M, ns), bool)
+    for j, ok in enumerate(oks):
+        upd[: ok.size, j] = ok
+    w_all = np.repeat(upd, nb, axis=1).astype(float)  # (M, nt)
+    Xh = np.zeros((nt, NZ, c))
+    acc = np.zeros((nt, c, c))
+    logdet = np.zeros(nt)
+    Ht = np.swapaxes(H, 1, 2)
+    Ft = np.swapaxes(F, 1, 2)
+    if innovations:
+        E_all = np.zeros((nt, M, p, c))
+        S_all = np.zeros((nt, M, p, p))
+    for k in range(M):
+        if not upd[k].any():
             Xh = F @ Xh
             P = F @ P @ Ft + Qd
-    a_yy = acc[:, 0, 0]
-    a_yd = acc[:, 0, 1:]
-    A_dd = acc[:, 1:, 1:]
-    Ld = np.linalg.cholesky(A_dd)
-    z = np.linalg.solve(Ld, a_yd[:, :, None])[:, :, 0]
-    quad = a_yy - np.sum(z * z, axis=1)
-    logdet_d = 2.0 * np.sum(np.log(np.diagonal(Ld, axis1=1, axis2=2)), axis=1)
-    r = D.shape[2]
-    m_used = int(np.count_nonzero(ok)) * p
-    ll = -0.5 * (logdet + quad + logdet_d + (m_used - r) * math.log(2 * math.pi))
-    if not innovations:
-        return ll
-    beta0 = np.linalg.solve(A_dd[0], a_yd[0])
-    e_star = E_all[..., 0] - E_all[..., 1:] @ beta0
-    e_star[:, ~ok] = 0.0
-    return ll, e_star, S_all, E_all[0, :, :, 1:]
+            continue
+        PHt = P @ Ht
+        S = H @ PHt + Rm
+        L = np.linalg.cholesky(S)
+        Li = np.linalg.inv(L)
+        E = Y[k] - H @ Xh
+        LiE = Li @ E
+        Kt = PHt @ np.swapaxes(Li, 1, 2)  # P Hᵀ L⁻ᵀ
+        ldk = 2.0 * np.sum(np.log(np.diagonal(L, axis1=1, axis2=2)), axis=1)
+        if upd[k].all():
+            acc += np.swapaxes(LiE, 1, 2) @ LiE
+            logdet += ldk
+        else:  # some segments have ended or miss this sample: they only predict
+            w = w_all[k]
+            acc += (np.swapaxes(LiE, 1, 2) @ LiE) * w[:, None, None]
+            logdet += ldk * w
+            Kt = Kt * w[:, None, None]
+        Xh = F @ (Xh + Kt @ LiE)
+        P = F @ (P - Kt @ np.swapaxes(Kt, 1, 2)) @ Ft + Qd
+        P = 0.5 * (P + np.swapaxes(P, 1, 2))
+        if innovations:
+            E_all[:, k] = E
+            S_all[:, k] = S
+    r = meas_list[0].regressors.shape[2]
+    m_used = np.repeat(np.array([int(np.count_nonzero(ok)) for ok in oks]) * p, nb)
+    ll = _restricted(acc, logdet, m_used, r)
+    out = []
+    for j in range(ns):
+        sl = slice(j * nb, (j + 1) * nb)
+        if not innovations:
+            out.append(ll[sl])
+            continue
+        Mj, ok = lens[j], oks[j]
+        E, Sj = E_all[sl, :Mj], S_all[sl, :Mj]
+        E[:, ~ok] = 0.0
+        Sj[:, ~ok] = 0.0
+        out.append(_with_innovations(ll[sl], acc[j * nb], E, Sj, ok))
+    return out
