@@ -187,6 +187,40 @@ def _with_innovations(ll, acc0, E, S, ok):
     return ll, e_star, S, E[0, :, :, 1:]
 
 
+#: The covariance part of the filter state is symmetrised every this many samples (its
+#: asymmetry is rounding that the stable recursion does not amplify; symmetrising at every
+#: sample cost ~10 % of the filter).
+_SYM_EVERY = 4
+
+
+def _update(Z, F, Qd, H, Ht, Ft, Rm, Yk, nc, k, w=None):
+    """One measurement update and prediction of the stacked filter state ``Z = [X̂ | P]``.
+
+    ``X̂`` (nb, NZ, nc) are the predicted states of the ``nc`` data columns, ``P`` (nb, NZ,
+    NZ) their covariance. With ``G = H Z − [Y_k | 0] = [−E | H P]`` and ``S = L Lᵀ``, the
+    gain ``P Hᵀ L⁻ᵀ`` is ``(L⁻¹ H P)ᵀ``, so the updates of ``X̂`` (``+ P Hᵀ S⁻¹ E``) and of
+    ``P`` (``− P Hᵀ S⁻¹ H P``) are one product, ``Z − (L⁻¹HP)ᵀ L⁻¹G``, and both predictions
+    one more: the same arithmetic as the textbook recursion in fewer, larger products.
+    ``w`` (nb,) of 0/1: members with 0 only predict (a missing sample).
+    Returns ``(G, −L⁻¹E, L, S, Z_next)`` (the sign does not matter to ``Σ Eᵀ S⁻¹ E``).
+    """
+    G = H @ Z
+    S = G[:, :, nc:] @ Ht + Rm
+    L = np.linalg.cholesky(S)
+    Li = np.linalg.inv(L)
+    G[:, :, :nc] -= Yk
+    LiG = Li @ G
+    Kt = np.swapaxes(LiG[:, :, nc:], 1, 2)  # P Hᵀ L⁻ᵀ
+    if w is not None:
+        Kt = Kt * w[:, None, None]
+    Z = F @ (Z - Kt @ LiG)
+    P = Z[:, :, nc:] @ Ft + Qd
+    if k % _SYM_EVERY == 0:
+        P = 0.5 * (P + np.swapaxes(P, 1, 2))
+    Z[:, :, nc:] = P
+    return G, LiG[:, :, :nc], L, S, Z
+
+
 def _shared_riccati(models, meas_list, innovations):
     """Segments without missing samples under one list of models: one covariance
     recursion, the segments' data side by side."""
@@ -203,21 +237,17 @@ def _shared_riccati(models, meas_list, innovations):
         Y[: y.shape[0], :, j] = y
     Y = Y.reshape(M, p, ns * c)
     live = np.arange(M)[:, None] < lens[None, :]  # (M, ns): step k inside segment j
-    Xh = np.zeros((nb, NZ, ns * c))
+    Z = np.zeros((nb, NZ, ns * c + NZ))  # [state estimates of every data column | P]
+    Z[:, :, ns * c :] = P
     acc = np.zeros((nb, ns, c, c))
     ld = np.zeros((M, nb))
-    Ht = np.swapaxes(H, 1, 2)
-    Ft = np.swapaxes(F, 1, 2)
     if innovations:
         E_all = np.zeros((nb, M, p, ns * c))
         S_all = np.zeros((nb, M, p, p))
+    Ht = np.swapaxes(H, 1, 2)
+    Ft = np.swapaxes(F, 1, 2)
     for k in range(M):
-        PHt = P @ Ht
-        S = H @ PHt + Rm
-        L = np.linalg.cholesky(S)
-        Li = np.linalg.inv(L)
-        E = Y[k][None] - H @ Xh
-        LiE = Li @ E
+        G, LiE, L, S, Z = _update(Z, F, Qd, H, Ht, Ft, Rm, Y[k], ns * c, k)
         X = LiE.reshape(nb, p, ns, c).transpose(0, 2, 1, 3)  # (nb, ns, p, c)
         step = np.swapaxes(X, 2, 3) @ X
         if live[k].all():
@@ -225,12 +255,8 @@ def _shared_riccati(models, meas_list, innovations):
         else:
             acc += step * live[k][None, :, None, None]
         ld[k] = 2.0 * np.sum(np.log(np.diagonal(L, axis1=1, axis2=2)), axis=1)
-        Kt = PHt @ np.swapaxes(Li, 1, 2)
-        Xh = F @ (Xh + Kt @ LiE)
-        P = F @ (P - Kt @ np.swapaxes(Kt, 1, 2)) @ Ft + Qd
-        P = 0.5 * (P + np.swapaxes(P, 1, 2))
         if innovations:
-            E_all[:, k] = E
+            E_all[:, k] = -G[:, :, : ns * c]
             S_all[:, k] = S
     cum = np.cumsum(ld, axis=0)
     logdet = cum[lens - 1].T  # (nb, ns)
@@ -272,7 +298,8 @@ def _own_riccati(per_seg, meas_list, innovations):
     for j, ok in enumerate(oks):
         upd[: ok.size, j] = ok
     w_all = np.repeat(upd, nb, axis=1).astype(float)  # (M, nt)
-    Xh = np.zeros((nt, NZ, c))
+    Z = np.zeros((nt, NZ, c + NZ))  # [state estimates of the data columns | P]
+    Z[:, :, c:] = P
     acc = np.zeros((nt, c, c))
     logdet = np.zeros(nt)
     Ht = np.swapaxes(H, 1, 2)
@@ -282,30 +309,20 @@ def _own_riccati(per_seg, meas_list, innovations):
         S_all = np.zeros((nt, M, p, p))
     for k in range(M):
         if not upd[k].any():
-            Xh = F @ Xh
-            P = F @ P @ Ft + Qd
+            Z = F @ Z
+            Z[:, :, c:] = Z[:, :, c:] @ Ft + Qd
             continue
-        PHt = P @ Ht
-        S = H @ PHt + Rm
-        L = np.linalg.cholesky(S)
-        Li = np.linalg.inv(L)
-        E = Y[k] - H @ Xh
-        LiE = Li @ E
-        Kt = PHt @ np.swapaxes(Li, 1, 2)  # P Hᵀ L⁻ᵀ
+        w = None if upd[k].all() else w_all[k]  # some segments ended or miss this sample
+        G, LiE, L, S, Z = _update(Z, F, Qd, H, Ht, Ft, Rm, Y[k], c, k, w)
         ldk = 2.0 * np.sum(np.log(np.diagonal(L, axis1=1, axis2=2)), axis=1)
-        if upd[k].all():
+        if w is None:
             acc += np.swapaxes(LiE, 1, 2) @ LiE
             logdet += ldk
-        else:  # some segments have ended or miss this sample: they only predict
-            w = w_all[k]
+        else:
             acc += (np.swapaxes(LiE, 1, 2) @ LiE) * w[:, None, None]
             logdet += ldk * w
-            Kt = Kt * w[:, None, None]
-        Xh = F @ (Xh + Kt @ LiE)
-        P = F @ (P - Kt @ np.swapaxes(Kt, 1, 2)) @ Ft + Qd
-        P = 0.5 * (P + np.swapaxes(P, 1, 2))
         if innovations:
-            E_all[:, k] = E
+            E_all[:, k] = -G[:, :, :c]
             S_all[:, k] = S
     r = meas_list[0].regressors.shape[2]
     m_used = np.repeat(np.array([int(np.count_nonzero(ok)) for ok in oks]) * p, nb)
