@@ -178,6 +178,7 @@ def test_every_widget_survives_hostile_values(app_client):
             client.send(_update(h._impl.uuid, v))
             sent += 1
     _settle(app)
+    print(f"hostile values: {sent} messages to {len(widgets)} widgets")  # pytest -s shows it
     assert sent >= 15 * len(HOSTILE)
     assert raised == [], f"{len(raised)} callback(s) raised: {raised[:3]!r}"
     assert failures == [], failures[:2]
