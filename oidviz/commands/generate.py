@@ -87,6 +87,31 @@ def register(sub: argparse._SubParsersAction) -> None:
         "so q oscillates at the wingbeat frequency as in the paper's Fig 13",
     )
     p.add_argument(
+        "--tracking",
+        choices=("model", "video"),
+        default="model",
+        help="how the tracked poses are made: 'model' adds the tracking-error model to the "
+        "truth (default); 'video' renders each trial's true poses with the default "
+        "three-camera rig and tracks the video (oidviz.synth.tracked; slow, in-process "
+        "only), keeping the frames of --video-window",
+    )
+    p.add_argument(
+        "--video-window",
+        choices=("straight", "all"),
+        default="straight",
+        help="with --tracking video: the frames rendered and tracked, the true straight "
+        "segment +- 20 ms (default) or every frame; trials without a straight segment are "
+        "skipped with 'straight'",
+    )
+    p.add_argument(
+        "--video-size",
+        type=int,
+        default=1024,
+        metavar="PX",
+        help="with --tracking video: image width and height, pixels (default 1024, ~1 MP "
+        "as the paper's cameras)",
+    )
+    p.add_argument(
         "--shards",
         type=int,
         default=1,
@@ -126,7 +151,9 @@ def run_generate(args: argparse.Namespace) -> int:
         :class:`oidviz.synth.SynthConfig` options ``frames`` (frames per trial),
         ``straight_fraction``, ``tracking_noise_scale``, ``escape_fraction``,
         ``dropout_rate`` (Hz), ``tracking_tau_body`` (s), ``straight_wingbeats`` (LO, HI)
-        and ``instroke_forces`` (bool), ``shards`` (1 to N) and the
+        and ``instroke_forces`` (bool), ``tracking`` (``"model"`` or ``"video"``: the
+        tracked poses from :func:`oidviz.synth.tracked.render_track_trial`, with
+        ``video_window`` and ``video_size``), ``shards`` (1 to N) and the
         :func:`~oidviz.commands.analyze.add_executor_arguments` options.
 
     Returns
@@ -138,7 +165,8 @@ def run_generate(args: argparse.Namespace) -> int:
     ------
     ValueError
         Naming the option: ``--trials`` below 1, ``--seed`` negative, ``--out`` not a
-        ``.h5`` name or in a missing folder, ``--shards`` outside 1 to ``--trials``, or a
+        ``.h5`` name or in a missing folder, ``--shards`` outside 1 to ``--trials``,
+        ``--tracking video`` with shards or an executor or ``--video-size`` below 64, or a
         bad executor option (:func:`~oidviz.commands.analyze.check_executor_args`);
         :func:`oidviz.cli.main` prints it and exits 2.
     """
@@ -179,10 +207,19 @@ def run_generate(args: argparse.Namespace) -> int:
         )
         + (" --instroke-forces" if args.instroke_forces else "")
     )
-    if args.shards > 1 or args.workers is not None or args.scheduler:
+    if args.tracking == "video":
+        if args.shards > 1 or args.workers is not None or args.scheduler:
+            raise ValueError("--tracking video: runs in-process only (no --shards or executor)")
+        if args.video_size < 64:
+            raise ValueError(f"--video-size: must be >= 64 pixels, got {args.video_size}")
+    elif args.shards > 1 or args.workers is not None or args.scheduler:
         return _run_shards(args, cfg, desc)
     t0 = time.perf_counter()
     trials = generate_dataset(args.trials, args.seed, cfg)
+    if args.tracking == "video":
+        trials = _render_track(trials, args)
+        desc += f" --tracking video --video-window {args.video_window}"
+        desc += f" --video-size {args.video_size}" if args.video_size != 1024 else ""
     t1 = time.perf_counter()
     save_dataset(args.out, trials, description=desc)
     t2 = time.perf_counter()
@@ -193,6 +230,30 @@ def run_generate(args: argparse.Namespace) -> int:
         f"{size / 1e6:.1f} MB; generate {t1 - t0:.1f} s, save {t2 - t1:.1f} s"
     )
     return 0
+
+
+def _render_track(trials: list, args: argparse.Namespace) -> list:
+    """Each trial's tracked poses from tracking its rendered video (``--tracking video``)."""
+    from oidviz.synth.tracked import render_track_trial
+
+    out = []
+    for k, tr in enumerate(trials):
+        if args.video_window == "straight" and tr.ground_truth.straight_segments.shape[0] == 0:
+            print(f"generate: {tr.trial_id}: no straight segment, skipped", file=sys.stderr)
+            continue
+        res = render_track_trial(tr, window=args.video_window, size=args.video_size, seed=k)
+        e = res.errors
+        print(
+            f"generate: {tr.trial_id}: frames {res.frames[0]}:{res.frames[1]} rendered in "
+            f"{res.render_s:.0f} s, tracked in {res.track_s:.0f} s; valid "
+            f"{e['valid_fraction']:.0%}, position RMS {e['position_mm']['rms']:.3f} mm",
+            file=sys.stderr,
+            flush=True,
+        )
+        out.append(res.trial)
+    if not out:
+        raise ValueError("--tracking video: no trial had a straight segment to track")
+    return out
 
 
 def _run_shards(args, cfg, desc) -> int:
