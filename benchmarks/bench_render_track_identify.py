@@ -5,8 +5,9 @@ Run:  nice python benchmarks/bench_render_track_identify.py [--trials 2] [--seed
 
 The same synthetic trials (``oidviz.synth.generate_dataset(N, seed)`` with every trial
 straight, windows of 57–70 wingbeats as benchmarks/bench_ml_lqr.py) analysed twice with the
-default ML-LQR analysis: once with the generator's tracked poses (its tracking-error model:
-Fontaine et al. 2009 RMS magnitudes, first-order Gauss–Markov with τ = 25 ms), once with the
+default ML-LQR analysis, both on the same frames: once with the generator's tracked poses
+(its tracking-error model: Fontaine et al. 2009 RMS magnitudes, first-order Gauss–Markov
+with τ = 25 ms), once with the
 poses :func:`oidviz.synth.tracked.render_track_trial` measures by rendering the trial's true
 poses (default three-camera rig, ``--size`` px, 40 mm field of view) and tracking the video,
 over the true straight segment ± ``--margin-s``. Per trial: the K̂ error ‖K̂ − K_true‖_F /
@@ -34,6 +35,7 @@ from oidviz.insect import AnalysisSettings, analyze, prepare_trial
 from oidviz.noise_budget import TrackingNoise
 from oidviz.synth import SynthConfig, generate_dataset
 from oidviz.synth.tracked import render_track_trial
+from oidviz.video.render import slice_trial
 
 LONG = (57, 70)
 
@@ -63,9 +65,11 @@ def main(argv=None) -> int:
         straight_fraction=1.0, straight_wingbeats=LONG))  # fmt: skip
     rows = []
     for k, trial in enumerate(trials):
-        e_model, st_model = k_error(trial)
         tic = time.perf_counter()
         rt = render_track_trial(trial, margin_s=args.margin_s, size=args.size, seed=k)
+        # the same frames with the model's tracked poses (segments, filters and the trial
+        # mean speed of the criteria then see the same window)
+        e_model, st_model = k_error(slice_trial(trial, *rt.frames))
         e_video, st_video = k_error(rt.trial)
         e = rt.errors
         rows.append((e_model, e_video))
