@@ -9,9 +9,9 @@ Per trial: the cold fit (trial switch: both starts, noise stage, refinement), th
 ``--steps`` crops each moved by 1 ms and warm-started from the previous crop's parameters
 (a crop drag), and, as the baseline in the same run, the direct route with its inverse-LQR
 SDP (the fast stages plus the approximate inverse when K̂ has no exact weights). Then one
-pooled fit over all crops (``--pool-segments N``: over N crops, from further trials
-that get only their cold fit, which counts in the cold median). Medians; the machine's load is printed because these 2-core
-machines are shared.
+pooled fit over all crops (``--pool-segments N``: over N crops, from further trials that
+get only their cold fit, which counts in the cold median). Medians; the machine's load is
+printed because these 2-core machines are shared.
 """
 
 from __future__ import annotations

@@ -135,6 +135,107 @@ def test_likelihood_prefers_truth_and_batch_is_consistent():
     assert both[1] == pytest.approx(loglik_batch([m_off], meas)[0], rel=1e-12)
 
 
+def test_noise_channels_combined_in_modal_coordinates_equal_one_by_one():
+    # StructuredModel.sampled (channels summed before leaving modal coordinates) against
+    # combine(basis) (each channel transformed alone): the same model, hence the same
+    # likelihood, to rounding (the likelihood does not depend on the state coordinates, so
+    # the balancing scales may differ by rounding too).
+    K = lqr(PLANT.A, PLANT.B, Q_TRUE, R_TRUE)[0]
+    sd = np.array([0.012] * 3 + [0.25, 1.9, 800.0] + [8e-5, 0.055] + [0.005] * 3)
+    model = StructuredModel(PLANT.A, PLANT.B, 1 / 190)
+    one = model.combine(model.basis(K), sd)
+    both = model.sampled(K, sd)
+    for a, b in zip(one, both, strict=True):
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-9 * np.abs(a).max())
+    meas = simulate_model(K, sd, 80, 1 / 190, seed=5)
+    ll = loglik_batch([one, both], meas)
+    assert abs(ll[1] - ll[0]) < 1e-8 * abs(ll[0])
+
+
+def test_filter_variances_are_the_lyapunov_solutions():
+    # The closed-form unit-noise variances of the motor and gust filters against a
+    # Lyapunov solve of their state covariance (analytic vs numeric).
+    import math
+
+    from scipy.linalg import solve_continuous_lyapunov
+
+    from oidviz.ml_lqr import NoiseShape
+    from oidviz.ml_lqr.model import _filter_blocks
+
+    for shape in (NoiseShape(), NoiseShape(motor_lowpass_hz=31, motor_highpass_hz=19,
+                                           gust_lowpass_hz=1.5)):  # fmt: skip
+        Fm, gm, cm, var_m, Fg, gg, var_g = _filter_blocks(shape)
+        Pm = solve_continuous_lyapunov(Fm, -np.outer(gm, gm))
+        Pg = solve_continuous_lyapunov(Fg, -np.outer(gg, gg))
+        assert var_m == pytest.approx(cm @ Pm @ cm, rel=1e-12)
+        assert var_g == pytest.approx(Pg[0, 0], rel=1e-12)
+        assert math.isfinite(var_m) and var_m > 0
+
+
+def test_segments_in_one_pass_equal_one_at_a_time():
+    # loglik_segments against loglik_batch per segment: segments of different lengths, one
+    # with missing samples; one model list for all (the shared covariance recursion) and
+    # one list per segment (one batch), with and without the innovations.
+    from oidviz.ml_lqr.likelihood import loglik_segments
+
+    K = lqr(PLANT.A, PLANT.B, Q_TRUE, R_TRUE)[0]
+    sd = np.array([0.012] * 3 + [0.25, 1.9, 800.0] + [8e-5, 0.055] + [0.005] * 3)
+    model = StructuredModel(PLANT.A, PLANT.B, 1 / 190)
+    segs = [simulate_model(K, sd, n, 1 / 190, seed=10 + n) for n in (40, 55, 31, 48)]
+    y = segs[3].y.copy()
+    y[[5, 6, 30], :] = np.nan
+    segs[3] = Measurements(t=segs[3].t, y=y, dt=segs[3].dt)
+    mods = [model.discrete(s * K, sd) for s in (1.0, 1.2, 0.8)]
+    own = [mods[j % 3 :] + mods[: j % 3] for j in range(len(segs))]
+    for models in (mods, own):
+        lists = models if isinstance(models[0], list) else [models] * len(segs)
+        ref = [loglik_batch(m, x, innovations=True) for m, x in zip(lists, segs, strict=True)]
+        got = loglik_segments(models, segs, innovations=True)
+        plain = loglik_segments(models, segs)
+        for r, g, v in zip(ref, got, plain, strict=True):
+            np.testing.assert_allclose(g[0], r[0], rtol=1e-12)
+            np.testing.assert_allclose(v, r[0], rtol=1e-12)
+            for a, b in zip(g[1:], r[1:], strict=True):
+                np.testing.assert_allclose(a, b, rtol=0, atol=1e-10 * np.abs(b).max())
+
+
+def test_filter_equals_the_dense_restricted_gaussian_likelihood():
+    # The Kalman filter's prediction-error decomposition against the restricted likelihood
+    # written out over the stacked samples (analytic: y ~ N(D β, Σ), β profiled out,
+    # −½[log|Σ| + log|DᵀΣ⁻¹D| + yᵀ(Σ⁻¹ − Σ⁻¹D(DᵀΣ⁻¹D)⁻¹DᵀΣ⁻¹)y + (m − r) log 2π]), with
+    # two missing samples dropped from the stack.
+    K = lqr(PLANT.A, PLANT.B, Q_TRUE, R_TRUE)[0]
+    sd = np.array([0.012] * 3 + [0.25, 1.9, 800.0] + [8e-5, 0.055] + [0.005] * 3)
+    model = StructuredModel(PLANT.A, PLANT.B, 1 / 190)
+    meas = simulate_model(K, sd, 24, 1 / 190, seed=7)
+    y = meas.y.copy()
+    y[[4, 11], :] = np.nan
+    meas = Measurements(t=meas.t, y=y, dt=meas.dt)
+    F, Qd, H, Rm, P0 = mod = model.discrete(1.1 * K, sd)
+    M, p = y.shape
+    Pk = [P0]
+    for _ in range(M - 1):
+        Pk.append(F @ Pk[-1] @ F.T + Qd)
+    Sig = np.zeros((M * p, M * p))
+    for j in range(M):
+        Fj = np.eye(NZ)
+        for k in range(j, M):
+            C = H @ Fj @ Pk[j] @ H.T + (Rm if k == j else 0.0)
+            Sig[k * p : (k + 1) * p, j * p : (j + 1) * p] = C
+            Sig[j * p : (j + 1) * p, k * p : (k + 1) * p] = C.T
+            Fj = F @ Fj
+    keep = np.repeat(np.all(np.isfinite(y), axis=1), p)
+    Sig = Sig[np.ix_(keep, keep)]
+    yv = y.reshape(-1)[keep]
+    D = meas.regressors.reshape(M * p, -1)[keep]
+    Si = np.linalg.inv(Sig)
+    A_ = D.T @ Si @ D
+    quad = yv @ Si @ yv - (D.T @ Si @ yv) @ np.linalg.solve(A_, D.T @ Si @ yv)
+    ll = -0.5 * (np.linalg.slogdet(Sig)[1] + np.linalg.slogdet(A_)[1] + quad
+                 + (yv.size - D.shape[1]) * np.log(2 * np.pi))  # fmt: skip
+    assert loglik_batch([mod], meas)[0] == pytest.approx(ll, abs=1e-9 * abs(ll))
+
+
 def test_fit_is_cancellable():
     K = lqr(PLANT.A, PLANT.B, Q_TRUE, R_TRUE)[0]
     sd = np.array([0.012] * 3 + [0.25, 1.9, 800.0] + [8e-5, 0.055] + [0.005] * 3)

@@ -202,7 +202,7 @@ class _Objective:
         K, dK = lqr_gain_gradient(self.model.A, self.model.B, th_w)
         sd = np.exp(th_n)
         model = self._model(th)
-        base = model.basis(K)
+        base = model.balanced(model.basis(K))
         entries = [(model, base, sd)]
         plus, minus, span = [], [], []
 
@@ -213,8 +213,8 @@ class _Objective:
         for i in np.flatnonzero(free):
             if i < N_WEIGHTS:
                 h = self.h_w
-                plus.append(add((model, model.basis(K + h * dK[i]), sd)))
-                minus.append(add((model, model.basis(K - h * dK[i]), sd)))
+                plus.append(add((model, self._sampled(model, K + h * dK[i], sd), sd)))
+                minus.append(add((model, self._sampled(model, K - h * dK[i], sd), sd)))
                 span.append(2.0 * h)
             elif i < N_WEIGHTS + N_NOISE:
                 if self.segment_sd is not None:
@@ -230,15 +230,22 @@ class _Objective:
                     th_c = th.copy()
                     th_c[i] += sign * h
                     model_c = self._model(th_c)
-                    out.append(add((model_c, model_c.basis(K), sd)))
+                    out.append(add((model_c, self._sampled(model_c, K, sd), sd)))
                 span.append(2.0 * h)
         return entries, np.array(plus, int), np.array(minus, int), np.array(span)
+
+    def _sampled(self, model: StructuredModel, K: np.ndarray, sd: np.ndarray):
+        """An entry's model: sampled at ``sd`` when all segments share the noise levels,
+        else its basis per unit noise channel (combined with each segment's levels)."""
+        if self.segment_sd is None:
+            return model.sampled(K, sd)
+        return model.balanced(model.basis(K))
 
     def _all_models(self, entries) -> list:
         """The sampled models of ``entries``: one list for all segments, or (pooled, each
         segment with its own noise levels) one list per segment."""
         if self.segment_sd is None:
-            return [m.combine(b, sd) for m, b, sd in entries]
+            return [b if isinstance(b, tuple) else m.combine(b, sd) for m, b, sd in entries]
         return [[m.combine(b, sd_j) for m, b, _ in entries] for sd_j in self.segment_sd]
 
     def score(self, th: np.ndarray, free=None) -> tuple[float, np.ndarray, np.ndarray]:
@@ -264,14 +271,17 @@ class _Objective:
             Si = np.linalg.inv(S[0][ok])  # (M', p, p)
             de, dS, ED = de[:, ok], dS[:, ok], ED[ok]
             # the offsets are profiled out: keep the part of de that they cannot absorb
-            SiED = Si @ ED  # (M', p, r)
-            Add = np.einsum("kpa,kpb->ab", ED, SiED)
-            c = np.linalg.solve(Add, np.einsum("kpa,nkp->an", SiED, de))  # (r, n)
-            de = de - np.einsum("kpa,an->nkp", ED, c)
-            Sde = np.einsum("kab,nkb->nka", Si, de)
-            info += np.einsum("nka,mka->nm", de, Sde)
-            SdS = np.einsum("kab,nkbc->nkac", Si, dS)
-            info += 0.5 * np.einsum("nkab,mkba->nm", SdS, SdS)
+            # (the sums over samples and channels as matrix products: S⁻¹ is symmetric)
+            n, m_ok, p = de.shape
+            r = ED.shape[2]
+            SiED = (Si @ ED).reshape(-1, r)  # (M' p, r)
+            Add = ED.reshape(-1, r).T @ SiED
+            c = np.linalg.solve(Add, SiED.T @ de.reshape(n, -1).T)  # (r, n)
+            de = de - (ED.reshape(-1, r) @ c).T.reshape(n, m_ok, p)
+            Sde = (de[:, :, None, :] @ Si)[:, :, 0, :]  # (n, M', p)
+            info += de.reshape(n, -1) @ Sde.reshape(n, -1).T
+            SdS = Si @ dS  # (n, M', p, p)
+            info += 0.5 * (SdS.reshape(n, -1) @ np.swapaxes(SdS, 2, 3).reshape(n, -1).T)
         if not (np.isfinite(f) and np.all(np.isfinite(g)) and np.all(np.isfinite(info))):
             raise np.linalg.LinAlgError("non-finite likelihood")
         if self.prior is not None:
@@ -292,7 +302,7 @@ class _Objective:
                 K = lqr_gain(self.model.A, self.model.B, *weights_from_theta(th[:N_WEIGHTS]))
                 sd = np.exp(th[N_WEIGHTS : N_WEIGHTS + N_NOISE])
                 model = self._model(th)
-                entries.append((model, model.basis(K), sd))
+                entries.append((model, self._sampled(model, K, sd), sd))
                 okmask.append(True)
             except (LQRError, np.linalg.LinAlgError, ValueError):
                 okmask.append(False)

@@ -141,8 +141,11 @@ def loglik_segments(
     if shared:
         full = [j for j, m in enumerate(meas_list) if np.all(np.isfinite(m.y))]
         if len(full) > 1:
-            for j, res in zip(full, _shared_riccati(models, [meas_list[j] for j in full],
-                                                    innovations), strict=True):
+            for j, res in zip(
+                full,
+                _shared_riccati(models, [meas_list[j] for j in full], innovations),
+                strict=True,
+            ):
                 out[j] = res
         rest = [j for j in range(nseg) if out[j] is None]
         per_seg = [models] * len(rest)

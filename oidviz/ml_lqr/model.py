@@ -345,18 +345,16 @@ def _lp2(omega: float) -> np.ndarray:
     return np.array([[0.0, 1.0], [-(omega**2), -math.sqrt(2.0) * omega]])
 
 
-def _lyap(F: np.ndarray, W: np.ndarray) -> np.ndarray:
-    """Stationary covariance ``P`` of ``z' = F z + noise(W)``: ``F P + P Fᵀ + W = 0``, by
-    the eigendecomposition of a small, stable, diagonalisable ``F``."""
-    lam, V = np.linalg.eig(F)
-    Vi = np.linalg.inv(V)
-    Wt = Vi @ W @ Vi.conj().T
-    P = V @ (-Wt / (lam[:, None] + lam.conj()[None, :])) @ V.conj().T
-    return np.real(0.5 * (P + P.conj().T))
-
-
 def _filter_blocks(shape: NoiseShape):
-    """Fixed (θ-independent) parts of the augmented model and the unit-RMS intensities."""
+    """Fixed (θ-independent) parts of the augmented model and the unit-RMS intensities.
+
+    The stationary variances of the filter outputs under unit white noise are closed
+    forms (``(1/2π) ∫ |G(iω)|² dω`` for a rational ``G``, as tabulated e.g. in Åström
+    1970, "Introduction to Stochastic Control Theory", Academic Press): the 2nd-order
+    Butterworth low-pass ``ω²/(s² + √2ωs + ω²)`` has ``ω/(2√2)``, and the motor noise
+    ``n = a − c``, i.e. ``ω² s / ((s + ω_l)(s² + √2ωs + ω²))``, has ``ω⁴ / (2 (a₁a₂ − a₀))`` with
+    ``s³ + a₂s² + a₁s + a₀`` its denominator.
+    """
     wm = 2 * math.pi * shape.motor_lowpass_hz
     wl = 2 * math.pi * shape.motor_highpass_hz
     wg = 2 * math.pi * shape.gust_lowpass_hz
@@ -366,13 +364,34 @@ def _filter_blocks(shape: NoiseShape):
     Fm[2, 0], Fm[2, 2] = wl, -wl
     gm = np.array([0.0, wm**2, 0.0])
     cm = np.array([1.0, 0.0, -1.0])
-    Pm = _lyap(Fm, np.outer(gm, gm))
-    var_m = float(cm @ Pm @ cm)
+    r2 = math.sqrt(2.0)
+    a2, a1, a0 = r2 * wm + wl, wm**2 + r2 * wm * wl, wl * wm**2
+    var_m = wm**4 / (2.0 * (a1 * a2 - a0))
     Fg = _lp2(wg)
     gg = np.array([0.0, wg**2])
-    Pg = _lyap(Fg, np.outer(gg, gg))
-    var_g = float(Pg[0, 0])
+    var_g = wg / (2.0 * r2)
     return Fm, gm, cm, var_m, Fg, gg, var_g
+
+
+@dataclass(frozen=True)
+class BalancedBasis:
+    """The sampled model per unit noise channel in balanced coordinates
+    (:meth:`StructuredModel.balanced`).
+
+    Attributes
+    ----------
+    F : ndarray, shape (24, 24)
+        State transition over one sample interval.
+    Qd_i, P0_i : ndarray, shape (9, 24, 24)
+        Process-noise and stationary initial covariances per unit channel variance.
+    H : ndarray, shape (6, 24)
+        Measurement matrix.
+    """
+
+    F: np.ndarray
+    Qd_i: np.ndarray
+    P0_i: np.ndarray
+    H: np.ndarray
 
 
 class StructuredModel:
@@ -501,11 +520,70 @@ class StructuredModel:
         H : ndarray, shape (6, 24)
             Measurement matrix (arc length, height, pitch, three inputs).
         """
-        Ac = self.continuous(K)
+        modal = self._modal(K)
         H = self._H0.copy()
         H[3:, _X] = -K
+        if modal is not None:
+            lam, V, Wm, gam, st, F = modal
+            outer = Wm.T[:, :, None] * Wm.conj().T[:, None, :]  # (9, 24, 24)
+            Qd = np.real(V @ (outer * gam) @ V.conj().T)
+            P0 = np.real(V @ (outer * st) @ V.conj().T)
+        else:  # pragma: no cover - repeated, coupled eigenvalues
+            F, Qd, P0 = self._van_loan_basis(K)
+        P0[:, [_S, _H], :] = 0.0
+        P0[:, :, [_S, _H]] = 0.0
+        Qd = 0.5 * (Qd + np.swapaxes(Qd, 1, 2))
+        P0 = 0.5 * (P0 + np.swapaxes(P0, 1, 2))
+        return F, Qd, P0, H
+
+    def sampled(
+        self, K: np.ndarray, noise_sd: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`discrete` with the noise channels combined in modal coordinates.
+
+        One transformation back from modal coordinates for ``Qd`` and one for ``P0``
+        instead of one per channel (and the balancing needs only the diagonal of ``P0`` at
+        the reference levels): for a model that is filtered at one set of noise levels.
+
+        Parameters
+        ----------
+        K : ndarray, shape (3, 4)
+            Feedback gain.
+        noise_sd : ndarray, shape (11,)
+            Noise SDs in :data:`NOISE_NAMES` order.
+
+        Returns
+        -------
+        tuple of ndarray
+            As :meth:`combine`.
+        """
+        modal = self._modal(K)
+        if modal is None:  # pragma: no cover - repeated, coupled eigenvalues
+            return self.discrete(K, noise_sd)
+        lam, V, Wm, gam, st, F = modal
+        ch = _channels(np.asarray(noise_sd, float)) ** 2
+        ch_ref = _channels(_NOISE_REF) ** 2
+        X = np.stack([((Wm * ch) @ Wm.conj().T) * gam, ((Wm * ch) @ Wm.conj().T) * st])
+        Qd, P0 = np.real(V @ X @ V.conj().T)
+        VX = V @ (((Wm * ch_ref) @ Wm.conj().T) * st)
+        var = np.real(np.sum(VX * V.conj(), axis=1))
+        P0[[_S, _H], :] = 0.0
+        P0[:, [_S, _H]] = 0.0
+        d = self._scales(var)
+        H = self._H0.copy()
+        H[3:, _X] = -K
+        dd = np.outer(d, d)
+        Qd = 0.5 * (Qd + Qd.T) / dd
+        P0 = 0.5 * (P0 + P0.T) / dd
+        return F * (d[None, :] / d[:, None]), Qd, H * d[None, :], self._Rm(noise_sd), P0
+
+    def _modal(self, K: np.ndarray):
+        """``(λ, V, V⁻¹G, Γ, Σ, F)``: the eigendecomposition of the continuous dynamics and
+        the modal factors of Van Loan's integral (``Γ_ij = ∫₀^dt e^{(λ_i + λ̄_j)τ} dτ``) and
+        of the stationary covariance (``Σ_ij = −1/(λ_i + λ̄_j)``, 0 for the integrators), or
+        None when the eigenvectors are ill-conditioned."""
+        Ac = self.continuous(K)
         lam, V = np.linalg.eig(Ac)
-        G = self._G
         try:
             Vi = np.linalg.inv(V)
             # 1-norm condition number from the inverse at hand (within a factor of 24 of
@@ -513,36 +591,33 @@ class StructuredModel:
             cond = np.abs(V).sum(0).max() * np.abs(Vi).sum(0).max()
         except np.linalg.LinAlgError:  # pragma: no cover - defective dynamics
             cond = np.inf
-        if cond < 1e8:
-            Wm = Vi @ G  # (24, 9) modal input directions
-            ls = lam[:, None] + lam.conj()[None, :]
-            dt = self.dt
-            small = np.abs(ls * dt) < 1e-12
-            gam = np.where(small, dt, np.expm1(ls * dt) / np.where(small, 1.0, ls))
-            integ = np.abs(lam) < 1e-9  # the s, h integrator modes
-            pair_int = integ[:, None] | integ[None, :]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                st = np.where(pair_int, 0.0, -1.0 / np.where(pair_int, 1.0, ls))
-            outer = Wm.T[:, :, None] * Wm.conj().T[:, None, :]  # (9, 24, 24)
-            Qd = np.real(V @ (outer * gam) @ V.conj().T)
-            P0 = np.real(V @ (outer * st) @ V.conj().T)
-            F = np.real((V * np.exp(lam * dt)) @ Vi)
-        else:  # pragma: no cover - repeated, coupled eigenvalues
-            Qd, P0 = [], []
-            st = self._stat
-            for i in range(G.shape[1]):
-                W = np.outer(G[:, i], G[:, i])
-                F, q = _van_loan(Ac, W, self.dt)
-                Qd.append(q)
-                p0 = np.zeros((NZ, NZ))
-                p0[np.ix_(st, st)] = _stationary_cov(Ac[np.ix_(st, st)], W[np.ix_(st, st)])
-                P0.append(p0)
-            Qd, P0 = np.stack(Qd), np.stack(P0)
-        P0[:, [_S, _H], :] = 0.0
-        P0[:, :, [_S, _H]] = 0.0
-        Qd = 0.5 * (Qd + np.swapaxes(Qd, 1, 2))
-        P0 = 0.5 * (P0 + np.swapaxes(P0, 1, 2))
-        return F, Qd, P0, H
+        if not cond < 1e8:
+            return None
+        Wm = Vi @ self._G  # (24, 9) modal input directions
+        ls = lam[:, None] + lam.conj()[None, :]
+        dt = self.dt
+        small = np.abs(ls * dt) < 1e-12
+        gam = np.where(small, dt, np.expm1(ls * dt) / np.where(small, 1.0, ls))
+        integ = np.abs(lam) < 1e-9  # the s, h integrator modes
+        pair_int = integ[:, None] | integ[None, :]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            st = np.where(pair_int, 0.0, -1.0 / np.where(pair_int, 1.0, ls))
+        F = np.real((V * np.exp(lam * dt)) @ Vi)
+        return lam, V, Wm, gam, st, F
+
+    def _van_loan_basis(self, K: np.ndarray):  # pragma: no cover - coupled eigenvalues
+        Ac = self.continuous(K)
+        G = self._G
+        Qd, P0 = [], []
+        st = self._stat
+        for i in range(G.shape[1]):
+            W = np.outer(G[:, i], G[:, i])
+            F, q = _van_loan(Ac, W, self.dt)
+            Qd.append(q)
+            p0 = np.zeros((NZ, NZ))
+            p0[np.ix_(st, st)] = _stationary_cov(Ac[np.ix_(st, st)], W[np.ix_(st, st)])
+            P0.append(p0)
+        return F, np.stack(Qd), np.stack(P0)
 
     def combine(
         self, basis: tuple, noise_sd: np.ndarray
@@ -552,7 +627,8 @@ class StructuredModel:
         Parameters
         ----------
         basis : tuple
-            ``(F, Qd_i, P0_i, H)`` of :meth:`basis`.
+            ``(F, Qd_i, P0_i, H)`` of :meth:`basis`, or its :meth:`balanced` form (faster
+            when one basis is combined with several noise levels).
         noise_sd : ndarray, shape (11,)
             Noise SDs in :data:`NOISE_NAMES` order (rad, m/s², rad/s², m).
 
@@ -563,28 +639,50 @@ class StructuredModel:
             covariance and initial covariance, in balanced state coordinates (the
             likelihood does not depend on them).
         """
-        F, Qd_i, P0_i, H = basis
+        if not isinstance(basis, BalancedBasis):
+            basis = self.balanced(basis)
+        ch = _channels(np.asarray(noise_sd, float)) ** 2
+        Qd = np.tensordot(ch, basis.Qd_i, axes=1)
+        P0 = np.tensordot(ch, basis.P0_i, axes=1)
+        return basis.F, Qd, basis.H, self._Rm(noise_sd), P0
+
+    def _Rm(self, noise_sd: np.ndarray) -> np.ndarray:
         sd = np.asarray(noise_sd, float)
-        ch = np.concatenate([sd[0:3], sd[3:6], [sd[6], sd[6], sd[7]]]) ** 2
-        Qd = np.tensordot(ch, Qd_i, axes=1)
-        P0 = np.tensordot(ch, P0_i, axes=1)
         floor = self.shape.white_floor
         pose_white = np.array([floor * sd[6]] * 2 + [floor * sd[7]])
-        Rm = np.diag(np.concatenate([pose_white**2 + _POSE_WHITE_ABS**2, sd[8:11] ** 2]))
-        # Balance the state coordinates (z = d ⊙ z̃): the states span ~15 decades (gust
-        # q'' vs metres), which ruins the covariance recursion in floating point. The
-        # likelihood does not depend on the state coordinates; d depends on K only (the
-        # stationary SDs at reference noise levels), so it varies smoothly with θ.
+        return np.diag(np.concatenate([pose_white**2 + _POSE_WHITE_ABS**2, sd[8:11] ** 2]))
+
+    def balanced(self, basis: tuple) -> BalancedBasis:
+        """:meth:`basis` in balanced state coordinates, for :meth:`combine`.
+
+        The states span ~15 decades (gust q'' vs metres), which ruins the covariance
+        recursion in floating point; ``z = d ⊙ z̃`` with ``d`` the stationary SDs at
+        reference noise levels (:data:`_NOISE_REF`) keeps it regular. ``d`` depends on
+        ``K`` only, so it varies smoothly with θ, and the likelihood does not depend on the
+        state coordinates.
+
+        Parameters
+        ----------
+        basis : tuple
+            ``(F, Qd_i, P0_i, H)`` of :meth:`basis`.
+
+        Returns
+        -------
+        BalancedBasis
+        """
+        F, Qd_i, P0_i, H = basis
         d = self._balance(P0_i)
-        F = F * (d[None, :] / d[:, None])
-        Qd = Qd / np.outer(d, d)
-        P0 = P0 / np.outer(d, d)
-        H = H * d[None, :]
-        return F, Qd, H, Rm, P0
+        dd = np.outer(d, d)
+        return BalancedBasis(F * (d[None, :] / d[:, None]), Qd_i / dd, P0_i / dd, H * d[None, :])
 
     def _balance(self, P0_i: np.ndarray) -> np.ndarray:
-        ch = np.concatenate([_NOISE_REF[0:6], [_NOISE_REF[6]] * 2, [_NOISE_REF[7]]]) ** 2
-        d = np.sqrt(np.maximum(np.diag(np.tensordot(ch, P0_i, axes=1)), 0.0))
+        ch = _channels(_NOISE_REF) ** 2
+        return self._scales(np.diag(np.tensordot(ch, P0_i, axes=1)))
+
+    @staticmethod
+    def _scales(var: np.ndarray) -> np.ndarray:
+        """Balancing scales from the stationary variances at the reference noise levels."""
+        d = np.sqrt(np.maximum(var, 0.0))
         d[[_S, _H]] = 10.0 * _NOISE_REF[6]
         return np.where(d > 1e-300, d, 1.0)
 
@@ -610,6 +708,12 @@ class StructuredModel:
 
 #: Reference noise SDs (typical magnitudes, :data:`NOISE_NAMES` order) for balancing only.
 _NOISE_REF = np.array([1e-2] * 3 + [0.2, 1.5, 1e3] + [1e-4, 0.05] + [1e-2] * 3)
+
+
+def _channels(sd: np.ndarray) -> np.ndarray:
+    """The nine unit-channel SDs (motor 3, gust 3, tracking s, h, θ) from the 11 noise SDs."""
+    return np.concatenate([sd[0:3], sd[3:6], [sd[6], sd[6], sd[7]]])
+
 
 #: Absolute white-noise floor on the pose channels (m, m, rad): the tracker's resolution.
 _POSE_WHITE_ABS = np.array([1e-6, 1e-6, 1e-4])
