@@ -168,6 +168,7 @@ class TrialVideo:
         -------
         list of ndarray, each shape (height, width), uint8
             In the order of :attr:`cameras`; shared with the window cache (do not modify).
+            A frame the camera dropped is black.
 
         Raises
         ------
@@ -181,8 +182,15 @@ class TrialVideo:
                 lo = max(0, k - WINDOW_FRAMES // 4)
                 hi = min(self.trial.n_frames, lo + WINDOW_FRAMES)
                 got = self.recording.frames(self.start + lo, self.start + hi)
-                w = self._window = _Window(lo, [imgs for _, imgs in got])
+                w = self._window = _Window(lo, [self._filled(imgs) for _, imgs in got])
             return w.images[k - w.start]
+
+    def _filled(self, imgs: list) -> list[np.ndarray]:
+        """A camera's dropped frame (None from :meth:`Recording.frames`) as a black image."""
+        return [
+            np.zeros((c.height, c.width), np.uint8) if im is None else im
+            for c, im in zip(self.recording.cameras, imgs, strict=True)
+        ]
 
     def quality(self, k: int) -> dict[str, float]:
         """The tracker's residuals at trial frame ``k``, where the trial records them.

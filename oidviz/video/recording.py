@@ -9,6 +9,7 @@ without a background image gets the per-pixel median of its video.
 from __future__ import annotations
 
 import json
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -59,13 +60,42 @@ class Recording:
         seek lands off; :meth:`frames` then decodes from the first frame instead."""
         return self.container_fps <= 1000.0
 
+    def frame_index_of(self, camera: int) -> np.ndarray | None:
+        """Recording frame index of each frame of a camera's video from ``render.json``'s
+        ``frame_times_s`` (None when it lists none for this camera).
+
+        Parameters
+        ----------
+        camera : int
+            Position of the camera in :attr:`cameras`.
+
+        Returns
+        -------
+        ndarray of int, shape (frames in the video,), or None
+            ``round((t - t0_s) * frame_rate_hz)`` of each listed time (checked by
+            :func:`open_recording`: on the frame clock, increasing, inside the recording).
+        """
+        times = (self.info.get("frame_times_s") or {}).get(self.cameras[camera].name)
+        if times is None:
+            return None
+        f = (np.asarray(times, float) - float(self.info.get("t0_s", 0.0))) * self.info[
+            "frame_rate_hz"
+        ]
+        return np.rint(f).astype(int)
+
     def frames(
         self, start: int = 0, stop: int | None = None
-    ) -> Iterator[tuple[int, list[np.ndarray]]]:
+    ) -> Iterator[tuple[int, list[np.ndarray | None]]]:
         """Yield ``(i, [image per camera])`` for frames ``start:stop``, uint8 grey.
 
-        The videos are decoded in step, one frame of each camera per iteration; they are
-        released when the iteration ends or is abandoned.
+        The videos are decoded in step, each camera on its own thread, the next frame while
+        the caller works on this one; they are released when the iteration ends or is
+        abandoned. Each decoded frame is placed at its recording frame index: the one
+        ``render.json``'s ``frame_times_s`` lists for it, else its container timestamp
+        (where the container's rate is 1000 frames/s or less, so every frame has its own
+        millisecond), else its position in the video. A frame index a camera's video does
+        not hold (a dropped frame) gets None for that camera, and the later frames stay at
+        their times.
 
         Parameters
         ----------
@@ -79,62 +109,134 @@ class Recording:
         ------
         i : int
             Frame index, ``start <= i < stop``.
-        images : list of ndarray, each shape (height, width), uint8
+        images : list of ndarray or None, each shape (height, width), uint8
             Grey image of each camera, in the order of :attr:`cameras`, pixels indexed
-            ``[v, u]`` (row down, column right; OpenCV image convention).
+            ``[v, u]`` (row down, column right; OpenCV image convention); None where the
+            camera's video holds no frame ``i``.
 
         Raises
         ------
         RecordingError
-            If a video ends early, has more frames than ``render.json`` says, or a frame's
-            size differs from its camera's calibration.
+            If a video ends before its ``frame_times_s`` list or before ``n_frames`` (no
+            list), has more frames than either, holds two frames at one index (timestamps
+            that repeat or go back), or a frame's size differs from its camera's
+            calibration.
         """
         stop = self.n_frames if stop is None else stop
-        caps = []
+        readers = [
+            _Reader(v, cam, self.frame_index_of(c), self)
+            for c, (v, cam) in enumerate(zip(self.videos, self.cameras, strict=True))
+        ]
+        pool = ThreadPoolExecutor(max_workers=len(readers))
+        pending = []
         try:
-            for v in self.videos:
-                cap = cv2.VideoCapture(str(v))
-                cap.set(cv2.CAP_PROP_CONVERT_RGB, 0)
-                caps.append(cap)
-                if start and self.exact_seek:
-                    cap.set(cv2.CAP_PROP_POS_FRAMES, start)
-                elif start:  # decode from the first frame: a seek could land off
-                    for i in range(start):
-                        if not cap.grab():
-                            raise RecordingError(
-                                f"{v}: ends after {i} frames, render.json says {self.n_frames}"
-                            )
+            pending = [pool.submit(r.open_at, start) for r in readers]
+            heads = [f.result() for f in pending]
             for i in range(start, stop):
-                imgs = []
-                for cap, v, cam in zip(caps, self.videos, self.cameras, strict=True):
-                    ok, img = cap.read()
-                    if not ok:
-                        raise RecordingError(
-                            f"{v}: ends after {i} frames, render.json says {self.n_frames}"
-                        )
-                    if img.ndim == 3:
-                        img = (
-                            img[..., 0]
-                            if img.shape[2] == 1
-                            else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
-                        )
-                    if img.shape != (cam.height, cam.width):
-                        raise RecordingError(
-                            f"{v}: frame size {img.shape[1]}x{img.shape[0]} differs from the "
-                            f"calibration's {cam.width}x{cam.height} for {cam.name}"
-                        )
-                    imgs.append(img)
+                imgs: list[np.ndarray | None] = [None] * len(readers)
+                pending = [None] * len(readers)
+                for c, (r, head) in enumerate(zip(readers, heads, strict=True)):
+                    if head is None:
+                        r.check_may_end(i)
+                    elif head[0] == i:
+                        imgs[c] = head[1]
+                        if i + 1 < stop or stop == self.n_frames:
+                            pending[c] = pool.submit(r.advance)
+                    elif head[0] < i:
+                        raise RecordingError(f"{r.path}: two frames at recording frame {head[0]}")
                 yield i, imgs
+                heads = [
+                    h if f is None else f.result() for h, f in zip(heads, pending, strict=True)
+                ]
             if stop == self.n_frames:
-                # (the container's frame count is an estimate in Matroska: check by reading)
-                for cap, v in zip(caps, self.videos, strict=True):
-                    if cap.grab():
-                        raise RecordingError(
-                            f"{v}: has more frames than the {self.n_frames} render.json says"
-                        )
+                for r, head in zip(readers, heads, strict=True):
+                    if head is not None:
+                        raise RecordingError(r.too_many())
         finally:
-            for cap in caps:
-                cap.release()
+            for f in pending:
+                if f is not None:
+                    f.exception()  # wait: a capture is not released while it decodes
+            pool.shutdown(wait=True)
+            for r in readers:
+                r.cap.release()
+
+
+class _Reader:
+    """One camera's video, decoded frame by frame with each frame's recording index."""
+
+    def __init__(self, path: Path, cam, index: np.ndarray | None, rec: Recording):
+        self.path, self.cam, self.index, self.rec = path, cam, index, rec
+        self.cap = cv2.VideoCapture(str(path))
+        self.cap.set(cv2.CAP_PROP_CONVERT_RGB, 0)
+        self.k = 0  # frames of the video passed
+
+    def _index(self) -> int:
+        if self.index is not None:
+            return int(self.index[self.k - 1])
+        if self.rec.exact_seek:
+            ms = self.cap.get(cv2.CAP_PROP_POS_MSEC)
+            return int(round(ms * self.rec.container_fps / 1000.0))
+        return self.k - 1
+
+    def open_at(self, start: int):
+        """Seek to the first frame at recording index ``start`` or later; its
+        ``(index, image)``, or None if the video holds none."""
+        if start and self.rec.exact_seek:
+            k0 = start if self.index is None else int(np.searchsorted(self.index, start))
+            self.cap.set(cv2.CAP_PROP_POS_FRAMES, k0)
+            self.k = k0
+        while True:  # (from the first frame where a seek could land off)
+            if (self.index is not None and self.k >= self.index.size) or not self.cap.grab():
+                return None
+            self.k += 1
+            i = self._index()
+            if i >= start:
+                return i, self._retrieve()
+
+    def advance(self):
+        """The next frame's ``(index, image)``, or None at the end of the video."""
+        if self.index is not None and self.k >= self.index.size:
+            if self.cap.grab():
+                raise RecordingError(
+                    f"{self.path}: has more frames than the {self.index.size} times "
+                    "render.json's frame_times_s lists for it"
+                )
+            return None
+        if not self.cap.grab():
+            return None
+        self.k += 1
+        return self._index(), self._retrieve()
+
+    def _retrieve(self) -> np.ndarray:
+        ok, img = self.cap.retrieve()
+        if not ok:
+            raise RecordingError(f"{self.path}: OpenCV cannot decode frame {self.k - 1}")
+        if img.ndim == 3:
+            img = img[..., 0] if img.shape[2] == 1 else cv2.cvtColor(img, cv2.COLOR_BGR2GRAY)
+        cam = self.cam
+        if img.shape != (cam.height, cam.width):
+            raise RecordingError(
+                f"{self.path}: frame size {img.shape[1]}x{img.shape[0]} differs from the "
+                f"calibration's {cam.width}x{cam.height} for {cam.name}"
+            )
+        return img
+
+    def check_may_end(self, i: int) -> None:
+        """The video has ended before recording frame ``i``: fine when its time list says
+        so, an error otherwise."""
+        if self.index is not None and self.k >= self.index.size:
+            return
+        if self.index is not None:
+            raise RecordingError(
+                f"{self.path}: ends after {self.k} frames, render.json's frame_times_s "
+                f"lists {self.index.size}"
+            )
+        raise RecordingError(
+            f"{self.path}: ends after {self.k} frames, render.json says {self.rec.n_frames}"
+        )
+
+    def too_many(self) -> str:
+        return f"{self.path}: has more frames than the {self.rec.n_frames} render.json says"
 
 
 def open_recording(path: str | os.PathLike[str]) -> Recording:
@@ -175,6 +277,7 @@ def open_recording(path: str | os.PathLike[str]) -> Recording:
         names = list(info["cameras"])
     except (OSError, ValueError, KeyError, TypeError) as exc:
         raise RecordingError(f"{meta}: unreadable ({exc})") from exc
+    _check_frame_times(meta, info, names)
     cams = read_opencv_yaml(root / info.get("calibration", "rig.yaml"))
     by_name = {c.name: c for c in cams}
     missing = [nm for nm in names if nm not in by_name]
@@ -215,11 +318,43 @@ def open_recording(path: str | os.PathLike[str]) -> Recording:
     return rec
 
 
+def _check_frame_times(meta: Path, info: dict, names: list) -> None:
+    """``render.json``'s optional ``frame_times_s``: per camera, the time (s, the clock of
+    ``t0_s``) of each frame its video holds; a frame the camera dropped is not listed."""
+    ft = info.get("frame_times_s")
+    if ft is None:
+        return
+    if not isinstance(ft, dict):
+        raise RecordingError(f"{meta}: frame_times_s must map camera names to lists of times")
+    fr, t0, n = float(info["frame_rate_hz"]), float(info.get("t0_s", 0.0)), int(info["n_frames"])
+    for name, times in ft.items():
+        if name not in names:
+            raise RecordingError(f"{meta}: frame_times_s names camera {name!r}, not in cameras")
+        try:
+            f = (np.asarray(times, dtype=float).reshape(-1) - t0) * fr
+        except (TypeError, ValueError) as exc:
+            raise RecordingError(f"{meta}: frame_times_s[{name!r}]: not numbers ({exc})") from exc
+        idx = np.rint(f)
+        bad = np.flatnonzero(~(np.abs(f - idx) <= 0.25))
+        if bad.size:
+            k = int(bad[0])
+            raise RecordingError(
+                f"{meta}: frame_times_s[{name!r}][{k}] = {times[k]} s is not on the "
+                f"{fr:g} Hz frame clock from t0_s"
+            )
+        if np.any(np.diff(idx) <= 0) or (idx.size and (idx[0] < 0 or idx[-1] >= n)):
+            raise RecordingError(
+                f"{meta}: frame_times_s[{name!r}] must increase by whole frames inside the "
+                f"{n} frames from t0_s"
+            )
+
+
 def _median_backgrounds(rec: Recording, n: int = 25) -> list[np.ndarray]:
     idx = set(np.linspace(0, rec.n_frames - 1, min(n, rec.n_frames)).astype(int).tolist())
     stacks = [[] for _ in rec.cameras]
     for i, imgs in rec.frames():
         if i in idx:
             for s, im in zip(stacks, imgs, strict=True):
-                s.append(im)
+                if im is not None:
+                    s.append(im)
     return [np.median(np.stack(s), axis=0).astype(np.uint8) for s in stacks]

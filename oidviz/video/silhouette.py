@@ -15,7 +15,6 @@ from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
-from scipy import ndimage
 
 from oidviz.video.camera import Camera
 
@@ -121,10 +120,7 @@ def _silhouettes_in(img, inv_bg, cfg: TrackConfig, ox: int, oy: int) -> _View | 
     x1, y1 = min(bx + bw + pad, img.shape[1]), min(by + bh + pad, img.shape[0])
     fly_roi = (flab[y0:y1, x0:x1] == fk).astype(np.uint8)
     body_roi = (lab[y0:y1, x0:x1] == k).astype(np.uint8)
-    # Exact Euclidean distance to the fly (scipy). OpenCV's DIST_MASK_PRECISE transform (5.1)
-    # returns float32 values that differ by ~1e-6 px from call to call on the same image,
-    # and the wing fit amplified that into tracked poses differing run to run.
-    dt_out = ndimage.distance_transform_edt(1 - fly_roi)
+    dt_out = _exact_distance(1 - fly_roi)
     body_d = cv2.dilate(body_roi, np.ones((5, 5), np.uint8)).astype(bool)
     wy, wx = np.nonzero(fly_roi.astype(bool) & ~body_d)
     m = cv2.moments(body_roi, binaryImage=True)
@@ -143,6 +139,25 @@ def _silhouettes_in(img, inv_bg, cfg: TrackConfig, ox: int, oy: int) -> _View | 
         body=body_d,
         wing_px=np.column_stack([wx + x0, wy + y0]).astype(float),
     )
+
+
+def _exact_distance(mask: np.ndarray) -> np.ndarray:
+    """Euclidean distance (float64, px) of each nonzero pixel of ``mask`` (uint8) to the
+    nearest zero pixel, exact and the same on every call.
+
+    OpenCV's DIST_MASK_PRECISE transform (Felzenszwalb and Huttenlocher 2012, exact) returns
+    float32 values that differ by ~1e-6 px from call to call on the same image, and the wing
+    fit amplified that into tracked poses differing run to run. Squared distances between
+    pixels are integers, so rounding the square and taking the root again gives the exact
+    distance, several times faster than scipy's ``distance_transform_edt``.
+
+    References
+    ----------
+    Felzenszwalb, P. F. and Huttenlocher, D. P. (2012) Distance transforms of sampled
+    functions. Theory of Computing 8:415-428.
+    """
+    d = cv2.distanceTransform(mask, cv2.DIST_L2, cv2.DIST_MASK_PRECISE).astype(np.float64)
+    return np.sqrt(np.rint(d * d))
 
 
 def _body_axis(cams: list[Camera], views: list[_View | None]) -> np.ndarray | None:

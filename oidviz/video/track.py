@@ -27,7 +27,9 @@ overlapping wings). Then:
 4. **Quality**: the fit's RMS residual (pixels) and the centroid triangulation's
    reprojection error are kept per frame. A frame is invalid when fewer than 2 views see the
    body, when either wing is hidden by the body in more than one view (its pose would be a
-   guess), or when the fit residual exceeds ``max_residual_px``.
+   guess), when the fit residual exceeds ``max_residual_px``, or when a camera dropped the
+   frame (:meth:`Recording.frames` places each video frame at its timestamp; a frame a
+   video does not hold is not tracked, and the frames after it keep their times).
 
 Steps 1 and 2 are in :mod:`oidviz.video.silhouette`, step 3 in :mod:`oidviz.video.wing_fit`;
 this module runs them frame by frame (:func:`track_recording`) and re-exports the recording
@@ -159,6 +161,9 @@ class TrackResult:
         Reprojection error of the triangulated body centroid, pixels.
     wing_visible_views : ndarray of int, shape (N, 2)
         Views in which the left / right wing is not hidden by the body.
+    dropped : ndarray of bool, shape (N,)
+        A camera's video holds no image of the frame (a dropped frame: its timestamp, or
+        ``render.json``'s ``frame_times_s``, skips it); the frame is invalid and unmeasured.
     seconds, cpu_seconds : float
         Wall-clock and process CPU time of the tracking loop (video decoding included).
     """
@@ -170,6 +175,7 @@ class TrackResult:
     fit_residual_px: np.ndarray
     body_residual_px: np.ndarray
     wing_visible_views: np.ndarray
+    dropped: np.ndarray
     seconds: float
     cpu_seconds: float
 
@@ -229,6 +235,7 @@ def track_recording(
     body_res = np.full(n, np.nan)
     visible = np.zeros((n, 2), dtype=int)
     valid = np.zeros(n, dtype=bool)
+    dropped = np.zeros(n, dtype=bool)
     history: list[np.ndarray] = []
     last_views: list = [None] * len(rec.cameras)  # each view's search window comes from here
     prev_rms = np.nan
@@ -236,6 +243,12 @@ def track_recording(
     c0 = time.process_time()
     for i, imgs in rec.frames(start, stop):
         k = i - start
+        if any(im is None for im in imgs):  # a camera dropped this frame: invalid, no guess
+            dropped[k] = True
+            history = []
+            if progress is not None:
+                progress(k + 1, n)
+            continue
         views = [
             _silhouettes(im, ib, cfg, rng, near)
             for im, ib, near in zip(imgs, inv_bg, last_views, strict=True)
@@ -289,7 +302,8 @@ def track_recording(
             progress(k + 1, n)
     seconds = time.perf_counter() - t0
     cpu = time.process_time() - c0
-    trial = _to_trial(rec, start, stop, pos, R_body, wings, valid, fit_res, body_res, cfg)
+    quality = {"fit_residual_px": fit_res, "body_residual_px": body_res, "dropped": dropped}
+    trial = _to_trial(rec, start, stop, pos, R_body, wings, valid, quality, cfg)
     measured = np.all(np.isfinite(R_body.reshape(n, 9)), axis=1)
     q_body = np.full((n, 4), np.nan)
     if np.any(measured):
@@ -302,6 +316,7 @@ def track_recording(
         fit_residual_px=fit_res,
         body_residual_px=body_res,
         wing_visible_views=visible,
+        dropped=dropped,
         seconds=seconds,
         cpu_seconds=cpu,
     )
@@ -311,7 +326,7 @@ def _nan_list(a: np.ndarray) -> list:
     return [None if not np.isfinite(v) else float(v) for v in np.ravel(a)]
 
 
-def _to_trial(rec, start, stop, pos, R_body, wings, valid, fit_res, body_res, cfg) -> Trial:
+def _to_trial(rec, start, stop, pos, R_body, wings, valid, quality, cfg) -> Trial:
     from oidviz.io import load_dataset
     from oidviz.video.render import slice_trial
 
@@ -358,8 +373,9 @@ def _to_trial(rec, start, stop, pos, R_body, wings, valid, fit_res, body_res, cf
             "frames": [int(start), int(stop)],
             "config": asdict(cfg),
             "quality": {
-                "fit_residual_px": _nan_list(fit_res),
-                "body_residual_px": _nan_list(body_res),
+                "fit_residual_px": _nan_list(quality["fit_residual_px"]),
+                "body_residual_px": _nan_list(quality["body_residual_px"]),
+                "dropped_frames": np.flatnonzero(quality["dropped"]).tolist(),
             },
             "render_source": info.get("source", {}),
         },

@@ -80,59 +80,15 @@ def _wing_R_batch(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return R, dR
 
 
-def _sample(dt: np.ndarray, uv: np.ndarray, x0: int, y0: int, grad: bool = False):
-    """Bilinear distance-transform lookup; outside the ROI adds the distance to it.
-
-    With ``grad`` also returns the lookup's gradient in ``(u, v)``, shape (M, 2): the
-    bilinear interpolant's inside the ROI, plus the unit vector away from the ROI outside.
-    """
-    h, w = dt.shape
-    x = uv[:, 0] - x0
-    y = uv[:, 1] - y0
-    xc = np.clip(x, 0.0, w - 1.001)
-    yc = np.clip(y, 0.0, h - 1.001)
-    ix = xc.astype(np.intp)
-    iy = yc.astype(np.intp)
-    fx = xc - ix
-    fy = yc - iy
-    d00, d01 = dt[iy, ix], dt[iy, ix + 1]
-    d10, d11 = dt[iy + 1, ix], dt[iy + 1, ix + 1]
-    d = d00 * (1 - fx) * (1 - fy) + d01 * fx * (1 - fy) + d10 * (1 - fx) * fy + d11 * fx * fy
-    ex, ey = x - xc, y - yc
-    out = np.hypot(ex, ey)
-    if not grad:
-        return d + out
-    g = np.empty(uv.shape)
-    g[:, 0] = np.where(ex == 0, (d01 - d00) * (1 - fy) + (d11 - d10) * fy, 0.0)
-    g[:, 1] = np.where(ey == 0, (d10 - d00) * (1 - fx) + (d11 - d01) * fx, 0.0)
-    far = out > 0
-    g[far, 0] += ex[far] / out[far]
-    g[far, 1] += ey[far] / out[far]
-    return d + out, g
-
-
-def _nearest(px: np.ndarray, m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Distance from each of ``px`` (K, 2) to the nearest of ``m`` (B, M, 2), and its index,
-    each (B, K).
-
-    Brute force (M is a few hundred): the squared distances of all pairs as one matrix
-    product ``|p|^2 - 2 p.m + |m|^2``, about the pixels' mean so that the terms stay small
-    (rounding ~1e-11 px^2), pick the nearest; its distance is then computed directly.
-    """
-    c = px.mean(axis=0)
-    p = px - c
-    q = m - c
-    A = np.column_stack([p, np.einsum("kc,kc->k", p, p), np.ones(p.shape[0])])
-    Bq = np.concatenate([-2.0 * q, np.ones(q.shape[:2] + (1,)), np.sum(q * q, axis=2)[..., None]], axis=2)
-    idx = np.argmin(A @ Bq.transpose(0, 2, 1), axis=2)  # (B, K)
-    near = np.take_along_axis(q, idx[..., None], axis=1)  # (B, K, 2)
-    return np.hypot(near[..., 0] - p[:, 0], near[..., 1] - p[:, 1]), idx
-
-
 class _WingFit:
     """Residuals of roll and the six wing angles against one frame's silhouettes, and their
     Jacobian (analytic: chain rule through the wing rotations, the projection and the
-    bilinear distance lookup)."""
+    bilinear distance lookup).
+
+    The views are evaluated together: their distance transforms are laid end to end in one
+    flat array and their wing pixels padded to one length (the padding masked out), so that
+    each evaluation is a few array operations whatever the number of views.
+    """
 
     def __init__(self, cams, views, model: FlyModel, pos, axis, cfg: TrackConfig):
         self.cams = [c for c, v in zip(cams, views, strict=True) if v is not None]
@@ -151,11 +107,35 @@ class _WingFit:
         self.cfg = cfg
         self.prior_p = None
         self.prior_sd = np.array([cfg.prior_sd_roll_deg] + [cfg.prior_sd_wing_deg] * 6) * _DEG
-        # distortion-free cameras are projected here directly (P); others through cv2
-        self.P = [None if c.has_distortion else c.P for c in self.cams]
         R0 = _body_frame(axis, 0.0)
         self.y0, self.z0 = R0[:, 1].copy(), R0[:, 2].copy()
+        vs = self.views
+        # distortion-free cameras are projected here directly (P); others through cv2
+        self.P = None if any(c.has_distortion for c in self.cams) else np.stack(
+            [c.P for c in self.cams]
+        )  # fmt: skip
+        self.dt = np.concatenate([v.dt_out.ravel() for v in vs]) if vs else np.zeros(0)
+        sizes = [v.dt_out.size for v in vs]
+        self.dt_off = np.concatenate([[0], np.cumsum(sizes)[:-1]]).astype(np.intp)
+        self.dt_w = np.array([v.dt_out.shape[1] for v in vs], dtype=np.intp)
+        self.dt_h = np.array([v.dt_out.shape[0] for v in vs], dtype=np.intp)
+        self.org = np.array([[v.x0, v.y0] for v in vs], dtype=float).reshape(-1, 2)
+        K = max([v.wing_px.shape[0] for v in vs], default=0)
+        self.px_mask = np.zeros((len(vs), K), dtype=bool)
+        self.px = np.zeros((len(vs), K, 2))  # about each view's pixel mean (padding: 0)
+        self.px_c = np.zeros((len(vs), 2))
+        for j, v in enumerate(vs):
+            k = v.wing_px.shape[0]
+            if k:
+                self.px_c[j] = v.wing_px.mean(axis=0)
+                self.px[j, :k] = v.wing_px - self.px_c[j]
+                self.px_mask[j, :k] = True
+        p = self.px
+        self.px_A = np.concatenate(
+            [p, np.sum(p * p, axis=2)[..., None], np.ones_like(p[..., :1])], 2
+        )
 
+    # ------------------------------------------------------------------ geometry
     def _frames(self, P):
         """Body frames (B, 3, 3) of the rolls ``P[:, 0]``, their roll derivatives, and the
         wing -> body matrices and derivatives of :func:`_wing_R_batch`."""
@@ -186,77 +166,123 @@ class _WingFit:
             )
         return X, dX
 
-    def _project(self, j, X):
-        P = self.P[j]
-        if P is None:
-            return self.cams[j].project(X)
-        h = X @ P[:, :3].T + P[:, 3]
-        return h[..., :2] / h[..., 2:3]
-
-    def _project_jacobian(self, j, X):
-        """Pixels (N, 2) of world points ``X`` (N, 3) and their derivatives in ``X``,
-        (N, 2, 3)."""
-        P = self.P[j]
+    def _project(self, X, jac: bool = False):
+        """Pixels (V, N, 2) of world points ``X`` (N, 3) in every view; with ``jac`` also
+        their derivatives in ``X``, (V, N, 2, 3)."""
+        P = self.P
         if P is not None:
-            h = X @ P[:, :3].T + P[:, 3]
-            uv = h[:, :2] / h[:, 2:3]
-            J = (P[None, :2, :3] - uv[:, :, None] * P[None, 2:3, :3]) / h[:, 2, None, None]
+            h = X @ P[:, :, :3].transpose(0, 2, 1) + P[:, None, :, 3]
+            uv = h[..., :2] / h[..., 2:3]
+            if not jac:
+                return uv
+            J = (P[:, None, :2, :3] - uv[..., None] * P[:, None, 2:3, :3]) / h[..., 2, None, None]
             return uv, J
-        # distorted: cv2.projectPoints' derivative in the translation is the one in the
-        # camera-frame point; times R it is the one in the world point (K applied after)
-        cam = self.cams[j]
-        xn, jac = cv2.projectPoints(
-            np.ascontiguousarray(X.reshape(-1, 1, 3)), cam.rvec,
-            np.ascontiguousarray(cam.t), np.eye(3), cam.dist,
-        )  # fmt: skip
-        K2 = cam.K[:2, :2]
-        uv = xn.reshape(-1, 2) @ K2.T + cam.K[:2, 2]
-        dxn = jac[:, 3:6].reshape(-1, 2, 3)
-        return uv, np.einsum("ij,njk,kl->nil", K2, dxn, cam.R)
+        if not jac:
+            return np.stack([c.project(X) for c in self.cams])
+        uvs, Js = [], []
+        for cam in self.cams:
+            # cv2.projectPoints' derivative in the translation is the one in the camera-frame
+            # point; times R it is the one in the world point (K applied after)
+            xn, d = cv2.projectPoints(
+                np.ascontiguousarray(X.reshape(-1, 1, 3)), cam.rvec,
+                np.ascontiguousarray(cam.t), np.eye(3), cam.dist,
+            )  # fmt: skip
+            K2 = cam.K[:2, :2]
+            uvs.append(xn.reshape(-1, 2) @ K2.T + cam.K[:2, 2])
+            Js.append(np.einsum("ij,njk,kl->nil", K2, d[:, 3:6].reshape(-1, 2, 3), cam.R))
+        return np.stack(uvs), np.stack(Js)
+
+    # ------------------------------------------------------------------ image terms
+    def _lookup(self, uv, grad: bool = False):
+        """Bilinear lookup of each view's distance to the fly at pixels ``uv`` (V, ..., 2);
+        outside a view's ROI the distance to the ROI is added. With ``grad`` also the
+        gradient in ``(u, v)``, shape of ``uv`` (the bilinear interpolant's inside the ROI,
+        plus the unit vector away from it outside)."""
+        sh = (-1,) + (1,) * (uv.ndim - 2)
+        w = self.dt_w.reshape(sh)
+        x = uv[..., 0] - self.org[:, 0].reshape(sh)
+        y = uv[..., 1] - self.org[:, 1].reshape(sh)
+        xc = np.clip(x, 0.0, w - 1.001)
+        yc = np.clip(y, 0.0, self.dt_h.reshape(sh) - 1.001)
+        ix = xc.astype(np.intp)
+        iy = yc.astype(np.intp)
+        fx = xc - ix
+        fy = yc - iy
+        i00 = self.dt_off.reshape(sh) + iy * w + ix
+        d00, d01 = self.dt[i00], self.dt[i00 + 1]
+        d10, d11 = self.dt[i00 + w], self.dt[i00 + w + 1]
+        d = d00 * (1 - fx) * (1 - fy) + d01 * fx * (1 - fy) + d10 * (1 - fx) * fy + d11 * fx * fy
+        ex, ey = x - xc, y - yc
+        out = np.hypot(ex, ey)
+        if not grad:
+            return d + out
+        g = np.empty(uv.shape)
+        g[..., 0] = np.where(ex == 0, (d01 - d00) * (1 - fy) + (d11 - d10) * fy, 0.0)
+        g[..., 1] = np.where(ey == 0, (d10 - d00) * (1 - fx) + (d11 - d01) * fx, 0.0)
+        far = out > 0
+        g[far, 0] += ex[far] / out[far]
+        g[far, 1] += ey[far] / out[far]
+        return d + out, g
+
+    def _nearest(self, m):
+        """Distance from each view's wing pixels to the nearest of its projected model
+        points ``m`` (V, B, M, 2), and the point's index, each (V, B, K).
+
+        Brute force (M is a few hundred): all pairs' squared distances as one matrix product
+        ``|p|^2 - 2 p.m + |m|^2`` about the pixels' mean (terms of ~1e4 px^2, rounding
+        ~1e-11 px^2) pick the nearest; its distance is then computed directly.
+        """
+        q = m - self.px_c[:, None, None, :]
+        Bq = np.concatenate([-2.0 * q, np.ones_like(q[..., :1]), np.sum(q * q, -1)[..., None]], -1)
+        idx = np.argmin(self.px_A[:, None] @ Bq.transpose(0, 1, 3, 2), axis=3)
+        near = np.take_along_axis(q, idx[..., None], axis=2)  # (V, B, K, 2)
+        p = self.px[:, None]
+        return np.hypot(near[..., 0] - p[..., 0], near[..., 1] - p[..., 1]), idx
 
     def data_residuals(self, P) -> np.ndarray:
-        """Image residuals (B, R) of parameter sets ``P`` (B, 7), pixels: per view the
-        distance lookups of each wing's grid points, then each wing pixel's distance to the
-        nearest projected model point less ``model_spacing_px`` (at least 0)."""
-        W = self.points(P)
-        B, ng = P.shape[0], self.ng
-        r = []
-        for j, v in enumerate(self.views):
-            uv = self._project(j, W)  # (B, 2, Q + O, 2)
-            r.append(_sample(v.dt_out, uv[:, :, :ng].reshape(-1, 2), v.x0, v.y0).reshape(B, -1))
-            if v.wing_px.shape[0]:
-                d, _ = _nearest(v.wing_px, uv.reshape(B, -1, 2))
-                r.append(np.maximum(d - self.cfg.model_spacing_px, 0.0))
-        return np.concatenate(r, axis=1)
+        """Image residuals (B, R) of parameter sets ``P`` (B, 7), pixels: the distance
+        lookups of each view's wing grid points, then each view's wing pixels' distance to
+        the nearest projected model point less ``model_spacing_px`` (at least 0)."""
+        out = []
+        V, ng = len(self.views), self.ng
+        for b0 in range(0, P.shape[0], 16):  # bounded temporaries for the start grid
+            W = self.points(P[b0 : b0 + 16])
+            B, n = W.shape[0], W.shape[2]
+            uv = self._project(W.reshape(-1, 3)).reshape(V, B, 2, n, 2)
+            r = [self._lookup(uv[:, :, :, :ng]).transpose(1, 0, 2, 3).reshape(B, -1)]
+            if self.px_mask.any():
+                d, _ = self._nearest(uv.reshape(V, B, 2 * n, 2))
+                rw = np.maximum(d - self.cfg.model_spacing_px, 0.0).transpose(1, 0, 2)
+                r.append(rw[:, self.px_mask])
+            out.append(np.concatenate(r, axis=1))
+        return np.concatenate(out, axis=0)
 
     def data_jacobian(self, p) -> np.ndarray:
         """Derivative (R, 7) of :meth:`data_residuals` of ``p`` (7,) in ``p`` (where the
         nearest model point of a wing pixel changes, that of the nearest one)."""
         X, dX = self._point_jacobian(p)
-        n = X.shape[1]
-        ng = self.ng
-        rows = []
-        for j, v in enumerate(self.views):
-            uv, Ju = self._project_jacobian(j, X.reshape(-1, 3))
-            duv = np.einsum("mcx,mxp->mcp", Ju, dX.reshape(-1, 3, 7)).reshape(2, n, 2, 7)
-            g_uv = uv.reshape(2, n, 2)[:, :ng].reshape(-1, 2)
-            _, g = _sample(v.dt_out, g_uv, v.x0, v.y0, grad=True)
-            rows.append(np.einsum("mc,mcp->mp", g, duv[:, :ng].reshape(-1, 2, 7)))
-            if v.wing_px.shape[0]:
-                d, idx = _nearest(v.wing_px, uv[None])
-                d, idx = d[0], idx[0]
-                diff = uv[idx] - v.wing_px
-                on = d > self.cfg.model_spacing_px
-                unit = np.where(on[:, None], diff / np.where(on, d, 1.0)[:, None], 0.0)
-                rows.append(np.einsum("kc,kcp->kp", unit, duv.reshape(-1, 2, 7)[idx]))
-        return np.concatenate(rows, axis=0) if rows else np.zeros((0, 7))
+        V, n, ng = len(self.views), X.shape[1], self.ng
+        uv, Ju = self._project(X.reshape(-1, 3), jac=True)
+        duv = np.einsum("vmcx,mxp->vmcp", Ju, dX.reshape(-1, 3, 7))  # (V, 2n, 2, 7)
+        _, g = self._lookup(uv.reshape(V, 2, n, 2)[:, :, :ng], grad=True)
+        rows = [np.einsum("vkic,vkicp->vkip", g, duv.reshape(V, 2, n, 2, 7)[:, :, :ng])]
+        rows[0] = rows[0].reshape(-1, 7)
+        if self.px_mask.any():
+            d, idx = self._nearest(uv[:, None])
+            d, idx = d[:, 0], idx[:, 0]  # (V, K)
+            diff = np.take_along_axis(uv, idx[..., None], axis=1) - self.px_c[:, None] - self.px
+            on = d > self.cfg.model_spacing_px
+            unit = np.where(on[..., None], diff / np.where(on, d, 1.0)[..., None], 0.0)
+            dm = np.take_along_axis(duv, idx[..., None, None], axis=1)  # (V, K, 2, 7)
+            rows.append(np.einsum("vkc,vkcp->vkp", unit, dm)[self.px_mask])
+        return np.concatenate(rows, axis=0)
 
     def hidden(self, p) -> np.ndarray:
         """Fraction of each wing's grid points (projected) on the body blob, (views, 2)."""
         W = self.points(p[None])[0]
+        uv_all = self._project(W.reshape(-1, 3)).reshape(len(self.views), 2, -1, 2)
         out = []
-        for j, v in enumerate(self.views):
-            uv = self._project(j, W)
+        for v, uv in zip(self.views, uv_all, strict=True):
             h = []
             for g in uv[:, : self.ng]:
                 x = np.round(g[:, 0] - v.x0).astype(int)
@@ -301,15 +327,19 @@ class _WingFit:
 
 
 def _grid_start(fit: _WingFit) -> np.ndarray:
-    best, best_c = None, np.inf
-    for roll in np.deg2rad([-30.0, 0.0, 30.0]):
-        for phi in np.deg2rad([-45.0, -15.0, 15.0, 45.0, 75.0]):
-            for al in np.deg2rad(np.arange(0.0, 360.0, 30.0)):
-                p = np.array([roll, phi, 0.0, al, phi, 0.0, al])
-                c = np.sum(fit.residuals(p) ** 2)
-                if c < best_c:
-                    best, best_c = p, c
-    return best
+    """The best (least squared data residual; the first of equals) of 180 symmetric poses:
+    roll -30, 0, 30 deg, both strokes at -45 to 75 deg, both rotations at 0 to 330 deg,
+    deviation 0."""
+    roll, phi, al = np.meshgrid(
+        np.deg2rad([-30.0, 0.0, 30.0]),
+        np.deg2rad([-45.0, -15.0, 15.0, 45.0, 75.0]),
+        np.deg2rad(np.arange(0.0, 360.0, 30.0)),
+        indexing="ij",
+    )
+    roll, phi, al = roll.ravel(), phi.ravel(), al.ravel()
+    zero = np.zeros_like(roll)
+    P = np.column_stack([roll, phi, zero, al, phi, zero, al])
+    return P[int(np.argmin(np.sum(fit.data_residuals(P) ** 2, axis=1)))].copy()
 
 
 def _check_wing_branches(fit: _WingFit, p, prev, prev_rms: float, cfg: TrackConfig):
