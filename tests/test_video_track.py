@@ -305,3 +305,119 @@ def test_tracking_is_the_same_in_every_process(recording, tmp_path):
     for other in outs[1:]:
         for key in ("q", "ql", "qr"):
             np.testing.assert_array_equal(outs[0][key], other[key])
+
+
+def _ebml_vint(b: bytes, i: int) -> tuple[int, int, bool]:
+    """EBML variable-length integer at ``b[i]`` (Matroska spec, RFC 8794 Sect 4):
+    (value, length in bytes, all-ones 'unknown size')."""
+    n = 1
+    while n <= 8 and not b[i] & (0x80 >> (n - 1)):
+        n += 1
+    v = b[i] & ((0x80 >> (n - 1)) - 1)
+    for k in range(1, n):
+        v = (v << 8) | b[i + k]
+    return v, n, v == (1 << (7 * n)) - 1
+
+
+def _ebml_children(b: bytes, lo: int, hi: int):
+    i = lo
+    while i < hi:
+        n_id = _ebml_vint(b, i)[1]
+        size, n_size, unknown = _ebml_vint(b, i + n_id)
+        data = i + n_id + n_size
+        end = hi if unknown else data + size
+        yield int.from_bytes(b[i : i + n_id], "big"), data, end
+        i = end
+
+
+def _delay_blocks(path, first: int, ms: int = 1) -> None:
+    """Add ``ms`` to the timestamp of every Matroska SimpleBlock from the ``first`` on (the
+    block's 16-bit timecode relative to its cluster), as a camera that dropped the frame
+    before it would have stamped them."""
+    b = bytearray(path.read_bytes())
+    k = 0
+    for sid, sd, se in _ebml_children(b, 0, len(b)):
+        for cid, cd, ce in _ebml_children(b, sd, se) if sid == 0x18538067 else ():  # Segment
+            for bid, bd, _ in _ebml_children(b, cd, ce) if cid == 0x1F43B675 else ():  # Cluster
+                if bid == 0xA3:  # SimpleBlock: track number (vint), timecode (int16), ...
+                    at = bd + _ebml_vint(b, bd)[1]
+                    if k >= first:
+                        t = int.from_bytes(b[at : at + 2], "big", signed=True) + ms
+                        b[at : at + 2] = t.to_bytes(2, "big", signed=True)
+                    k += 1
+    path.write_bytes(bytes(b))
+
+
+def _rewrite_without(video, drop: int) -> list:
+    """Re-encode ``video`` (FFV1, 1000 frames/s) without its frame ``drop``; the frames
+    before."""
+    frames = _sequential(video)
+    h, w = frames[0].shape
+    wr = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"FFV1"), 1000.0, (w, h), False)
+    for k, f in enumerate(frames):
+        if k != drop:
+            wr.write(f)
+    wr.release()
+    return frames
+
+
+def _check_dropped(d, drop, seq):
+    """Every frame read from ``d`` is the original's at its index, None for cam_y at
+    ``drop`` (round trip), from the first frame and from windows around the gap."""
+    rec = open_recording(d)
+    for lo, hi in ((0, N_FRAMES), (drop - 2, drop + 3), (drop, drop + 2), (drop + 1, N_FRAMES)):
+        got = list(rec.frames(lo, hi))
+        assert [i for i, _ in got] == list(range(lo, hi))
+        for i, imgs in got:
+            for c, img in enumerate(imgs):
+                if c == 1 and i == drop:
+                    assert img is None
+                else:
+                    assert np.array_equal(img, seq[c][i]), (lo, i, c)
+    res = track_recording(rec)
+    assert res.dropped.tolist() == [i == drop for i in range(N_FRAMES)]
+    assert not res.trial.valid[drop] and np.isnan(res.trial.position[drop]).all()
+    assert res.trial.provenance["quality"]["dropped_frames"] == [drop]
+    # later frames keep their times and triangulate as the undropped recording's (a shift of
+    # cam_y by one frame would not: the fly moves ~1 px a frame, a wing up to 10 px)
+    np.testing.assert_allclose(res.trial.t, (300 + np.arange(N_FRAMES)) / 7500.0, rtol=1e-12)
+    other = np.arange(N_FRAMES) != drop
+    assert np.nanmax(res.body_residual_px[other]) < 1.0
+    assert res.trial.valid[drop + 1 :].mean() >= 0.8
+    assert np.nanmax(res.fit_residual_px[other]) < 1.0
+
+
+def test_dropped_frame_in_the_timestamps_is_an_invalid_frame(recording, tmp_path):
+    # cam_y's video lacks frame 5 and its timestamps skip it (0..4, 6..15 ms at the
+    # container's 1000 frames/s), as a camera that dropped a frame writes them
+    d = _copy(recording, tmp_path)
+    seq = [_sequential(v) for v in open_recording(d).videos]
+    _rewrite_without(d / "cam_y.mkv", 5)
+    _delay_blocks(d / "cam_y.mkv", 5)
+    _check_dropped(d, 5, seq)
+
+
+def test_dropped_frame_in_the_time_list_is_an_invalid_frame(recording, tmp_path):
+    # cam_y's video lacks frame 5 with contiguous timestamps; render.json's frame_times_s
+    # lists the time of each frame it holds
+    d = _copy(recording, tmp_path)
+    seq = [_sequential(v) for v in open_recording(d).videos]
+    _rewrite_without(d / "cam_y.mkv", 5)
+    with pytest.raises(RecordingError, match=r"cam_y\.mkv: ends after 15 frames, render\.json"):
+        list(open_recording(d).frames())  # nothing says which frame is missing: an error
+    meta = json.loads((d / "render.json").read_text())
+    t = meta["t0_s"] + np.arange(N_FRAMES) / meta["frame_rate_hz"]
+    meta["frame_times_s"] = {"cam_y": [float(v) for k, v in enumerate(t) if k != 5]}
+    (d / "render.json").write_text(json.dumps(meta))
+    _check_dropped(d, 5, seq)
+    # times that cannot be reconciled: each a one-line error naming the file
+    for times, msg in (
+        (t.tolist(), r"cam_y\.mkv: ends after 15 frames, render\.json's frame_times_s lists 16"),
+        (t[:14].tolist(), r"cam_y\.mkv: has more frames than the 14 times"),
+        ([float(t[0] + 0.5 / 7500)] + t[2:].tolist(), r"render\.json: .* not on the 7500 Hz"),
+        (t[::-1][1:].tolist(), r"render\.json: frame_times_s\['cam_y'\] must increase"),
+    ):
+        meta["frame_times_s"] = {"cam_y": times}
+        (d / "render.json").write_text(json.dumps(meta))
+        with pytest.raises(RecordingError, match=msg):
+            list(open_recording(d).frames())

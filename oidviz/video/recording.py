@@ -180,12 +180,29 @@ class _Reader:
 
     def open_at(self, start: int):
         """Seek to the first frame at recording index ``start`` or later; its
-        ``(index, image)``, or None if the video holds none."""
+        ``(index, image)``, or None if the video holds none.
+
+        OpenCV seeks to a frame position, not a timestamp: after a dropped frame the
+        position lands past ``start``, so it steps back by the excess and decodes forward.
+        """
         if start and self.rec.exact_seek:
             k0 = start if self.index is None else int(np.searchsorted(self.index, start))
-            self.cap.set(cv2.CAP_PROP_POS_FRAMES, k0)
-            self.k = k0
-        while True:  # (from the first frame where a seek could land off)
+            while k0 > 0:
+                self.cap.set(cv2.CAP_PROP_POS_FRAMES, k0)
+                self.k = k0
+                if self.index is not None or not self.cap.grab():
+                    break
+                self.k += 1
+                i = self._index()
+                if i <= start:
+                    if i == start:
+                        return i, self._retrieve()
+                    break
+                k0 = max(k0 - (i - start), 0)
+            else:
+                self.cap.set(cv2.CAP_PROP_POS_FRAMES, 0)
+                self.k = 0
+        while True:  # (decode forward: from the first frame where a seek could land off)
             if (self.index is not None and self.k >= self.index.size) or not self.cap.grab():
                 return None
             self.k += 1
