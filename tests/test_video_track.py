@@ -421,3 +421,41 @@ def test_dropped_frame_in_the_time_list_is_an_invalid_frame(recording, tmp_path)
         (d / "render.json").write_text(json.dumps(meta))
         with pytest.raises(RecordingError, match=msg):
             list(open_recording(d).frames())
+
+
+@pytest.mark.parametrize("distorted", [False, True])
+def test_wing_fit_jacobian_is_the_derivative(recording, distorted):
+    """The wing fit's analytic Jacobian (rotations, projection, bilinear lookup, nearest
+    model point) equals central differences of its residuals (step 1e-6 rad), with
+    OpenCV distortion too (cv2.projectPoints' derivative)."""
+    import dataclasses
+
+    from oidviz.video.silhouette import _body_axis, _silhouettes
+    from oidviz.video.triangulation import triangulate
+    from oidviz.video.wing_fit import _grid_start, _WingFit
+
+    rec = open_recording(recording)
+    cfg = TrackConfig()
+    cams = rec.cameras
+    if distorted:
+        cams = [dataclasses.replace(c, dist=np.array([0.3, -0.1, 0.01, 0.02, 0.05])) for c in cams]
+    _, imgs = next(iter(rec.frames(8, 9)))
+    views = [
+        _silhouettes(im, 1.0 / np.maximum(b.astype(np.float32), 1.0), cfg, np.random.default_rng(0))
+        for im, b in zip(imgs, rec.backgrounds, strict=True)
+    ]
+    X = triangulate(rec.cameras, np.array([[v.centroid] for v in views])).X[0]
+    fit = _WingFit(cams, views, rec.model, X, _body_axis(rec.cameras, views), cfg)
+    p = fit.solve(_grid_start(fit))
+    J = fit.data_jacobian(p)
+    h = 1e-6
+    Jn = np.stack(
+        [
+            (fit.data_residuals((p + h * e)[None])[0] - fit.data_residuals((p - h * e)[None])[0])
+            / (2 * h)
+            for e in np.eye(7)
+        ],
+        axis=1,
+    )
+    assert J.shape == Jn.shape and np.abs(Jn).max() > 1.0
+    np.testing.assert_allclose(J, Jn, atol=1e-5 * np.abs(Jn).max())

@@ -51,7 +51,7 @@ def _rot(a: np.ndarray, axis: int) -> tuple[np.ndarray, np.ndarray]:
     return R, dR
 
 
-_MIRROR = np.diag([1.0, -1.0, 1.0])
+_MIRROR_SIGNS = np.outer([1.0, -1.0, 1.0], [1.0, -1.0, 1.0])
 _R_BETA = _rot(np.array(-BETA_DEFAULT), 1)[0]
 
 
@@ -75,8 +75,8 @@ def _wing_R_batch(angles: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     XY = Rx @ Ry
     R = BZ @ XY
     dR = np.stack([-(_R_BETA @ dRz) @ XY, BZ @ (dRx @ Ry), -(BZ @ Rx) @ dRy], axis=-1)
-    R[:, 1] = _MIRROR @ R[:, 1] @ _MIRROR
-    dR[:, 1] = np.einsum("ij,bjka,kl->bila", _MIRROR, dR[:, 1], _MIRROR)
+    R[:, 1] *= _MIRROR_SIGNS  # M R M with M = diag(1, -1, 1)
+    dR[:, 1] *= _MIRROR_SIGNS[..., None]
     return R, dR
 
 
@@ -106,6 +106,7 @@ class _WingFit:
         )  # (2, Q + O, 3)
         self.cfg = cfg
         self.prior_p = None
+        self._jac_at = None  # (p bytes, data Jacobian) of the last residuals() call
         self.prior_sd = np.array([cfg.prior_sd_roll_deg] + [cfg.prior_sd_wing_deg] * 6) * _DEG
         R0 = _body_frame(axis, 0.0)
         self.y0, self.z0 = R0[:, 1].copy(), R0[:, 2].copy()
@@ -149,20 +150,21 @@ class _WingFit:
         """World points (B, 2, Q + O, 3) of parameter sets ``P`` (B, 7): each wing's grid,
         then its outline."""
         Rb, _, Rw, _ = self._frames(P)
-        body = self.model.hinge[None, :, None, :] + np.einsum("bkij,knj->bkni", Rw, self.local)
-        return self.pos + np.einsum("bij,bknj->bkni", Rb, body)
+        body = self.model.hinge[None, :, None, :] + self.local[None] @ Rw.transpose(0, 1, 3, 2)
+        return self.pos + body @ Rb.transpose(0, 2, 1)[:, None]
 
     def _point_jacobian(self, p):
         """World points (2, Q + O, 3) of ``p`` (7,) and their derivatives in ``p``,
         (2, Q + O, 3, 7)."""
         Rb, dRb, Rw, dRw = (a[0] for a in self._frames(p[None]))
-        body = self.model.hinge[:, None, :] + np.einsum("kij,knj->kni", Rw, self.local)
+        body = self.model.hinge[:, None, :] + self.local @ Rw.transpose(0, 2, 1)
         X = self.pos + body @ Rb.T
         dX = np.zeros(X.shape + (7,))
         dX[..., 0] = body @ dRb.T
         for k in (0, 1):
-            dX[k, :, :, 1 + 3 * k : 4 + 3 * k] = np.einsum(
-                "ij,jla,nl->nia", Rb, dRw[k], self.local[k]
+            RdR = Rb @ dRw[k].transpose(2, 0, 1)  # (angle, 3, 3)
+            dX[k, :, :, 1 + 3 * k : 4 + 3 * k] = (self.local[k] @ RdR.transpose(0, 2, 1)).transpose(
+                1, 2, 0
             )
         return X, dX
 
@@ -260,22 +262,29 @@ class _WingFit:
     def data_jacobian(self, p) -> np.ndarray:
         """Derivative (R, 7) of :meth:`data_residuals` of ``p`` (7,) in ``p`` (where the
         nearest model point of a wing pixel changes, that of the nearest one)."""
+        return self._residuals_and_jacobian(p)[1]
+
+    def _residuals_and_jacobian(self, p) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`data_residuals` (R,) of ``p`` (7,) and :meth:`data_jacobian` (R, 7) in one
+        pass (to rounding the same residuals)."""
         X, dX = self._point_jacobian(p)
         V, n, ng = len(self.views), X.shape[1], self.ng
         uv, Ju = self._project(X.reshape(-1, 3), jac=True)
-        duv = np.einsum("vmcx,mxp->vmcp", Ju, dX.reshape(-1, 3, 7))  # (V, 2n, 2, 7)
-        _, g = self._lookup(uv.reshape(V, 2, n, 2)[:, :, :ng], grad=True)
+        duv = Ju @ dX.reshape(-1, 3, 7)  # (V, 2n, 2, 7)
+        r, g = self._lookup(uv.reshape(V, 2, n, 2)[:, :, :ng], grad=True)
+        res = [r.ravel()]
         rows = [np.einsum("vkic,vkicp->vkip", g, duv.reshape(V, 2, n, 2, 7)[:, :, :ng])]
         rows[0] = rows[0].reshape(-1, 7)
         if self.px_mask.any():
             d, idx = self._nearest(uv[:, None])
             d, idx = d[:, 0], idx[:, 0]  # (V, K)
+            res.append(np.maximum(d - self.cfg.model_spacing_px, 0.0)[self.px_mask])
             diff = np.take_along_axis(uv, idx[..., None], axis=1) - self.px_c[:, None] - self.px
             on = d > self.cfg.model_spacing_px
             unit = np.where(on[..., None], diff / np.where(on, d, 1.0)[..., None], 0.0)
             dm = np.take_along_axis(duv, idx[..., None, None], axis=1)  # (V, K, 2, 7)
             rows.append(np.einsum("vkc,vkcp->vkp", unit, dm)[self.px_mask])
-        return np.concatenate(rows, axis=0)
+        return np.concatenate(res), np.concatenate(rows, axis=0)
 
     def hidden(self, p) -> np.ndarray:
         """Fraction of each wing's grid points (projected) on the body blob, (views, 2)."""
@@ -295,7 +304,12 @@ class _WingFit:
         return np.array(out)
 
     def residuals(self, p):
-        r = self.data_residuals(p[None])[0]
+        """Data residuals of ``p`` (7,), then the prior's ``(p - prior_p) / prior_sd``
+        (wing angles wrapped). The Jacobian at ``p`` is computed in the same pass and kept
+        for :meth:`jacobian` (the least-squares solver asks for it at the last point it
+        evaluated, nearly always)."""
+        r, J = self._residuals_and_jacobian(p)
+        self._jac_at = (p.tobytes(), J)
         if self.prior_p is None:
             return r
         d = p - self.prior_p
@@ -304,7 +318,8 @@ class _WingFit:
 
     def jacobian(self, p):
         """Derivative of :meth:`residuals` (:meth:`data_jacobian`, then the prior's)."""
-        J = self.data_jacobian(p)
+        at = self._jac_at
+        J = at[1] if at is not None and at[0] == p.tobytes() else self.data_jacobian(p)
         if self.prior_p is None:
             return J
         return np.vstack([J, np.diag(1.0 / self.prior_sd)])
