@@ -108,12 +108,10 @@ class TrackConfig:
     max_residual_px : float
         Frames whose fit RMS residual exceeds this are invalid.
     max_nfev : int
-        Residual evaluations per frame fit.
+        Residual (and Jacobian) evaluations per wing fit.
     model_spacing_px : float
         Distance from a wing pixel to the nearest projected model point that counts as on
         the wing (about half the spacing of the model's planform points), pixels.
-    diff_step : float
-        Forward-difference step of the fit's Jacobian, rad.
     mirror_margin_deg : float
         How far past 90 deg a wing's rotation must be, on the side that gives a negative
         angle of attack, before its mirror ``180 deg - alpha`` is tried.
@@ -132,7 +130,6 @@ class TrackConfig:
     max_residual_px: float = 2.5
     max_nfev: int = 15
     model_spacing_px: float = 1.0
-    diff_step: float = 1e-3
     mirror_margin_deg: float = 10.0
     branch_residual_ratio: float = 1.3
     branch_jump_deg: float = 40.0
