@@ -108,6 +108,7 @@ class _WingFit:
         self.prior_p = None
         self._jac_at = None  # (p bytes, data Jacobian) of the last residuals() call
         self.prior_sd = np.array([cfg.prior_sd_roll_deg] + [cfg.prior_sd_wing_deg] * 6) * _DEG
+        self._prior_J = np.diag(1.0 / self.prior_sd)
         R0 = _body_frame(axis, 0.0)
         self.y0, self.z0 = R0[:, 1].copy(), R0[:, 2].copy()
         vs = self.views
@@ -236,8 +237,10 @@ class _WingFit:
         """
         q = m - self.px_c[:, None, None, :]
         Bq = np.concatenate([-2.0 * q, np.ones_like(q[..., :1]), np.sum(q * q, -1)[..., None]], -1)
-        idx = np.argmin(self.px_A[:, None] @ Bq.transpose(0, 1, 3, 2), axis=3)
-        near = np.take_along_axis(q, idx[..., None], axis=2)  # (V, B, K, 2)
+        idx = np.argmin(self.px_A[:, None] @ Bq.transpose(0, 1, 3, 2), axis=3)  # (V, B, K)
+        V, B, M = q.shape[:3]
+        rows = (np.arange(V * B) * M).reshape(V, B, 1)
+        near = q.reshape(-1, 2)[rows + idx]  # (V, B, K, 2)
         p = self.px[:, None]
         return np.hypot(near[..., 0] - p[..., 0], near[..., 1] - p[..., 1]), idx
 
@@ -273,17 +276,19 @@ class _WingFit:
         duv = Ju @ dX.reshape(-1, 3, 7)  # (V, 2n, 2, 7)
         r, g = self._lookup(uv.reshape(V, 2, n, 2)[:, :, :ng], grad=True)
         res = [r.ravel()]
-        rows = [np.einsum("vkic,vkicp->vkip", g, duv.reshape(V, 2, n, 2, 7)[:, :, :ng])]
-        rows[0] = rows[0].reshape(-1, 7)
+        dg = duv.reshape(V, 2, n, 2, 7)[:, :, :ng]
+        rows = [(g[..., 0, None] * dg[..., 0, :] + g[..., 1, None] * dg[..., 1, :]).reshape(-1, 7)]
         if self.px_mask.any():
             d, idx = self._nearest(uv[:, None])
             d, idx = d[:, 0], idx[:, 0]  # (V, K)
             res.append(np.maximum(d - self.cfg.model_spacing_px, 0.0)[self.px_mask])
-            diff = np.take_along_axis(uv, idx[..., None], axis=1) - self.px_c[:, None] - self.px
+            flat = idx + (np.arange(V) * 2 * n)[:, None]  # into (V * 2n)
+            diff = uv.reshape(-1, 2)[flat] - self.px_c[:, None] - self.px
             on = d > self.cfg.model_spacing_px
             unit = np.where(on[..., None], diff / np.where(on, d, 1.0)[..., None], 0.0)
-            dm = np.take_along_axis(duv, idx[..., None, None], axis=1)  # (V, K, 2, 7)
-            rows.append(np.einsum("vkc,vkcp->vkp", unit, dm)[self.px_mask])
+            dm = duv.reshape(-1, 2, 7)[flat]  # (V, K, 2, 7)
+            Jw = unit[..., 0, None] * dm[..., 0, :] + unit[..., 1, None] * dm[..., 1, :]
+            rows.append(Jw[self.px_mask])
         return np.concatenate(res), np.concatenate(rows, axis=0)
 
     def hidden(self, p) -> np.ndarray:
@@ -322,7 +327,7 @@ class _WingFit:
         J = at[1] if at is not None and at[0] == p.tobytes() else self.data_jacobian(p)
         if self.prior_p is None:
             return J
-        return np.vstack([J, np.diag(1.0 / self.prior_sd)])
+        return np.concatenate([J, self._prior_J])
 
     def rms(self, p) -> float:
         r = self.data_residuals(p[None])[0]
