@@ -31,7 +31,7 @@ Ann. Stat. 19:1073).
 The gradient of ``K(θ)`` is exact: differentiating the Riccati equation gives one Lyapunov
 equation per parameter (:func:`lqr_gain_gradient`; Kleinman 1968). The likelihood gradient
 is the chain rule through it with directional differences, all evaluated as one batch of
-Kalman filters (:func:`loglik_batch`).
+Kalman filters (:func:`loglik_batch`; several segments in one pass: :func:`loglik_segments`).
 
 References
 ----------
@@ -42,7 +42,7 @@ Van Loan C. F. (1978), "Computing integrals involving the matrix exponential", I
 """
 
 from oidviz.ml_lqr.fit import MLLQRResult, default_noise_theta, fit_ml_lqr
-from oidviz.ml_lqr.likelihood import Measurements, loglik_batch
+from oidviz.ml_lqr.likelihood import Measurements, loglik_batch, loglik_segments
 from oidviz.ml_lqr.measure import segment_measurements
 from oidviz.ml_lqr.model import (
     N_WEIGHTS,
@@ -64,6 +64,7 @@ __all__ = [
     "weights_from_theta",
     "StructuredModel",
     "loglik_batch",
+    "loglik_segments",
     "fit_ml_lqr",
     "fit_pooled",
     "shrink_to_population",

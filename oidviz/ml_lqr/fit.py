@@ -187,9 +187,12 @@ class _Objective:
         return self.model.with_corners(np.exp(th[N_WEIGHTS + N_NOISE :]))
 
     def _batch(self, th: np.ndarray, free: np.ndarray):
-        """``(entries, plus, minus, span)``: ``(model, modal basis, noise SDs)`` of the base
+        """``(entries, plus, minus, span)``: ``(model, basis, noise SDs)`` of the base
         point and of the steps along each free direction, and for each direction the entry
-        indices to difference and the distance between them.
+        indices to difference and the distance between them. The base point's basis is per
+        unit noise channel (:meth:`StructuredModel.balanced`), as the noise steps combine it
+        with other levels; a step's is its sampled model when all segments share the noise
+        levels (:meth:`StructuredModel.sampled`, cheaper), else per channel too.
 
         Noise directions take a forward step (they reuse the base model's modal basis, so
         the difference is smooth). Weight and corner directions change the modal basis,
