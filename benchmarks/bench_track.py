@@ -43,16 +43,17 @@ FONTAINE_2009 = {
 }
 FULL_TRIAL_FRAMES = 5588
 
-# One tracking run in a fresh interpreter: timing, peak memory and errors as JSON.
+# One tracking run in a fresh interpreter: timing, peak memory (Linux) and errors as JSON.
 _RUN = r"""
-import json, resource, sys
+import json, sys
 from oidviz.video.track import TrackConfig, open_recording, track_recording, tracking_errors
 rec = open_recording(sys.argv[1])
 res = track_recording(rec, TrackConfig(fit_wings=sys.argv[2] == "wings"))
 e = tracking_errors(res)
+# VmHWM: this process's peak (getrusage's ru_maxrss would carry the parent's over the fork)
+hwm = [ln for ln in open("/proc/self/status") if ln.startswith("VmHWM")][0].split()[1]
 print(json.dumps({"n": rec.n_frames, "wall": res.seconds, "cpu": res.cpu_seconds,
-                  "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1e3,
-                  "errors": e}))
+                  "rss_mb": int(hwm) / 1024, "errors": e}))
 """
 
 
@@ -130,7 +131,7 @@ def main(argv=None) -> int:
         print(
             f"  {name:<10} {mode:<6} {n / wall:7.2f} frames/s wall {n / cpu:7.2f} per core "
             f"{[round(n / r['cpu'], 2) for r in rs]}; peak RSS "
-            f"{max(r['rss_mb'] for r in rs):.0f} MB; {FULL_TRIAL_FRAMES} frames: "
+            f"{max(r['rss_mb'] for r in rs):.0f} MiB; {FULL_TRIAL_FRAMES} frames: "
             f"{FULL_TRIAL_FRAMES / n * wall:.0f} s wall, {FULL_TRIAL_FRAMES / n * cpu:.0f} s "
             f"CPU ({full})"
         )

@@ -4,6 +4,13 @@ The layout :func:`oidviz.video.render.write_render` writes (``render.json``, the
 calibration, one video and one empty-arena background image per camera), checked by
 :func:`open_recording` and read frame by frame by :meth:`Recording.frames`. A camera
 without a background image gets the per-pixel median of its video.
+
+A camera that dropped frames is reconciled by its frames' times: ``render.json``'s optional
+``frame_times_s`` (per camera name, the time in s, on the clock of ``t0_s``, of each frame
+its video holds), else the container's timestamps where its rate is 1000 frames/s or less
+(Matroska keeps whole milliseconds). A frame a video does not hold is None in
+:meth:`Recording.frames` and an invalid frame in the tracker; the frames after it keep
+their times.
 """
 
 from __future__ import annotations
@@ -277,8 +284,10 @@ def open_recording(path: str | os.PathLike[str]) -> Recording:
     RecordingError
         Naming the file: missing ``render.json``, calibration or video; a camera of the
         calibration without a video; a video OpenCV cannot decode; a frame rate that
-        disagrees with ``render.json``. A frame count or frame size that disagrees is
-        reported by :meth:`Recording.frames` when it reads that far.
+        disagrees with ``render.json``; a ``frame_times_s`` that names another camera, or
+        whose times are off the frame clock, do not increase or fall outside the recording.
+        A frame count or frame size that disagrees is reported by :meth:`Recording.frames`
+        when it reads that far.
     """
     root = Path(path)
     if not root.is_dir():
