@@ -12,9 +12,10 @@ closes (rerun-sdk 0.46 ``FileSink``: "grows linearly with the number of chunks l
 ``write_footer=False`` for long-running streaming sessions"; measured 1.52 KiB per logging
 round with the footer, 0.40 without). :meth:`RerunSession.close` flushes, disconnects and
 finalises the file with ``rerun rrd optimize`` into ``<name>.rrd``, which has the footer and
-compacted chunks (:func:`finalise_session_file`). A live file left by a server that died is
-finalised by the next session that opens the same folder; until then the viewer reads it as a
-stream.
+compacted chunks (:mod:`oidviz.app.rr_file`): before it returns for a file up to
+:data:`~oidviz.app.rr_file.FINALISE_INLINE_BYTES`, in a detached process beyond, so a long
+session's server still stops at once. A live file left by a server that died is finalised by
+the next session that opens the same folder; until then the viewer reads it as a stream.
 """
 
 from __future__ import annotations
@@ -34,44 +35,26 @@ import rerun.blueprint as rrb
 
 from oidviz.app.blueprint import session_blueprint
 from oidviz.app.compute import criteria_signals
+from oidviz.app.rr_file import (
+    FINALISE_INLINE_BYTES,
+    LIVE_SUFFIX,
+    finalise_in_background,
+    finalise_orphans,
+    finalise_session_file,
+    orphaned_live_files,
+    rerun_cli_binary,
+)
 
 if TYPE_CHECKING:
     from oidviz.app.compute import TrialData
     from oidviz.segments import Segmentation
 
-__all__ = ["RerunSession", "finalise_session_file", "rerun_cli_binary", "send_blueprint"]
-
-#: Suffix of the footerless session file written while the app runs.
-LIVE_SUFFIX = ".live.rrd"
-#: Longest wait for ``rerun rrd optimize`` at close, s (a session of 150 analyses, 51 MB,
-#: took 1.7 s).
-FINALISE_TIMEOUT_S = 300.0
+__all__ = ["RerunSession", "rerun_cli_binary", "send_blueprint"]
 
 #: Logged static on a bar chart, tensor or text entity: it shows nothing (and leaves the
 #: legend) until its next static row. An empty archetype instead keeps a legend entry, and
 #: an empty tensor is an error in the viewer.
 _CLEAR = rr.Clear(recursive=False)
-
-
-def rerun_cli_binary() -> str:
-    """Path of the rerun viewer binary shipped in the ``rerun-sdk`` wheel.
-
-    Returns
-    -------
-    str
-        The ``rerun`` executable beside the ``rerun_cli`` package.
-
-    Raises
-    ------
-    FileNotFoundError
-        When the wheel has no such binary.
-    """
-    import rerun_cli
-
-    exe = Path(rerun_cli.__file__).with_name("rerun")
-    if not exe.is_file():
-        raise FileNotFoundError(f"rerun viewer binary not found at {exe}")
-    return str(exe)
 
 
 def _check_port_free(host: str, port: int, option: str) -> None:
@@ -142,92 +125,6 @@ def send_blueprint(rec: rr.RecordingStream, blueprint: rrb.Blueprint) -> None:
         bindings.flush_and_cleanup_orphaned_recordings()
 
 
-def finalise_session_file(
-    live: str | os.PathLike, final: str | os.PathLike, timeout: float = FINALISE_TIMEOUT_S
-) -> str | None:
-    """Write the footerless ``live`` recording as ``final`` with its footer, then remove it.
-
-    ``rerun rrd optimize live -o <tmp>`` (the rerun CLI of the installed wheel) reads the
-    stream, compacts its chunks and writes an ``.rrd`` with the footer; the temporary file is
-    renamed onto ``final`` only when the optimiser succeeded, so a crash or failure leaves
-    the live file as it was (still a valid stream for the viewer). Static entities keep their
-    latest value only, which is what the viewer shows of them.
-
-    Parameters
-    ----------
-    live : path-like
-        The footerless recording (``*.live.rrd``).
-    final : path-like
-        Where the finalised recording goes (replaced atomically).
-    timeout : float
-        Longest wait for the optimiser, s.
-
-    Returns
-    -------
-    str or None
-        None when ``final`` was written and ``live`` removed; otherwise why not (the live
-        file is then kept untouched).
-    """
-    live, final = Path(live), Path(final)
-    tmp = final.with_name(f".{final.name}.{os.getpid()}.tmp")
-    try:
-        done = subprocess.run(
-            [rerun_cli_binary(), "rrd", "optimize", str(live), "-o", str(tmp)],
-            stdin=subprocess.DEVNULL,
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
-            text=True,
-            timeout=timeout,
-        )
-        if done.returncode != 0:
-            last = (done.stderr or "").strip().splitlines()[-1:] or ["no message"]
-            return f"rerun rrd optimize exited {done.returncode}: {last[0][:300]}"
-        os.replace(tmp, final)
-        live.unlink()
-        return None
-    except subprocess.TimeoutExpired:
-        return f"rerun rrd optimize took more than {timeout:.0f} s"
-    except OSError as exc:
-        return f"could not finalise {live.name}: {exc.strerror or exc}"
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-def orphaned_live_files(sessions_dir: str | os.PathLike) -> list[Path]:
-    """Live session files in ``sessions_dir`` whose server process no longer runs.
-
-    The process id is the last ``-`` field of the name (``oidviz-<UTC time>-<pid>.live.rrd``).
-    """
-    out = []
-    for live in sorted(Path(sessions_dir).glob(f"oidviz-*{LIVE_SUFFIX}")):
-        pid = live.name[: -len(LIVE_SUFFIX)].rpartition("-")[2]
-        if pid.isdigit() and int(pid) != os.getpid() and not _pid_alive(int(pid)):
-            out.append(live)
-    return out
-
-
-def _finalise_orphans(paths: list[Path]) -> None:
-    for live in paths:
-        final = live.with_name(live.name[: -len(LIVE_SUFFIX)] + ".rrd")
-        why = finalise_session_file(live, final)
-        msg = (
-            f"finalised {live.name} -> {final.name}" if why is None else f"kept {live.name}: {why}"
-        )
-        print(
-            f"oidviz serve: session   left by a stopped server: {msg}", file=sys.stderr, flush=True
-        )
-
-
 class RerunSession:
     """One recording: ``.rrd`` file + loopback gRPC server (+ optional bundled web viewer).
 
@@ -253,7 +150,10 @@ class RerunSession:
     live_path : pathlib.Path
         The footerless file the session is written to while it runs.
     finalise_problem : str or None
-        Why :meth:`close` could not finalise the live file (None when it did).
+        Why :meth:`close` could not finalise the live file (None when it did, or handed it
+        to a background process).
+    finalising_pid : int or None
+        The detached process finalising a large live file after :meth:`close`, if any.
     focused : str or None
         The trial the blueprint shows.
     cameras : dict of str to list of str
@@ -281,13 +181,14 @@ class RerunSession:
         orphans = orphaned_live_files(self.sessions_dir)
         if orphans:
             threading.Thread(
-                target=_finalise_orphans, args=(orphans,), name="oidviz-finalise", daemon=True
+                target=finalise_orphans, args=(orphans,), name="oidviz-finalise", daemon=True
             ).start()
         stamp = time.strftime("%Y%m%dT%H%M%SZ", time.gmtime())
         name = f"oidviz-{stamp}-{os.getpid()}"
         self.path = self.sessions_dir / f"{name}.rrd"
         self.live_path = self.sessions_dir / f"{name}{LIVE_SUFFIX}"
         self.finalise_problem: str | None = None
+        self.finalising_pid: int | None = None
         self.rec = rr.RecordingStream(application_id, recording_id=name)
         sinks: list = [rr.FileSink(str(self.live_path), write_footer=False)]
         self.grpc_uri: str | None = None
@@ -556,8 +457,12 @@ class RerunSession:
     def close(self) -> None:
         """Flush, stop the gRPC server and the web viewer, finalise the ``.rrd`` file.
 
-        The live file becomes :attr:`path` (:func:`finalise_session_file`); when that
-        fails, :attr:`finalise_problem` says why and the live file is kept.
+        The live file becomes :attr:`path` (:func:`oidviz.app.rr_file.finalise_session_file`)
+        before this returns when it is at most :data:`FINALISE_INLINE_BYTES`; a larger one
+        is handed to a detached process (:attr:`finalising_pid`): optimising grows with the
+        file (a 130 MB one took 3.4 s and 473 MB at an idle moment, longer under load), and
+        a server asked to stop must stop. When
+        finalising fails, :attr:`finalise_problem` says why and the live file is kept.
         """
         if self.closed:
             return
@@ -573,4 +478,14 @@ class RerunSession:
                 except subprocess.TimeoutExpired:
                     self.viewer.kill()
                     self.viewer.wait(5)
-            self.finalise_problem = finalise_session_file(self.live_path, self.path)
+            try:
+                size = self.live_path.stat().st_size
+            except OSError:
+                size = 0
+            if size <= FINALISE_INLINE_BYTES:
+                self.finalise_problem = finalise_session_file(self.live_path, self.path)
+            else:
+                try:
+                    self.finalising_pid = finalise_in_background(self.live_path, self.path)
+                except OSError as exc:
+                    self.finalise_problem = f"could not start the finaliser: {exc}"

@@ -214,6 +214,12 @@ def run(args: argparse.Namespace) -> int:
                 f"(not finalised: {app.session.finalise_problem})",
                 flush=True,
             )
+        elif app is not None and app.session.finalising_pid:
+            print(
+                f"oidviz serve: stopped; session recorded to {app.session.live_path}, being "
+                f"finalised into {app.session.path} by process {app.session.finalising_pid}",
+                flush=True,
+            )
         elif app is not None:
             print(f"oidviz serve: stopped; session recorded to {app.session.path}", flush=True)
         sys.stdout.flush()
