@@ -22,10 +22,14 @@ import shutil
 import tempfile
 from dataclasses import dataclass, replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from oidviz.trials import Trial
+
+if TYPE_CHECKING:
+    from oidviz.video.track import TrackConfig
 
 __all__ = ["RenderTrackResult", "render_track_trial", "window_frames"]
 
@@ -113,7 +117,7 @@ def render_track_trial(
     margin_s: float = 0.02,
     size: int = 1024,
     fov: float = 0.04,
-    track_config=None,
+    track_config: TrackConfig | None = None,
     seed: int = 0,
     keep_dir: str | Path | None = None,
 ) -> RenderTrackResult:
