@@ -32,15 +32,10 @@ import tempfile
 import time
 from pathlib import Path
 
-FONTAINE_2009 = {
-    "position_mm": 0.044 * 3.14,
-    "roll_deg": 6.5,
-    "pitch_deg": 3.2,
-    "yaw_deg": 3.4,
-    "stroke_deg": 3.3,
-    "deviation_deg": 2.1,
-    "rotation_deg": 8.8,
-}
+from bench_video import FONTAINE_2009 as _F09  # same folder: run as a script
+
+#: Fontaine et al. (2009)'s RMS errors (bench_video's table), position in mm of a 3.14 mm body.
+FONTAINE_2009 = {"position_mm": _F09["position_body_lengths"] * 3.14, **_F09}
 FULL_TRIAL_FRAMES = 5588
 
 # One tracking run in a fresh interpreter: timing, peak memory (Linux) and errors as JSON.
