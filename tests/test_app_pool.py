@@ -49,9 +49,15 @@ def test_pool_the_curated_trials_draws_and_reports_one_controller(tmp_path):
         assert [t["trial_id"] for t in hier["trials"]] == pooled["trials"]
         stopped = app.pool_population("shared", should_stop=lambda: True)
         assert stopped["status"] == "cancelled"
+        # Every report logged, read from the live (footerless) stream: the finalised file
+        # keeps a static entity's latest value only.
+        app.session.rec.flush(timeout_sec=10.0)
+        chunks = read_chunks(app.session.live_path)
     finally:
         app.close()
-    chunks = read_chunks(app.session.path)
+    final = [r[0] for r in rows(read_chunks(app.session.path), "/population/report",
+                                "TextDocument:text")]  # fmt: skip
+    assert len(final) == 1 and "| pooled |" in final[0]  # what the viewer shows
     reports = [r[0] for r in rows(chunks, "/population/report", "TextDocument:text")]
     assert any("## pooled controller: no_segment — 0 segment(s)" in r for r in reports)
     pooled_reports = [r for r in reports if "| pooled |" in r]
