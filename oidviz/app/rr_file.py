@@ -19,6 +19,7 @@ from pathlib import Path
 
 __all__ = [
     "FINALISE_INLINE_BYTES",
+    "FINALISE_INLINE_TIMEOUT_S",
     "FINALISE_TIMEOUT_S",
     "LIVE_SUFFIX",
     "finalise_in_background",
@@ -30,8 +31,11 @@ __all__ = [
 
 #: Suffix of the footerless session file written while the app runs.
 LIVE_SUFFIX = ".live.rrd"
-#: Longest wait for ``rerun rrd optimize``, s.
+#: Longest wait for ``rerun rrd optimize`` in the detached finaliser, s.
 FINALISE_TIMEOUT_S = 1800.0
+#: Longest wait for it before the session's ``close`` returns, s (files up to
+#: :data:`FINALISE_INLINE_BYTES`); past it the live file stays for the next session.
+FINALISE_INLINE_TIMEOUT_S = 60.0
 #: Largest live file finalised before the session's ``close`` returns, bytes; a larger one is
 #: finalised by a detached process (measured at an idle moment: 23.5 MB in 1.5 s, 130 MB in
 #: 3.4 s with a 473 MB peak).

@@ -37,6 +37,7 @@ from oidviz.app.blueprint import session_blueprint
 from oidviz.app.compute import criteria_signals
 from oidviz.app.rr_file import (
     FINALISE_INLINE_BYTES,
+    FINALISE_INLINE_TIMEOUT_S,
     LIVE_SUFFIX,
     finalise_in_background,
     finalise_orphans,
@@ -483,7 +484,9 @@ class RerunSession:
             except OSError:
                 size = 0
             if size <= FINALISE_INLINE_BYTES:
-                self.finalise_problem = finalise_session_file(self.live_path, self.path)
+                self.finalise_problem = finalise_session_file(
+                    self.live_path, self.path, timeout=FINALISE_INLINE_TIMEOUT_S
+                )
             else:
                 try:
                     self.finalising_pid = finalise_in_background(self.live_path, self.path)
